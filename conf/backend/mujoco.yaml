@@ -1,0 +1,10 @@
+# MuJoCo simulation: a velocity-bounded kinematic end effector, top-down camera, agent masks.
+defaults:
+  - /schema/backend/mujoco@_here_
+  - _self_
+
+timestep: 0.002    # physics step, s
+control_dt: 0.01   # one velocity command per control step, s
+max_speed: 0.5     # end-effector speed bound, m/s
+fps: 10.0          # video frame rate
+image_size: 96     # square frames, pixels

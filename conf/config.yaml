@@ -1,0 +1,23 @@
+# viptl's root config. Choose one option per group on the command line, e.g.
+#   python run.py task=wiping objective=trajectory optimizer=random seed=3 trials=20
+defaults:
+  - experiment_schema
+  - task: wiping
+  - backend: mujoco
+  - policy: rdmp
+  - objective: trajectory
+  - optimizer: bo
+  - override hydra/help: viptl
+  - _self_
+
+seed: 0      # seeds the optimizer (numpy and torch); one run folder per seed in a -m sweep
+trials: 50   # executions per run; the best one (by objective value) is what the run reports
+
+hydra:
+  run:
+    dir: outputs/runs/${now:%Y-%m-%d_%H-%M-%S}_${hydra:runtime.choices.task}_${hydra:runtime.choices.optimizer}_seed${seed}
+  sweep:
+    dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_${hydra:runtime.choices.task}_${hydra:runtime.choices.optimizer}_seed${seed}
+  job:
+    chdir: false

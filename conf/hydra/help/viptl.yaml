@@ -1,0 +1,23 @@
+# `python run.py --help`
+app_name: viptl
+header: |
+  viptl: learn a periodic manipulation skill (wiping, rope winding, stirring) from one video.
+
+  Usage:  python run.py [group=option ...] [key=value ...]
+          python run.py -m seed=0,1,2            (a sweep: one run folder per job)
+footer: |
+  Examples:
+    python run.py optimizer=bo objective=trajectory trials=20
+    python run.py optimizer=random -m seed=0,1,2
+
+  Each run writes config.yaml, trials.csv and best_policy.npz under outputs/ (see README).
+  Use --hydra-help for Hydra's own options; --cfg job prints the composed config.
+template: |
+  ${hydra.help.header}
+  == Config groups (choose one option each: group=option) ==
+  $APP_CONFIG_GROUPS
+  (schema/* are the typed schemas behind the options above; they are not options themselves.)
+
+  == Config (override any key: key=value) ==
+  $CONFIG
+  ${hydra.help.footer}

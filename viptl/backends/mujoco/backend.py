@@ -1,0 +1,167 @@
+"""Execute end-effector trajectories in MuJoCo with a velocity-bounded kinematic end effector."""
+
+from __future__ import annotations
+
+import logging
+
+import mujoco
+import numpy as np
+
+from viptl.backends.base import Backend
+from viptl.backends.mujoco.physics import Physics
+from viptl.backends.mujoco.scene import build_scene_xml
+from viptl.tasks.base import Task
+from viptl.types import Rollout, Trajectory
+
+log = logging.getLogger(__name__)
+
+
+class MujocoBackend(Backend):
+    """Simulates the task with the end effector as a kinematic (mocap) body.
+
+    Like the real arm under Cartesian velocity control, the end effector receives one velocity
+    command per control step, ``v = (p_ref(t + dt) - p) / dt`` clipped to ``max_speed``, and
+    is kept inside the task's workspace box. Each episode starts at the task's home position,
+    moves to the trajectory's first point (same velocity bound), settles, and then tracks the
+    trajectory; the recording (positions, frames) starts there, at t = 0.
+
+    Args:
+        task: the task whose scene is simulated.
+        timestep: physics step in seconds.
+        control_dt: control period in seconds (a multiple of ``timestep``); executed positions
+            are recorded at this period.
+        max_speed: bound on the end-effector speed in m/s.
+        fps: frame rate of the rendered video.
+        image_size: side of the square frames in pixels.
+        settle_s: seconds to hold still at the trajectory's start before tracking it.
+        render: render frames and agent masks (False skips rendering for speed).
+    """
+
+    def __init__(
+        self,
+        task: Task,
+        timestep: float = 0.002,
+        control_dt: float = 0.01,
+        max_speed: float = 0.5,
+        fps: float = 10.0,
+        image_size: int = 96,
+        settle_s: float = 0.3,
+        render: bool = True,
+    ) -> None:
+        substeps = control_dt / timestep
+        if timestep <= 0 or control_dt <= 0 or abs(substeps - round(substeps)) > 1e-6:
+            raise ValueError(
+                f"control_dt ({control_dt} s) must be a positive multiple of timestep ({timestep} s)."
+            )
+        if max_speed <= 0 or fps <= 0 or image_size < 16 or settle_s < 0:
+            raise ValueError(
+                f"Need max_speed > 0, fps > 0, image_size >= 16 and settle_s >= 0; got {max_speed}, {fps}, {image_size}, {settle_s}."
+            )
+        self.task = task
+        self.timestep = float(timestep)
+        self.control_dt = float(control_dt)
+        self.substeps = int(round(substeps))
+        self.max_speed = float(max_speed)
+        self.fps = float(fps)
+        self.image_size = int(image_size)
+        self.settle_s = float(settle_s)
+        self.render = bool(render)
+        self.physics = Physics(build_scene_xml(task, self.timestep, self.image_size))
+        self._camera = task.scene().camera
+        self._agent_geoms = self.physics.agent_geom_ids()
+        self._rgb: mujoco.Renderer | None = None
+        self._seg: mujoco.Renderer | None = None
+
+    # ---------------------------------------------------------------------------- rendering
+    def _renderers(self) -> tuple[mujoco.Renderer, mujoco.Renderer]:
+        if self._rgb is None:
+            m = self.physics.model
+            self._rgb = mujoco.Renderer(m, self.image_size, self.image_size)
+            self._seg = mujoco.Renderer(m, self.image_size, self.image_size)
+            self._seg.enable_segmentation_rendering()
+        return self._rgb, self._seg
+
+    def render_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """The current camera view: RGB (H, W, 3) uint8 and the agent mask (H, W) bool."""
+        rgb_renderer, seg_renderer = self._renderers()
+        data = self.physics.data
+        rgb_renderer.update_scene(data, camera=self._camera)
+        rgb = rgb_renderer.render().copy()
+        seg_renderer.update_scene(data, camera=self._camera)
+        seg = seg_renderer.render()
+        mask = (seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM) & np.isin(seg[..., 0], self._agent_geoms)
+        return rgb, mask
+
+    # ------------------------------------------------------------------------------ control
+    def _command(self, target: np.ndarray) -> None:
+        """Move toward ``target`` for one control step at bounded speed, over the physics substeps."""
+        physics = self.physics
+        target = self.task.workspace.clip(target)
+        delta = target - physics.ee_position
+        dist = float(np.linalg.norm(delta))
+        max_step = self.max_speed * self.control_dt
+        if dist > max_step:
+            delta *= max_step / dist
+        velocity = delta / self.control_dt
+        for _ in range(self.substeps):
+            physics.ee_position = self.task.workspace.clip(physics.ee_position + velocity * self.timestep)
+            physics.step()
+
+    def _move_to(self, target: np.ndarray) -> None:
+        target = self.task.workspace.clip(np.asarray(target, dtype=float))
+        distance = float(np.linalg.norm(target - self.physics.ee_position))
+        n_steps = int(np.ceil(distance / (self.max_speed * self.control_dt))) + int(np.ceil(self.settle_s / self.control_dt))
+        for _ in range(n_steps):
+            self._command(target)
+
+    def reset(self) -> None:
+        """Put the scene back into its initial state with the end effector at the task's home."""
+        self.physics.reset()
+        self.physics.ee_position = self.task.home
+        mujoco.mj_forward(self.physics.model, self.physics.data)
+
+    def execute(self, trajectory: Trajectory) -> Rollout:
+        positions = np.asarray(trajectory.positions, dtype=float)
+        if positions.ndim != 2 or positions.shape[1] != 3 or len(positions) < 2:
+            raise ValueError(f"A trajectory needs positions of shape (T>=2, 3), got {positions.shape}.")
+        if not np.all(np.isfinite(positions)):
+            raise ValueError("The trajectory contains NaN or infinite positions.")
+        self.reset()
+        self._move_to(positions[0])
+
+        n_control = int(np.floor(trajectory.duration / self.control_dt + 1e-9)) + 1
+        t_control = np.arange(n_control) * self.control_dt
+        reference = np.stack(
+            [np.interp(t_control, trajectory.times, positions[:, k]) for k in range(3)], axis=1
+        )
+        frame_times = np.arange(0.0, trajectory.duration + 1e-9, 1.0 / self.fps)
+        frame_steps = set(np.round(frame_times / self.control_dt).astype(int).tolist())
+        executed = np.empty((n_control, 3))
+        frames, masks = [], []
+        for k in range(n_control):
+            executed[k] = self.physics.ee_position
+            if self.render and k in frame_steps:
+                rgb, mask = self.render_frame()
+                frames.append(rgb)
+                masks.append(mask)
+            if k + 1 < n_control:
+                self._command(reference[k + 1])
+
+        warnings = self.physics.instability_warnings()
+        if warnings:
+            log.warning("MuJoCo reported instability during the episode: %s", warnings)
+        size = self.image_size
+        return Rollout(
+            ee_positions=executed,
+            dt=self.control_dt,
+            frames=np.stack(frames) if frames else np.zeros((0, size, size, 3), np.uint8),
+            agent_masks=np.stack(masks) if masks else np.zeros((0, size, size), bool),
+            frame_times=frame_times if self.render else np.zeros(0),
+            sim_warnings=warnings,
+        )
+
+    def close(self) -> None:
+        for renderer in (self._rgb, self._seg):
+            if renderer is not None:
+                renderer.close()
+        self._rgb = self._seg = None

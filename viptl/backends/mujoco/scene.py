@@ -1,0 +1,35 @@
+"""Assemble a task's MJCF fragments and an agent into one MuJoCo scene."""
+
+from __future__ import annotations
+
+from viptl.backends.mujoco.agents import EE_BODY, ROBOT_ASSETS, robot_gripper
+from viptl.tasks.base import Task
+
+
+def build_scene_xml(task: Task, timestep: float, image_size: int) -> str:
+    """MJCF of ``task``'s objects held by the robot gripper at the task's home position.
+
+    Args:
+        task: the task, which supplies the objects, the camera and the physics options.
+        timestep: physics time step in seconds.
+        image_size: side of the square offscreen frames in pixels (sets the offscreen buffer).
+    """
+    spec = task.scene()
+    buffer = max(int(image_size), 64)
+    return f"""
+<mujoco model="viptl_{task.name}">
+  <compiler autolimits="true"/>
+  <option timestep="{timestep}" {spec.option}/>
+  <visual>
+    <quality shadowsize="0" offsamples="0"/>
+    <global offwidth="{buffer}" offheight="{buffer}"/>
+    <headlight ambient="0.35 0.35 0.35" diffuse="0.5 0.5 0.5"/>
+  </visual>
+  <asset>{ROBOT_ASSETS}{spec.assets}
+  </asset>
+  <worldbody>{spec.world}{robot_gripper(task.home)}
+  </worldbody>
+  <equality>{spec.equality.replace("{ee}", EE_BODY)}
+  </equality>
+</mujoco>
+"""

@@ -1,0 +1,121 @@
+"""Typed schemas behind every Hydra config group.
+
+Each YAML option in ``conf/<group>/`` extends the schema stored here under ``schema/<group>``,
+so a misspelt key (``optimizer.n_inital=3``) or a wrong type (``trials=abc``) fails when Hydra
+composes the config, before anything is simulated. ``_target_`` names the class each option
+builds; ``_partial_`` factories receive their run-time arguments (the task, the bounds, the
+seed) from :func:`viptl.experiment.run`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+
+
+# ------------------------------------------------------------------------------------- tasks
+@dataclass
+class WipingTaskConfig:
+    _target_: str = "viptl.tasks.wiping.WipingTask"
+    _convert_: str = "all"
+    n_waypoints: int = 7
+    n_periods: int = 4
+    period_s: float = 2.0
+    stroke_amplitude: float = 0.12
+    stroke_shift: float = 0.06
+    hold_height: float = 0.025
+    cloth_size: float = 0.2
+    cloth_count: int = 9
+    workspace_low: list[float] = field(default_factory=lambda: [-0.3, -0.25, 0.415])
+    workspace_high: list[float] = field(default_factory=lambda: [0.3, 0.25, 0.6])
+    waypoint_low: list[float] = field(default_factory=lambda: [-0.2, -0.2, 0.42])
+    waypoint_high: list[float] = field(default_factory=lambda: [0.2, 0.2, 0.5])
+
+
+# ---------------------------------------------------------------------------------- backends
+@dataclass
+class MujocoBackendConfig:
+    _target_: str = "viptl.backends.mujoco.MujocoBackend"
+    _partial_: bool = True
+    timestep: float = 0.002
+    control_dt: float = 0.01
+    max_speed: float = 0.5
+    fps: float = 10.0
+    image_size: int = 96
+    settle_s: float = 0.3
+    render: bool = True
+
+
+# ---------------------------------------------------------------------------------- policies
+@dataclass
+class RhythmicPolicyConfig:
+    _target_: str = "viptl.policy.rhythmic.RhythmicPolicy"
+    _partial_: bool = True
+    dt: float = 0.01
+    n_basis: int = 25
+    alpha_z: float = 25.0
+    alpha_g: float = 0.3183098861837907  # 1/pi, see viptl.policy.rdmp
+    samples_per_period: int = 200
+
+
+# -------------------------------------------------------------------------------- objectives
+@dataclass
+class TrajectoryObjectiveConfig:
+    _target_: str = "viptl.objectives.trajectory.TrajectoryObjective"
+    _partial_: bool = True
+    dt: float = 0.01
+
+
+# -------------------------------------------------------------------------------- optimizers
+@dataclass
+class BayesianOptimizerConfig:
+    _target_: str = "viptl.optimizers.bo.BayesianOptimizer"
+    _partial_: bool = True
+    n_initial: int = 10
+    beta: float = 0.1
+    n_pool_random: int = 2048
+    n_pool_local: int = 2048
+    local_scale: float = 0.1
+    local_top_k: int = 5
+
+
+@dataclass
+class RandomSearchConfig:
+    _target_: str = "viptl.optimizers.random_search.RandomSearch"
+    _partial_: bool = True
+
+
+# ---------------------------------------------------------------------------------- top level
+@dataclass
+class ExperimentConfig:
+    """The root config. Groups are filled from ``conf/``; ``seed`` and ``trials`` are plain keys."""
+
+    task: Any = MISSING
+    backend: Any = MISSING
+    policy: Any = MISSING
+    objective: Any = MISSING
+    optimizer: Any = MISSING
+    seed: int = 0
+    trials: int = 50
+
+
+SCHEMAS: dict[str, dict[str, type]] = {
+    "task": {"wiping": WipingTaskConfig},
+    "backend": {"mujoco": MujocoBackendConfig},
+    "policy": {"rdmp": RhythmicPolicyConfig},
+    "objective": {"trajectory": TrajectoryObjectiveConfig},
+    "optimizer": {"bo": BayesianOptimizerConfig, "random": RandomSearchConfig},
+}
+
+
+def register_configs() -> None:
+    """Store the schemas in Hydra's ConfigStore (idempotent)."""
+    cs = ConfigStore.instance()
+    cs.store(name="experiment_schema", node=ExperimentConfig)
+    for group, options in SCHEMAS.items():
+        for name, node in options.items():
+            cs.store(group=f"schema/{group}", name=name, node=node)

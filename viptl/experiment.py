@@ -1,0 +1,103 @@
+"""Assemble the components a config names and run the trial loop.
+
+``run(cfg)`` is what ``run.py`` calls: it builds the task, backend, policy, objective and
+optimizer by Hydra instantiation, runs ``cfg.trials`` trials (ask -> fit rDMP -> execute ->
+objective -> tell), scores every trial against the hidden exemplary trajectory, writes the run
+folder as it goes, and returns the score of the best trial by objective value (what the run
+reports, as the paper evaluates the best execution).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig
+
+from viptl.metrics import score_trajectory
+from viptl.run_folder import RunFolder, TrialRecord
+
+log = logging.getLogger(__name__)
+
+
+def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
+    """Run one experiment; return the best trial's score in [0, 1].
+
+    Args:
+        cfg: the composed config (see ``conf/config.yaml`` and ``viptl.config``).
+        output_dir: the run folder; defaults to Hydra's output directory for this job.
+    """
+    if cfg.trials < 1:
+        raise ValueError(f"trials must be >= 1, got {cfg.trials}.")
+    if output_dir is None:
+        from hydra.core.hydra_config import HydraConfig
+
+        output_dir = HydraConfig.get().runtime.output_dir
+    np.random.seed(cfg.seed)
+    torch.manual_seed(cfg.seed)
+
+    task = instantiate(cfg.task)
+    policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=task.n_periods, period_s=task.period_s)
+    objective = instantiate(cfg.objective)(task=task)
+    bounds = task.parameter_bounds
+    optimizer = instantiate(cfg.optimizer)(bounds=bounds, seed=cfg.seed)
+    backend = instantiate(cfg.backend)(task=task)
+    log.info(
+        "task=%s (L=%d, %d periods of %.2f s, %d parameters) backend=%s objective=%s optimizer=%s seed=%d trials=%d",
+        task.name, task.n_waypoints, task.n_periods, task.period_s, bounds.shape[1], type(backend).__name__,
+        type(objective).__name__, type(optimizer).__name__, cfg.seed, cfg.trials,
+    )
+
+    folder = RunFolder(output_dir, n_params=bounds.shape[1])
+    folder.write_config(cfg)
+    exemplary = task.exemplary_trajectory(policy.dt).positions
+    best = None  # (objective, score, trial)
+    started = time.perf_counter()
+    with backend:
+        for trial in range(1, cfg.trials + 1):
+            t0 = time.perf_counter()
+            x = optimizer.ask()
+            propose_s = time.perf_counter() - t0
+            skill = policy.fit(policy.waypoints_from_params(x))
+            rollout = backend.execute(skill.trajectory())
+            value = float(objective(rollout))
+            optimizer.tell(x, value)
+            score = score_trajectory(rollout.ee_positions, exemplary, task.home)
+            if best is None or value > best[0]:
+                best = (value, score.score, trial)
+                skill.save(folder.best_policy_path)
+            seconds = time.perf_counter() - t0
+            folder.append(
+                TrialRecord(
+                    trial=trial, params=x, objective=value, score=score.score, distance=score.distance,
+                    best_trial=best[2], best_objective=best[0], best_score=best[1], seconds=seconds,
+                    propose_seconds=propose_s, stable=rollout.stable,
+                )
+            )
+            log.info(
+                "trial %d/%d  objective=%.4f score=%.3f  best score=%.3f (trial %d)  %.1f s",
+                trial, cfg.trials, value, score.score, best[1], best[2], seconds,
+            )
+
+    total_s = time.perf_counter() - started
+    summary = {
+        "task": task.name,
+        "optimizer": type(optimizer).__name__,
+        "objective": type(objective).__name__,
+        "seed": int(cfg.seed),
+        "trials": int(cfg.trials),
+        "best_trial": best[2],
+        "best_objective": best[0],
+        "best_score": best[1],
+        "seconds": total_s,
+    }
+    folder.write_summary(summary)
+    log.info(
+        "done: best score %.3f at trial %d/%d (objective %.4f), %.0f s; run folder %s",
+        best[1], best[2], cfg.trials, best[0], total_s, folder.root,
+    )
+    return best[1]

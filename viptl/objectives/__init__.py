@@ -1,0 +1,1 @@
+"""Objectives map a rollout to a number the optimiser maximises."""

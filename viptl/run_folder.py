@@ -1,0 +1,106 @@
+"""The run folder: everything needed to re-plot or resume a run lives in it.
+
+Files:
+    config.yaml       the resolved config of the run
+    trials.csv        one row per trial, appended (and flushed) as soon as the trial ends
+    best_policy.npz   the best trial's waypoints and fitted rDMP, rewritten whenever it improves
+    summary.json      the final figures, written at the end
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+
+@dataclass(frozen=True)
+class TrialRecord:
+    """One trial. Times in seconds; ``best_*`` refer to the best trial by objective so far."""
+
+    trial: int
+    params: np.ndarray
+    objective: float
+    score: float
+    distance: float
+    best_trial: int
+    best_objective: float
+    best_score: float
+    seconds: float
+    propose_seconds: float
+    stable: bool
+
+
+def param_names(n_params: int) -> list[str]:
+    """Column names of the flattened waypoints: ``w1_x, w1_y, w1_z, w2_x, ...``."""
+    if n_params % 3:
+        return [f"p{i}" for i in range(n_params)]
+    return [f"w{i // 3 + 1}_{'xyz'[i % 3]}" for i in range(n_params)]
+
+
+class RunFolder:
+    """Writes a run's artefacts under ``root`` (Hydra's output directory)."""
+
+    def __init__(self, root: str | os.PathLike, n_params: int) -> None:
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.trials_path = self.root / "trials.csv"
+        self.best_policy_path = self.root / "best_policy.npz"
+        self.summary_path = self.root / "summary.json"
+        self._columns = (
+            ["trial"]
+            + param_names(n_params)
+            + ["objective", "score", "distance", "best_trial", "best_objective", "best_score", "seconds", "propose_seconds", "stable"]
+        )
+        self._n_params = n_params
+        with open(self.trials_path, "w", newline="") as f:
+            csv.writer(f).writerow(self._columns)
+
+    def write_config(self, cfg: DictConfig) -> None:
+        OmegaConf.save(cfg, self.root / "config.yaml", resolve=True)
+
+    def append(self, record: TrialRecord) -> None:
+        params = np.asarray(record.params, dtype=float)
+        if params.shape != (self._n_params,):
+            raise ValueError(f"Expected {self._n_params} parameters, got shape {params.shape}.")
+        row = (
+            [record.trial]
+            + [f"{v:.6g}" for v in params]
+            + [f"{record.objective:.6g}", f"{record.score:.6g}", f"{record.distance:.6g}", record.best_trial,
+               f"{record.best_objective:.6g}", f"{record.best_score:.6g}", f"{record.seconds:.4g}",
+               f"{record.propose_seconds:.4g}", int(record.stable)]
+        )
+        with open(self.trials_path, "a", newline="") as f:
+            csv.writer(f).writerow(row)
+
+    def write_summary(self, summary: dict) -> None:
+        tmp = self.summary_path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(summary, indent=2, default=_jsonable))
+        os.replace(tmp, self.summary_path)
+
+
+def read_trials(path: str | os.PathLike) -> list[dict[str, float]]:
+    """Read a ``trials.csv`` back as a list of rows (numbers as floats, ``trial`` as int)."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    out = []
+    for row in rows:
+        parsed = {k: float(v) for k, v in row.items()}
+        parsed["trial"] = int(parsed["trial"])
+        out.append(parsed)
+    return out
+
+
+def _jsonable(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if hasattr(value, "__dataclass_fields__"):
+        return asdict(value)
+    raise TypeError(f"Cannot serialise {type(value).__name__} to JSON.")

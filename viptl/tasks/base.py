@@ -1,0 +1,129 @@
+"""What every task defines: its workspace, its search space, its scene and its hidden evaluation motion.
+
+A task is pure description: it knows nothing of the optimiser, and it reads the simulation only
+through named accessors (``cloth_vertices(physics)``), never through raw ``qpos`` indices.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+
+import numpy as np
+
+from viptl.types import Trajectory
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned box in metres: ``low`` (3,) and ``high`` (3,)."""
+
+    low: np.ndarray
+    high: np.ndarray
+
+    def __post_init__(self) -> None:
+        low = np.asarray(self.low, dtype=float)
+        high = np.asarray(self.high, dtype=float)
+        if low.shape != (3,) or high.shape != (3,):
+            raise ValueError(f"Box corners must have 3 coordinates each, got {low.shape} and {high.shape}.")
+        if not np.all(low < high):
+            raise ValueError(f"Box needs low < high on every axis, got low={low.tolist()} high={high.tolist()}.")
+        object.__setattr__(self, "low", low)
+        object.__setattr__(self, "high", high)
+
+    def clip(self, points: np.ndarray) -> np.ndarray:
+        """Project points (..., 3) onto the box."""
+        return np.clip(points, self.low, self.high)
+
+    def contains(self, points: np.ndarray, atol: float = 1e-9) -> np.ndarray:
+        """Boolean (...) mask of the points (..., 3) inside the box (with tolerance ``atol`` m)."""
+        points = np.asarray(points)
+        return np.all((points >= self.low - atol) & (points <= self.high + atol), axis=-1)
+
+    @property
+    def centre(self) -> np.ndarray:
+        return (self.low + self.high) / 2
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """MJCF fragments a task contributes to a simulated scene.
+
+    Attributes:
+        assets: XML inserted inside ``<asset>`` (textures, materials).
+        world: XML inserted inside ``<worldbody>`` (table, objects, camera).
+        equality: XML inserted inside ``<equality>``; the placeholder ``{ee}`` is replaced by the
+            name of the end-effector body, so the task can attach objects to whichever agent holds them.
+        camera: name of the camera whose frames the objectives see.
+        option: attributes of ``<option>`` the task's physics needs (integrator, solver), e.g.
+            ``'integrator="implicitfast" solver="Newton"'``; the backend adds the timestep.
+    """
+
+    assets: str
+    world: str
+    equality: str
+    camera: str
+    option: str = ""
+
+
+class Task(abc.ABC):
+    """A periodic manipulation task.
+
+    Args:
+        n_waypoints: L, the number of single-period waypoints the policy is given.
+        n_periods: how many periods one execution lasts.
+        period_s: duration of one period in seconds.
+        workspace: box the end effector is kept inside (metres).
+        waypoint_bounds: box each waypoint is searched in (metres); inside ``workspace``.
+        home: (3,) end-effector start position in metres; every episode starts here.
+    """
+
+    name: str = "task"
+
+    def __init__(
+        self,
+        n_waypoints: int,
+        n_periods: int,
+        period_s: float,
+        workspace: Box,
+        waypoint_bounds: Box,
+        home: np.ndarray,
+    ) -> None:
+        if n_waypoints < 3:
+            raise ValueError(f"A rhythmic policy needs at least 3 waypoints per period, got n_waypoints={n_waypoints}.")
+        if n_periods < 1:
+            raise ValueError(f"n_periods must be >= 1, got {n_periods}.")
+        if period_s <= 0:
+            raise ValueError(f"period_s must be positive (seconds), got {period_s}.")
+        home = np.asarray(home, dtype=float)
+        if not workspace.contains(waypoint_bounds.low) or not workspace.contains(waypoint_bounds.high):
+            raise ValueError("The waypoint bounds must lie inside the workspace box.")
+        if not workspace.contains(home):
+            raise ValueError(f"The home position {home.tolist()} lies outside the workspace box.")
+        self.n_waypoints = n_waypoints
+        self.n_periods = n_periods
+        self.period_s = float(period_s)
+        self.workspace = workspace
+        self.waypoint_bounds = waypoint_bounds
+        self.home = home
+
+    @property
+    def duration_s(self) -> float:
+        """Length of one execution in seconds (n_periods * period_s)."""
+        return self.n_periods * self.period_s
+
+    @property
+    def parameter_bounds(self) -> np.ndarray:
+        """(2, 3L) bounds of the flattened waypoints ``[x1, y1, z1, x2, ...]`` in metres."""
+        return np.stack([np.tile(self.waypoint_bounds.low, self.n_waypoints), np.tile(self.waypoint_bounds.high, self.n_waypoints)])
+
+    @abc.abstractmethod
+    def scene(self) -> SceneSpec:
+        """MJCF fragments of the task's objects for the MuJoCo backend."""
+
+    @abc.abstractmethod
+    def exemplary_trajectory(self, dt: float) -> Trajectory:
+        """The hidden exemplary motion, sampled every ``dt`` s over ``duration_s``.
+
+        For evaluation (the score) and the oracle ``trajectory`` objective only: no method may read it.
+        """

@@ -1,0 +1,115 @@
+"""Wiping: drag a cloth over a table in back-and-forth strokes that shift to cover the table."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from viptl.tasks.base import Box, SceneSpec, Task
+from viptl.types import Trajectory
+
+TABLE_TOP_Z = 0.40
+"""Height of the table surface in metres (world frame)."""
+
+
+class WipingTask(Task):
+    """A square cloth lies on a table; the end effector holds a patch at its centre.
+
+    The exemplary motion is a stroke along x (``x = cx - A cos(2 pi t / T)``, starting at rest at
+    the home position) while y drifts by ``stroke_shift`` per period, so that n_periods strokes
+    sweep the table. It is hidden from every method: only the score and the oracle
+    ``trajectory`` objective read it.
+
+    Args:
+        n_waypoints: L, waypoints per period (7 in the paper).
+        n_periods: strokes per execution.
+        period_s: seconds per stroke (out and back).
+        stroke_amplitude: A, half the stroke length along x, metres.
+        stroke_shift: drift along y per period, metres.
+        hold_height: height of the end effector above the table while wiping, metres.
+        cloth_size: side of the square cloth, metres.
+        cloth_count: vertices per side of the cloth grid (odd, so a centre vertex exists).
+        workspace_low, workspace_high: corners of the box the end effector is kept in, metres.
+        waypoint_low, waypoint_high: corners of the box each waypoint is searched in, metres.
+    """
+
+    name = "wiping"
+
+    def __init__(
+        self,
+        n_waypoints: int = 7,
+        n_periods: int = 4,
+        period_s: float = 2.0,
+        stroke_amplitude: float = 0.12,
+        stroke_shift: float = 0.06,
+        hold_height: float = 0.025,
+        cloth_size: float = 0.2,
+        cloth_count: int = 9,
+        workspace_low: tuple[float, float, float] = (-0.3, -0.25, 0.415),
+        workspace_high: tuple[float, float, float] = (0.3, 0.25, 0.6),
+        waypoint_low: tuple[float, float, float] = (-0.2, -0.2, 0.42),
+        waypoint_high: tuple[float, float, float] = (0.2, 0.2, 0.5),
+    ) -> None:
+        if cloth_count < 3 or cloth_count % 2 == 0:
+            raise ValueError(f"cloth_count must be odd and >= 3 so the cloth has a centre vertex, got {cloth_count}.")
+        self.stroke_amplitude = float(stroke_amplitude)
+        self.stroke_shift = float(stroke_shift)
+        self.hold_height = float(hold_height)
+        self.cloth_size = float(cloth_size)
+        self.cloth_count = int(cloth_count)
+        start_y = -stroke_shift * n_periods / 2
+        home = np.array([-stroke_amplitude, start_y, TABLE_TOP_Z + hold_height])
+        super().__init__(
+            n_waypoints=n_waypoints,
+            n_periods=n_periods,
+            period_s=period_s,
+            workspace=Box(np.array(workspace_low), np.array(workspace_high)),
+            waypoint_bounds=Box(np.array(waypoint_low), np.array(waypoint_high)),
+            home=home,
+        )
+
+    # ----------------------------------------------------------------------------------- scene
+    def scene(self) -> SceneSpec:
+        n = self.cloth_count
+        spacing = self.cloth_size / (n - 1)
+        # The cloth lies flat just above the table, centred under the home position.
+        cloth_z = TABLE_TOP_Z + 0.006
+        cx, cy = self.home[0], self.home[1]
+        world = f"""
+    <geom name="table" type="box" size="0.36 0.30 0.02" pos="0 0 {TABLE_TOP_Z - 0.02}" material="table"/>
+    <camera name="top" pos="0 0 {TABLE_TOP_Z + 0.9}" xyaxes="1 0 0 0 1 0" fovy="42"/>
+    <light name="top_light" pos="0 0 {TABLE_TOP_Z + 1.5}" dir="0 0 -1" diffuse="0.8 0.8 0.8" castshadow="false"/>
+    <flexcomp name="cloth" type="grid" dim="2" count="{n} {n} 1" spacing="{spacing} {spacing} {spacing}"
+              pos="{cx} {cy} {cloth_z}" radius="0.004" rgba="0.15 0.35 0.85 1" mass="0.05">
+      <edge equality="true"/>
+      <contact condim="3" friction="0.6" solref="0.005 1" selfcollide="none"/>
+    </flexcomp>"""
+        centre = n // 2
+        held = [ix * n + iy for ix in (centre - 1, centre, centre + 1) for iy in (centre - 1, centre, centre + 1)]
+        equality = "".join(
+            f'<connect name="hold_{i}" body1="cloth_{i}" body2="{{ee}}" anchor="0 0 0" solref="0.004 1"/>' for i in held
+        )
+        assets = """
+    <texture name="wood" type="2d" builtin="checker" rgb1="0.62 0.48 0.33" rgb2="0.55 0.42 0.28" width="64" height="64"/>
+    <material name="table" texture="wood" texrepeat="6 6"/>"""
+        return SceneSpec(
+            assets=assets,
+            world=world,
+            equality=equality,
+            camera="top",
+            option='integrator="implicitfast" solver="Newton"',
+        )
+
+    # ------------------------------------------------------------------------------ accessors
+    @staticmethod
+    def cloth_vertices(physics) -> np.ndarray:
+        """(n*n, 3) cloth vertex positions in metres, from a MuJoCo ``Physics``."""
+        return physics.flex_vertices("cloth")
+
+    # ------------------------------------------------------------------------- hidden motion
+    def exemplary_trajectory(self, dt: float) -> Trajectory:
+        t = np.arange(int(round(self.duration_s / dt)) + 1) * dt
+        phase = 2 * np.pi * t / self.period_s
+        x = -self.stroke_amplitude * np.cos(phase)
+        y = self.home[1] + self.stroke_shift * t / self.period_s
+        z = np.full_like(t, self.home[2])
+        return Trajectory(positions=np.stack([x, y, z], axis=1), dt=dt)

@@ -1,0 +1,50 @@
+"""Small value types passed between viptl's components."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """End-effector reference positions (T, 3) in metres, sampled every dt seconds from t = 0."""
+
+    positions: np.ndarray
+    dt: float
+
+    @property
+    def duration(self) -> float:
+        return (len(self.positions) - 1) * self.dt
+
+    @property
+    def times(self) -> np.ndarray:
+        return np.arange(len(self.positions)) * self.dt
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """What a backend observed while executing a trajectory.
+
+    Attributes:
+        ee_positions: (T, 3) executed end-effector positions in metres, one per control step of
+            ``dt`` seconds, starting when the reference trajectory starts (t = 0).
+        dt: control period in seconds.
+        frames: (F, H, W, 3) uint8 RGB frames from the task camera, at ``fps``.
+        agent_masks: (F, H, W) bool, True where the agent (robot or hand) is visible.
+        frame_times: (F,) seconds since t = 0 of each frame.
+        sim_warnings: simulator warning counts raised during the episode (empty when clean).
+    """
+
+    ee_positions: np.ndarray
+    dt: float
+    frames: np.ndarray
+    agent_masks: np.ndarray
+    frame_times: np.ndarray
+    sim_warnings: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def stable(self) -> bool:
+        """True when the simulator reported no instability during the episode."""
+        return not self.sim_warnings
