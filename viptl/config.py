@@ -56,9 +56,9 @@ class RhythmicPolicyConfig:
     _target_: str = "viptl.policy.rhythmic.RhythmicPolicy"
     _partial_: bool = True
     dt: float = 0.01
-    n_basis: int = 25
+    n_basis: int = 50
     alpha_z: float = 25.0
-    alpha_g: float = 0.3183098861837907  # 1/pi, see viptl.policy.rdmp
+    alpha_g: float = 0.3183098861837907  # 1/pi: half-period time constant, see viptl.policy.rhythmic
     samples_per_period: int = 200
 
 

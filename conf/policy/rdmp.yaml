@@ -3,5 +3,6 @@ defaults:
   - /schema/policy/rdmp@_here_
   - _self_
 
-n_basis: 25        # von Mises basis functions per period
+n_basis: 50        # von Mises basis functions per period
 alpha_z: 25.0      # transformation-system gain (beta_z = alpha_z / 4)
+alpha_g: 0.3183    # goal-filter rate per radian of phase (1/pi: tracks the per-period drift)

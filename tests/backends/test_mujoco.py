@@ -1,0 +1,100 @@
+"""The MuJoCo backend: stability, bounds, speed limit, frames and masks."""
+
+import numpy as np
+import pytest
+
+from viptl.backends.mujoco import MujocoBackend
+from viptl.tasks.wiping import WipingTask
+from viptl.types import Trajectory
+
+
+@pytest.fixture(scope="module")
+def task():
+    return WipingTask(n_periods=2, period_s=1.5)
+
+
+@pytest.fixture(scope="module")
+def backend(task):
+    with MujocoBackend(task, image_size=48, fps=10, settle_s=0.1) as b:
+        yield b
+
+
+def test_exemplary_episode_is_stable_and_tracked(task, backend):
+    ex = task.exemplary_trajectory(0.01)
+    rollout = backend.execute(ex)
+    assert rollout.stable, rollout.sim_warnings
+    assert rollout.ee_positions.shape == (len(ex.positions), 3)
+    assert np.all(np.isfinite(rollout.ee_positions))
+    # The exemplary motion is slower than the speed bound, so it is tracked closely.
+    assert np.abs(rollout.ee_positions - ex.positions).max() < 0.01
+    # The cloth moved with the hand: its centre ends near the hand's end position (in x, y).
+    cloth = task.cloth_vertices(backend.physics)
+    assert np.all(np.isfinite(cloth))
+    np.testing.assert_allclose(cloth.mean(axis=0)[:2], rollout.ee_positions[-1, :2], atol=0.03)
+    # And stays on the table, not under it.
+    assert cloth[:, 2].min() > 0.39
+
+
+def test_frames_and_masks(task, backend):
+    rollout = backend.execute(task.exemplary_trajectory(0.01))
+    duration = 2 * 1.5
+    assert rollout.frames.shape == (int(duration * 10) + 1, 48, 48, 3)
+    assert rollout.frames.dtype == np.uint8
+    assert rollout.agent_masks.shape == rollout.frames.shape[:3]
+    np.testing.assert_allclose(rollout.frame_times[:3], [0.0, 0.1, 0.2])
+    covered = rollout.agent_masks.mean(axis=(1, 2))
+    assert np.all(covered > 0.002) and np.all(covered < 0.2)  # the gripper is visible, small
+    # Frames change as the cloth moves.
+    assert np.abs(rollout.frames[0].astype(int) - rollout.frames[-1].astype(int)).mean() > 1.0
+
+
+def test_agent_mask_marks_the_gripper_pixels(task, backend):
+    backend.reset()
+    rgb, mask = backend.render_frame()
+    grey = (np.abs(rgb[..., 0].astype(int) - rgb[..., 2].astype(int)) < 25) & (rgb.mean(axis=-1) > 60)
+    # Masked pixels are the gripper's grey/metal, not the blue cloth or the brown table.
+    assert mask.sum() > 0
+    assert grey[mask].mean() > 0.7
+
+
+def test_speed_bound_and_workspace(task, backend):
+    # A reference that jumps far outside the workspace, back and forth.
+    n = 200
+    pos = np.tile(task.home, (n, 1))
+    pos[::2, 0] = 5.0
+    pos[1::2, 0] = -5.0
+    pos[:, 2] = -1.0
+    rollout = backend.execute(Trajectory(positions=pos, dt=0.01))
+    assert rollout.stable
+    speed = np.linalg.norm(np.diff(rollout.ee_positions, axis=0), axis=1) / rollout.dt
+    assert speed.max() <= backend.max_speed + 1e-9
+    assert np.all(task.workspace.contains(rollout.ee_positions))
+
+
+def test_bad_trajectories_are_refused(backend):
+    with pytest.raises(ValueError, match="shape"):
+        backend.execute(Trajectory(positions=np.zeros((5, 2)), dt=0.01))
+    with pytest.raises(ValueError, match="NaN"):
+        backend.execute(Trajectory(positions=np.full((5, 3), np.nan), dt=0.01))
+
+
+def test_bad_backend_arguments(task):
+    with pytest.raises(ValueError, match="multiple"):
+        MujocoBackend(task, timestep=0.002, control_dt=0.003)
+
+
+def test_full_default_episode_of_fast_random_motion_is_stable():
+    """A full-length episode (default task) of random motion at the speed bound stays stable."""
+    task = WipingTask()
+    rng = np.random.default_rng(0)
+    n_knots = 30
+    knots = rng.uniform(task.workspace.low, task.workspace.high, size=(n_knots, 3))
+    knots[:, 2] = rng.uniform(task.workspace.low[2], 0.45, size=n_knots)  # mostly near the table
+    t = np.linspace(0, task.duration_s, int(task.duration_s / 0.01) + 1)
+    pos = np.stack([np.interp(t, np.linspace(0, task.duration_s, n_knots), knots[:, k]) for k in range(3)], axis=1)
+    with MujocoBackend(task, render=False) as backend:
+        rollout = backend.execute(Trajectory(positions=pos, dt=0.01))
+        cloth = task.cloth_vertices(backend.physics)
+    assert rollout.stable, rollout.sim_warnings
+    assert np.all(np.isfinite(cloth))
+    assert np.all(np.isfinite(rollout.ee_positions))

@@ -1,0 +1,276 @@
+"""Tests for viptl.policy.rhythmic (waypoint policy on a rhythmic DMP)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.interpolate import CubicSpline
+
+from viptl.policy.rdmp import RhythmicDMP
+from viptl.policy.rhythmic import RhythmicPolicy, RhythmicSkill, periodic_curve
+from viptl.types import Trajectory
+
+# One period of a wiping-like loop (m); it ends 20 mm further along x and y than it starts.
+WAYPOINTS = np.array(
+    [
+        [0.50, 0.00, 0.20],
+        [0.60, 0.08, 0.20],
+        [0.50, 0.12, 0.25],
+        [0.40, 0.08, 0.20],
+        [0.52, 0.02, 0.20],
+    ]
+)
+SHIFT = WAYPOINTS[-1] - WAYPOINTS[0]
+PERIOD_S = 1.0
+DT = 0.002
+PER = round(PERIOD_S / DT)  # samples per period
+N_PERIODS = 4
+
+
+def drift_removed(waypoints: np.ndarray) -> np.ndarray:
+    """w_i = v_i - (i - 1) / (L - 1) * (v_L - v_1), written out independently of the module."""
+    n = len(waypoints)
+    return np.array([waypoints[i] - i / (n - 1) * (waypoints[-1] - waypoints[0]) for i in range(n)])
+
+
+@pytest.fixture(scope="module")
+def policy() -> RhythmicPolicy:
+    return RhythmicPolicy(n_waypoints=5, n_periods=N_PERIODS, period_s=PERIOD_S, dt=DT)
+
+
+@pytest.fixture(scope="module")
+def skill(policy: RhythmicPolicy) -> RhythmicSkill:
+    return policy.fit(WAYPOINTS)
+
+
+# ---------------------------------------------------------------------- periodic_curve
+
+
+def test_periodic_curve_passes_through_drift_removed_waypoints() -> None:
+    per_segment = 40
+    n_segments = len(WAYPOINTS) - 1
+    curve, shift = periodic_curve(WAYPOINTS, per_segment * n_segments)
+    np.testing.assert_allclose(shift, SHIFT, atol=1e-15)
+    assert curve.shape == (per_segment * n_segments, 3)
+    closed = drift_removed(WAYPOINTS)
+    np.testing.assert_allclose(closed[-1], closed[0], atol=1e-15)
+    # Waypoint i sits at phase 2 pi i / (L - 1), i.e. sample per_segment * i; the last one
+    # (phase 2 pi) is the wrap back to sample 0.
+    np.testing.assert_allclose(curve[::per_segment], closed[:-1], atol=1e-12)
+    np.testing.assert_allclose(curve[0], WAYPOINTS[0], atol=1e-15)
+
+
+def _derivative_jumps(curve: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Jumps of the periodic central 1st and 2nd differences between neighbouring samples.
+
+    Returns (J1, J2), each (n,): J[k] = |d[k] - d[k-1]| (index 0 is the wrap).
+    """
+    h = 2.0 * math.pi / len(curve)
+    ahead, behind = np.roll(curve, -1, axis=0), np.roll(curve, 1, axis=0)
+    d1 = (ahead - behind) / (2 * h)
+    d2 = (ahead - 2 * curve + behind) / h**2
+    return (
+        np.linalg.norm(d1 - np.roll(d1, 1, axis=0), axis=1),
+        np.linalg.norm(d2 - np.roll(d2, 1, axis=0), axis=1),
+    )
+
+
+def test_periodic_curve_is_c2_across_the_wrap() -> None:
+    n = 4000
+    curve, _ = periodic_curve(WAYPOINTS, n)
+    j1, j2 = _derivative_jumps(curve)
+    # A C2 curve has 1st/2nd derivative changes of O(h) per sample everywhere; the wrap
+    # (index 0, and the samples next to it) must look like any interior sample.
+    assert j1[:3].max() <= 1.5 * j1[3:-3].max()
+    assert j2[:3].max() <= 1.5 * j2[3:-3].max()
+    assert np.linalg.norm(curve[0] - curve[-1]) <= 1.5 * np.linalg.norm(np.diff(curve, axis=0), axis=1).max()
+    # Sensitivity check: a non-periodic (not-a-knot) spline through the same closed points is
+    # C0 at the wrap only, and the same measure flags it by orders of magnitude.
+    closed = drift_removed(WAYPOINTS)
+    knots = np.linspace(0.0, 2.0 * math.pi, len(WAYPOINTS))
+    open_curve = CubicSpline(knots, closed, axis=0)(2.0 * math.pi * np.arange(n) / n)
+    _, open_j2 = _derivative_jumps(open_curve)
+    assert open_j2[:3].max() > 100.0 * j2[3:-3].max()
+
+
+def test_periodic_curve_validation() -> None:
+    with pytest.raises(ValueError, match="at least 3 waypoints"):
+        periodic_curve(WAYPOINTS[:2], 100)
+    with pytest.raises(ValueError, match=r"\(L, 3\)"):
+        periodic_curve(WAYPOINTS[:, :2], 100)
+    bad = WAYPOINTS.copy()
+    bad[2, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        periodic_curve(bad, 100)
+    with pytest.raises(ValueError, match="n_samples must be >= 1"):
+        periodic_curve(WAYPOINTS, 0)
+
+
+# ---------------------------------------------------------------------- skill
+
+
+def test_trajectory_shape_and_sampling(skill: RhythmicSkill) -> None:
+    trajectory = skill.trajectory()
+    assert isinstance(trajectory, Trajectory)
+    assert trajectory.positions.shape == (N_PERIODS * PER + 1, 3)
+    assert trajectory.dt == DT
+    assert trajectory.duration == pytest.approx(N_PERIODS * PERIOD_S)
+    assert np.all(np.isfinite(trajectory.positions))
+
+
+def test_trajectory_starts_near_first_waypoint(skill: RhythmicSkill) -> None:
+    curve, _ = periodic_curve(WAYPOINTS, 500)
+    extent = np.ptp(curve, axis=0).max()
+    start = skill.trajectory().positions[0]
+    assert np.linalg.norm(start - WAYPOINTS[0]) < 0.02 * extent  # measured 0.011 of the extent
+
+
+def test_closed_waypoints_are_followed_period_after_period(policy: RhythmicPolicy) -> None:
+    closed = drift_removed(WAYPOINTS)  # v_L == v_1: no drift
+    curve, _ = periodic_curve(closed, PER)
+    positions = policy.fit(closed).trajectory().positions
+    for k in range(N_PERIODS):
+        rel_err = np.abs(positions[k * PER : (k + 1) * PER] - curve).max() / np.ptp(curve, axis=0).max()
+        assert rel_err < 0.01, (k, rel_err)  # measured 0.004 with N = 50 bases
+
+
+def test_drift_follows_the_waypoints_line(skill: RhythmicSkill) -> None:
+    """With v_L != v_1 the motion is the closed curve plus a drift of about shift per period."""
+    curve, _ = periodic_curve(WAYPOINTS, PER)
+    positions = skill.trajectory().positions[: N_PERIODS * PER]
+    t = np.arange(len(positions)) * DT
+    ideal = np.tile(curve, (N_PERIODS, 1)) + (t / PERIOD_S)[:, None] * SHIFT
+    # The filtered staircase lags and leads the straight drift by a fraction of one step.
+    err = np.abs(positions - ideal).max(axis=0)
+    assert np.all(err < 0.01 * np.ptp(curve, axis=0).max() + 0.35 * np.abs(SHIFT)), err
+
+
+def test_per_period_drift_equals_last_minus_first_waypoint(policy: RhythmicPolicy) -> None:
+    n_periods = 8
+    long_skill = RhythmicPolicy(n_waypoints=5, n_periods=n_periods, period_s=PERIOD_S, dt=DT).fit(WAYPOINTS)
+    positions = long_skill.trajectory().positions
+    q = math.exp(-2 * math.pi * long_skill.dmp.alpha_g)  # goal-filter residual after one period
+    for k in range(5, n_periods - 1):  # steady state: the filter transient has decayed as q^k
+        drift = positions[(k + 1) * PER : (k + 2) * PER] - positions[k * PER : (k + 1) * PER]
+        np.testing.assert_allclose(drift, np.broadcast_to(SHIFT, drift.shape), atol=3 * q**k * np.abs(SHIFT).max())
+    # A goal step at the start of each period (t = 0 included): after n periods the first-order
+    # filter has covered n - q (1 - q^n) / (1 - q) steps (a geometric sum of the residuals).
+    covered = n_periods - q * (1 - q**n_periods) / (1 - q)
+    np.testing.assert_allclose(positions[-1] - positions[0], covered * SHIFT, atol=2e-4)
+
+
+def test_speed_scales_time_without_refitting(skill: RhythmicSkill) -> None:
+    normal = skill.trajectory()
+    fast = skill.trajectory(speed=2.0)
+    assert fast.duration == pytest.approx(normal.duration / 2.0)
+    assert len(fast.positions) == (len(normal.positions) - 1) // 2 + 1
+    # Time scaling: fast(t) == normal(2 t), up to the RK4 error of the two (different) internal
+    # phase steps, about 1e-8 of the 0.2 m extent (measured 2.4e-9 m).
+    np.testing.assert_allclose(fast.positions, normal.positions[::2], atol=1e-8)
+    slow = skill.trajectory(period_s=2.0, n_periods=2)
+    assert slow.duration == pytest.approx(4.0)
+    np.testing.assert_allclose(slow.positions[::2], normal.positions[: len(slow.positions[::2])], atol=1e-8)
+
+
+def test_amplitude_scales_the_excursion_about_the_drifting_centre(skill: RhythmicSkill) -> None:
+    # The system is linear: y(r) = centre motion + r * excursion, with the centre motion y(0).
+    centre = skill.rollout(amplitude=0.0).y
+    one = skill.rollout(amplitude=1.0).y
+    two = skill.rollout(amplitude=2.0).y
+    np.testing.assert_allclose(two - centre, 2.0 * (one - centre), atol=1e-12)
+
+
+def test_save_load_round_trip(skill: RhythmicSkill, tmp_path: Path) -> None:
+    written = skill.save(tmp_path / "skill")
+    assert written == tmp_path / "skill.npz" and written.exists()
+    loaded = RhythmicSkill.load(tmp_path / "skill")  # suffix may be omitted
+    np.testing.assert_array_equal(loaded.waypoints, skill.waypoints)
+    np.testing.assert_array_equal(loaded.shift, skill.shift)
+    assert (loaded.period_s, loaded.n_periods, loaded.dt) == (skill.period_s, skill.n_periods, skill.dt)
+    np.testing.assert_array_equal(loaded.trajectory().positions, skill.trajectory().positions)
+    np.testing.assert_array_equal(
+        loaded.trajectory(amplitude=0.7, speed=1.3).positions,
+        skill.trajectory(amplitude=0.7, speed=1.3).positions,
+    )
+    with np.load(written, allow_pickle=False) as data:  # plain arrays only
+        assert "waypoints" in data.files and "dmp__weights" in data.files
+
+
+def test_load_rejects_foreign_files(tmp_path: Path) -> None:
+    path = tmp_path / "other.npz"
+    np.savez(path, something=np.zeros(3))
+    with pytest.raises(ValueError, match="not a saved RhythmicSkill"):
+        RhythmicSkill.load(path)
+
+
+def test_skill_validation(skill: RhythmicSkill) -> None:
+    with pytest.raises(ValueError, match="speed must be > 0"):
+        skill.trajectory(speed=0.0)
+    with pytest.raises(ValueError, match="amplitude must be >= 0"):
+        skill.trajectory(amplitude=-1.0)
+    with pytest.raises(ValueError, match="fitted RhythmicDMP"):
+        RhythmicSkill(RhythmicDMP(), WAYPOINTS, SHIFT, 1.0, 2, 0.01)
+
+
+# ---------------------------------------------------------------------- policy
+
+
+def test_policy_trajectory_equals_fit_then_trajectory(policy: RhythmicPolicy) -> None:
+    direct = policy.trajectory(WAYPOINTS).positions
+    np.testing.assert_array_equal(direct, policy.fit(WAYPOINTS).trajectory().positions)
+
+
+def test_params_round_trip(policy: RhythmicPolicy) -> None:
+    assert policy.n_params == 15
+    x = np.arange(15.0)
+    waypoints = policy.waypoints_from_params(x)
+    assert waypoints.shape == (5, 3)
+    np.testing.assert_array_equal(waypoints[1], [3.0, 4.0, 5.0])  # row-major: v_2 = x[3:6]
+    np.testing.assert_array_equal(policy.params_from_waypoints(waypoints), x)
+    with pytest.raises(ValueError, match="15 parameters"):
+        policy.waypoints_from_params(np.zeros(14))
+
+
+def test_policy_rejects_wrong_waypoint_count(policy: RhythmicPolicy) -> None:
+    with pytest.raises(ValueError, match=r"expected waypoints of shape \(5, 3\).*got shape \(6, 3\)"):
+        policy.fit(np.vstack([WAYPOINTS, WAYPOINTS[:1]]))
+    with pytest.raises(ValueError, match=r"got shape \(5, 2\)"):
+        policy.fit(WAYPOINTS[:, :2])
+
+
+def test_policy_rejects_nan_waypoints(policy: RhythmicPolicy) -> None:
+    bad = WAYPOINTS.copy()
+    bad[3, 2] = np.nan
+    with pytest.raises(ValueError, match=r"NaN or infinite values \(rows \[3\]\)"):
+        policy.fit(bad)
+    with pytest.raises(ValueError, match="NaN"):
+        policy.trajectory(np.where(np.isnan(bad), np.inf, bad))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"n_waypoints": 2}, "n_waypoints must be >= 3"),
+        ({"n_periods": 0}, "n_periods must be >= 1"),
+        ({"period_s": -1.0}, "period_s must be > 0"),
+        ({"dt": 0.0}, "dt must be > 0"),
+        ({"dt": 5.0}, "must be shorter than the trajectory"),
+        ({"n_basis": 1}, "n_basis must be >= 2"),
+        ({"samples_per_period": 30}, "samples_per_period must be >= 100"),
+        ({"width": -3.0}, "width must be > 0"),
+    ],
+)
+def test_policy_constructor_validation(kwargs: dict, message: str) -> None:
+    args = {"n_waypoints": 5, "n_periods": 2, "period_s": 1.0, "dt": 0.01, **kwargs}
+    with pytest.raises(ValueError, match=message):
+        RhythmicPolicy(**args)
+
+
+def test_policy_passes_dmp_settings_through() -> None:
+    policy = RhythmicPolicy(5, 2, 1.0, 0.01, n_basis=30, alpha_z=20.0, alpha_g=3.0, width=50.0)
+    dmp = policy.fit(WAYPOINTS).dmp
+    assert (dmp.n_basis, dmp.alpha_z, dmp.beta_z, dmp.alpha_g, dmp.width) == (30, 20.0, 5.0, 3.0, 50.0)
+    assert dmp.tau == pytest.approx(1.0 / (2.0 * math.pi))

@@ -1,0 +1,91 @@
+"""Config composition: every option of every group composes and builds; bad input fails early."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+from hydra.errors import ConfigCompositionException
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+from omegaconf.errors import ConfigAttributeError, ValidationError
+
+from tests.conftest import CONF, ROOT, compose_config
+
+GROUPS = ["task", "backend", "policy", "objective", "optimizer"]
+
+
+def _options(group: str) -> list[str]:
+    return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
+
+
+def test_every_group_has_options_and_a_schema():
+    from viptl.config import SCHEMAS
+
+    for group in GROUPS:
+        assert _options(group), group
+        assert set(_options(group)) == set(SCHEMAS[group]), f"{group}: YAML options and schemas differ"
+
+
+@pytest.mark.parametrize("group,option", [(g, o) for g in GROUPS for o in _options(g)])
+def test_every_option_composes_and_builds(group, option):
+    cfg = compose_config([f"{group}={option}"])
+    assert OmegaConf.is_missing(cfg, "task") is False
+    task = instantiate(cfg.task)
+    built = {
+        "task": lambda: task,
+        "backend": lambda: instantiate(cfg.backend)(task=task),
+        "policy": lambda: instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=task.n_periods, period_s=task.period_s),
+        "objective": lambda: instantiate(cfg.objective)(task=task),
+        "optimizer": lambda: instantiate(cfg.optimizer)(bounds=task.parameter_bounds, seed=0),
+    }[group]()
+    assert type(built).__module__.startswith("viptl.")
+    if hasattr(built, "close"):
+        built.close()
+
+
+@pytest.mark.parametrize(
+    "override,error",
+    [
+        ("foo=1", ConfigCompositionException),
+        ("trials=abc", ConfigCompositionException),
+        ("optimizer.n_inital=3", ConfigCompositionException),
+        ("optimizer.beta=high", ConfigCompositionException),
+        ("task.n_waypoints=7.5", ConfigCompositionException),
+        ("task=nonexistent", ConfigCompositionException),
+    ],
+)
+def test_bad_overrides_fail_at_composition(override, error):
+    with pytest.raises(error):
+        compose_config([override])
+
+
+def test_typed_fields_reject_wrong_types_after_composition():
+    cfg = compose_config([])
+    with pytest.raises(ValidationError):
+        cfg.trials = "many"
+    with pytest.raises(ConfigAttributeError):
+        cfg.optimizer.not_a_key = 1
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "run.py", *args], cwd=ROOT, capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize(
+    "args,message",
+    [(["optimizer=bo", "foo=1"], "Key 'foo' not in"), (["trials=abc"], "could not be converted to Integer")],
+)
+def test_run_py_fails_at_start_up_with_a_clear_message(args, message, tmp_path):
+    result = _run(*args, f"hydra.run.dir={tmp_path}/run")
+    assert result.returncode != 0
+    assert message in result.stderr + result.stdout
+    assert not (tmp_path / "run" / "trials.csv").exists()  # nothing was simulated
+
+
+def test_help_lists_groups_and_options():
+    result = _run("--help")
+    assert result.returncode == 0
+    for group in GROUPS:
+        assert f"{group}: {', '.join(_options(group))}" in result.stdout

@@ -1,0 +1,69 @@
+"""End to end: the trial loop and the run folder, through the real configs and run.py."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from omegaconf import OmegaConf
+
+from tests.conftest import ROOT, TINY, compose_config
+from viptl.experiment import run
+from viptl.policy.rhythmic import RhythmicSkill
+from viptl.run_folder import read_trials
+
+
+def test_tiny_run_writes_the_run_folder(tmp_path):
+    cfg = compose_config([*TINY, "trials=4", "optimizer.n_initial=2", "seed=3"])
+    best = run(cfg, output_dir=tmp_path)
+
+    rows = read_trials(tmp_path / "trials.csv")
+    assert [r["trial"] for r in rows] == [1, 2, 3, 4]
+    assert {"w1_x", "w7_z", "objective", "score", "best_score", "seconds", "propose_seconds"} <= set(rows[0])
+    scores = np.array([r["score"] for r in rows])
+    assert np.all((scores >= 0) & (scores <= 1))
+    # best_* follow the best trial by objective so far.
+    objectives = np.array([r["objective"] for r in rows])
+    for k, r in enumerate(rows):
+        i = int(np.argmax(objectives[: k + 1]))
+        assert r["best_trial"] == i + 1 and r["best_score"] == pytest.approx(scores[i], abs=1e-5)
+    assert best == pytest.approx(rows[-1]["best_score"], abs=1e-5)
+
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["best_trial"] == rows[-1]["best_trial"] and summary["trials"] == 4
+    saved = OmegaConf.load(tmp_path / "config.yaml")
+    assert saved.seed == 3 and saved.trials == 4
+
+    # The saved best policy reproduces the best trial's waypoints.
+    skill = RhythmicSkill.load(tmp_path / "best_policy.npz")
+    best_row = rows[int(summary["best_trial"]) - 1]
+    expected = np.array([[best_row[f"w{i + 1}_{a}"] for a in "xyz"] for i in range(7)])
+    np.testing.assert_allclose(skill.waypoints, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_same_seed_same_trials(tmp_path):
+    cfg = compose_config([*TINY, "trials=2", "optimizer=random", "seed=5"])
+    run(cfg, output_dir=tmp_path / "a")
+    run(cfg, output_dir=tmp_path / "b")
+    a = read_trials(tmp_path / "a" / "trials.csv")
+    b = read_trials(tmp_path / "b" / "trials.csv")
+    assert [r["w1_x"] for r in a] == [r["w1_x"] for r in b]
+    assert [r["score"] for r in a] == [r["score"] for r in b]
+
+
+@pytest.mark.slow
+def test_run_py_sweep_makes_one_folder_per_seed(tmp_path):
+    cmd = [sys.executable, "run.py", "-m", "seed=0,1,2", "trials=1", *TINY, f"hydra.sweep.dir={tmp_path}"]
+    result = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    folders = sorted(p for p in tmp_path.iterdir() if p.is_dir() and (p / "trials.csv").exists())
+    assert [f.name for f in folders] == ["0_wiping_bo_seed0", "1_wiping_bo_seed1", "2_wiping_bo_seed2"]
+    for f in folders:
+        with open(f / "trials.csv") as fh:
+            assert len(list(csv.reader(fh))) == 2  # header + one trial
+        assert (f / "best_policy.npz").exists() and (f / "config.yaml").exists()
+    assert "done: best score" in result.stderr + result.stdout

@@ -1,0 +1,391 @@
+"""Waypoint-parameterised periodic end-effector policy built on a rhythmic DMP.
+
+A candidate skill is given by L waypoints ``v_1 .. v_L`` (metres) describing one period of the
+motion, from its start ``v_1`` to its end ``v_L``. The motion may drift: ``shift = v_L - v_1``
+is the displacement per period (for example wiping along a table). :func:`periodic_curve`
+removes that drift linearly, closes the loop with a periodic cubic spline and samples it; a
+:class:`~viptl.policy.rdmp.RhythmicDMP` is fitted to the closed curve and rolled out for several
+periods. The first period oscillates about the closed curve's centre; the goal then steps by
+``shift`` at each of the following period boundaries (``n_periods - 1`` steps in all), through
+the DMP's first-order goal filter, so positions and accelerations stay continuous.
+
+Typical use with an optimiser that proposes flat parameter vectors::
+
+    policy = RhythmicPolicy(n_waypoints=6, n_periods=4, period_s=1.5, dt=0.002)
+    skill = policy.fit(policy.waypoints_from_params(x))
+    trajectory = skill.trajectory()               # viptl.types.Trajectory, (T, 3) metres
+    faster = skill.trajectory(speed=1.5)          # 1.5x the frequency, 1/1.5 the duration
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from viptl.policy.rdmp import (
+    RDMPRollout,
+    RhythmicDMP,
+    _as_int,
+    _positive_float,
+    _positive_int,
+    tau_for_period,
+)
+from viptl.types import Trajectory
+
+__all__ = ["RhythmicPolicy", "RhythmicSkill", "periodic_curve"]
+
+_SKILL_FORMAT_VERSION = 1
+_DMP_PREFIX = "dmp__"
+
+
+def periodic_curve(waypoints: np.ndarray, n_samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """Close one period of waypoints into a smooth loop.
+
+    With ``shift = v_L - v_1``, the drift is removed linearly, ``w_i = v_i - (i-1)/(L-1) * shift``
+    (so ``w_L = w_1``), and a periodic cubic spline (C2 across the wrap) through ``w_i`` at
+    phases ``2 pi (i-1)/(L-1)`` is sampled at phases ``2 pi k / n_samples``, k = 0..n_samples-1.
+
+    Args:
+        waypoints: (L, 3) waypoints ``v_1 .. v_L`` in metres, L >= 3.
+        n_samples: number of samples over the period (>= 1); the sample at phase 2 pi is not
+            repeated.
+
+    Returns:
+        ``(curve, shift)``: curve (n_samples, 3) in metres, starting at ``v_1``; shift (3,)
+        in metres per period.
+
+    Raises:
+        ValueError: if ``waypoints`` is not (L, 3) with L >= 3, or is not finite, or if
+            ``n_samples`` is not a positive integer.
+    """
+    waypoints = np.asarray(waypoints, dtype=float)
+    if waypoints.ndim != 2 or waypoints.shape[1] != 3:
+        raise ValueError(f"waypoints must be an (L, 3) array of positions, got shape {waypoints.shape}")
+    n_points = waypoints.shape[0]
+    if n_points < 3:
+        raise ValueError(
+            f"a periodic curve needs at least 3 waypoints (start, one intermediate, end), got {n_points}"
+        )
+    if not np.all(np.isfinite(waypoints)):
+        raise ValueError("waypoints contain NaN or infinite values")
+    n_samples = _positive_int(n_samples, "n_samples")
+
+    shift = waypoints[-1] - waypoints[0]
+    fraction = np.arange(n_points) / (n_points - 1)
+    closed = waypoints - fraction[:, None] * shift[None, :]
+    closed[-1] = closed[0]  # exact closure; the subtraction above may differ by round-off
+    knots = 2.0 * math.pi * fraction
+    spline = CubicSpline(knots, closed, axis=0, bc_type="periodic")
+    phase = 2.0 * math.pi * np.arange(n_samples) / n_samples
+    return spline(phase), shift
+
+
+@dataclass(eq=False)
+class RhythmicSkill:
+    """A periodic skill fitted from waypoints.
+
+    Attributes:
+        dmp: the fitted 3-D :class:`RhythmicDMP` (fitted at ``tau = period_s / (2 pi)``).
+        waypoints: (L, 3) waypoints in metres it was fitted from.
+        shift: (3,) goal displacement per period in metres (``v_L - v_1``).
+        period_s: nominal period in seconds.
+        n_periods: nominal number of periods of :meth:`trajectory`.
+        dt: output sampling interval in seconds.
+    """
+
+    dmp: RhythmicDMP
+    waypoints: np.ndarray
+    shift: np.ndarray
+    period_s: float
+    n_periods: int
+    dt: float
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.dmp, RhythmicDMP) or not self.dmp.is_fitted:
+            raise ValueError("dmp must be a fitted RhythmicDMP")
+        if self.dmp.n_dims != 3:
+            raise ValueError(f"dmp must be 3-dimensional, got D = {self.dmp.n_dims}")
+        self.waypoints = np.array(self.waypoints, dtype=float)
+        shape_ok = self.waypoints.ndim == 2 and self.waypoints.shape[1] == 3
+        if not shape_ok or not np.all(np.isfinite(self.waypoints)):
+            raise ValueError(f"waypoints must be a finite (L, 3) array, got shape {self.waypoints.shape}")
+        self.shift = np.array(self.shift, dtype=float)
+        if self.shift.shape != (3,) or not np.all(np.isfinite(self.shift)):
+            raise ValueError(f"shift must be a finite (3,) array, got shape {self.shift.shape}")
+        self.period_s = _positive_float(self.period_s, "period_s")
+        self.n_periods = _positive_int(self.n_periods, "n_periods")
+        self.dt = _positive_float(self.dt, "dt")
+
+    def rollout(
+        self,
+        n_periods: int | None = None,
+        period_s: float | None = None,
+        amplitude: float = 1.0,
+        speed: float = 1.0,
+    ) -> RDMPRollout:
+        """Roll out the skill with positions, velocities, accelerations and the moving goal.
+
+        Args:
+            n_periods: number of periods (default: the skill's ``n_periods``).
+            period_s: base period in seconds (default: the skill's ``period_s``).
+            amplitude: scale (>= 0) of the oscillation about the (moving) centre; the drift per
+                period is not scaled.
+            speed: frequency multiplier (> 0); the executed period is ``period_s / speed``. No
+                refitting is involved: the DMP's time constant is scaled.
+
+        Returns:
+            The :class:`RDMPRollout`, sampled every ``dt`` seconds, positions in metres.
+
+        Raises:
+            ValueError: on invalid arguments.
+        """
+        n_periods = self.n_periods if n_periods is None else _positive_int(n_periods, "n_periods")
+        base = self.period_s if period_s is None else _positive_float(period_s, "period_s")
+        speed = _positive_float(speed, "speed")
+        tau = tau_for_period(base / speed)
+        return self.dmp.rollout(
+            n_periods, self.dt, tau=tau, amplitude=amplitude, goal_shift=self.shift, first_shift_period=0
+        )
+
+    def trajectory(
+        self,
+        n_periods: int | None = None,
+        period_s: float | None = None,
+        amplitude: float = 1.0,
+        speed: float = 1.0,
+    ) -> Trajectory:
+        """End-effector reference of the skill.
+
+        The goal target steps by ``shift`` at the start of every period, t = 0 included, and the
+        first-order goal filter (rate ``alpha_g`` = 1/pi per radian by default, a time constant
+        of half a period) turns that staircase into a smooth drift whose steady-state lag is half
+        a step: the centre advances about ``shift`` during each period, as the waypoints
+        ``v_1 .. v_L = v_1 + shift`` of one period describe, ``n_periods * shift`` in total.
+
+        Args:
+            n_periods: number of periods (default: the skill's ``n_periods``).
+            period_s: base period in seconds (default: the skill's ``period_s``).
+            amplitude: scale (>= 0) of the oscillation about the moving centre.
+            speed: frequency multiplier (> 0); duration scales as ``1 / speed``.
+
+        Returns:
+            A :class:`~viptl.types.Trajectory` with positions (T, 3) in metres every ``dt``
+            seconds, ``T = round(n_periods * period_s / speed / dt) + 1``.
+        """
+        result = self.rollout(n_periods=n_periods, period_s=period_s, amplitude=amplitude, speed=speed)
+        return Trajectory(positions=result.y, dt=self.dt)
+
+    def save(self, path: str | Path) -> Path:
+        """Write the skill to a ``.npz`` file (plain numeric arrays, no pickling).
+
+        Args:
+            path: destination; ``.npz`` is appended when the name has another suffix or none.
+
+        Returns:
+            The path actually written.
+        """
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_name(path.name + ".npz")
+        arrays: dict[str, np.ndarray] = {
+            "format_version": np.array(_SKILL_FORMAT_VERSION),
+            "waypoints": self.waypoints,
+            "shift": self.shift,
+            "period_s": np.array(self.period_s),
+            "n_periods": np.array(self.n_periods),
+            "dt": np.array(self.dt),
+        }
+        for key, value in self.dmp.to_dict().items():
+            arrays[_DMP_PREFIX + key] = np.asarray(value)
+        np.savez(path, **arrays)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> RhythmicSkill:
+        """Read a skill written by :meth:`save`.
+
+        Args:
+            path: file written by :meth:`save` (the ``.npz`` suffix may be omitted).
+
+        Returns:
+            The skill; its trajectories are identical to the saved one's.
+
+        Raises:
+            ValueError: if the file is not a saved skill or has an unknown format version.
+            FileNotFoundError: if neither ``path`` nor ``path + '.npz'`` exists.
+        """
+        path = Path(path)
+        if not path.exists() and path.suffix != ".npz":
+            candidate = path.with_name(path.name + ".npz")
+            if candidate.exists():
+                path = candidate
+        with np.load(path, allow_pickle=False) as data:
+            contents: dict[str, Any] = {key: data[key] for key in data.files}
+        required = ("format_version", "waypoints", "shift", "period_s", "n_periods", "dt")
+        missing = [key for key in required if key not in contents]
+        if missing:
+            raise ValueError(f"{path} is not a saved RhythmicSkill (missing {missing})")
+        version = _as_int(contents["format_version"], "format_version")
+        if version != _SKILL_FORMAT_VERSION:
+            raise ValueError(
+                f"{path} has skill format version {version}; this code reads {_SKILL_FORMAT_VERSION}"
+            )
+        dmp_params = {
+            key[len(_DMP_PREFIX) :]: value for key, value in contents.items() if key.startswith(_DMP_PREFIX)
+        }
+        return cls(
+            dmp=RhythmicDMP.from_dict(dmp_params),
+            waypoints=contents["waypoints"],
+            shift=contents["shift"],
+            period_s=float(contents["period_s"]),
+            n_periods=_as_int(contents["n_periods"], "n_periods"),
+            dt=float(contents["dt"]),
+        )
+
+
+class RhythmicPolicy:
+    """Maps L waypoints (one period) to a multi-period end-effector trajectory.
+
+    Args:
+        n_waypoints: number L of waypoints per period (>= 3), first and last included.
+        n_periods: number of periods of the generated trajectory (>= 1).
+        period_s: period in seconds (> 0).
+        dt: output sampling interval in seconds (> 0).
+        n_basis: number of DMP basis functions.
+        alpha_z: DMP spring-damper gain (1/rad); ``beta_z = alpha_z / 4``.
+        alpha_g: DMP goal-filter rate (1/rad). The default 1/pi (time constant: half a period)
+            makes the filtered per-period goal staircase track the waypoints' linear drift.
+        samples_per_period: samples of the closed spline the DMP is fitted on
+            (>= 2 * n_basis).
+        width: von Mises concentration of the DMP bases; ``None`` uses
+            :func:`~viptl.policy.rdmp.default_width`.
+
+    Raises:
+        ValueError: on invalid arguments.
+    """
+
+    def __init__(
+        self,
+        n_waypoints: int,
+        n_periods: int,
+        period_s: float,
+        dt: float,
+        n_basis: int = 50,
+        alpha_z: float = 25.0,
+        alpha_g: float = 1.0 / np.pi,
+        samples_per_period: int = 200,
+        width: float | None = None,
+    ) -> None:
+        self.n_waypoints = _as_int(n_waypoints, "n_waypoints")
+        if self.n_waypoints < 3:
+            raise ValueError(f"n_waypoints must be >= 3 to define a periodic curve, got {self.n_waypoints}")
+        self.n_periods = _positive_int(n_periods, "n_periods")
+        self.period_s = _positive_float(period_s, "period_s")
+        self.dt = _positive_float(dt, "dt")
+        if self.dt >= self.n_periods * self.period_s:
+            raise ValueError(
+                f"dt = {self.dt:g} s must be shorter than the trajectory "
+                f"({self.n_periods} x {self.period_s:g} s)"
+            )
+        self.n_basis = _as_int(n_basis, "n_basis")
+        self.alpha_z = _positive_float(alpha_z, "alpha_z")
+        self.alpha_g = _positive_float(alpha_g, "alpha_g")
+        self.samples_per_period = _as_int(samples_per_period, "samples_per_period")
+        # Build a DMP once so invalid n_basis / width are reported here, not on the first fit.
+        self.width = RhythmicDMP(
+            n_basis=self.n_basis, width=width, alpha_z=self.alpha_z, alpha_g=self.alpha_g
+        ).width
+        if self.samples_per_period < max(2 * self.n_basis, 8):
+            raise ValueError(
+                f"samples_per_period must be >= {max(2 * self.n_basis, 8)} (2 * n_basis), "
+                f"got {self.samples_per_period}"
+            )
+
+    @property
+    def n_params(self) -> int:
+        """Length 3 L of the flat parameter vector."""
+        return 3 * self.n_waypoints
+
+    def waypoints_from_params(self, x: np.ndarray) -> np.ndarray:
+        """Reshape a flat parameter vector into waypoints.
+
+        Args:
+            x: (3 L,) parameters ``[v_1x, v_1y, v_1z, v_2x, ...]`` in metres.
+
+        Returns:
+            (L, 3) waypoints in metres (a copy).
+
+        Raises:
+            ValueError: if ``x`` has the wrong size.
+        """
+        x = np.asarray(x, dtype=float)
+        if x.ndim != 1 or x.size != self.n_params:
+            raise ValueError(
+                f"expected a flat vector of {self.n_params} parameters (3 x {self.n_waypoints} waypoints), "
+                f"got shape {x.shape}"
+            )
+        return x.reshape(self.n_waypoints, 3).copy()
+
+    def params_from_waypoints(self, waypoints: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`waypoints_from_params`: (L, 3) metres -> (3 L,)."""
+        return self._check_waypoints(waypoints).ravel().copy()
+
+    def fit(self, waypoints: np.ndarray) -> RhythmicSkill:
+        """Fit a skill to one period of waypoints.
+
+        Args:
+            waypoints: (L, 3) waypoints ``v_1 .. v_L`` in metres, L = ``n_waypoints``.
+
+        Returns:
+            The fitted :class:`RhythmicSkill`.
+
+        Raises:
+            ValueError: if the shape is not (n_waypoints, 3) or a value is not finite.
+        """
+        waypoints = self._check_waypoints(waypoints)
+        curve, shift = periodic_curve(waypoints, self.samples_per_period)
+        dmp = RhythmicDMP(n_basis=self.n_basis, width=self.width, alpha_z=self.alpha_z, alpha_g=self.alpha_g)
+        dmp.fit(curve, tau=tau_for_period(self.period_s))
+        return RhythmicSkill(
+            dmp=dmp,
+            waypoints=waypoints,
+            shift=shift,
+            period_s=self.period_s,
+            n_periods=self.n_periods,
+            dt=self.dt,
+        )
+
+    def trajectory(self, waypoints: np.ndarray) -> Trajectory:
+        """Shorthand for ``fit(waypoints).trajectory()``.
+
+        Args:
+            waypoints: (L, 3) waypoints in metres.
+
+        Returns:
+            Positions (T, 3) in metres every ``dt`` seconds over ``n_periods`` periods.
+        """
+        return self.fit(waypoints).trajectory()
+
+    def _check_waypoints(self, waypoints: np.ndarray) -> np.ndarray:
+        waypoints = np.array(waypoints, dtype=float)
+        if waypoints.shape != (self.n_waypoints, 3):
+            raise ValueError(
+                f"expected waypoints of shape ({self.n_waypoints}, 3) (n_waypoints = {self.n_waypoints}), "
+                f"got shape {waypoints.shape}"
+            )
+        if not np.all(np.isfinite(waypoints)):
+            bad = sorted({int(i) for i in np.argwhere(~np.isfinite(waypoints))[:, 0]})
+            raise ValueError(f"waypoints contain NaN or infinite values (rows {bad})")
+        return waypoints
+
+    def __repr__(self) -> str:
+        return (
+            f"RhythmicPolicy(n_waypoints={self.n_waypoints}, n_periods={self.n_periods}, "
+            f"period_s={self.period_s:g}, dt={self.dt:g}, n_basis={self.n_basis}, alpha_z={self.alpha_z:g}, "
+            f"alpha_g={self.alpha_g:g}, samples_per_period={self.samples_per_period}, width={self.width:g})"
+        )
