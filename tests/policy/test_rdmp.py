@@ -346,3 +346,18 @@ def test_rollout_validation(dmp: RhythmicDMP) -> None:
         dmp.rollout(1, 0.01, goal_shift=np.zeros(2))
     with pytest.raises(ValueError, match="goal contains NaN"):
         dmp.rollout(1, 0.01, goal=np.array([0.0, np.nan, 0.0]))
+
+
+def test_first_shift_period_zero_also_steps_the_goal_at_the_start(dmp: RhythmicDMP) -> None:
+    shift = np.array([0.01, -0.005, 0.002])
+    n_periods, per = 3, 500
+    result = dmp.rollout(n_periods, dt=PERIOD / per, goal_shift=shift, first_shift_period=0)
+    # The filtered goal starts at the fitted goal (continuous) and then heads for goal + shift.
+    np.testing.assert_allclose(result.goal[0], dmp.goal, atol=1e-15)
+    s = 2 * math.pi * 0.25  # a quarter period in
+    expected = dmp.goal + (1 - math.exp(-dmp.alpha_g * s)) * shift
+    np.testing.assert_allclose(result.goal[per // 4], expected, atol=1e-12)
+    # n_periods steps in total instead of n_periods - 1.
+    np.testing.assert_allclose(result.goal[-1], dmp.goal + n_periods * shift, atol=1e-5 * np.abs(shift).max())
+    with pytest.raises(ValueError, match="first_shift_period"):
+        dmp.rollout(2, 0.01, goal_shift=shift, first_shift_period=2)

@@ -274,3 +274,21 @@ def test_policy_passes_dmp_settings_through() -> None:
     dmp = policy.fit(WAYPOINTS).dmp
     assert (dmp.n_basis, dmp.alpha_z, dmp.beta_z, dmp.alpha_g, dmp.width) == (30, 20.0, 5.0, 3.0, 50.0)
     assert dmp.tau == pytest.approx(1.0 / (2.0 * math.pi))
+
+
+def test_policy_acceleration_is_continuous_at_period_boundaries() -> None:
+    """Across a goal change the acceleration step shrinks with dt (continuous), unlike a jump."""
+
+    def boundary_step(dt: float) -> float:
+        skill = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=PERIOD_S, dt=dt).fit(WAYPOINTS)
+        ddy = skill.rollout().ddy
+        j = round(PERIOD_S / dt)  # the goal target changes at t = 1 s (sample j)
+        return float(np.abs(np.diff(ddy[j - 1 : j + 2], axis=0)).max())
+
+    coarse, fine = boundary_step(0.002), boundary_step(0.001)
+    assert 0.35 < fine / coarse < 0.65, (coarse, fine)  # O(dt): only the jerk changes
+    # An unfiltered goal step of the same size would change the acceleration at once by
+    # alpha_z * beta_z * |shift| / tau^2 (about 120 m/s^2 here), whatever dt.
+    tau = PERIOD_S / (2 * math.pi)
+    jump = 25.0 * 25.0 / 4 * np.abs(SHIFT).max() / tau**2
+    assert coarse < 0.01 * jump
