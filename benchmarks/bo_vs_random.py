@@ -25,6 +25,8 @@ sys.path.insert(0, str(ROOT))
 
 def _job(args: tuple[str, int, int, str, str, list[str], str]) -> str:
     optimizer, seed, trials, task, objective, extra, out_root = args
+    import logging
+
     import torch
     from hydra import compose, initialize_config_dir
 
@@ -32,6 +34,7 @@ def _job(args: tuple[str, int, int, str, str, list[str], str]) -> str:
     from viptl.experiment import run
 
     torch.set_num_threads(1)
+    logging.basicConfig(level=logging.INFO, format=f"[{optimizer} seed {seed}] %(message)s")
     register_configs()
     overrides = [f"optimizer={optimizer}", f"seed={seed}", f"trials={trials}", f"task={task}", f"objective={objective}", *extra]
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
