@@ -48,6 +48,7 @@ class MujocoBackendConfig:
     image_size: int = 96
     settle_s: float = 0.3
     render: bool = True
+    embodiment: str = "robot"
 
 
 # ---------------------------------------------------------------------------------- policies

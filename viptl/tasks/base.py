@@ -57,6 +57,9 @@ class SceneSpec:
         camera: name of the camera whose frames the objectives see.
         option: attributes of ``<option>`` the task's physics needs (integrator, solver), e.g.
             ``'integrator="implicitfast" solver="Newton"'``; the backend adds the timestep.
+        tool: XML of geoms rigidly attached to the end effector (a spoon), in the end-effector
+            frame, inserted as children of the agent's mocap body for every embodiment. Tool
+            geoms must be named ``tool*``: they belong to the task, not to the agent mask.
     """
 
     assets: str
@@ -64,10 +67,15 @@ class SceneSpec:
     equality: str
     camera: str
     option: str = ""
+    tool: str = ""
 
 
 class Task(abc.ABC):
     """A periodic manipulation task.
+
+    Every task also names its object state (``object_state``) and the effect the skill should
+    have on it (``effect`` above ``effect_threshold``), so that tests can check, for every task
+    alike, that the exemplary motion achieves the effect and standing still does not.
 
     Args:
         n_waypoints: L, the number of single-period waypoints the policy is given.
@@ -76,9 +84,13 @@ class Task(abc.ABC):
         workspace: box the end effector is kept inside (metres).
         waypoint_bounds: box each waypoint is searched in (metres); inside ``workspace``.
         home: (3,) end-effector start position in metres; every episode starts here.
+        play_region: box (metres) where task-agnostic random play moves the end effector: where
+            the objects are, so that play interacts with them. Defaults to ``waypoint_bounds``.
     """
 
     name: str = "task"
+    effect_threshold: float = 0.0
+    """``effect(...)`` above this means the skill's effect happened (task units, see ``effect``)."""
 
     def __init__(
         self,
@@ -88,6 +100,7 @@ class Task(abc.ABC):
         workspace: Box,
         waypoint_bounds: Box,
         home: np.ndarray,
+        play_region: Box | None = None,
     ) -> None:
         if n_waypoints < 3:
             raise ValueError(f"A rhythmic policy needs at least 3 waypoints per period, got n_waypoints={n_waypoints}.")
@@ -106,6 +119,9 @@ class Task(abc.ABC):
         self.workspace = workspace
         self.waypoint_bounds = waypoint_bounds
         self.home = home
+        self.play_region = waypoint_bounds if play_region is None else play_region
+        if not workspace.contains(self.play_region.low) or not workspace.contains(self.play_region.high):
+            raise ValueError("The play region must lie inside the workspace box.")
 
     @property
     def duration_s(self) -> float:
@@ -120,6 +136,14 @@ class Task(abc.ABC):
     @abc.abstractmethod
     def scene(self) -> SceneSpec:
         """MJCF fragments of the task's objects for the MuJoCo backend."""
+
+    @abc.abstractmethod
+    def object_state(self, physics) -> np.ndarray:
+        """The manipulated objects' state as an array (e.g. cloth vertices (V, 3), metres)."""
+
+    @abc.abstractmethod
+    def effect(self, initial: np.ndarray, final: np.ndarray) -> float:
+        """How much of the task's effect happened between two ``object_state`` arrays."""
 
     @abc.abstractmethod
     def exemplary_trajectory(self, dt: float) -> Trajectory:

@@ -33,6 +33,8 @@ class WipingTask(Task):
     """
 
     name = "wiping"
+    effect_threshold = 0.08
+    """Mean cloth-vertex displacement (m) in the table plane that counts as wiping."""
 
     def __init__(
         self,
@@ -75,7 +77,7 @@ class WipingTask(Task):
         cloth_z = TABLE_TOP_Z + 0.006
         cx, cy = self.home[0], self.home[1]
         world = f"""
-    <geom name="table" type="box" size="0.36 0.30 0.02" pos="0 0 {TABLE_TOP_Z - 0.02}" material="table"/>
+    <geom name="table" type="box" size="0.45 0.42 0.02" pos="0 0 {TABLE_TOP_Z - 0.02}" material="table"/>
     <camera name="top" pos="0 0 {TABLE_TOP_Z + 0.9}" xyaxes="1 0 0 0 1 0" fovy="42"/>
     <light name="top_light" pos="0 0 {TABLE_TOP_Z + 1.5}" dir="0 0 -1" diffuse="0.8 0.8 0.8" castshadow="false"/>
     <flexcomp name="cloth" type="grid" dim="2" count="{n} {n} 1" spacing="{spacing} {spacing} {spacing}"
@@ -104,6 +106,14 @@ class WipingTask(Task):
     def cloth_vertices(physics) -> np.ndarray:
         """(n*n, 3) cloth vertex positions in metres, from a MuJoCo ``Physics``."""
         return physics.flex_vertices("cloth")
+
+    def object_state(self, physics) -> np.ndarray:
+        """(n*n, 3) cloth vertex positions in metres."""
+        return self.cloth_vertices(physics)
+
+    def effect(self, initial: np.ndarray, final: np.ndarray) -> float:
+        """Mean displacement of the cloth's vertices in the table plane, metres."""
+        return float(np.linalg.norm(final[:, :2] - initial[:, :2], axis=1).mean())
 
     # ------------------------------------------------------------------------- hidden motion
     def exemplary_trajectory(self, dt: float) -> Trajectory:

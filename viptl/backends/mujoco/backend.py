@@ -35,6 +35,8 @@ class MujocoBackend(Backend):
         image_size: side of the square frames in pixels.
         settle_s: seconds to hold still at the trajectory's start before tracking it.
         render: render frames and agent masks (False skips rendering for speed).
+        embodiment: who holds the objects: "robot" (a gripper) or "human" (a hand); the task's
+            attachment is the same for both.
     """
 
     def __init__(
@@ -47,6 +49,7 @@ class MujocoBackend(Backend):
         image_size: int = 96,
         settle_s: float = 0.3,
         render: bool = True,
+        embodiment: str = "robot",
     ) -> None:
         substeps = control_dt / timestep
         if timestep <= 0 or control_dt <= 0 or abs(substeps - round(substeps)) > 1e-6:
@@ -66,7 +69,8 @@ class MujocoBackend(Backend):
         self.image_size = int(image_size)
         self.settle_s = float(settle_s)
         self.render = bool(render)
-        self.physics = Physics(build_scene_xml(task, self.timestep, self.image_size))
+        self.embodiment = embodiment
+        self.physics = Physics(build_scene_xml(task, self.timestep, self.image_size, embodiment))
         self._camera = task.scene().camera
         self._agent_geoms = self.physics.agent_geom_ids()
         self._rgb: mujoco.Renderer | None = None

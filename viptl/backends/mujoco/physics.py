@@ -53,7 +53,7 @@ class Physics:
         return self.data.flexvert_xpos[start : start + self.model.flex_vertnum[idx]].copy()
 
     def agent_geom_ids(self) -> np.ndarray:
-        """Ids of the geoms that belong to the agent (the end-effector body and its subtree)."""
+        """Ids of the agent's geoms: those of the end-effector body's subtree, except tools (``tool*``)."""
         ee = self.body_id(EE_BODY)
         in_subtree = np.zeros(self.model.nbody, dtype=bool)
         for body in range(self.model.nbody):
@@ -61,7 +61,8 @@ class Physics:
             while b > 0 and b != ee:
                 b = self.model.body_parentid[b]
             in_subtree[body] = b == ee
-        return np.flatnonzero(in_subtree[self.model.geom_bodyid])
+        ids = np.flatnonzero(in_subtree[self.model.geom_bodyid])
+        return np.array([g for g in ids if not (self.model.geom(g).name or "").startswith("tool")], dtype=int)
 
     def reset(self) -> None:
         mujoco.mj_resetData(self.model, self.data)

@@ -2,17 +2,18 @@
 
 from __future__ import annotations
 
-from viptl.backends.mujoco.agents import EE_BODY, ROBOT_ASSETS, robot_gripper
+from viptl.backends.mujoco.agents import AGENT_ASSETS, EE_BODY, agent_body
 from viptl.tasks.base import Task
 
 
-def build_scene_xml(task: Task, timestep: float, image_size: int) -> str:
-    """MJCF of ``task``'s objects held by the robot gripper at the task's home position.
+def build_scene_xml(task: Task, timestep: float, image_size: int, embodiment: str = "robot") -> str:
+    """MJCF of ``task``'s objects held by ``embodiment`` at the task's home position.
 
     Args:
         task: the task, which supplies the objects, the camera and the physics options.
         timestep: physics time step in seconds.
         image_size: side of the square offscreen frames in pixels (sets the offscreen buffer).
+        embodiment: "robot" (a gripper) or "human" (a hand and forearm).
     """
     spec = task.scene()
     buffer = max(int(image_size), 64)
@@ -25,9 +26,9 @@ def build_scene_xml(task: Task, timestep: float, image_size: int) -> str:
     <global offwidth="{buffer}" offheight="{buffer}"/>
     <headlight ambient="0.35 0.35 0.35" diffuse="0.5 0.5 0.5"/>
   </visual>
-  <asset>{ROBOT_ASSETS}{spec.assets}
+  <asset>{AGENT_ASSETS}{spec.assets}
   </asset>
-  <worldbody>{spec.world}{robot_gripper(task.home)}
+  <worldbody>{spec.world}{agent_body(embodiment, task.home, spec.tool)}
   </worldbody>
   <equality>{spec.equality.replace("{ee}", EE_BODY)}
   </equality>
