@@ -7,6 +7,8 @@ defaults:
   - policy: rdmp
   - objective: trajectory
   - optimizer: bo
+  - demo: human
+  - play: random
   - override hydra/help: viptl
   - _self_
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -19,14 +20,22 @@ TINY = [
     "backend.image_size=32",
     "backend.fps=5",
     "backend.settle_s=0.05",
+    "demo.n_periods=2",
 ]
 
 
-def compose_config(overrides: list[str] | tuple[str, ...] = ()):
-    """Compose ``conf/config.yaml`` exactly as ``run.py`` does, with ``overrides``."""
+def compose_config(overrides: list[str] | tuple[str, ...] = (), cache_dir: str | Path | None = None):
+    """Compose ``conf/config.yaml`` exactly as ``run.py`` does, with ``overrides``.
+
+    Artefacts go to ``cache_dir`` (default: a per-session temporary folder), never to outputs/.
+    """
     register_configs()
+    cache = cache_dir or _SESSION_CACHE
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose(config_name="config", overrides=list(overrides))
+        return compose(config_name="config", overrides=[f"paths.cache_dir={cache}", *overrides])
+
+
+_SESSION_CACHE = Path(tempfile.mkdtemp(prefix="viptl-test-cache-"))
 
 
 @pytest.fixture

@@ -13,7 +13,7 @@ from omegaconf.errors import ConfigAttributeError, ValidationError
 
 from tests.conftest import CONF, ROOT, compose_config
 
-GROUPS = ["task", "backend", "policy", "objective", "optimizer"]
+GROUPS = ["task", "backend", "policy", "objective", "optimizer", "demo", "play"]
 
 
 def _options(group: str) -> list[str]:
@@ -39,6 +39,8 @@ def test_every_option_composes_and_builds(group, option):
         "policy": lambda: instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=task.n_periods, period_s=task.period_s),
         "objective": lambda: instantiate(cfg.objective)(task=task),
         "optimizer": lambda: instantiate(cfg.optimizer)(bounds=task.parameter_bounds, seed=0),
+        "demo": lambda: instantiate(cfg.demo),
+        "play": lambda: instantiate(cfg.play),
     }[group]()
     assert type(built).__module__.startswith("viptl.")
     if hasattr(built, "close"):

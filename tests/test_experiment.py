@@ -57,13 +57,15 @@ def test_same_seed_same_trials(tmp_path):
 
 @pytest.mark.slow
 def test_run_py_sweep_makes_one_folder_per_seed(tmp_path):
-    cmd = [sys.executable, "run.py", "-m", "seed=0,1,2", "trials=1", *TINY, f"hydra.sweep.dir={tmp_path}"]
+    cmd = [sys.executable, "run.py", "-m", "seed=0,1,2", "trials=1", *TINY, f"hydra.sweep.dir={tmp_path}", f"paths.cache_dir={tmp_path}/cache"]
     result = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
     folders = sorted(p for p in tmp_path.iterdir() if p.is_dir() and (p / "trials.csv").exists())
+    # The demo is generated once and shared by the three jobs through the cache.
+    assert len(list((tmp_path / "cache" / "demo").glob("*.npz"))) == 1
     assert [f.name for f in folders] == ["0_wiping_bo_seed0", "1_wiping_bo_seed1", "2_wiping_bo_seed2"]
     for f in folders:
         with open(f / "trials.csv") as fh:
             assert len(list(csv.reader(fh))) == 2  # header + one trial
-        assert (f / "best_policy.npz").exists() and (f / "config.yaml").exists()
+        assert (f / "best_policy.npz").exists() and (f / "config.yaml").exists() and (f / "demo.mp4").exists()
     assert "done: best score" in result.stderr + result.stdout

@@ -10,7 +10,7 @@ seed) from :func:`viptl.experiment.run`.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
@@ -90,6 +90,40 @@ class RandomSearchConfig:
     _partial_: bool = True
 
 
+# ------------------------------------------------------------------------------------- data
+@dataclass
+class DemoConfig:
+    _target_: str = "viptl.data.demo.DemoSource"
+    _convert_: str = "all"
+    path: Optional[str] = None
+    n_periods: Optional[int] = None
+    speed_range: list[float] = field(default_factory=lambda: [0.85, 1.15])
+    phase_range: list[float] = field(default_factory=lambda: [0.0, 0.25])
+    jitter_m: float = 0.003
+    jitter_hz: float = 2.0
+    seed: int = 0
+    dt: float = 0.01
+
+
+@dataclass
+class RandomPlayConfig:
+    _target_: str = "viptl.data.play.RandomPlay"
+    _convert_: str = "all"
+    duration_s: float = 600.0
+    fps: float = 10.0
+    episode_s: float = 30.0
+    knot_interval_s: list[float] = field(default_factory=lambda: [0.4, 1.2])
+    speed_fraction: float = 0.8
+    sweep_prob: float = 0.15
+    low_bias: float = 2.0
+    seed: int = 0
+
+
+@dataclass
+class PathsConfig:
+    cache_dir: str = "outputs/cache"  # shared artefacts (play data, demos), keyed by their config
+
+
 # ---------------------------------------------------------------------------------- top level
 @dataclass
 class ExperimentConfig:
@@ -100,6 +134,9 @@ class ExperimentConfig:
     policy: Any = MISSING
     objective: Any = MISSING
     optimizer: Any = MISSING
+    demo: Any = MISSING
+    play: Any = MISSING
+    paths: PathsConfig = field(default_factory=PathsConfig)
     seed: int = 0
     trials: int = 50
 
@@ -110,6 +147,8 @@ SCHEMAS: dict[str, dict[str, type]] = {
     "policy": {"rdmp": RhythmicPolicyConfig},
     "objective": {"trajectory": TrajectoryObjectiveConfig},
     "optimizer": {"bo": BayesianOptimizerConfig, "random": RandomSearchConfig},
+    "demo": {"human": DemoConfig},
+    "play": {"random": RandomPlayConfig},
 }
 
 

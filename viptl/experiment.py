@@ -18,6 +18,8 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
+from viptl.data.store import load_demo
+from viptl.data.video import write_video
 from viptl.metrics import score_trajectory
 from viptl.run_folder import RunFolder, TrialRecord
 
@@ -54,6 +56,9 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
 
     folder = RunFolder(output_dir, n_params=bounds.shape[1])
     folder.write_config(cfg)
+    demo = load_demo(cfg, task)
+    write_video(folder.root / "demo.mp4", demo.video)
+    log.info("demo: %s, %d frames at %.1f fps (%.1f s)", demo.source, len(demo.video), demo.video.fps, demo.video.duration_s)
     exemplary = task.exemplary_trajectory(policy.dt).positions
     best = None  # (objective, score, trial)
     started = time.perf_counter()
@@ -94,6 +99,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
         "best_objective": best[0],
         "best_score": best[1],
         "seconds": total_s,
+        "demo": {"source": demo.source, "frames": len(demo.video), "fps": demo.video.fps},
     }
     folder.write_summary(summary)
     log.info(

@@ -48,3 +48,31 @@ class Rollout:
     def stable(self) -> bool:
         """True when the simulator reported no instability during the episode."""
         return not self.sim_warnings
+
+
+@dataclass(frozen=True)
+class Video:
+    """A video: ``frames`` (F, H, W, 3) uint8 RGB at ``fps`` frames per second.
+
+    ``agent_masks`` (F, H, W) bool marks the agent's pixels (robot or hand) where known
+    (simulation); None for videos read from files.
+    """
+
+    frames: np.ndarray
+    fps: float
+    agent_masks: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.frames.ndim != 4 or self.frames.shape[-1] != 3 or self.frames.dtype != np.uint8:
+            raise ValueError(f"Video frames must be (F, H, W, 3) uint8, got {self.frames.shape} {self.frames.dtype}.")
+        if self.fps <= 0:
+            raise ValueError(f"fps must be positive, got {self.fps}.")
+        if self.agent_masks is not None and self.agent_masks.shape != self.frames.shape[:3]:
+            raise ValueError(f"Masks {self.agent_masks.shape} do not match frames {self.frames.shape[:3]}.")
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    @property
+    def duration_s(self) -> float:
+        return len(self.frames) / self.fps

@@ -146,8 +146,15 @@ class Task(abc.ABC):
         """How much of the task's effect happened between two ``object_state`` arrays."""
 
     @abc.abstractmethod
-    def exemplary_trajectory(self, dt: float) -> Trajectory:
-        """The hidden exemplary motion, sampled every ``dt`` s over ``duration_s``.
+    def exemplary_motion(self, t: np.ndarray) -> np.ndarray:
+        """The hidden exemplary motion: (T, 3) positions in metres at times ``t`` (T,) in seconds.
 
-        For evaluation (the score) and the oracle ``trajectory`` objective only: no method may read it.
+        Defined for any t >= 0 (it continues past ``duration_s``, e.g. for longer human demos).
+        For evaluation, the oracle ``trajectory`` objective and human demonstrations only: no
+        method may read it.
         """
+
+    def exemplary_trajectory(self, dt: float) -> Trajectory:
+        """The exemplary motion sampled every ``dt`` s over ``duration_s`` (evaluation only)."""
+        t = np.arange(int(round(self.duration_s / dt)) + 1) * dt
+        return Trajectory(positions=self.exemplary_motion(t), dt=dt)

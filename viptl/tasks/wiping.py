@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 
 from viptl.tasks.base import Box, SceneSpec, Task
-from viptl.types import Trajectory
 
 TABLE_TOP_Z = 0.40
 """Height of the table surface in metres (world frame)."""
@@ -116,10 +115,10 @@ class WipingTask(Task):
         return float(np.linalg.norm(final[:, :2] - initial[:, :2], axis=1).mean())
 
     # ------------------------------------------------------------------------- hidden motion
-    def exemplary_trajectory(self, dt: float) -> Trajectory:
-        t = np.arange(int(round(self.duration_s / dt)) + 1) * dt
+    def exemplary_motion(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
         phase = 2 * np.pi * t / self.period_s
         x = -self.stroke_amplitude * np.cos(phase)
         y = self.home[1] + self.stroke_shift * t / self.period_s
         z = np.full_like(t, self.home[2])
-        return Trajectory(positions=np.stack([x, y, z], axis=1), dt=dt)
+        return np.stack([x, y, z], axis=1)

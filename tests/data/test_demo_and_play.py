@@ -1,0 +1,99 @@
+"""The human demo and the play data, on the wiping task with short episodes."""
+
+import numpy as np
+import pytest
+from hydra.utils import instantiate
+
+from tests.conftest import compose_config
+from viptl.data.demo import DemoSource
+from viptl.data.play import PlayData, RandomPlay
+from viptl.data.store import load_demo, load_play
+from viptl.data.video import write_video
+from viptl.tasks.wiping import WipingTask
+
+SMALL = ["backend.image_size=32", "backend.settle_s=0.05", "task.period_s=1.0", "demo.n_periods=2"]
+
+
+def test_human_trajectory_varies_speed_phase_and_jitter():
+    task = WipingTask(period_s=1.0)
+    src = DemoSource(n_periods=3, seed=1)
+    traj, n, speed = src.human_trajectory(task, np.random.default_rng(1))
+    assert n == 3 and 0.85 <= speed <= 1.15
+    assert traj.duration == pytest.approx(3 / speed, abs=0.01)
+    # It is the exemplary motion at the demonstrator's speed, started somewhere in the first
+    # quarter of the cycle, plus millimetres of jitter.
+    diffs = [np.abs(traj.positions - task.exemplary_motion(speed * traj.times + p)).max() for p in np.linspace(0, 0.25, 251)]
+    assert 1e-3 < min(diffs) < 4 * src.jitter_m
+    other, _, speed2 = DemoSource(n_periods=3, seed=2).human_trajectory(task, np.random.default_rng(2))
+    assert speed2 != speed
+
+
+def test_demo_needs_two_periods():
+    with pytest.raises(ValueError, match="at least 2 periods"):
+        DemoSource(n_periods=1)
+
+
+def test_generated_demo_is_cached_and_has_ground_truth(tmp_path):
+    cfg = compose_config(SMALL, cache_dir=tmp_path)
+    task = instantiate(cfg.task)
+    demo = load_demo(cfg, task)
+    assert demo.source == "generated" and demo.true_periods == 2
+    expected_frames = 2 * 1.0 / demo.speed * cfg.backend.fps
+    assert abs(len(demo.video) - expected_frames) <= 2
+    assert demo.video.agent_masks is not None and demo.video.agent_masks.any()
+    # Skin-coloured hand pixels (red > blue) under the mask: it is the human, not the robot.
+    hand = demo.video.frames[demo.video.agent_masks]
+    assert (hand[:, 0].astype(int) - hand[:, 2].astype(int)).mean() > 30
+    again = load_demo(cfg, task)
+    np.testing.assert_array_equal(again.video.frames, demo.video.frames)
+    assert len(list((tmp_path / "demo").glob("*.npz"))) == 1
+
+
+def test_demo_from_a_video_file(tmp_path):
+    cfg = compose_config(SMALL, cache_dir=tmp_path)
+    task = instantiate(cfg.task)
+    path = write_video(tmp_path / "human.mp4", load_demo(cfg, task).video)
+    from_file = load_demo(compose_config([*SMALL, f"demo.path={path}"], cache_dir=tmp_path), task)
+    assert from_file.source == str(path) and from_file.true_periods is None
+    assert from_file.video.frames.shape[1:] == (32, 32, 3)
+    with pytest.raises(FileNotFoundError, match="demo.path"):
+        load_demo(compose_config([*SMALL, f"demo.path={tmp_path}/missing.mp4"], cache_dir=tmp_path), task)
+
+
+def test_play_trajectory_is_smooth_bounded_and_sweeps():
+    task = WipingTask()
+    play = RandomPlay(sweep_prob=0.3, seed=0)
+    traj = play.trajectory(task, 60.0, max_speed=0.5, rng=np.random.default_rng(0))
+    assert np.all(task.play_region.contains(traj.positions))
+    speed = np.linalg.norm(np.diff(traj.positions, axis=0), axis=1) / traj.dt
+    assert speed.max() < 0.5  # below the backend's bound: tracked, not clipped
+    # Low most of the time (in contact) and it covers the region.
+    z = traj.positions[:, 2]
+    assert np.median(z) < task.play_region.centre[2]
+    extent = np.ptp(traj.positions[:, :2], axis=0)
+    assert np.all(extent > 0.8 * (task.play_region.high - task.play_region.low)[:2])
+
+
+@pytest.mark.parametrize("embodiment", ["robot", "human"])
+def test_play_data_interacts_and_round_trips(tmp_path, embodiment):
+    cfg = compose_config([*SMALL, "play.duration_s=6", "play.episode_s=3", "play.fps=5"], cache_dir=tmp_path)
+    task = instantiate(cfg.task)
+    play = load_play(cfg, task, embodiment)
+    assert len(play.video) == 2 * (3 * 5 + 1)  # two episodes of 3 s at 5 fps, t = 0 included
+    np.testing.assert_array_equal(np.unique(play.episode), [0, 1])
+    assert play.video.agent_masks.shape == play.video.frames.shape[:3]
+    if embodiment == "robot":
+        assert play.ee_positions.shape == (len(play.video), 3)
+        assert np.all(task.workspace.contains(play.ee_positions))
+    else:
+        assert play.ee_positions is None
+    # The objects moved: outside the agent mask, frames change within an episode.
+    f0, f1 = play.video.frames[0].astype(int), play.video.frames[15].astype(int)
+    still = ~(play.video.agent_masks[0] | play.video.agent_masks[15])
+    assert np.abs(f0 - f1)[still].mean() > 1.0
+    # Cached: the second call loads the same file.
+    again = load_play(cfg, task, embodiment)
+    np.testing.assert_array_equal(again.video.frames, play.video.frames)
+    path = tmp_path / "copy.npz"
+    play.save(path)
+    np.testing.assert_array_equal(PlayData.load(path).video.agent_masks, play.video.agent_masks)

@@ -1,0 +1,1 @@
+"""Videos the method learns from: the human demonstration and the play data."""

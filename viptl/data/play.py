@@ -1,0 +1,178 @@
+"""Task-agnostic play data: random interaction videos of the human and of the robot.
+
+The random policy moves the end effector smoothly through the task's ``play_region`` (where the
+objects are), mostly low so that it touches them, and now and then sweeps straight across the
+region near its bottom. Play is cut into episodes (the scene is reset between them) so that
+objects do not end up in states no task starts from; frames carry their episode index so that
+later consumers never stitch across a reset.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.interpolate import PchipInterpolator
+
+from viptl.backends.base import Backend
+from viptl.tasks.base import Task
+from viptl.types import Trajectory, Video
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PlayData:
+    """Play video of one embodiment.
+
+    Attributes:
+        video: frames and agent masks at ``video.fps``.
+        embodiment: "robot" or "human".
+        episode: (F,) episode index of every frame (the scene was reset between episodes).
+        ee_positions: (F, 3) end-effector positions in metres at every frame (robot only; None
+            for the human, whose hand pose is not observed).
+    """
+
+    video: Video
+    embodiment: str
+    episode: np.ndarray
+    ee_positions: np.ndarray | None = None
+
+    def save(self, path: str | Path) -> None:
+        """Write to a compressed ``.npz`` (masks bit-packed)."""
+        masks = self.video.agent_masks
+        arrays = {
+            "frames": self.video.frames,
+            "masks": np.packbits(masks, axis=-1),
+            "mask_width": np.array(masks.shape[-1]),
+            "fps": np.array(self.video.fps),
+            "embodiment": np.array(self.embodiment),
+            "episode": self.episode,
+        }
+        if self.ee_positions is not None:
+            arrays["ee_positions"] = self.ee_positions
+        with open(path, "wb") as f:
+            np.savez_compressed(f, **arrays)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "PlayData":
+        with np.load(path, allow_pickle=False) as data:
+            masks = np.unpackbits(data["masks"], axis=-1, count=int(data["mask_width"])).astype(bool)
+            video = Video(frames=data["frames"], fps=float(data["fps"]), agent_masks=masks)
+            ee = data["ee_positions"] if "ee_positions" in data.files else None
+            return cls(video=video, embodiment=str(data["embodiment"]), episode=data["episode"], ee_positions=ee)
+
+
+class RandomPlay:
+    """Generates play data with a smooth random policy.
+
+    Args:
+        duration_s: seconds of play per embodiment (600 = the paper's ten minutes).
+        fps: frame rate of the play videos.
+        episode_s: seconds per episode; the scene is reset between episodes.
+        knot_interval_s: (min, max) seconds between the random via-points of the motion.
+        speed_fraction: the motion's speed stays below this fraction of the backend's bound.
+        sweep_prob: probability that a via-point starts a straight sweep across the region.
+        low_bias: exponent > 1 concentrates heights near the bottom of the region (contact).
+        seed: seed of the random motions (robot and human play use different streams, so the
+            two videos are unpaired).
+    """
+
+    def __init__(
+        self,
+        duration_s: float = 600.0,
+        fps: float = 10.0,
+        episode_s: float = 30.0,
+        knot_interval_s: tuple[float, float] = (0.4, 1.2),
+        speed_fraction: float = 0.8,
+        sweep_prob: float = 0.15,
+        low_bias: float = 2.0,
+        seed: int = 0,
+    ) -> None:
+        if duration_s <= 0 or fps <= 0 or episode_s <= 0:
+            raise ValueError("play.duration_s, play.fps and play.episode_s must be positive.")
+        if not 0 < knot_interval_s[0] <= knot_interval_s[1]:
+            raise ValueError(f"play.knot_interval_s must satisfy 0 < min <= max, got {list(knot_interval_s)}.")
+        if not 0 < speed_fraction <= 1 or not 0 <= sweep_prob <= 1 or low_bias < 1:
+            raise ValueError("Need 0 < play.speed_fraction <= 1, 0 <= play.sweep_prob <= 1 and play.low_bias >= 1.")
+        self.duration_s = float(duration_s)
+        self.fps = float(fps)
+        self.episode_s = float(min(episode_s, duration_s))
+        self.knot_interval_s = (float(knot_interval_s[0]), float(knot_interval_s[1]))
+        self.speed_fraction = float(speed_fraction)
+        self.sweep_prob = float(sweep_prob)
+        self.low_bias = float(low_bias)
+        self.seed = int(seed)
+
+    def _point(self, task: Task, rng: np.random.Generator) -> np.ndarray:
+        low, high = task.play_region.low, task.play_region.high
+        p = rng.uniform(low, high)
+        p[2] = low[2] + (high[2] - low[2]) * rng.uniform() ** self.low_bias
+        return p
+
+    def trajectory(self, task: Task, duration_s: float, max_speed: float, rng: np.random.Generator, dt: float = 0.01) -> Trajectory:
+        """A smooth random end-effector reference of ``duration_s`` seconds through the play region.
+
+        Via-points are joined by a shape-preserving cubic (PCHIP: no overshoot outside the
+        region); each interval is stretched so the straight-line speed stays below
+        ``speed_fraction * max_speed``.
+        """
+        region = task.play_region
+        limit = self.speed_fraction * max_speed
+        knots = [task.home.copy()]
+        times = [0.0]
+        while times[-1] < duration_s:
+            if rng.uniform() < self.sweep_prob:
+                # A straight sweep through the objects: across the region, near its bottom.
+                axis = rng.integers(2)
+                start, end = self._point(task, rng), None
+                start[2] = region.low[2]
+                end = start.copy()
+                start[axis], end[axis] = (region.low[axis], region.high[axis]) if rng.uniform() < 0.5 else (region.high[axis], region.low[axis])
+                new = [start, end]
+            else:
+                new = [self._point(task, rng)]
+            for point in new:
+                gap = rng.uniform(*self.knot_interval_s)
+                gap = max(gap, 1.5 * float(np.linalg.norm(point - knots[-1])) / limit)
+                knots.append(point)
+                times.append(times[-1] + gap)
+        spline = PchipInterpolator(np.array(times), np.array(knots), axis=0)
+        t = np.arange(int(round(duration_s / dt)) + 1) * dt
+        return Trajectory(positions=region.clip(spline(t)), dt=dt)
+
+    def generate(self, task: Task, backend_factory: Callable[..., Backend], embodiment: str) -> PlayData:
+        """Play for ``duration_s`` seconds with ``embodiment``; returns frames, masks and positions."""
+        stream = {"robot": 0, "human": 1}.get(embodiment)
+        if stream is None:
+            raise ValueError(f"Unknown embodiment '{embodiment}'; play data exists for 'robot' and 'human'.")
+        rng = np.random.default_rng([self.seed, stream])
+        n_episodes = int(np.ceil(self.duration_s / self.episode_s - 1e-9))
+        frames, masks, ee, episode = [], [], [], []
+        started = time.perf_counter()
+        with backend_factory(task=task, embodiment=embodiment, fps=self.fps, render=True) as backend:
+            for k in range(n_episodes):
+                length = min(self.episode_s, self.duration_s - k * self.episode_s)
+                rollout = backend.execute(self.trajectory(task, length, backend.max_speed, rng))
+                if not rollout.stable:
+                    log.warning("play episode %d (%s) was unstable: %s", k, embodiment, rollout.sim_warnings)
+                idx = np.minimum(np.round(rollout.frame_times / rollout.dt).astype(int), len(rollout.ee_positions) - 1)
+                frames.append(rollout.frames)
+                masks.append(rollout.agent_masks)
+                ee.append(rollout.ee_positions[idx])
+                episode.append(np.full(len(rollout.frames), k, dtype=np.int32))
+                log.info(
+                    "play (%s): episode %d/%d, %.0f s of play in %.0f s",
+                    embodiment, k + 1, n_episodes, (k + 1) * self.episode_s, time.perf_counter() - started,
+                )
+        video = Video(frames=np.concatenate(frames), fps=self.fps, agent_masks=np.concatenate(masks))
+        return PlayData(
+            video=video,
+            embodiment=embodiment,
+            episode=np.concatenate(episode),
+            ee_positions=np.concatenate(ee) if embodiment == "robot" else None,
+        )
