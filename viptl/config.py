@@ -34,6 +34,8 @@ class WipingTaskConfig:
     workspace_high: list[float] = field(default_factory=lambda: [0.3, 0.25, 0.6])
     waypoint_low: list[float] = field(default_factory=lambda: [-0.2, -0.2, 0.42])
     waypoint_high: list[float] = field(default_factory=lambda: [0.2, 0.2, 0.5])
+    play_low: list[float] = field(default_factory=lambda: [-0.2, -0.2, 0.42])
+    play_high: list[float] = field(default_factory=lambda: [0.2, 0.2, 0.46])
 
 
 # ---------------------------------------------------------------------------------- backends

@@ -29,6 +29,8 @@ class WipingTask(Task):
         cloth_count: vertices per side of the cloth grid (odd, so a centre vertex exists).
         workspace_low, workspace_high: corners of the box the end effector is kept in, metres.
         waypoint_low, waypoint_high: corners of the box each waypoint is searched in, metres.
+        play_low, play_high: corners of the box random play moves in, metres: over the table,
+            low enough to keep the cloth in contact (lifted higher, a limp cloth bunches up).
     """
 
     name = "wiping"
@@ -49,6 +51,8 @@ class WipingTask(Task):
         workspace_high: tuple[float, float, float] = (0.3, 0.25, 0.6),
         waypoint_low: tuple[float, float, float] = (-0.2, -0.2, 0.42),
         waypoint_high: tuple[float, float, float] = (0.2, 0.2, 0.5),
+        play_low: tuple[float, float, float] = (-0.2, -0.2, 0.42),
+        play_high: tuple[float, float, float] = (0.2, 0.2, 0.46),
     ) -> None:
         if cloth_count < 3 or cloth_count % 2 == 0:
             raise ValueError(f"cloth_count must be odd and >= 3 so the cloth has a centre vertex, got {cloth_count}.")
@@ -66,6 +70,7 @@ class WipingTask(Task):
             workspace=Box(np.array(workspace_low), np.array(workspace_high)),
             waypoint_bounds=Box(np.array(waypoint_low), np.array(waypoint_high)),
             home=home,
+            play_region=Box(np.array(play_low), np.array(play_high)),
         )
 
     # ----------------------------------------------------------------------------------- scene
@@ -76,13 +81,13 @@ class WipingTask(Task):
         cloth_z = TABLE_TOP_Z + 0.006
         cx, cy = self.home[0], self.home[1]
         world = f"""
-    <geom name="table" type="box" size="0.45 0.42 0.02" pos="0 0 {TABLE_TOP_Z - 0.02}" material="table"/>
+    <geom name="table" type="box" size="0.45 0.42 0.02" pos="0 0 {TABLE_TOP_Z - 0.02}" material="table" friction="0.4"/>
     <camera name="top" pos="0 0 {TABLE_TOP_Z + 0.9}" xyaxes="1 0 0 0 1 0" fovy="42"/>
     <light name="top_light" pos="0 0 {TABLE_TOP_Z + 1.5}" dir="0 0 -1" diffuse="0.8 0.8 0.8" castshadow="false"/>
     <flexcomp name="cloth" type="grid" dim="2" count="{n} {n} 1" spacing="{spacing} {spacing} {spacing}"
               pos="{cx} {cy} {cloth_z}" radius="0.004" rgba="0.15 0.35 0.85 1" mass="0.05">
       <edge equality="true"/>
-      <contact condim="3" friction="0.6" solref="0.005 1" selfcollide="none"/>
+      <contact condim="3" friction="0.4" solref="0.005 1" selfcollide="none"/>
     </flexcomp>"""
         centre = n // 2
         held = [ix * n + iy for ix in (centre - 1, centre, centre + 1) for iy in (centre - 1, centre, centre + 1)]
