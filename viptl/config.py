@@ -38,6 +38,28 @@ class WipingTaskConfig:
     play_high: list[float] = field(default_factory=lambda: [0.2, 0.2, 0.46])
 
 
+@dataclass
+class StirringTaskConfig:
+    _target_: str = "viptl.tasks.stirring.StirringTask"
+    _convert_: str = "all"
+    n_waypoints: int = 5
+    n_periods: int = 4
+    period_s: float = 2.0
+    circle_radius: float = 0.05
+    tray_size: float = 0.2
+    wall_height: float = 0.035
+    grain_radius: float = 0.006
+    n_grains: int = 200
+    bowl_curvature: float = 1.0
+    grain_damping: float = 0.005
+    workspace_low: list[float] = field(default_factory=lambda: [-0.068, -0.178, 0.561])
+    workspace_high: list[float] = field(default_factory=lambda: [0.068, -0.042, 0.588])
+    waypoint_low: list[float] = field(default_factory=lambda: [-0.065, -0.175, 0.561])
+    waypoint_high: list[float] = field(default_factory=lambda: [0.065, -0.045, 0.578])
+    play_low: list[float] = field(default_factory=lambda: [-0.06, -0.17, 0.561])
+    play_high: list[float] = field(default_factory=lambda: [0.06, -0.05, 0.567])
+
+
 # ---------------------------------------------------------------------------------- backends
 @dataclass
 class MujocoBackendConfig:
@@ -144,7 +166,7 @@ class ExperimentConfig:
 
 
 SCHEMAS: dict[str, dict[str, type]] = {
-    "task": {"wiping": WipingTaskConfig},
+    "task": {"wiping": WipingTaskConfig, "stirring": StirringTaskConfig},
     "backend": {"mujoco": MujocoBackendConfig},
     "policy": {"rdmp": RhythmicPolicyConfig},
     "objective": {"trajectory": TrajectoryObjectiveConfig},

@@ -74,25 +74,25 @@ class MujocoBackend(Backend):
         self._camera = task.scene().camera
         self._agent_geoms = self.physics.agent_geom_ids()
         self._rgb: mujoco.Renderer | None = None
-        self._seg: mujoco.Renderer | None = None
 
     # ---------------------------------------------------------------------------- rendering
-    def _renderers(self) -> tuple[mujoco.Renderer, mujoco.Renderer]:
+    def _renderer(self) -> mujoco.Renderer:
+        # One renderer (one GL context) toggled into segmentation mode for the mask: switching
+        # between two contexts costs more than both renders together.
         if self._rgb is None:
-            m = self.physics.model
-            self._rgb = mujoco.Renderer(m, self.image_size, self.image_size)
-            self._seg = mujoco.Renderer(m, self.image_size, self.image_size)
-            self._seg.enable_segmentation_rendering()
-        return self._rgb, self._seg
+            self._rgb = mujoco.Renderer(self.physics.model, self.image_size, self.image_size)
+        return self._rgb
 
     def render_frame(self) -> tuple[np.ndarray, np.ndarray]:
         """The current camera view: RGB (H, W, 3) uint8 and the agent mask (H, W) bool."""
-        rgb_renderer, seg_renderer = self._renderers()
-        data = self.physics.data
-        rgb_renderer.update_scene(data, camera=self._camera)
-        rgb = rgb_renderer.render().copy()
-        seg_renderer.update_scene(data, camera=self._camera)
-        seg = seg_renderer.render()
+        renderer = self._renderer()
+        renderer.update_scene(self.physics.data, camera=self._camera)
+        rgb = renderer.render().copy()
+        renderer.enable_segmentation_rendering()
+        try:
+            seg = renderer.render()
+        finally:
+            renderer.disable_segmentation_rendering()
         mask = (seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM) & np.isin(seg[..., 0], self._agent_geoms)
         return rgb, mask
 
@@ -165,7 +165,6 @@ class MujocoBackend(Backend):
         )
 
     def close(self) -> None:
-        for renderer in (self._rgb, self._seg):
-            if renderer is not None:
-                renderer.close()
-        self._rgb = self._seg = None
+        if self._rgb is not None:
+            self._rgb.close()
+        self._rgb = None
