@@ -39,6 +39,32 @@ class WipingTaskConfig:
 
 
 @dataclass
+class RopeTaskConfig:
+    _target_: str = "viptl.tasks.rope.RopeTask"
+    _convert_: str = "all"
+    n_waypoints: int = 7
+    n_periods: int = 3
+    period_s: float = 2.0
+    circle_radius: float = 0.12
+    radius_shrink: float = 0.01
+    rise: float = 0.012
+    hold_height: float = 0.01
+    spool_xy: list[float] = field(default_factory=lambda: [-0.08, 0.0])
+    spool_radius: float = 0.02
+    spool_height: float = 0.12
+    rope_length: float = 0.6
+    rope_count: int = 31
+    rope_radius: float = 0.005
+    fold_width: float = 0.05
+    workspace_low: list[float] = field(default_factory=lambda: [-0.3, -0.25, 0.405])
+    workspace_high: list[float] = field(default_factory=lambda: [0.3, 0.25, 0.6])
+    waypoint_low: list[float] = field(default_factory=lambda: [-0.25, -0.17, 0.41])
+    waypoint_high: list[float] = field(default_factory=lambda: [0.09, 0.17, 0.5])
+    play_low: list[float] = field(default_factory=lambda: [-0.25, -0.17, 0.41])
+    play_high: list[float] = field(default_factory=lambda: [0.09, 0.17, 0.47])
+
+
+@dataclass
 class StirringTaskConfig:
     _target_: str = "viptl.tasks.stirring.StirringTask"
     _convert_: str = "all"
@@ -166,7 +192,7 @@ class ExperimentConfig:
 
 
 SCHEMAS: dict[str, dict[str, type]] = {
-    "task": {"wiping": WipingTaskConfig, "stirring": StirringTaskConfig},
+    "task": {"wiping": WipingTaskConfig, "rope": RopeTaskConfig, "stirring": StirringTaskConfig},
     "backend": {"mujoco": MujocoBackendConfig},
     "policy": {"rdmp": RhythmicPolicyConfig},
     "objective": {"trajectory": TrajectoryObjectiveConfig},

@@ -15,6 +15,8 @@ from viptl.types import Rollout, Trajectory
 
 log = logging.getLogger(__name__)
 
+_GEOM = int(mujoco.mjtObj.mjOBJ_GEOM)  # a plain int: comparing an array with the enum is ~1000x slower
+
 
 class MujocoBackend(Backend):
     """Simulates the task with the end effector as a kinematic (mocap) body.
@@ -93,7 +95,7 @@ class MujocoBackend(Backend):
             seg = renderer.render()
         finally:
             renderer.disable_segmentation_rendering()
-        mask = (seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM) & np.isin(seg[..., 0], self._agent_geoms)
+        mask = (seg[..., 1] == _GEOM) & np.isin(seg[..., 0], self._agent_geoms)
         return rgb, mask
 
     # ------------------------------------------------------------------------------ control

@@ -16,6 +16,12 @@ _INSTABILITY_WARNINGS = {
 }
 
 
+HUGE_POSITION_M = 10.0
+"""A body farther than this from the origin (metres) means the simulation blew up."""
+HUGE_VELOCITY = 100.0
+"""A joint speed above this (m/s or rad/s) means the simulation blew up."""
+
+
 class Physics:
     """A compiled scene: ``model``, ``data`` and the accessors tasks read objects through."""
 
@@ -76,4 +82,9 @@ class Physics:
         counts = {name: int(self.data.warning[w].number) for name, w in _INSTABILITY_WARNINGS.items()}
         if not np.all(np.isfinite(self.data.qpos)):
             counts["non_finite_qpos"] = 1
+        # Blow-ups that MuJoCo does not flag: bodies thrown metres away or moving absurdly fast.
+        if np.abs(self.data.xpos).max(initial=0.0) > HUGE_POSITION_M:
+            counts["huge_position"] = 1
+        if np.abs(self.data.qvel).max(initial=0.0) > HUGE_VELOCITY:
+            counts["huge_velocity"] = 1
         return {k: v for k, v in counts.items() if v}
