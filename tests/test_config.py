@@ -91,3 +91,37 @@ def test_help_lists_groups_and_options():
     assert result.returncode == 0
     for group in GROUPS:
         assert f"{group}: {', '.join(_options(group))}" in result.stdout
+
+
+def _schema_cases():
+    from viptl.config import SCHEMAS
+
+    return [(g, o, node) for g, options in SCHEMAS.items() for o, node in options.items()]
+
+
+@pytest.mark.parametrize("group,option,node", _schema_cases(), ids=lambda v: v if isinstance(v, str) else "")
+def test_schema_matches_the_constructor_it_builds(group, option, node):
+    """Every schema field is a constructor argument with the same default (no silent drift)."""
+    import dataclasses
+    import inspect
+
+    from hydra.utils import get_class
+
+    fields = {f.name: f for f in dataclasses.fields(node) if not f.name.startswith("_")}
+    target = get_class(node._target_)
+    params = inspect.signature(target.__init__).parameters
+    # Given at run time by the experiment (arrays and components), not by the config.
+    runtime = {"self", "task", "bounds", "seed", "n_waypoints", "n_periods", "period_s", "anchors", "initial_points"}
+    for name, f in fields.items():
+        assert name in params, f"{node.__name__}.{name} is not an argument of {node._target_}"
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        expected = params[name].default
+        if expected is inspect.Parameter.empty:
+            continue
+        if isinstance(expected, tuple):
+            expected = list(expected)
+        assert default == pytest.approx(expected) if isinstance(expected, (float, list)) else default == expected, (
+            f"{node.__name__}.{name} defaults to {default!r} but {node._target_} to {expected!r}"
+        )
+    missing = [p for p, v in params.items() if p not in fields and p not in runtime and v.kind is v.POSITIONAL_OR_KEYWORD]
+    assert not missing, f"{node._target_} arguments without a config field: {missing}"

@@ -111,6 +111,7 @@ class RhythmicPolicyConfig:
     alpha_z: float = 25.0
     alpha_g: float = 0.3183098861837907  # 1/pi: half-period time constant, see viptl.policy.rhythmic
     samples_per_period: int = 200
+    width: Optional[float] = None  # von Mises concentration; None = chosen from n_basis
 
 
 # -------------------------------------------------------------------------------- objectives
@@ -132,6 +133,7 @@ class BayesianOptimizerConfig:
     n_pool_local: int = 2048
     local_scale: float = 0.1
     local_top_k: int = 5
+    refit_every: int = 1
 
 
 @dataclass
