@@ -91,7 +91,7 @@ class StirringTaskConfig:
 class MujocoBackendConfig:
     _target_: str = "viptl.backends.mujoco.MujocoBackend"
     _partial_: bool = True
-    timestep: float = 0.002
+    timestep: Optional[float] = None  # None: the task's own physics step
     control_dt: float = 0.01
     max_speed: float = 0.5
     fps: float = 10.0

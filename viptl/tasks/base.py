@@ -60,6 +60,8 @@ class SceneSpec:
         tool: XML of geoms rigidly attached to the end effector (a spoon), in the end-effector
             frame, inserted as children of the agent's mocap body for every embodiment. Tool
             geoms must be named ``tool*``: they belong to the task, not to the agent mask.
+        timestep: the physics step (seconds) the task's objects are tuned and tested at; the
+            backend uses it unless told otherwise (``backend.timestep``).
     """
 
     assets: str
@@ -68,6 +70,7 @@ class SceneSpec:
     camera: str
     option: str = ""
     tool: str = ""
+    timestep: float = 0.002
 
 
 class Task(abc.ABC):

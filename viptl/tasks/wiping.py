@@ -87,12 +87,12 @@ class WipingTask(Task):
     <flexcomp name="cloth" type="grid" dim="2" count="{n} {n} 1" spacing="{spacing} {spacing} {spacing}"
               pos="{cx} {cy} {cloth_z}" radius="0.004" rgba="0.15 0.35 0.85 1" mass="0.05">
       <edge equality="true"/>
-      <contact condim="3" friction="0.4" solref="0.005 1" selfcollide="none"/>
+      <contact condim="3" friction="0.4" solref="0.01 1" selfcollide="none"/>
     </flexcomp>"""
         centre = n // 2
         held = [ix * n + iy for ix in (centre - 1, centre, centre + 1) for iy in (centre - 1, centre, centre + 1)]
         equality = "".join(
-            f'<connect name="hold_{i}" body1="cloth_{i}" body2="{{ee}}" anchor="0 0 0" solref="0.004 1"/>' for i in held
+            f'<connect name="hold_{i}" body1="cloth_{i}" body2="{{ee}}" anchor="0 0 0" solref="0.01 1"/>' for i in held
         )
         assets = """
     <texture name="wood" type="2d" builtin="checker" rgb1="0.62 0.48 0.33" rgb2="0.55 0.42 0.28" width="64" height="64"/>
@@ -103,6 +103,9 @@ class WipingTask(Task):
             equality=equality,
             camera="top",
             option='integrator="implicitfast" solver="Newton"',
+            # 5 ms: stable with the edge equality and implicitfast, 2.8x cheaper than 2 ms
+            # (10 min of play: 130 s instead of 370 s), same cloth behaviour in the tests.
+            timestep=0.005,
         )
 
     # ------------------------------------------------------------------------------ accessors

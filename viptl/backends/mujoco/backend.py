@@ -29,7 +29,7 @@ class MujocoBackend(Backend):
 
     Args:
         task: the task whose scene is simulated.
-        timestep: physics step in seconds.
+        timestep: physics step in seconds; None uses the task's (``SceneSpec.timestep``).
         control_dt: control period in seconds (a multiple of ``timestep``); executed positions
             are recorded at this period.
         max_speed: bound on the end-effector speed in m/s.
@@ -44,7 +44,7 @@ class MujocoBackend(Backend):
     def __init__(
         self,
         task: Task,
-        timestep: float = 0.002,
+        timestep: float | None = None,
         control_dt: float = 0.01,
         max_speed: float = 0.5,
         fps: float = 10.0,
@@ -53,6 +53,8 @@ class MujocoBackend(Backend):
         render: bool = True,
         embodiment: str = "robot",
     ) -> None:
+        if timestep is None:
+            timestep = task.scene().timestep
         substeps = control_dt / timestep
         if timestep <= 0 or control_dt <= 0 or abs(substeps - round(substeps)) > 1e-6:
             raise ValueError(
