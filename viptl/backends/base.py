@@ -8,7 +8,17 @@ from viptl.types import Rollout, Trajectory
 
 
 class Backend(abc.ABC):
-    """Executes end-effector reference trajectories on a (simulated or real) robot."""
+    """Executes end-effector reference trajectories on a (simulated or real) robot.
+
+    Attributes every backend sets:
+        fps: frame rate of the rollouts' videos (frames per second).
+        max_speed: bound on the end-effector speed (m/s); trajectory generators stay below it.
+        control_dt: control period (s); rollouts record positions at this period.
+    """
+
+    fps: float
+    max_speed: float
+    control_dt: float
 
     @abc.abstractmethod
     def execute(self, trajectory: Trajectory) -> Rollout:
