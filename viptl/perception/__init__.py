@@ -1,0 +1,1 @@
+"""Perception: unsupervised keypoints on the manipulated objects (Transporter, Kulkarni et al. 2019)."""
