@@ -129,7 +129,7 @@ class RandomPlay:
             if rng.uniform() < self.sweep_prob:
                 # A straight sweep through the objects: across the region, near its bottom.
                 axis = rng.integers(2)
-                start, end = self._point(task, rng), None
+                start = self._point(task, rng)
                 start[2] = region.low[2]
                 end = start.copy()
                 start[axis], end[axis] = (region.low[axis], region.high[axis]) if rng.uniform() < 0.5 else (region.high[axis], region.low[axis])

@@ -53,8 +53,9 @@ class MujocoBackend(Backend):
         render: bool = True,
         embodiment: str = "robot",
     ) -> None:
+        spec = task.scene()
         if timestep is None:
-            timestep = task.scene().timestep
+            timestep = spec.timestep
         substeps = control_dt / timestep
         if timestep <= 0 or control_dt <= 0 or abs(substeps - round(substeps)) > 1e-6:
             raise ValueError(
@@ -74,8 +75,8 @@ class MujocoBackend(Backend):
         self.settle_s = float(settle_s)
         self.render = bool(render)
         self.embodiment = embodiment
-        self.physics = Physics(build_scene_xml(task, self.timestep, self.image_size, embodiment))
-        self._camera = task.scene().camera
+        self.physics = Physics(build_scene_xml(task, self.timestep, self.image_size, embodiment, spec))
+        self._camera = spec.camera
         self._agent_geoms = self.physics.agent_geom_ids()
         self._rgb: mujoco.Renderer | None = None
 

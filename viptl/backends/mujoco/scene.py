@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from viptl.backends.mujoco.agents import AGENT_ASSETS, EE_BODY, agent_body
-from viptl.tasks.base import Task
+from viptl.tasks.base import SceneSpec, Task
 
 
-def build_scene_xml(task: Task, timestep: float, image_size: int, embodiment: str = "robot") -> str:
+def build_scene_xml(
+    task: Task, timestep: float, image_size: int, embodiment: str = "robot", spec: SceneSpec | None = None
+) -> str:
     """MJCF of ``task``'s objects held by ``embodiment`` at the task's home position.
 
     Args:
@@ -14,8 +16,9 @@ def build_scene_xml(task: Task, timestep: float, image_size: int, embodiment: st
         timestep: physics time step in seconds.
         image_size: side of the square offscreen frames in pixels (sets the offscreen buffer).
         embodiment: "robot" (a gripper) or "human" (a hand and forearm).
+        spec: the task's scene fragments, if already built (default: ``task.scene()``).
     """
-    spec = task.scene()
+    spec = task.scene() if spec is None else spec
     buffer = max(int(image_size), 64)
     return f"""
 <mujoco model="viptl_{task.name}">
