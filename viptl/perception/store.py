@@ -1,0 +1,68 @@
+"""The experiment's keypoint model: trained once on the play data and shared through the cache.
+
+The model's cache key is made of everything that determines it: the play data's own key
+material (task, backend, play config; both embodiments) and the perception config. Every seed
+and optimizer of a sweep therefore shares one model, a changed perception setting trains a new
+one, and concurrent jobs wait for the one that is training (see :mod:`viptl.cache`).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from viptl.cache import ArtifactCache
+from viptl.data.store import load_play
+from viptl.perception.detector import KeypointDetector
+from viptl.tasks.base import Task
+
+log = logging.getLogger(__name__)
+
+
+def keypoint_model_spec(cfg: DictConfig) -> dict:
+    """What the keypoint model of ``cfg`` depends on (JSON-serialisable)."""
+    spec = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in ("task", "backend", "play", "perception")}
+    spec["perception"].pop("threads", None)  # how fast it trains, not what it learns
+    return spec
+
+
+def load_keypoint_detector(cfg: DictConfig, task: Task) -> KeypointDetector:
+    """The keypoint model of ``cfg.perception`` for ``task``: loaded from the cache or trained on play data."""
+    training = instantiate(cfg.perception)
+    cache = ArtifactCache(cfg.paths.cache_dir)
+
+    def build(tmp):
+        play = [load_play(cfg, task, embodiment) for embodiment in training.embodiments]
+        log.info(
+            "keypoint model: training %d keypoints at %d px for %d steps on %s play (%s frames)",
+            training.n_keypoints, training.image_size, training.steps, "+".join(training.embodiments),
+            "+".join(str(len(p.video)) for p in play),
+        )
+        detector, report = training.train(play)
+        detector.save(tmp)
+        report_path = cache.path("keypoints", keypoint_model_spec(cfg), suffix=".training.json")
+        report_path.write_text(json.dumps(
+            {"seconds": report.seconds, "steps": report.steps, "first_loss": report.first_loss, "final_loss": report.final_loss},
+            indent=2,
+        ))
+        log.info("keypoint model: trained in %.0f s, loss %.5f -> %.5f", report.seconds, report.first_loss, report.final_loss)
+
+    path = cache.get_or_create("keypoints", keypoint_model_spec(cfg), build, suffix=".pt")
+    return KeypointDetector.load(path)
+
+
+class KeypointModelSource:
+    """Loads (or trains) the keypoint model on first use, so objectives that never need it cost nothing."""
+
+    def __init__(self, cfg: DictConfig, task: Task) -> None:
+        self._cfg = cfg
+        self._task = task
+        self._detector: KeypointDetector | None = None
+
+    def get(self) -> KeypointDetector:
+        if self._detector is None:
+            self._detector = load_keypoint_detector(self._cfg, self._task)
+        return self._detector

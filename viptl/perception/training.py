@@ -1,0 +1,248 @@
+"""Training a Transporter on play videos with the agents masked out of the reconstruction loss.
+
+Frame pairs (a, b) are drawn from the play videos of every embodiment given (the human's and the
+robot's), both frames from the same episode and at most ``max_offset_s`` apart, so that what
+differs between them is what the agent did to the objects. The reconstruction loss ignores the
+pixels of the agent in the target frame *and* in the source frame (the agent leaves a hole in
+both, and neither must be explained by a keypoint), so tracking the hand or the gripper earns the
+model nothing and its keypoints settle on the manipulated object, the same object in both
+embodiments' videos.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from viptl.data.play import PlayData
+from viptl.perception.detector import KeypointDetector
+from viptl.perception.masks import human_mask_source
+from viptl.perception.transporter import Transporter, masked_reconstruction_loss
+
+log = logging.getLogger(__name__)
+
+
+def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
+    """(F, H, W, 3) uint8 frames -> (F, size, size, 3) uint8 (area interpolation; no-op at the same size)."""
+    if frames.shape[1:3] == (size, size):
+        return frames
+    return np.stack([cv2.resize(f, (size, size), interpolation=cv2.INTER_AREA) for f in frames])
+
+
+def resize_masks(masks: np.ndarray, size: int) -> np.ndarray:
+    """(F, H, W) bool masks -> (F, size, size) bool; a pixel is masked if any agent pixel falls in it."""
+    if masks.shape[1:3] == (size, size):
+        return masks
+    resized = [cv2.resize(m.astype(np.float32), (size, size), interpolation=cv2.INTER_AREA) for m in masks]
+    return np.stack(resized) > 0.0
+
+
+@dataclass(frozen=True)
+class TrainingReport:
+    """What training did: seconds, steps, and the loss at the start and the end (mean of 5 % of steps)."""
+
+    seconds: float
+    steps: int
+    first_loss: float
+    final_loss: float
+    losses: np.ndarray  # (steps,) masked reconstruction loss per step
+
+
+class FramePairSampler:
+    """Random (source, target) frame pairs of the same episode, at most ``max_offset`` frames apart.
+
+    Args:
+        frames: (F, S, S, 3) uint8 frames of all play videos, concatenated.
+        masks: (F, S, S) bool agent masks, or None to use every pixel.
+        episode: (F,) a globally unique episode id per frame (videos do not share ids).
+        max_offset: largest frame offset between the two frames of a pair (>= 1).
+    """
+
+    def __init__(self, frames: np.ndarray, masks: np.ndarray | None, episode: np.ndarray, max_offset: int) -> None:
+        if max_offset < 1:
+            raise ValueError(f"max_offset must be >= 1 frame, got {max_offset}.")
+        self.frames = torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 3, 1, 2)  # uint8 (F, 3, S, S)
+        self.masks = None if masks is None else torch.from_numpy(np.ascontiguousarray(masks))
+        self.episode = np.asarray(episode)
+        self.max_offset = int(max_offset)
+        # Every frame's episode as the half-open frame range [start, end) of its run.
+        run_starts = np.flatnonzero(np.r_[True, self.episode[1:] != self.episode[:-1]])
+        run_lengths = np.diff(np.r_[run_starts, len(self.episode)])
+        self._episode_start = np.repeat(run_starts, run_lengths)
+        self._episode_end = np.repeat(run_starts + run_lengths, run_lengths)
+        usable = (self._episode_end - self._episode_start) >= 2
+        self._sources = np.flatnonzero(usable)
+        if len(self._sources) == 0:
+            raise ValueError("Play data has no episode with two frames or more: cannot form frame pairs.")
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """source (B, 3, S, S), target (B, 3, S, S) float in [0, 1], and the union of their masks (B, S, S)."""
+        a = rng.choice(self._sources, size=batch_size)
+        lo = np.maximum(self._episode_start[a], a - self.max_offset)
+        hi = np.minimum(self._episode_end[a] - 1, a + self.max_offset)
+        b = rng.integers(lo, hi, endpoint=True)
+        b = np.where(b == a, np.where(a + 1 <= hi, a + 1, a - 1), b)
+        ia, ib = torch.from_numpy(a), torch.from_numpy(b)
+        source = self.frames[ia].float() / 255.0
+        target = self.frames[ib].float() / 255.0
+        mask = None if self.masks is None else (self.masks[ia] | self.masks[ib])
+        return source, target, mask
+
+
+class TransporterTraining:
+    """Trains a :class:`Transporter` on play data and returns a :class:`KeypointDetector`.
+
+    Args:
+        n_keypoints: K keypoints.
+        sigma: keypoint Gaussian width in normalised units ([-1, 1] spans the image).
+        image_size: side in pixels the frames are resized to (square).
+        steps: optimisation steps.
+        batch_size: frame pairs per step.
+        lr: Adam learning rate (cosine-decayed to 5 % over the steps).
+        weight_decay: Adam L2 weight decay.
+        max_offset_s: largest time between the two frames of a pair, seconds.
+        mask_agents: mask the agents out of the loss (the method); False is the ablation.
+        embodiments: whose play videos to train on ("human", "robot").
+        seed: seeds the initial weights and the pair sampling.
+        human_masks: where the human play's hand masks come from: "recorded" (the video's own,
+            as in simulation), "skin" or "mediapipe" (see :mod:`viptl.perception.masks`).
+        hand_model_path: the MediaPipe hand landmarker ``.task`` file for ``human_masks="mediapipe"``.
+        threads: torch CPU threads while training (None: torch's default).
+    """
+
+    def __init__(
+        self,
+        n_keypoints: int = 6,
+        sigma: float = 0.1,
+        image_size: int = 64,
+        steps: int = 1500,
+        batch_size: int = 16,
+        lr: float = 1e-3,
+        weight_decay: float = 1e-5,
+        max_offset_s: float = 2.0,
+        mask_agents: bool = True,
+        embodiments: Sequence[str] = ("human", "robot"),
+        seed: int = 0,
+        human_masks: str = "recorded",
+        hand_model_path: str | None = None,
+        threads: int | None = None,
+    ) -> None:
+        if image_size < 8 or image_size % 4:
+            raise ValueError(f"perception.image_size must be a multiple of 4 and >= 8 pixels, got {image_size}.")
+        if steps < 1 or batch_size < 1:
+            raise ValueError(f"perception.steps and perception.batch_size must be >= 1, got {steps} and {batch_size}.")
+        if max_offset_s <= 0:
+            raise ValueError(f"perception.max_offset_s must be positive (seconds), got {max_offset_s}.")
+        unknown = set(embodiments) - {"human", "robot"}
+        if not embodiments or unknown:
+            raise ValueError(f"perception.embodiments must be a non-empty subset of ['human', 'robot'], got {list(embodiments)}.")
+        if human_masks not in ("recorded", "skin", "mediapipe"):
+            raise ValueError(f"perception.human_masks must be 'recorded', 'skin' or 'mediapipe', got {human_masks!r}.")
+        if human_masks == "mediapipe" and not hand_model_path:
+            raise ValueError(
+                "perception.human_masks=mediapipe needs perception.hand_model_path (a local MediaPipe hand landmarker "
+                ".task file); or use perception.human_masks=skin."
+            )
+        self.human_masks = human_masks
+        self.hand_model_path = hand_model_path
+        self.n_keypoints = int(n_keypoints)
+        self.sigma = float(sigma)
+        self.image_size = int(image_size)
+        self.steps = int(steps)
+        self.batch_size = int(batch_size)
+        self.lr = float(lr)
+        self.weight_decay = float(weight_decay)
+        self.max_offset_s = float(max_offset_s)
+        self.mask_agents = bool(mask_agents)
+        self.embodiments = tuple(embodiments)
+        self.seed = int(seed)
+        self.threads = threads
+
+    def sampler(self, play: Sequence[PlayData]) -> FramePairSampler:
+        """The pair sampler over all ``play`` videos at ``image_size``."""
+        frames, masks, episodes = [], [], []
+        next_id = 0
+        fps = None
+        for p in play:
+            if fps is not None and p.video.fps != fps:
+                raise ValueError(f"Play videos have different frame rates ({fps} and {p.video.fps} fps).")
+            fps = p.video.fps
+            frames.append(resize_frames(p.video.frames, self.image_size))
+            if self.mask_agents:
+                masks.append(resize_masks(self._agent_masks(p), self.image_size))
+            _, ids = np.unique(p.episode, return_inverse=True)
+            episodes.append(ids + next_id)
+            next_id += int(ids.max()) + 1
+        max_offset = max(1, int(round(self.max_offset_s * fps)))
+        return FramePairSampler(
+            np.concatenate(frames), np.concatenate(masks) if self.mask_agents else None, np.concatenate(episodes), max_offset
+        )
+
+    def _agent_masks(self, play: PlayData) -> np.ndarray:
+        if play.embodiment == "human" and self.human_masks != "recorded":
+            return human_mask_source(self.human_masks, self.hand_model_path)(play.video.frames)
+        if play.video.agent_masks is None:
+            hint = " Set perception.human_masks=skin or mediapipe." if play.embodiment == "human" else ""
+            raise ValueError(
+                f"The {play.embodiment} play video has no agent masks, but perception.mask_agents=true needs them.{hint}"
+            )
+        return play.video.agent_masks
+
+    def train(self, play: Sequence[PlayData], progress: bool = True) -> tuple[KeypointDetector, TrainingReport]:
+        """Train on ``play`` (one PlayData per embodiment); return the detector and a report."""
+        chosen = [p for p in play if p.embodiment in self.embodiments]
+        if not chosen:
+            raise ValueError(f"No play data of the embodiments {list(self.embodiments)} was given.")
+        sampler = self.sampler(chosen)
+        previous_threads = torch.get_num_threads()
+        if self.threads:
+            torch.set_num_threads(self.threads)
+        try:
+            return self._train(sampler, progress)
+        finally:
+            torch.set_num_threads(previous_threads)
+
+    def _train(self, sampler: FramePairSampler, progress: bool) -> tuple[KeypointDetector, TrainingReport]:
+        torch.manual_seed(self.seed)
+        rng = np.random.default_rng(self.seed)
+        model = Transporter(self.n_keypoints, self.sigma)
+        model.train()
+        opt = torch.optim.Adam(model.parameters(), lr=self.lr, weight_decay=self.weight_decay)
+        sched = torch.optim.lr_scheduler.LambdaLR(
+            opt, lambda s: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(s, self.steps) / self.steps))
+        )
+        losses = np.empty(self.steps)
+        started = time.perf_counter()
+        bar = tqdm(range(self.steps), desc="keypoint model", unit="step", disable=not progress, mininterval=1.0)
+        for step in bar:
+            source, target, mask = sampler.sample(self.batch_size, rng)
+            loss = masked_reconstruction_loss(model(source, target), target, mask)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            losses[step] = loss.item()
+            if step % 20 == 0:
+                bar.set_postfix(loss=f"{losses[max(0, step - 19):step + 1].mean():.5f}")
+            if (step + 1) % max(1, self.steps // 10) == 0:
+                log.info("keypoint model: step %d/%d, loss %.5f, %.0f s", step + 1, self.steps,
+                         losses[max(0, step - 49):step + 1].mean(), time.perf_counter() - started)
+        bar.close()
+        model.eval()
+        window = max(1, self.steps // 20)
+        report = TrainingReport(
+            seconds=time.perf_counter() - started,
+            steps=self.steps,
+            first_loss=float(losses[:window].mean()),
+            final_loss=float(losses[-window:].mean()),
+            losses=losses,
+        )
+        return KeypointDetector(model, self.image_size), report
