@@ -5,10 +5,11 @@ defaults:
   - task: wiping
   - backend: mujoco
   - policy: rdmp
-  - objective: trajectory
+  - objective: keypoint
   - optimizer: bo
   - demo: human
   - play: random
+  - perception: transporter
   - override hydra/help: viptl
   - _self_
 

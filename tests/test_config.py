@@ -13,7 +13,7 @@ from omegaconf.errors import ConfigAttributeError, ValidationError
 
 from tests.conftest import CONF, ROOT, compose_config
 
-GROUPS = ["task", "backend", "policy", "objective", "optimizer", "demo", "play"]
+GROUPS = ["task", "backend", "policy", "objective", "optimizer", "demo", "play", "perception"]
 
 
 def _options(group: str) -> list[str]:
@@ -28,6 +28,23 @@ def test_every_group_has_options_and_a_schema():
         assert set(_options(group)) == set(SCHEMAS[group]), f"{group}: YAML options and schemas differ"
 
 
+def _random_demo():
+    import numpy as np
+
+    from viptl.data.demo import Demo
+    from viptl.types import Video
+
+    frames = np.random.default_rng(0).integers(0, 256, (12, 32, 32, 3), dtype=np.uint8)
+    return Demo(video=Video(frames=frames, fps=10.0), source="test")
+
+
+def _untrained_detector():
+    from viptl.perception.detector import KeypointDetector
+    from viptl.perception.transporter import Transporter
+
+    return KeypointDetector(Transporter(n_keypoints=3), image_size=32)
+
+
 @pytest.mark.parametrize("group,option", [(g, o) for g in GROUPS for o in _options(g)])
 def test_every_option_composes_and_builds(group, option):
     cfg = compose_config([f"{group}={option}"])
@@ -37,10 +54,11 @@ def test_every_option_composes_and_builds(group, option):
         "task": lambda: task,
         "backend": lambda: instantiate(cfg.backend)(task=task),
         "policy": lambda: instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=task.n_periods, period_s=task.period_s),
-        "objective": lambda: instantiate(cfg.objective)(task=task),
+        "objective": lambda: instantiate(cfg.objective)(task=task, demo=_random_demo(), keypoints=_untrained_detector()),
         "optimizer": lambda: instantiate(cfg.optimizer)(bounds=task.parameter_bounds, seed=0),
         "demo": lambda: instantiate(cfg.demo),
         "play": lambda: instantiate(cfg.play),
+        "perception": lambda: instantiate(cfg.perception),
     }[group]()
     assert type(built).__module__.startswith("viptl.")
     if hasattr(built, "close"):
@@ -111,7 +129,7 @@ def test_schema_matches_the_constructor_it_builds(group, option, node):
     target = get_class(node._target_)
     params = inspect.signature(target.__init__).parameters
     # Given at run time by the experiment (arrays and components), not by the config.
-    runtime = {"self", "task", "bounds", "seed", "n_waypoints", "n_periods", "period_s", "anchors", "initial_points"}
+    runtime = {"self", "task", "bounds", "seed", "n_waypoints", "n_periods", "period_s", "anchors", "initial_points", "demo", "keypoints"}
     for name, f in fields.items():
         assert name in params, f"{node.__name__}.{name} is not an argument of {node._target_}"
         default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default

@@ -122,6 +122,35 @@ class TrajectoryObjectiveConfig:
     dt: float = 0.01
 
 
+@dataclass
+class KeypointObjectiveConfig:
+    _target_: str = "viptl.objectives.keypoint.KeypointObjective"
+    _partial_: bool = True
+    samples_per_period: int = 10  # N_s = samples_per_period * n_rep frames compared
+    n_rep: Optional[int] = None  # periods in the demo; None = the task's n_periods
+
+
+# ------------------------------------------------------------------------------- perception
+@dataclass
+class TransporterPerceptionConfig:
+    _target_: str = "viptl.perception.training.TransporterTraining"
+    _convert_: str = "all"
+    n_keypoints: int = 6
+    sigma: float = 0.1  # keypoint Gaussian width, normalised units ([-1, 1] spans the image)
+    image_size: int = 64  # pixels (square); frames are resized to it
+    steps: int = 1500
+    batch_size: int = 16
+    lr: float = 1e-3
+    weight_decay: float = 1e-5
+    max_offset_s: float = 2.0  # largest time between the two frames of a training pair
+    mask_agents: bool = True  # false: the no-masking ablation
+    embodiments: list[str] = field(default_factory=lambda: ["human", "robot"])
+    seed: int = 0
+    human_masks: str = "recorded"  # hand masks of the human play: recorded (simulator) | skin | mediapipe
+    hand_model_path: Optional[str] = None  # MediaPipe hand landmarker .task file, for human_masks=mediapipe
+    threads: Optional[int] = None  # torch CPU threads while training; None = torch's default
+
+
 # -------------------------------------------------------------------------------- optimizers
 @dataclass
 class BayesianOptimizerConfig:
@@ -173,7 +202,7 @@ class RandomPlayConfig:
 
 @dataclass
 class PathsConfig:
-    cache_dir: str = "outputs/cache"  # shared artefacts (play data, demos), keyed by their config
+    cache_dir: str = "outputs/cache"  # shared artefacts (play data, demos, keypoint models), keyed by their config
 
 
 # ---------------------------------------------------------------------------------- top level
@@ -188,6 +217,7 @@ class ExperimentConfig:
     optimizer: Any = MISSING
     demo: Any = MISSING
     play: Any = MISSING
+    perception: Any = MISSING
     paths: PathsConfig = field(default_factory=PathsConfig)
     seed: int = 0
     trials: int = 50
@@ -197,10 +227,11 @@ SCHEMAS: dict[str, dict[str, type]] = {
     "task": {"wiping": WipingTaskConfig, "rope": RopeTaskConfig, "stirring": StirringTaskConfig},
     "backend": {"mujoco": MujocoBackendConfig},
     "policy": {"rdmp": RhythmicPolicyConfig},
-    "objective": {"trajectory": TrajectoryObjectiveConfig},
+    "objective": {"keypoint": KeypointObjectiveConfig, "trajectory": TrajectoryObjectiveConfig},
     "optimizer": {"bo": BayesianOptimizerConfig, "random": RandomSearchConfig},
     "demo": {"human": DemoConfig},
     "play": {"random": RandomPlayConfig},
+    "perception": {"transporter": TransporterPerceptionConfig},
 }
 
 

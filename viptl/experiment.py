@@ -21,6 +21,7 @@ from omegaconf import DictConfig
 from viptl.data.store import load_demo
 from viptl.data.video import write_video
 from viptl.metrics import score_trajectory
+from viptl.perception.store import KeypointModelSource
 from viptl.run_folder import RunFolder, TrialRecord
 
 log = logging.getLogger(__name__)
@@ -44,21 +45,21 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
 
     task = instantiate(cfg.task)
     policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=task.n_periods, period_s=task.period_s)
-    objective = instantiate(cfg.objective)(task=task)
     bounds = task.parameter_bounds
     optimizer = instantiate(cfg.optimizer)(bounds=bounds, seed=cfg.seed)
-    backend = instantiate(cfg.backend)(task=task)
-    log.info(
-        "task=%s (L=%d, %d periods of %.2f s, %d parameters) backend=%s objective=%s optimizer=%s seed=%d trials=%d",
-        task.name, task.n_waypoints, task.n_periods, task.period_s, bounds.shape[1], type(backend).__name__,
-        type(objective).__name__, type(optimizer).__name__, cfg.seed, cfg.trials,
-    )
-
     folder = RunFolder(output_dir, n_params=bounds.shape[1])
     folder.write_config(cfg)
     demo = load_demo(cfg, task)
     write_video(folder.root / "demo.mp4", demo.video)
     log.info("demo: %s, %d frames at %.1f fps (%.1f s)", demo.source, len(demo.video), demo.video.fps, demo.video.duration_s)
+    # The keypoint model is trained (or loaded) only if the objective asks for it.
+    objective = instantiate(cfg.objective)(task=task, demo=demo, keypoints=KeypointModelSource(cfg, task))
+    log.info(
+        "task=%s (L=%d, %d periods of %.2f s, %d parameters) backend=%s objective=%s optimizer=%s seed=%d trials=%d",
+        task.name, task.n_waypoints, task.n_periods, task.period_s, bounds.shape[1], cfg.backend._target_.rsplit(".", 1)[-1],
+        type(objective).__name__, type(optimizer).__name__, cfg.seed, cfg.trials,
+    )
+    backend = instantiate(cfg.backend)(task=task)
     exemplary = task.exemplary_trajectory(policy.dt).positions
     best = None  # (objective, score, trial)
     started = time.perf_counter()

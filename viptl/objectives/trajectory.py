@@ -20,9 +20,10 @@ class TrajectoryObjective(Objective):
     Args:
         task: the task whose exemplary trajectory is the target.
         dt: sampling period in seconds of the exemplary trajectory used for the comparison.
+        demo, keypoints: unused (every objective is given them; this one reads no video).
     """
 
-    def __init__(self, task: Task, dt: float = 0.01) -> None:
+    def __init__(self, task: Task, demo: object = None, keypoints: object = None, dt: float = 0.01) -> None:
         if dt <= 0:
             raise ValueError(f"dt must be positive (seconds), got {dt}.")
         self.task = task

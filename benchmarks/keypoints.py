@@ -1,0 +1,178 @@
+"""Quality of the keypoint perception per task: invariance, tracking, objective fidelity, speed.
+
+    python benchmarks/keypoints.py                          # every task, the default config
+    python benchmarks/keypoints.py --tasks wiping --policies 20 perception.steps=500
+
+Per task, with the keypoint model of the default config (trained on the play data, or loaded
+from the cache, exactly as ``run.py`` would):
+
+* agent invariance: one motion executed twice, by the robot and by the human embodiment (the
+  object moves identically, see the backend's tests); the mean normalised L1 distance
+  |dx| + |dy| between their keypoints (units: image side). Printed beside it for scale: the
+  same distance between the robot's own keypoints half a period apart.
+* object tracking: mean keypoint displacement from the first frame (a) when the agent makes the
+  exemplary motion and moves the object, and (b) when the agent makes the same motion over a
+  frozen scene (its body is moved kinematically, no physics step: the object stays still).
+  (a) should be large and (b) near 0.
+* objective fidelity: for ``--policies`` random policies (waypoints uniform in the task's
+  bounds, as BO's first proposals), the Spearman rank correlation between the objective -D and
+  the hidden score. The clipped score in [0, 1] ties every policy worse than standing still at
+  0, so the correlation is computed with the unclipped score 1 - d/d0 (the target, >= 0.7) and
+  also printed with the clipped one.
+* training seconds (from the cache's training report) and inference milliseconds per frame.
+
+It writes ``outputs/benchmarks/keypoints_<task>.png``: demo frames with their keypoints drawn
+(top) next to robot frames of the exemplary motion at the same fractions of progress (bottom).
+The exemplary trajectory is read here for evaluation only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import viptl  # noqa: E402,F401  (sets MUJOCO_GL before mujoco is imported)
+import cv2  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from hydra import compose, initialize_config_dir  # noqa: E402
+from hydra.utils import instantiate  # noqa: E402
+from scipy.stats import spearmanr  # noqa: E402
+
+from viptl.cache import ArtifactCache  # noqa: E402
+from viptl.config import register_configs  # noqa: E402
+from viptl.data.store import load_demo  # noqa: E402
+from viptl.metrics import score_trajectory  # noqa: E402
+from viptl.objectives.keypoint import KeypointObjective, progress_indices  # noqa: E402
+from viptl.perception.store import keypoint_model_spec, load_keypoint_detector  # noqa: E402
+
+COLOURS = [(255, 0, 0), (0, 200, 0), (0, 80, 255), (255, 200, 0), (255, 0, 255), (0, 220, 220), (255, 128, 0), (128, 0, 255),
+           (255, 255, 255), (0, 0, 0)]
+
+
+def _cfg(task: str, overrides: list[str]):
+    register_configs()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return compose(config_name="config", overrides=[f"task={task}", *overrides])
+
+
+def draw_keypoints(frame: np.ndarray, keypoints: np.ndarray, scale: int = 3) -> np.ndarray:
+    """An enlarged copy of ``frame`` (H, W, 3) with ``keypoints`` (K, 2) in [0, 1] drawn as coloured dots."""
+    big = cv2.resize(frame, (frame.shape[1] * scale, frame.shape[0] * scale), interpolation=cv2.INTER_NEAREST)
+    for k, (x, y) in enumerate(keypoints):
+        centre = (int(round(x * big.shape[1])), int(round(y * big.shape[0])))
+        cv2.circle(big, centre, 5, COLOURS[k % len(COLOURS)], -1)
+        cv2.circle(big, centre, 5, (0, 0, 0), 1)
+    return big
+
+
+def _mean_l1(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.abs(a - b).sum(axis=-1).mean())
+
+
+def measure(task_name: str, n_policies: int, overrides: list[str], out_dir: Path) -> dict:
+    cfg = _cfg(task_name, overrides)
+    task = instantiate(cfg.task)
+    factory = instantiate(cfg.backend)
+    policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=task.n_periods, period_s=task.period_s)
+
+    t0 = time.perf_counter()
+    detector = load_keypoint_detector(cfg, task)
+    load_s = time.perf_counter() - t0
+    report_path = ArtifactCache(cfg.paths.cache_dir).path("keypoints", keypoint_model_spec(cfg), suffix=".training.json")
+    training = json.loads(report_path.read_text()) if report_path.exists() else {}
+    demo = load_demo(cfg, task)
+    objective = KeypointObjective(task=task, demo=demo, keypoints=detector, **{k: v for k, v in cfg.objective.items()
+                                                                              if k in ("samples_per_period", "n_rep")})
+    out: dict = {"train_s": training.get("seconds", float("nan")), "final_loss": training.get("final_loss", float("nan")),
+                 "load_s": load_s}
+
+    exemplary = task.exemplary_trajectory(0.01)
+    with factory(task=task, embodiment="robot") as robot, factory(task=task, embodiment="human") as human:
+        # Agent invariance: the same motion by both embodiments.
+        r = robot.execute(exemplary)
+        h = human.execute(exemplary)
+        kr, kh = detector(r.frames), detector(h.frames)
+        out["invariance"] = _mean_l1(kr, kh)
+        half = max(1, int(round(0.5 * task.period_s * robot.fps)))
+        out["half_period_self"] = _mean_l1(kr[half:], kr[:-half])
+        # Object tracking: the agent makes the exemplary motion (a) moving the object with it and
+        # (b) over a frozen scene - its mocap body is moved and only the kinematics recomputed,
+        # no physics step, so the object stays exactly in its initial state.
+        out["moved_object"] = _mean_l1(kr, kr[:1])
+        robot.reset()
+        physics = robot.physics
+        frozen = []
+        for t in r.frame_times:
+            physics.ee_position = exemplary.positions[min(int(round(t / exemplary.dt)), len(exemplary.positions) - 1)]
+            mujoco.mj_forward(physics.model, physics.data)
+            frozen.append(robot.render_frame()[0])
+        ks = detector(np.stack(frozen))
+        out["agent_only"] = _mean_l1(ks, ks[:1])
+
+        # Inference speed on the execution's frames.
+        t0 = time.perf_counter()
+        for _ in range(3):
+            detector(r.frames)
+        out["infer_ms"] = (time.perf_counter() - t0) * 1000 / (3 * len(r.frames))
+
+        # Objective fidelity over random policies.
+        rng = np.random.default_rng(12345)
+        lo, hi = task.parameter_bounds
+        values, scores, unclipped = [], [], []
+        home = task.home
+        for _ in range(n_policies):
+            x = rng.uniform(lo, hi)
+            rollout = robot.execute(policy.fit(policy.waypoints_from_params(x)).trajectory())
+            values.append(objective(rollout))
+            s = score_trajectory(rollout.ee_positions, exemplary.positions, home)
+            scores.append(s.score)
+            unclipped.append(s.unclipped)
+        out["spearman"] = float(spearmanr(values, unclipped).statistic)
+        out["spearman_clipped"] = float(spearmanr(values, scores).statistic) if np.ptp(scores) > 0 else float("nan")
+        out["policies"] = n_policies
+        out["score_range"] = (float(np.min(unclipped)), float(np.max(unclipped)))
+
+    # Picture: demo (top) and the robot's exemplary motion (bottom) at the same fractions of progress.
+    idx_d = progress_indices(len(demo.video), 6)
+    idx_r = progress_indices(len(r.frames), 6)
+    kd = detector(demo.video.frames)
+    top = np.concatenate([draw_keypoints(demo.video.frames[i], kd[i]) for i in idx_d], axis=1)
+    bottom = np.concatenate([draw_keypoints(r.frames[i], kr[i]) for i in idx_r], axis=1)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / f"keypoints_{task_name}.png"
+    cv2.imwrite(str(path), cv2.cvtColor(np.concatenate([top, bottom], axis=0), cv2.COLOR_RGB2BGR))
+    out["picture"] = str(path)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--tasks", nargs="+", default=["wiping", "rope", "stirring"])
+    parser.add_argument("--policies", type=int, default=50, help="random policies for the fidelity correlation")
+    parser.add_argument("--out", type=Path, default=ROOT / "outputs" / "benchmarks")
+    parser.add_argument("overrides", nargs="*", help="config overrides, e.g. perception.steps=500")
+    args = parser.parse_args()
+    rows = {}
+    for task in args.tasks:
+        rows[task] = m = measure(task, args.policies, args.overrides, args.out)
+        print(f"{task}: {json.dumps(m)}", flush=True)
+    print()
+    print("| task | invariance (robot vs human) | same robot, half a period apart | tracking: object moved | "
+          "tracking: agent only | Spearman(-D, score) | (clipped score) | train s | infer ms/frame |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for task, m in rows.items():
+        print(f"| {task} | {m['invariance']:.4f} | {m['half_period_self']:.4f} | {m['moved_object']:.4f} | "
+              f"{m['agent_only']:.4f} | {m['spearman']:.3f} (n={m['policies']}) | {m['spearman_clipped']:.3f} | "
+              f"{m['train_s']:.0f} | {m['infer_ms']:.2f} |")
+    print("\nDistances are mean |dx| + |dy| per keypoint in units of the image side. Target: Spearman >= 0.7.")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,6 @@
+# The method's objective: -D, the mean L1 distance between the keypoints of N_s = 10 n_rep
+# time-aligned frames of the demo and of the robot's execution (see viptl.objectives.keypoint).
+# Uses the keypoint model of the `perception` group (trained once on play data, cached).
+defaults:
+  - /schema/objective/keypoint@_here_
+  - _self_
