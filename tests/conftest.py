@@ -13,7 +13,8 @@ from viptl.config import register_configs
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
 
-# Overrides that shrink an episode to about a second of simulated time.
+# Overrides that shrink an episode to about a second of simulated time (and the keypoint model's
+# training, on 2 s of play, to a few steps).
 TINY = [
     "task.n_periods=1",
     "task.period_s=1.0",
@@ -21,6 +22,11 @@ TINY = [
     "backend.fps=5",
     "backend.settle_s=0.05",
     "demo.n_periods=2",
+    "play.duration_s=2",
+    "perception.steps=3",
+    "perception.image_size=16",
+    "perception.batch_size=2",
+    "perception.threads=1",
 ]
 
 

@@ -45,6 +45,41 @@ def test_tiny_run_writes_the_run_folder(tmp_path):
     np.testing.assert_allclose(skill.waypoints, expected, rtol=1e-5, atol=1e-6)
 
 
+def test_keypoint_objective_is_minus_the_keypoint_distance_to_the_demo(tmp_path):
+    """The default objective trains (or loads) the keypoint model and logs -D for every trial."""
+    from viptl.data.store import load_demo
+    from viptl.objectives.keypoint import keypoint_distance
+    from viptl.perception.store import load_keypoint_detector
+
+    cfg = compose_config([*TINY, "trials=2", "optimizer=random", "seed=1"], cache_dir=tmp_path / "cache")
+    assert cfg.objective._target_.endswith("KeypointObjective")
+    run(cfg, output_dir=tmp_path / "run")
+    rows = read_trials(tmp_path / "run" / "trials.csv")
+    assert all(r["objective"] <= 0 for r in rows)
+    models = list((tmp_path / "cache" / "keypoints").glob("*.pt"))
+    assert len(models) == 1
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["keypoint_model"] == str(models[0])
+
+    # Recompute trial 1 independently: replay its waypoints and compare keypoints with the demo's.
+    from hydra.utils import instantiate
+
+    task = instantiate(cfg.task)
+    policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=task.n_periods, period_s=task.period_s)
+    x = np.array([rows[0][f"w{i + 1}_{a}"] for i in range(task.n_waypoints) for a in "xyz"])
+    detector = load_keypoint_detector(cfg, task)
+    with instantiate(cfg.backend)(task=task) as backend:
+        rollout = backend.execute(policy.fit(policy.waypoints_from_params(x)).trajectory())
+    demo = load_demo(cfg, task)
+    expected = -keypoint_distance(detector(demo.video.frames), detector(rollout.frames), 10 * task.n_periods)
+    assert rows[0]["objective"] == pytest.approx(expected, abs=1e-4)
+
+
+def test_trajectory_objective_trains_no_keypoint_model(tmp_path):
+    cfg = compose_config([*TINY, "trials=1", "optimizer=random", "objective=trajectory"], cache_dir=tmp_path / "cache")
+    run(cfg, output_dir=tmp_path / "run")
+    assert not (tmp_path / "cache" / "keypoints").exists()
+
+
 def test_same_seed_same_trials(tmp_path):
     cfg = compose_config([*TINY, "trials=2", "optimizer=random", "seed=5"])
     run(cfg, output_dir=tmp_path / "a")

@@ -53,7 +53,8 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
     write_video(folder.root / "demo.mp4", demo.video)
     log.info("demo: %s, %d frames at %.1f fps (%.1f s)", demo.source, len(demo.video), demo.video.fps, demo.video.duration_s)
     # The keypoint model is trained (or loaded) only if the objective asks for it.
-    objective = instantiate(cfg.objective)(task=task, demo=demo, keypoints=KeypointModelSource(cfg, task))
+    keypoints = KeypointModelSource(cfg, task)
+    objective = instantiate(cfg.objective)(task=task, demo=demo, keypoints=keypoints)
     log.info(
         "task=%s (L=%d, %d periods of %.2f s, %d parameters) backend=%s objective=%s optimizer=%s seed=%d trials=%d",
         task.name, task.n_waypoints, task.n_periods, task.period_s, bounds.shape[1], cfg.backend._target_.rsplit(".", 1)[-1],
@@ -101,6 +102,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
         "best_score": best[1],
         "seconds": total_s,
         "demo": {"source": demo.source, "frames": len(demo.video), "fps": demo.video.fps},
+        "keypoint_model": keypoints.path,
     }
     folder.write_summary(summary)
     log.info(

@@ -66,3 +66,10 @@ class KeypointModelSource:
         if self._detector is None:
             self._detector = load_keypoint_detector(self._cfg, self._task)
         return self._detector
+
+    @property
+    def path(self) -> str | None:
+        """The cached model file, once it has been loaded (None before)."""
+        if self._detector is None:
+            return None
+        return str(ArtifactCache(self._cfg.paths.cache_dir).path("keypoints", keypoint_model_spec(self._cfg), suffix=".pt"))
