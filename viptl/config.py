@@ -144,6 +144,7 @@ class TransporterPerceptionConfig:
     weight_decay: float = 1e-5
     max_offset_s: float = 2.0  # largest time between the two frames of a training pair
     mask_agents: bool = True  # false: the no-masking ablation
+    motion_weight: float = 0.0  # pixels weigh 1 + motion_weight * |b - a| in the loss
     embodiments: list[str] = field(default_factory=lambda: ["human", "robot"])
     seed: int = 0
     human_masks: str = "recorded"  # hand masks of the human play: recorded (simulator) | skin | mediapipe

@@ -25,7 +25,7 @@ from tqdm.auto import tqdm
 from viptl.data.play import PlayData
 from viptl.perception.detector import KeypointDetector
 from viptl.perception.masks import human_mask_source
-from viptl.perception.transporter import Transporter, masked_reconstruction_loss
+from viptl.perception.transporter import Transporter, masked_reconstruction_loss, motion_weights
 
 log = logging.getLogger(__name__)
 
@@ -110,6 +110,8 @@ class TransporterTraining:
         weight_decay: Adam L2 weight decay.
         max_offset_s: largest time between the two frames of a pair, seconds.
         mask_agents: mask the agents out of the loss (the method); False is the ablation.
+        motion_weight: pixels weigh 1 + motion_weight * |b - a| in the loss (0: plain mean), so
+            that thin moving objects matter (see :func:`~viptl.perception.transporter.motion_weights`).
         embodiments: whose play videos to train on ("human", "robot").
         seed: seeds the initial weights and the pair sampling.
         human_masks: where the human play's hand masks come from: "recorded" (the video's own,
@@ -129,6 +131,7 @@ class TransporterTraining:
         weight_decay: float = 1e-5,
         max_offset_s: float = 2.0,
         mask_agents: bool = True,
+        motion_weight: float = 0.0,
         embodiments: Sequence[str] = ("human", "robot"),
         seed: int = 0,
         human_masks: str = "recorded",
@@ -162,6 +165,9 @@ class TransporterTraining:
         self.weight_decay = float(weight_decay)
         self.max_offset_s = float(max_offset_s)
         self.mask_agents = bool(mask_agents)
+        if motion_weight < 0:
+            raise ValueError(f"perception.motion_weight must be >= 0, got {motion_weight}.")
+        self.motion_weight = float(motion_weight)
         self.embodiments = tuple(embodiments)
         self.seed = int(seed)
         self.threads = threads
@@ -224,7 +230,8 @@ class TransporterTraining:
         bar = tqdm(range(self.steps), desc="keypoint model", unit="step", disable=not progress, mininterval=1.0)
         for step in bar:
             source, target, mask = sampler.sample(self.batch_size, rng)
-            loss = masked_reconstruction_loss(model(source, target), target, mask)
+            weight = motion_weights(source, target, self.motion_weight) if self.motion_weight > 0 else None
+            loss = masked_reconstruction_loss(model(source, target), target, mask, weight)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
