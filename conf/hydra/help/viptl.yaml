@@ -7,7 +7,9 @@ header: |
           python run.py -m seed=0,1,2            (a sweep: one run folder per job)
 footer: |
   Examples:
+    python run.py                                  (wiping, keypoint objective, bo, 50 trials)
     python run.py optimizer=bo objective=trajectory trials=20
+    python run.py perception.mask_agents=false     (the no-masking ablation: a second keypoint model)
     python run.py optimizer=random -m seed=0,1,2
 
   Each run writes config.yaml, trials.csv and best_policy.npz under outputs/ (see README).
