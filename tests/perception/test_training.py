@@ -8,7 +8,8 @@ import torch
 
 from viptl.data.play import PlayData
 from viptl.perception.detector import KeypointDetector
-from viptl.perception.training import FramePairSampler, TransporterTraining, resize_frames, resize_masks
+from viptl.perception.images import resize_frames, resize_masks
+from viptl.perception.training import FramePairSampler, TransporterTraining
 from viptl.perception.transporter import Transporter
 from viptl.types import Video
 

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 
+from viptl.perception.images import resize_frames
 from viptl.perception.transporter import Transporter
 
 FORMAT_VERSION = 1
@@ -37,9 +37,7 @@ class KeypointDetector:
         frames = np.asarray(frames)
         if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
             raise ValueError(f"Frames must be (F, H, W, 3) uint8 RGB, got {frames.shape} {frames.dtype}.")
-        s = self.image_size
-        if frames.shape[1:3] != (s, s):
-            frames = np.stack([cv2.resize(f, (s, s), interpolation=cv2.INTER_AREA) for f in frames])
+        frames = resize_frames(frames, self.image_size)
         return torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 3, 1, 2).float() / 255.0
 
     @torch.inference_mode()

@@ -17,32 +17,17 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
 from viptl.data.play import PlayData
 from viptl.perception.detector import KeypointDetector
+from viptl.perception.images import resize_frames, resize_masks
 from viptl.perception.masks import human_mask_source
 from viptl.perception.transporter import Transporter, masked_reconstruction_loss, motion_weights
 
 log = logging.getLogger(__name__)
-
-
-def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
-    """(F, H, W, 3) uint8 frames -> (F, size, size, 3) uint8 (area interpolation; no-op at the same size)."""
-    if frames.shape[1:3] == (size, size):
-        return frames
-    return np.stack([cv2.resize(f, (size, size), interpolation=cv2.INTER_AREA) for f in frames])
-
-
-def resize_masks(masks: np.ndarray, size: int) -> np.ndarray:
-    """(F, H, W) bool masks -> (F, size, size) bool; a pixel is masked if any agent pixel falls in it."""
-    if masks.shape[1:3] == (size, size):
-        return masks
-    resized = [cv2.resize(m.astype(np.float32), (size, size), interpolation=cv2.INTER_AREA) for m in masks]
-    return np.stack(resized) > 0.0
 
 
 @dataclass(frozen=True)
