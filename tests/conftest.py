@@ -47,3 +47,14 @@ _SESSION_CACHE = Path(tempfile.mkdtemp(prefix="viptl-test-cache-"))
 @pytest.fixture
 def tiny_cfg():
     return compose_config(TINY)
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """Tiny models on one torch thread: more threads only add overhead, and stall on a busy machine."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

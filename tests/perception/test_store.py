@@ -7,7 +7,6 @@ import json
 
 import numpy as np
 import pytest
-import torch
 from hydra.utils import instantiate
 
 from tests.conftest import TINY, compose_config
@@ -40,13 +39,7 @@ class Env:
         return {p.name for p in (self.root / "keypoints").glob("*.pt")}
 
 
-@pytest.fixture(scope="module", autouse=True)
-def single_thread():
-    """The detectors' inference on one torch thread too."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

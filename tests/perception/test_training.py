@@ -16,13 +16,7 @@ from viptl.types import Video
 S = 4  # side of the index-encoding frames
 
 
-@pytest.fixture(scope="module", autouse=True)
-def single_thread():
-    """Tiny models: one torch thread (several threads only add overhead, and stall on a busy machine)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _index_frames(n: int, side: int = S) -> np.ndarray:
