@@ -1,0 +1,1 @@
+"""Estimating the periods of a demonstration video."""
