@@ -88,8 +88,9 @@ def measure(task_name: str, n_policies: int, overrides: list[str], out_dir: Path
     report_path = ArtifactCache(cfg.paths.cache_dir).path("keypoints", keypoint_model_spec(cfg), suffix=".training.json")
     training = json.loads(report_path.read_text()) if report_path.exists() else {}
     demo = load_demo(cfg, task)
-    objective = KeypointObjective(task=task, demo=demo, keypoints=detector, **{k: v for k, v in cfg.objective.items()
-                                                                              if k in ("samples_per_period", "n_rep")})
+    objective = instantiate(cfg.objective)(task=task, demo=demo, keypoints=detector)
+    if not isinstance(objective, KeypointObjective):
+        raise SystemExit(f"This benchmark measures the keypoint objective; got objective={cfg.objective._target_}.")
     out: dict = {"train_s": training.get("seconds", float("nan")), "final_loss": training.get("final_loss", float("nan")),
                  "load_s": load_s}
 
