@@ -6,15 +6,17 @@ defaults:
   - backend: mujoco
   - policy: rdmp
   - objective: keypoint
-  - optimizer: bo
+  - optimizer: viptl
   - demo: human
   - play: random
   - perception: transporter
+  - periodicity: selfsim
   - override hydra/help: viptl
   - _self_
 
 seed: 0      # seeds the optimizer (numpy and torch); one run folder per seed in a -m sweep
 trials: 50   # executions per run; the best one (by objective value) is what the run reports
+threads: null  # torch CPU threads (GP fits, keypoints); set 1 per job when parallel jobs share cores
 
 hydra:
   run:

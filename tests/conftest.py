@@ -13,13 +13,14 @@ from viptl.config import register_configs
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
 
-# Overrides that shrink an episode to about a second of simulated time (and the keypoint model's
-# training, on 2 s of play, to a few steps).
-TINY = [
-    "task.n_periods=1",
-    "task.period_s=1.0",
+# Overrides that shrink an episode to a second of simulated time (two half-second periods), the
+# keypoint model's training, on 2 s of play, to a few steps, and the imagined warm start to what
+# 2 s of play can give. TINY runs the default optimizer (viptl); tiny("bo") another one.
+TINY_BASE = [
+    "task.n_periods=2",
+    "task.period_s=0.5",
     "backend.image_size=32",
-    "backend.fps=5",
+    "backend.fps=10",
     "backend.settle_s=0.05",
     "demo.n_periods=2",
     "play.duration_s=2",
@@ -27,7 +28,23 @@ TINY = [
     "perception.image_size=16",
     "perception.batch_size=2",
     "perception.threads=1",
+    "periodicity.min_period_frames=3",
 ]
+TINY_VIPTL = [
+    "optimizer.n_warm=2",
+    "optimizer.n_pool_candidates=64",
+    "optimizer.imagined.n_segments=2",
+    "optimizer.imagined.segment_steps=3",
+    "optimizer.imagined.n_imagined=20",
+    "optimizer.imagined.n_top=5",
+    "optimizer.imagined.d_seg_fraction=10",
+]
+TINY = [*TINY_BASE, *TINY_VIPTL]
+
+
+def tiny(optimizer: str = "viptl") -> list[str]:
+    """TINY with ``optimizer`` chosen (its tiny settings included)."""
+    return [*TINY_BASE, f"optimizer={optimizer}", *(TINY_VIPTL if optimizer == "viptl" else [])]
 
 
 def compose_config(overrides: list[str] | tuple[str, ...] = (), cache_dir: str | Path | None = None):

@@ -13,7 +13,7 @@ from omegaconf.errors import ConfigAttributeError, ValidationError
 
 from tests.conftest import CONF, ROOT, compose_config
 
-GROUPS = ["task", "backend", "policy", "objective", "optimizer", "demo", "play", "perception"]
+GROUPS = ["task", "backend", "policy", "objective", "optimizer", "demo", "play", "perception", "periodicity"]
 
 
 def _options(group: str) -> list[str]:
@@ -45,9 +45,39 @@ def _untrained_detector():
     return KeypointDetector(Transporter(n_keypoints=3), image_size=32)
 
 
+def _warm_start(task):
+    """Random robot play and demo clip, shaped like the run's, for the viptl optimizer."""
+    import numpy as np
+
+    from viptl.optimizers.imagined import WarmStartData
+
+    rng = np.random.default_rng(0)
+    n = 400
+    ee = task.play_region.low + np.cumsum(rng.normal(0, 0.002, (n, 3)), axis=0) % (task.play_region.high - task.play_region.low)
+    return WarmStartData(ee_positions=ee, episode=np.repeat(np.arange(4), n // 4), play_keypoints=rng.random((n, 3, 2)),
+                         clip_keypoints=rng.random((20, 3, 2)))
+
+
+def _option_overrides(group: str, option: str, tmp_path) -> list[str]:
+    """What an option needs beyond its defaults: RepNet its weights, fixed its count."""
+    if (group, option) == ("periodicity", "repnet"):
+        from viptl.periodicity.repnet import RepNet, save_repnet
+
+        save_repnet(RepNet(num_frames=16, image_size=32, channels=(8,), embedding_dim=16, d_model=16, n_layers=1, max_period=8),
+                    tmp_path / "repnet.pt")
+        return [f"periodicity.weights_path={tmp_path / 'repnet.pt'}", "periodicity.num_frames=16"]
+    if (group, option) == ("periodicity", "fixed"):
+        return ["periodicity.n_periods=3"]
+    if (group, option) == ("optimizer", "viptl"):
+        return ["optimizer.imagined.d_seg_fraction=3", "optimizer.imagined.n_imagined=200"]
+    return []
+
+
 @pytest.mark.parametrize("group,option", [(g, o) for g in GROUPS for o in _options(g)])
-def test_every_option_composes_and_builds(group, option):
-    cfg = compose_config([f"{group}={option}"])
+def test_every_option_composes_and_builds(group, option, tmp_path):
+    import inspect
+
+    cfg = compose_config([f"{group}={option}", *_option_overrides(group, option, tmp_path)])
     assert OmegaConf.is_missing(cfg, "task") is False
     task = instantiate(cfg.task)
     built = {
@@ -55,10 +85,14 @@ def test_every_option_composes_and_builds(group, option):
         "backend": lambda: instantiate(cfg.backend)(task=task),
         "policy": lambda: instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=task.n_periods, period_s=task.period_s),
         "objective": lambda: instantiate(cfg.objective)(task=task, demo=_random_demo(), keypoints=_untrained_detector()),
-        "optimizer": lambda: instantiate(cfg.optimizer)(bounds=task.parameter_bounds, seed=0),
+        "optimizer": lambda: instantiate(cfg.optimizer)(
+            bounds=task.parameter_bounds, seed=0,
+            **({"warm_start": _warm_start(task)} if "warm_start" in inspect.signature(instantiate(cfg.optimizer)).parameters else {}),
+        ),
         "demo": lambda: instantiate(cfg.demo),
         "play": lambda: instantiate(cfg.play),
         "perception": lambda: instantiate(cfg.perception),
+        "periodicity": lambda: instantiate(cfg.periodicity),
     }[group]()
     assert type(built).__module__.startswith("viptl.")
     if hasattr(built, "close"):
@@ -129,13 +163,14 @@ def test_schema_matches_the_constructor_it_builds(group, option, node):
     target = get_class(node._target_)
     params = inspect.signature(target.__init__).parameters
     # Given at run time by the experiment (arrays and components), not by the config.
-    runtime = {"self", "task", "bounds", "seed", "n_waypoints", "n_periods", "period_s", "anchors", "initial_points", "demo", "keypoints"}
+    runtime = {"self", "task", "bounds", "seed", "n_waypoints", "n_periods", "period_s", "anchors", "initial_points", "demo", "keypoints",
+               "n_rep", "warm_start"}
     for name, f in fields.items():
         assert name in params, f"{node.__name__}.{name} is not an argument of {node._target_}"
         default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
         expected = params[name].default
-        if expected is inspect.Parameter.empty:
-            continue
+        if expected is inspect.Parameter.empty or hasattr(default, "_target_"):
+            continue  # required, or a nested component built from its own schema (checked on its own)
         if isinstance(expected, tuple):
             expected = list(expected)
         assert default == pytest.approx(expected) if isinstance(expected, (float, list)) else default == expected, (

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from tests.conftest import ROOT, TINY, compose_config
+from tests.conftest import ROOT, TINY, compose_config, tiny
 from viptl.experiment import run
 from viptl.policy.rhythmic import RhythmicSkill
 from viptl.run_folder import read_trials
@@ -51,7 +51,7 @@ def test_keypoint_objective_is_minus_the_keypoint_distance_to_the_demo(tmp_path)
     from viptl.objectives.keypoint import keypoint_distance
     from viptl.perception.store import load_keypoint_detector
 
-    cfg = compose_config([*TINY, "trials=2", "optimizer=random", "seed=1"], cache_dir=tmp_path / "cache")
+    cfg = compose_config([*tiny("random"), "trials=2", "seed=1"], cache_dir=tmp_path / "cache")
     assert cfg.objective._target_.endswith("KeypointObjective")
     run(cfg, output_dir=tmp_path / "run")
     rows = read_trials(tmp_path / "run" / "trials.csv")
@@ -75,13 +75,13 @@ def test_keypoint_objective_is_minus_the_keypoint_distance_to_the_demo(tmp_path)
 
 
 def test_trajectory_objective_trains_no_keypoint_model(tmp_path):
-    cfg = compose_config([*TINY, "trials=1", "optimizer=random", "objective=trajectory"], cache_dir=tmp_path / "cache")
+    cfg = compose_config([*tiny("random"), "trials=1", "objective=trajectory"], cache_dir=tmp_path / "cache")
     run(cfg, output_dir=tmp_path / "run")
     assert not (tmp_path / "cache" / "keypoints").exists()
 
 
 def test_same_seed_same_trials(tmp_path):
-    cfg = compose_config([*TINY, "trials=2", "optimizer=random", "seed=5"])
+    cfg = compose_config([*tiny("random"), "trials=2", "seed=5"])
     run(cfg, output_dir=tmp_path / "a")
     run(cfg, output_dir=tmp_path / "b")
     a = read_trials(tmp_path / "a" / "trials.csv")
@@ -98,7 +98,7 @@ def test_run_py_sweep_makes_one_folder_per_seed(tmp_path):
     folders = sorted(p for p in tmp_path.iterdir() if p.is_dir() and (p / "trials.csv").exists())
     # The demo is generated once and shared by the three jobs through the cache.
     assert len(list((tmp_path / "cache" / "demo").glob("*.npz"))) == 1
-    assert [f.name for f in folders] == ["0_wiping_bo_seed0", "1_wiping_bo_seed1", "2_wiping_bo_seed2"]
+    assert [f.name for f in folders] == ["0_wiping_viptl_seed0", "1_wiping_viptl_seed1", "2_wiping_viptl_seed2"]
     for f in folders:
         with open(f / "trials.csv") as fh:
             assert len(list(csv.reader(fh))) == 2  # header + one trial

@@ -126,8 +126,7 @@ class TrajectoryObjectiveConfig:
 class KeypointObjectiveConfig:
     _target_: str = "viptl.objectives.keypoint.KeypointObjective"
     _partial_: bool = True
-    samples_per_period: int = 10  # N_s = samples_per_period * n_rep frames compared
-    n_rep: Optional[int] = None  # periods in the demo; None = the task's n_periods
+    samples_per_period: int = 10  # N_s = samples_per_period * n_rep frames compared (n_rep: the periodicity estimate)
 
 
 # ------------------------------------------------------------------------------- perception
@@ -152,6 +151,37 @@ class TransporterPerceptionConfig:
     threads: Optional[int] = None  # torch CPU threads while training; None = torch's default
 
 
+# ------------------------------------------------------------------------------ periodicity
+@dataclass
+class SelfSimilarityPeriodicityConfig:
+    _target_: str = "viptl.periodicity.estimator.SelfSimilarityPeriodEstimator"
+    min_period_frames: int = 4
+    min_periods: int = 2
+    peak_tolerance: float = 0.85
+    min_confidence: float = 0.3
+    drift_window: float = 1.0
+    partial_tolerance: float = 0.2
+    feature_size: int = 16
+    feature_blur: float = 1.5
+
+
+@dataclass
+class RepNetPeriodicityConfig:
+    _target_: str = "viptl.periodicity.repnet.RepNetPeriodEstimator"
+    weights_path: Optional[str] = None  # a .pt written by viptl.periodicity.repnet.save_repnet; nothing is downloaded
+    num_frames: int = 64  # frames sampled from the demo; must match the weights
+    min_periods: int = 2
+    periodicity_threshold: float = 0.5
+    threads: Optional[int] = None
+    partial_tolerance: float = 0.2
+
+
+@dataclass
+class FixedPeriodicityConfig:
+    _target_: str = "viptl.periodicity.fixed.FixedPeriods"
+    n_periods: int = MISSING  # the demo's periods, given by the user
+
+
 # -------------------------------------------------------------------------------- optimizers
 @dataclass
 class BayesianOptimizerConfig:
@@ -163,6 +193,41 @@ class BayesianOptimizerConfig:
     n_pool_local: int = 2048
     local_scale: float = 0.1
     local_top_k: int = 5
+    refit_every: int = 1
+
+
+@dataclass
+class ImaginedTrajectoriesConfig:
+    _target_: str = "viptl.optimizers.imagined.ImaginedTrajectories"
+    n_segments: int = 10  # N segments per imagined trajectory
+    segment_steps: int = 10  # T_s play frames per segment
+    n_imagined: int = 5000
+    n_top: int = 100  # initial candidates kept
+    d_seg_fraction: float = 0.16666666666666666  # d_seg = d_seg_fraction * lambda_disp
+    samples_per_period: int = 10  # frames compared between an imagined video and the demo's period
+    max_dead_ends: int = 100000
+
+
+@dataclass
+class ViPTLOptimizerConfig(BayesianOptimizerConfig):
+    _target_: str = "viptl.optimizers.viptl.ViPTLOptimizer"
+    n_warm: int = 10  # initial trials taken from the best imagined candidates
+    n_pool_candidates: int = 2048  # Gaussian samples around the candidates in every later pool
+    candidate_scale: float = 0.05  # their std, fraction of each bound's width
+    imagined: ImaginedTrajectoriesConfig = field(default_factory=ImaginedTrajectoriesConfig)
+
+
+@dataclass
+class TurboConfig:
+    _target_: str = "viptl.optimizers.turbo.TuRBO"
+    _partial_: bool = True
+    n_initial: int = 10
+    length_init: float = 0.8
+    length_min: float = 0.0078125  # 0.5 ** 7
+    length_max: float = 1.6
+    success_tolerance: int = 3
+    failure_tolerance: Optional[int] = None  # None: max(4, d)
+    n_candidates: Optional[int] = None  # None: min(100 d, 5000)
     refit_every: int = 1
 
 
@@ -219,9 +284,11 @@ class ExperimentConfig:
     demo: Any = MISSING
     play: Any = MISSING
     perception: Any = MISSING
+    periodicity: Any = MISSING
     paths: PathsConfig = field(default_factory=PathsConfig)
     seed: int = 0
     trials: int = 50
+    threads: Optional[int] = None  # torch CPU threads of the run (GP fits, keypoints); None: torch's default
 
 
 SCHEMAS: dict[str, dict[str, type]] = {
@@ -229,10 +296,15 @@ SCHEMAS: dict[str, dict[str, type]] = {
     "backend": {"mujoco": MujocoBackendConfig},
     "policy": {"rdmp": RhythmicPolicyConfig},
     "objective": {"keypoint": KeypointObjectiveConfig, "trajectory": TrajectoryObjectiveConfig},
-    "optimizer": {"bo": BayesianOptimizerConfig, "random": RandomSearchConfig},
+    "optimizer": {
+        "viptl": ViPTLOptimizerConfig, "bo": BayesianOptimizerConfig, "turbo": TurboConfig, "random": RandomSearchConfig,
+    },
     "demo": {"human": DemoConfig},
     "play": {"random": RandomPlayConfig},
     "perception": {"transporter": TransporterPerceptionConfig},
+    "periodicity": {
+        "selfsim": SelfSimilarityPeriodicityConfig, "repnet": RepNetPeriodicityConfig, "fixed": FixedPeriodicityConfig,
+    },
 }
 
 

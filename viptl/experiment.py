@@ -9,6 +9,7 @@ reports, as the paper evaluates the best execution).
 
 from __future__ import annotations
 
+import inspect
 import logging
 import time
 from pathlib import Path
@@ -21,8 +22,12 @@ from omegaconf import DictConfig
 from viptl.data.store import load_demo
 from viptl.data.video import write_video
 from viptl.metrics import score_trajectory
+from viptl.data.demo import Demo
 from viptl.perception.store import KeypointModelSource
+from viptl.periodicity.estimator import PeriodEstimate, single_period_clip
 from viptl.run_folder import RunFolder, TrialRecord
+from viptl.types import Video
+from viptl.warm_start import WarmStartSource
 
 log = logging.getLogger(__name__)
 
@@ -40,24 +45,44 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
         from hydra.core.hydra_config import HydraConfig
 
         output_dir = HydraConfig.get().runtime.output_dir
+    if cfg.threads is not None:
+        if cfg.threads < 1:
+            raise ValueError(f"threads must be >= 1 (torch CPU threads) or null for torch's default, got {cfg.threads}.")
+        torch.set_num_threads(cfg.threads)
     np.random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
 
     task = instantiate(cfg.task)
-    policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=task.n_periods, period_s=task.period_s)
+    estimator = instantiate(cfg.periodicity)
     bounds = task.parameter_bounds
-    optimizer = instantiate(cfg.optimizer)(bounds=bounds, seed=cfg.seed)
     folder = RunFolder(output_dir, n_params=bounds.shape[1])
     folder.write_config(cfg)
     demo = load_demo(cfg, task)
     write_video(folder.root / "demo.mp4", demo.video)
     log.info("demo: %s, %d frames at %.1f fps (%.1f s)", demo.source, len(demo.video), demo.video.fps, demo.video.duration_s)
-    # The keypoint model is trained (or loaded) only if the objective asks for it.
+    periods = estimator.estimate_frames(demo.video.frames)
+    periodicity = periodicity_record(periods, demo, type(estimator).__name__)
+    folder.write_json("periodicity.json", periodicity)
+    clip = single_period_clip(len(demo.video), periods)
+    write_video(folder.root / "demo_period.mp4", Video(frames=demo.video.frames[clip], fps=demo.video.fps))
+    log.info(
+        "periodicity (%s): n_rep=%d periods of %.2f frames (%.2f s), confidence %.2f; single-period clip = frames %d-%d",
+        periodicity["estimator"], periods.n_periods, periods.period_frames, periodicity["period_s"], periods.confidence,
+        clip.start, clip.stop - 1,
+    )
+    n_rep = periods.n_periods
+    policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s)
+    # The keypoint model is trained (or loaded) only if the objective or the optimizer asks for it.
     keypoints = KeypointModelSource(cfg, task)
-    objective = instantiate(cfg.objective)(task=task, demo=demo, keypoints=keypoints)
+    objective = instantiate(cfg.objective)(task=task, demo=demo, keypoints=keypoints, n_rep=n_rep)
+    optimizer_factory = instantiate(cfg.optimizer)
+    extra = {}
+    if "warm_start" in inspect.signature(optimizer_factory).parameters:
+        extra["warm_start"] = WarmStartSource(cfg, task, demo, periods, keypoints)
+    optimizer = optimizer_factory(bounds=bounds, seed=cfg.seed, **extra)
     log.info(
         "task=%s (L=%d, %d periods of %.2f s, %d parameters) backend=%s objective=%s optimizer=%s seed=%d trials=%d",
-        task.name, task.n_waypoints, task.n_periods, task.period_s, bounds.shape[1], cfg.backend._target_.rsplit(".", 1)[-1],
+        task.name, task.n_waypoints, n_rep, task.period_s, bounds.shape[1], cfg.backend._target_.rsplit(".", 1)[-1],
         type(objective).__name__, type(optimizer).__name__, cfg.seed, cfg.trials,
     )
     backend = instantiate(cfg.backend)(task=task)
@@ -103,6 +128,8 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
         "seconds": total_s,
         "demo": {"source": demo.source, "frames": len(demo.video), "fps": demo.video.fps},
         "keypoint_model": keypoints.path,
+        "periodicity": periodicity,
+        "optimizer_state": optimizer.describe(),
     }
     folder.write_summary(summary)
     log.info(
@@ -110,3 +137,17 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
         best[1], best[2], cfg.trials, best[0], total_s, folder.root,
     )
     return best[1]
+
+
+def periodicity_record(periods: PeriodEstimate, demo: Demo, estimator: str) -> dict:
+    """What the run folder records about the demo's periods (the true count only for generated demos)."""
+    return {
+        "estimator": estimator,
+        "n_periods": periods.n_periods,
+        "period_frames": periods.period_frames,
+        "period_s": periods.period_s(demo.video.fps),
+        "periods_exact": periods.periods_exact,
+        "confidence": periods.confidence,
+        "demo_frames": len(demo.video),
+        "true_periods": demo.true_periods,  # ground truth of a generated demo, for the record only
+    }

@@ -4,6 +4,8 @@ Files:
     config.yaml       the resolved config of the run
     trials.csv        one row per trial, appended (and flushed) as soon as the trial ends
     best_policy.npz   the best trial's waypoints and fitted rDMP, rewritten whenever it improves
+    periodicity.json  the demo's estimated periods (n_rep, period length, confidence)
+    demo.mp4          the demonstration; demo_period.mp4 its single-period clip V_H*
     summary.json      the final figures, written at the end
 """
 
@@ -79,9 +81,15 @@ class RunFolder:
             csv.writer(f).writerow(row)
 
     def write_summary(self, summary: dict) -> None:
-        tmp = self.summary_path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(summary, indent=2, default=_jsonable))
-        os.replace(tmp, self.summary_path)
+        self.write_json(self.summary_path.name, summary)
+
+    def write_json(self, name: str, contents: dict) -> Path:
+        """Write ``contents`` to ``<root>/<name>`` atomically (a reader never sees half a file)."""
+        path = self.root / name
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(contents, indent=2, default=_jsonable))
+        os.replace(tmp, path)
+        return path
 
 
 def read_trials(path: str | os.PathLike) -> list[dict[str, float]]:

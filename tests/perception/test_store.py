@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from hydra.utils import instantiate
 
-from tests.conftest import TINY, compose_config
+from tests.conftest import TINY_BASE, compose_config
 from viptl.cache import cache_key
 from viptl.data.store import load_play
 from viptl.perception import store
@@ -17,7 +17,7 @@ from viptl.perception.detector import KeypointDetector
 from viptl.perception.store import KeypointModelSource, keypoint_model_spec, load_keypoint_detector
 from viptl.perception.training import TransporterTraining
 
-BASE = [*TINY, "play.duration_s=2", "perception.steps=3", "perception.image_size=16", "perception.batch_size=2",
+BASE = [*TINY_BASE, "play.duration_s=2", "perception.steps=3", "perception.image_size=16", "perception.batch_size=2",
         "perception.threads=1"]  # tiny model: one thread (several only stall on a busy machine)
 
 

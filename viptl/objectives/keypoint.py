@@ -44,18 +44,19 @@ class KeypointObjective(Objective):
     """Value = -D(demo, execution) on the keypoints of a trained model (the method's objective).
 
     Args:
-        task: the task (its ``n_periods`` is n_rep until the demo's periods are estimated).
+        task: the task.
         demo: the human demonstration video.
         keypoints: a source of the keypoint model (``get()`` -> KeypointDetector), loaded on first use.
         samples_per_period: N_s / n_rep.
-        n_rep: periods in the demo; None uses ``task.n_periods``.
+        n_rep: periods in the demo (the periodicity estimate, passed by the experiment); None
+            uses ``task.n_periods``.
     """
 
     def __init__(self, task: Task, demo: Demo, keypoints, samples_per_period: int = 10, n_rep: int | None = None) -> None:
         if samples_per_period < 1:
             raise ValueError(f"objective.samples_per_period must be >= 1, got {samples_per_period}.")
         if n_rep is not None and n_rep < 1:
-            raise ValueError(f"objective.n_rep must be >= 1 (periods in the demo) or null, got {n_rep}.")
+            raise ValueError(f"n_rep must be >= 1 (periods in the demo) or None, got {n_rep}.")
         if demo is None or keypoints is None:
             raise ValueError("The keypoint objective needs the demo video and a keypoint model.")
         self.task = task

@@ -20,10 +20,11 @@ class TrajectoryObjective(Objective):
     Args:
         task: the task whose exemplary trajectory is the target.
         dt: sampling period in seconds of the exemplary trajectory used for the comparison.
-        demo, keypoints: unused (every objective is given them; this one reads no video).
+        demo, keypoints, n_rep: unused (every objective is given them; this one reads no video and
+            compares against the task's own number of periods).
     """
 
-    def __init__(self, task: Task, demo: object = None, keypoints: object = None, dt: float = 0.01) -> None:
+    def __init__(self, task: Task, demo: object = None, keypoints: object = None, n_rep: int | None = None, dt: float = 0.01) -> None:
         if dt <= 0:
             raise ValueError(f"dt must be positive (seconds), got {dt}.")
         self.task = task

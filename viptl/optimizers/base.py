@@ -212,6 +212,10 @@ class Optimizer(abc.ABC):
             y: The validated finite value.
         """
 
+    def describe(self) -> dict:
+        """JSON-ready figures about the optimizer's internal state for the run's summary (none by default)."""
+        return {}
+
     @property
     def X(self) -> np.ndarray:
         """Observed points, shape ``(n, d)`` in problem units (``(0, d)`` if none)."""

@@ -227,7 +227,7 @@ class BayesianOptimizer(Optimizer):
             return self._initial_ask()
         model = self.fit_model()
         acq = self.acquisition_function(model)
-        pool = self.candidate_pool()
+        pool = self.unobserved(self.candidate_pool())
         with torch.no_grad():
             cand, value = optimize_acqf_discrete(acq, q=1, choices=pool)
         self.model = model
@@ -365,6 +365,25 @@ class BayesianOptimizer(Optimizer):
             if self.n_pool_local > 0:
                 parts.append(self.perturb(anchors_unit, self.n_pool_local))
         return torch.cat(parts, dim=0).clamp(0.0, 1.0)
+
+    def unobserved(self, pool: torch.Tensor, tol: float = 1e-9) -> torch.Tensor:
+        """Drops pool points already evaluated (within ``tol`` per unit-cube coordinate).
+
+        A deterministic simulator returns the same value for the same point, so proposing an
+        observed point again (an exact anchor or imagined candidate that already ran) wastes a
+        trial. If every pool point was observed the pool is returned unchanged.
+
+        Args:
+            pool: (n, d) unit-cube candidates.
+
+        Returns:
+            (m, d) with m <= n.
+        """
+        if self.n_observed == 0:
+            return pool
+        seen = torch.as_tensor(self.to_unit(self.X), dtype=DTYPE)
+        repeated = (torch.cdist(pool, seen, p=float("inf")) <= tol).any(dim=1)
+        return pool if bool(repeated.all()) else pool[~repeated]
 
     def incumbents_unit(self) -> torch.Tensor:
         """The ``local_top_k`` best observations, best first.

@@ -11,6 +11,8 @@ from __future__ import annotations
 import json
 import logging
 
+import numpy as np
+
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
@@ -52,6 +54,22 @@ def load_keypoint_detector(cfg: DictConfig, task: Task) -> KeypointDetector:
 
     path = cache.get_or_create("keypoints", keypoint_model_spec(cfg), build, suffix=".pt")
     return KeypointDetector.load(path)
+
+
+def load_play_keypoints(cfg: DictConfig, task: Task, embodiment: str, detector: KeypointDetector) -> np.ndarray:
+    """(F, K, 2) keypoints in [0, 1] of every frame of ``embodiment``'s play, computed once and cached.
+
+    ``detector`` must be the model of ``cfg`` (:func:`load_keypoint_detector`): the cache key is
+    that model's key plus the embodiment.
+    """
+    spec = {**keypoint_model_spec(cfg), "embodiment": embodiment}
+
+    def build(tmp):
+        keypoints = detector(load_play(cfg, task, embodiment).video.frames)
+        with open(tmp, "wb") as f:
+            np.save(f, keypoints.astype(np.float32))
+
+    return np.load(ArtifactCache(cfg.paths.cache_dir).get_or_create("play_keypoints", spec, build, suffix=".npy"))
 
 
 class KeypointModelSource:

@@ -1,0 +1,252 @@
+"""Imagined trajectories: robot play stitched into single periods that look like the demo.
+
+The optimiser's warm start (ViPTL step 6). The robot's play video comes with the end effector's
+position at every frame. It is cut into segments of ``segment_steps`` = T_s frames that do not
+cross an episode reset. An imagined trajectory is a sequence of ``n_segments`` = N segments
+drawn at random, where each segment must start within ``d_seg`` of where the previous one ended
+(rejection sampling: a draw that does not join is rejected; drawing uniformly among the
+segments that join, as done here, is the same distribution without the wasted draws). Its
+*imagined video* is the concatenation of the segments' play frames, represented by their
+keypoints, so it costs no simulation.
+
+Displacement scale (``λ_disp``): the median, over every segment of the play data, of the
+end effector's straight-line travel ``||p(s + T_s - 1) - p(s)||`` within the segment, in metres.
+It is what one segment typically moves. Segments join when the gap between one's end and the
+next's start is at most ``d_seg = d_seg_fraction * λ_disp`` (1/6 by default), so an imagined
+trajectory never jumps by more than a small fraction of a segment's own motion.
+
+Each of the ``n_imagined`` trajectories is scored against the demo's single-period clip V_H*
+with the keypoint distance D (``samples_per_period`` frames at equal fractions of progress
+through both videos, see :func:`viptl.objectives.keypoint.keypoint_distance`); the ``n_top``
+closest become initial candidates. A candidate's L waypoints are its end-effector positions at
+progress fractions ``(i - 1) / (L - 1)``, i = 1..L (where the rDMP places ``v_1 .. v_L`` in a
+period), clipped to the waypoint bounds.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from viptl.objectives.keypoint import progress_indices
+
+log = logging.getLogger(__name__)
+
+__all__ = ["ImaginedCandidates", "ImaginedTrajectories", "WarmStartData", "displacement_scale", "segment_starts"]
+
+
+@dataclass(frozen=True)
+class WarmStartData:
+    """What the imagined warm start reads from a run.
+
+    Attributes:
+        ee_positions: (F, 3) robot play end-effector positions in metres, one per play frame.
+        episode: (F,) episode index of every play frame (segments never cross a reset).
+        play_keypoints: (F, K, 2) keypoints of the robot play frames, in [0, 1].
+        clip_keypoints: (P, K, 2) keypoints of the demo's single-period clip V_H*, in [0, 1].
+    """
+
+    ee_positions: np.ndarray
+    episode: np.ndarray
+    play_keypoints: np.ndarray
+    clip_keypoints: np.ndarray
+
+    def __post_init__(self) -> None:
+        f = len(self.ee_positions)
+        if self.ee_positions.ndim != 2 or self.ee_positions.shape[1] != 3:
+            raise ValueError(f"ee_positions must be (F, 3) metres, got {self.ee_positions.shape}.")
+        if self.episode.shape != (f,) or len(self.play_keypoints) != f:
+            raise ValueError(
+                f"Robot play arrays disagree: {f} positions, {self.episode.shape} episode ids, "
+                f"{len(self.play_keypoints)} keypoint frames."
+            )
+        if self.play_keypoints.ndim != 3 or self.clip_keypoints.ndim != 3 or self.play_keypoints.shape[1:] != self.clip_keypoints.shape[1:]:
+            raise ValueError(
+                f"Keypoints must be (F, K, 2) with the same K for play and clip, got {self.play_keypoints.shape} "
+                f"and {self.clip_keypoints.shape}."
+            )
+
+
+@dataclass(frozen=True)
+class ImaginedCandidates:
+    """The warm start's initial candidates, best first.
+
+    Attributes:
+        waypoints: (C, L, 3) waypoints of each candidate, metres.
+        distances: (C,) keypoint distance D of each candidate's imagined video to V_H*, ascending.
+        segments: (C, N) first play frame of each of the candidate's segments.
+        displacement: λ_disp, the median travel of a segment, metres.
+        d_seg: the largest gap allowed between consecutive segments, metres.
+        n_imagined: how many imagined trajectories were scored.
+        n_dead_ends: sequences abandoned because no segment started near the last one's end.
+    """
+
+    waypoints: np.ndarray
+    distances: np.ndarray
+    segments: np.ndarray
+    displacement: float
+    d_seg: float
+    n_imagined: int
+    n_dead_ends: int
+
+    def summary(self) -> dict:
+        """JSON-ready figures for the run folder."""
+        return {
+            "candidates": int(len(self.distances)),
+            "imagined": self.n_imagined,
+            "dead_ends": self.n_dead_ends,
+            "displacement_m": self.displacement,
+            "d_seg_m": self.d_seg,
+            "best_distance": float(self.distances[0]),
+            "median_distance": float(np.median(self.distances)),
+        }
+
+
+def segment_starts(episode: np.ndarray, segment_steps: int) -> np.ndarray:
+    """(S,) first frames ``s`` of every segment ``s .. s + segment_steps - 1`` inside one episode."""
+    episode = np.asarray(episode)
+    n = len(episode) - segment_steps + 1
+    if n < 1:
+        return np.empty(0, dtype=int)
+    # resets[f]: how many episode changes happen up to frame f; a segment must contain none.
+    resets = np.concatenate([[0], np.cumsum(episode[1:] != episode[:-1])])
+    return np.flatnonzero(resets[segment_steps - 1 : segment_steps - 1 + n] == resets[:n])
+
+
+def displacement_scale(ee_positions: np.ndarray, starts: np.ndarray, segment_steps: int) -> float:
+    """λ_disp: the median straight-line travel (metres) of the end effector within a segment."""
+    travel = np.linalg.norm(ee_positions[starts + segment_steps - 1] - ee_positions[starts], axis=1)
+    return float(np.median(travel))
+
+
+class ImaginedTrajectories:
+    """Builds and scores imagined trajectories from robot play (see the module docstring).
+
+    Args:
+        n_segments: N, segments per imagined trajectory.
+        segment_steps: T_s, play frames per segment.
+        n_imagined: imagined trajectories scored.
+        n_top: the closest ``n_top`` become initial candidates.
+        d_seg_fraction: d_seg / λ_disp.
+        samples_per_period: frames compared between an imagined video and V_H* (N_s for one period).
+        max_dead_ends: give up (with an error saying what to change) after this many abandoned sequences.
+    """
+
+    def __init__(
+        self,
+        n_segments: int = 10,
+        segment_steps: int = 10,
+        n_imagined: int = 5000,
+        n_top: int = 100,
+        d_seg_fraction: float = 1.0 / 6.0,
+        samples_per_period: int = 10,
+        max_dead_ends: int = 100_000,
+    ) -> None:
+        for name, value, low in (
+            ("n_segments", n_segments, 1), ("segment_steps", segment_steps, 2), ("n_imagined", n_imagined, 1),
+            ("n_top", n_top, 1), ("samples_per_period", samples_per_period, 2), ("max_dead_ends", max_dead_ends, 0),
+        ):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+                raise ValueError(f"optimizer.imagined.{name} must be an integer >= {low}, got {value!r}.")
+        if n_top > n_imagined:
+            raise ValueError(f"optimizer.imagined.n_top ({n_top}) cannot exceed n_imagined ({n_imagined}).")
+        if not d_seg_fraction > 0:
+            raise ValueError(f"optimizer.imagined.d_seg_fraction must be > 0, got {d_seg_fraction!r}.")
+        self.n_segments = int(n_segments)
+        self.segment_steps = int(segment_steps)
+        self.n_imagined = int(n_imagined)
+        self.n_top = int(n_top)
+        self.d_seg_fraction = float(d_seg_fraction)
+        self.samples_per_period = int(samples_per_period)
+        self.max_dead_ends = int(max_dead_ends)
+
+    def stitch(self, ee_positions: np.ndarray, episode: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, float, float, int]:
+        """Draw ``n_imagined`` segment sequences.
+
+        Returns:
+            ``(segments, displacement, d_seg, dead_ends)``: segments (n_imagined, N) first play
+            frames; λ_disp and d_seg in metres; the number of abandoned sequences.
+        """
+        ee_positions = np.asarray(ee_positions, dtype=float)
+        starts = segment_starts(episode, self.segment_steps)
+        if len(starts) < 2:
+            raise ValueError(
+                f"The robot play has {len(starts)} segments of {self.segment_steps} frames inside an episode; "
+                "record longer play (play.duration_s) or lower optimizer.imagined.segment_steps."
+            )
+        displacement = displacement_scale(ee_positions, starts, self.segment_steps)
+        if displacement <= 0:
+            raise ValueError("The robot play never moves the end effector, so it cannot be stitched into trajectories.")
+        d_seg = self.d_seg_fraction * displacement
+        tree = cKDTree(ee_positions[starts])
+        # followers[i]: indices (into starts) of the segments that may follow segment i.
+        followers = tree.query_ball_point(ee_positions[starts + self.segment_steps - 1], r=d_seg)
+        out = np.empty((self.n_imagined, self.n_segments), dtype=int)
+        dead_ends = 0
+        m = 0
+        while m < self.n_imagined:
+            seq = [int(rng.integers(len(starts)))]
+            while len(seq) < self.n_segments:
+                options = followers[seq[-1]]
+                if not options:
+                    break
+                seq.append(int(options[rng.integers(len(options))]))
+            if len(seq) < self.n_segments:
+                dead_ends += 1
+                if dead_ends > self.max_dead_ends:
+                    raise ValueError(
+                        f"Could not stitch {self.n_segments} segments within d_seg = {d_seg * 1000:.1f} mm "
+                        f"({dead_ends} dead ends): raise optimizer.imagined.d_seg_fraction or record more play."
+                    )
+                continue
+            out[m] = starts[seq]
+            m += 1
+        return out, displacement, d_seg, dead_ends
+
+    def frame_indices(self, segments: np.ndarray) -> np.ndarray:
+        """(M, N * T_s) play frames of the imagined videos of ``segments`` (M, N)."""
+        offsets = np.arange(self.segment_steps)
+        return (segments[:, :, None] + offsets).reshape(len(segments), -1)
+
+    def distances(self, frames: np.ndarray, data: WarmStartData) -> np.ndarray:
+        """(M,) keypoint distance D of each imagined video (frames (M, N * T_s)) to V_H*."""
+        n = self.samples_per_period
+        imagined = data.play_keypoints[frames[:, progress_indices(frames.shape[1], n)]]  # (M, n, K, 2)
+        clip = data.clip_keypoints[progress_indices(len(data.clip_keypoints), n)]  # (n, K, 2)
+        return np.abs(imagined - clip[None]).sum(axis=-1).mean(axis=(1, 2))
+
+    def imagine(
+        self, data: WarmStartData, n_waypoints: int, low: np.ndarray, high: np.ndarray, seed: int
+    ) -> ImaginedCandidates:
+        """The ``n_top`` imagined trajectories closest to V_H*, as waypoints.
+
+        Args:
+            data: robot play and the demo's single-period clip.
+            n_waypoints: L.
+            low, high: (3,) waypoint bounds in metres; waypoints are clipped to them.
+            seed: seed of the segment draws.
+        """
+        started = time.perf_counter()
+        rng = np.random.default_rng(seed)
+        segments, displacement, d_seg, dead_ends = self.stitch(data.ee_positions, data.episode, rng)
+        frames = self.frame_indices(segments)
+        dist = self.distances(frames, data)
+        order = np.argsort(dist, kind="stable")[: self.n_top]
+        chosen = frames[order]
+        waypoint_frames = chosen[:, progress_indices(chosen.shape[1], n_waypoints)]  # (C, L)
+        waypoints = np.clip(data.ee_positions[waypoint_frames], low, high)
+        result = ImaginedCandidates(
+            waypoints=waypoints, distances=dist[order], segments=segments[order], displacement=displacement,
+            d_seg=d_seg, n_imagined=self.n_imagined, n_dead_ends=dead_ends,
+        )
+        log.info(
+            "imagined trajectories: %d from %d segments of %d frames (λ_disp %.1f mm, d_seg %.1f mm, %d dead ends); "
+            "top %d: D %.4f .. %.4f (median of all %.4f), %.1f s",
+            self.n_imagined, self.n_segments, self.segment_steps, displacement * 1000, d_seg * 1000, dead_ends,
+            self.n_top, result.distances[0], result.distances[-1], float(np.median(dist)), time.perf_counter() - started,
+        )
+        return result
