@@ -38,8 +38,16 @@ def test_tiny_run_writes_the_run_folder(tmp_path):
     saved = OmegaConf.load(tmp_path / "config.yaml")
     assert saved.seed == 3 and saved.trials == 4
 
+    # The demo's periods were estimated and recorded; the rDMP runs that many periods.
+    periodicity = json.loads((tmp_path / "periodicity.json").read_text())
+    assert periodicity["estimator"] == "SelfSimilarityPeriodEstimator" and periodicity["n_periods"] == 2
+    assert summary["periodicity"] == periodicity and (tmp_path / "demo_period.mp4").stat().st_size > 0
+    # The viptl optimizer's first trials were its imagined candidates.
+    assert summary["optimizer"] == "ViPTLOptimizer" and summary["optimizer_state"]["warm_start"]["candidates"] == 5
+
     # The saved best policy reproduces the best trial's waypoints.
     skill = RhythmicSkill.load(tmp_path / "best_policy.npz")
+    assert skill.n_periods == 2
     best_row = rows[int(summary["best_trial"]) - 1]
     expected = np.array([[best_row[f"w{i + 1}_{a}"] for a in "xyz"] for i in range(7)])
     np.testing.assert_allclose(skill.waypoints, expected, rtol=1e-5, atol=1e-6)
@@ -64,14 +72,24 @@ def test_keypoint_objective_is_minus_the_keypoint_distance_to_the_demo(tmp_path)
     from hydra.utils import instantiate
 
     task = instantiate(cfg.task)
-    policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=task.n_periods, period_s=task.period_s)
+    n_rep = json.loads((tmp_path / "run" / "periodicity.json").read_text())["n_periods"]
+    policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s)
     x = np.array([rows[0][f"w{i + 1}_{a}"] for i in range(task.n_waypoints) for a in "xyz"])
     detector = load_keypoint_detector(cfg, task)
     with instantiate(cfg.backend)(task=task) as backend:
         rollout = backend.execute(policy.fit(policy.waypoints_from_params(x)).trajectory())
     demo = load_demo(cfg, task)
-    expected = -keypoint_distance(detector(demo.video.frames), detector(rollout.frames), 10 * task.n_periods)
+    expected = -keypoint_distance(detector(demo.video.frames), detector(rollout.frames), 10 * n_rep)
     assert rows[0]["objective"] == pytest.approx(expected, abs=1e-4)
+
+
+def test_a_given_period_count_drives_the_policy(tmp_path):
+    selfsim_settings = [o for o in tiny("random") if not o.startswith("periodicity.")]
+    cfg = compose_config([*selfsim_settings, "trials=1", "objective=trajectory", "periodicity=fixed", "periodicity.n_periods=3"],
+                         cache_dir=tmp_path / "cache")
+    run(cfg, output_dir=tmp_path / "run")
+    assert RhythmicSkill.load(tmp_path / "run" / "best_policy.npz").n_periods == 3
+    assert json.loads((tmp_path / "run" / "periodicity.json").read_text())["n_periods"] == 3
 
 
 def test_trajectory_objective_trains_no_keypoint_model(tmp_path):
