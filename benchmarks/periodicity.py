@@ -5,7 +5,8 @@
 
 For each task, ``--demos`` human demos are generated with the default demo config but their own
 seed (so their own speed in ``demo.speed_range`` and phase in ``demo.phase_range``) and a number
-of periods cycling through 2 ... 6. The training-free estimator counts the periods from the
+of periods cycling through 2 ... 6. The config's estimator (``periodicity=selfsim``, the
+training-free default, unless overridden) counts the periods from the
 frames alone; the benchmark prints the share of demos whose count is exact and the mean and
 largest relative error of the period length (true period = frames / true periods). Targets:
 exact count on >= 95 % of demos, period error <= 5 %. The ground truth is read here only.
@@ -26,7 +27,6 @@ from hydra import compose, initialize_config_dir  # noqa: E402
 from hydra.utils import instantiate  # noqa: E402
 
 from viptl.config import register_configs  # noqa: E402
-from viptl.periodicity.estimator import SelfSimilarityPeriodEstimator  # noqa: E402
 
 
 def _cfg(overrides: list[str]):
@@ -36,12 +36,12 @@ def _cfg(overrides: list[str]):
 
 
 def measure(task_name: str, n_demos: int, overrides: list[str]) -> dict:
-    estimator = SelfSimilarityPeriodEstimator()
     exact, errors, refused = 0, [], 0
     for k in range(n_demos):
         n_periods = 2 + k % 5
         cfg = _cfg([f"task={task_name}", f"demo.n_periods={n_periods}", f"demo.seed={100 + k}", *overrides])
         task = instantiate(cfg.task)
+        estimator = instantiate(cfg.periodicity)  # periodicity=selfsim by default, as in run.py
         demo = instantiate(cfg.demo).load(task, instantiate(cfg.backend), cfg.backend.image_size)
         true_period = len(demo.video) / demo.true_periods
         try:

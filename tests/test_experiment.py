@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from tests.conftest import ROOT, TINY, compose_config, tiny
+from tests.conftest import ROOT, TINY, TINY_BASE, compose_config, tiny
 from viptl.experiment import run
 from viptl.policy.rhythmic import RhythmicSkill
 from viptl.run_folder import read_trials
@@ -122,3 +122,42 @@ def test_run_py_sweep_makes_one_folder_per_seed(tmp_path):
             assert len(list(csv.reader(fh))) == 2  # header + one trial
         assert (f / "best_policy.npz").exists() and (f / "config.yaml").exists() and (f / "demo.mp4").exists()
     assert "done: best score" in result.stderr + result.stdout
+
+
+OPTIMIZER_CLASSES = {"viptl": "ViPTLOptimizer", "bo": "BayesianOptimizer", "turbo": "TuRBO", "random": "RandomSearch"}
+
+
+@pytest.mark.parametrize("objective", ["keypoint", "trajectory"])
+@pytest.mark.parametrize("task", ["wiping", "rope", "stirring"])
+@pytest.mark.parametrize("optimizer", list(OPTIMIZER_CLASSES))
+def test_every_optimizer_runs_with_every_objective_and_task(optimizer, task, objective, tmp_path, one_torch_thread):
+    """Three trials, the third one past the initial design (model-based for viptl, bo and turbo)."""
+    extra = [] if optimizer == "random" else ["optimizer.n_initial=2"]
+    cfg = compose_config([*tiny(optimizer), f"task={task}", f"objective={objective}", "trials=3", *extra])
+    run(cfg, output_dir=tmp_path)
+    rows = read_trials(tmp_path / "trials.csv")
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert len(rows) == 3 and summary["optimizer"] == OPTIMIZER_CLASSES[optimizer] and summary["task"] == task
+    objectives = np.array([r["objective"] for r in rows])
+    scores = np.array([r["score"] for r in rows])
+    if objective == "trajectory":  # the oracle is the unclipped score: clipping it gives the score column
+        np.testing.assert_allclose(scores, np.clip(objectives, 0, 1), atol=1e-5)
+    else:
+        assert np.all(objectives <= 0) and np.all((scores >= 0) & (scores <= 1))
+    # Three distinct proposals: nothing is evaluated twice.
+    params = np.array([[r[k] for k in r if k.startswith("w")] for r in rows])
+    assert len({tuple(p) for p in params}) == 3
+
+
+@pytest.mark.slow
+def test_the_rope_turbo_sweep_of_the_issue_runs_as_written(tmp_path):
+    """``python run.py task=rope optimizer=turbo -m seed=0,1,2`` (with tiny budgets appended)."""
+    cmd = [sys.executable, "run.py", "task=rope", "optimizer=turbo", "-m", "seed=0,1,2", "trials=2", *TINY_BASE,
+           f"hydra.sweep.dir={tmp_path}", f"paths.cache_dir={tmp_path}/cache"]
+    result = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    folders = sorted(p.name for p in tmp_path.iterdir() if (p / "summary.json").exists())
+    assert folders == ["0_rope_turbo_seed0", "1_rope_turbo_seed1", "2_rope_turbo_seed2"]
+    for name in folders:
+        summary = json.loads((tmp_path / name / "summary.json").read_text())
+        assert summary["optimizer"] == "TuRBO" and summary["task"] == "rope" and summary["trials"] == 2
