@@ -399,6 +399,10 @@ class TuRBO(Optimizer):
         self.last_tr_bounds = torch.stack([tr_lb, tr_ub]).numpy().copy()
         return self.from_unit(x_next.numpy())
 
+    def describe(self) -> dict:
+        """The trust region's state, for the run's summary."""
+        return {"restarts": self.n_restarts, "length": float(self.state.length)}
+
     def _on_tell(self, x: np.ndarray, y: float) -> None:
         # The observation is already stored, so it is number n_restart_observed of this restart.
         if self.n_restart_observed <= self.n_initial:
