@@ -44,6 +44,12 @@ def test_tiny_run_writes_the_run_folder(tmp_path):
     assert summary["periodicity"] == periodicity and (tmp_path / "demo_period.mp4").stat().st_size > 0
     # The viptl optimizer's first trials were its imagined candidates.
     assert summary["optimizer"] == "ViPTLOptimizer" and summary["optimizer_state"]["warm_start"]["candidates"] == 5
+    with np.load(tmp_path / "imagined_candidates.npz") as saved:
+        waypoints, distances = saved["waypoints"], saved["distances"]
+    assert waypoints.shape == (5, 7, 3) and np.all(np.diff(distances) >= 0)
+    for k in range(2):  # optimizer.n_warm=2: trials 1 and 2 are the two best candidates
+        executed = np.array([[rows[k][f"w{i + 1}_{a}"] for a in "xyz"] for i in range(7)])
+        np.testing.assert_allclose(executed, waypoints[k], rtol=1e-5, atol=1e-6)
 
     # The saved best policy reproduces the best trial's waypoints.
     skill = RhythmicSkill.load(tmp_path / "best_policy.npz")

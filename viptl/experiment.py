@@ -80,6 +80,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
     if "warm_start" in inspect.signature(optimizer_factory).parameters:
         extra["warm_start"] = WarmStartSource(cfg, task, demo, periods, keypoints)
     optimizer = optimizer_factory(bounds=bounds, seed=cfg.seed, **extra)
+    optimizer.save_artifacts(folder.root)
     log.info(
         "task=%s (L=%d, %d periods of %.2f s, %d parameters) backend=%s objective=%s optimizer=%s seed=%d trials=%d",
         task.name, task.n_waypoints, n_rep, task.period_s, bounds.shape[1], cfg.backend._target_.rsplit(".", 1)[-1],

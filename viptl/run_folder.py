@@ -6,6 +6,7 @@ Files:
     best_policy.npz   the best trial's waypoints and fitted rDMP, rewritten whenever it improves
     periodicity.json  the demo's estimated periods (n_rep, period length, confidence)
     demo.mp4          the demonstration; demo_period.mp4 its single-period clip V_H*
+    imagined_candidates.npz  (optimizer=viptl) the warm start's candidates, best first
     summary.json      the final figures, written at the end
 """
 

@@ -16,6 +16,7 @@ import functools
 import numbers
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -215,6 +216,11 @@ class Optimizer(abc.ABC):
     def describe(self) -> dict:
         """JSON-ready figures about the optimizer's internal state for the run's summary (none by default)."""
         return {}
+
+    def save_artifacts(self, folder: Path) -> list[Path]:
+        """Writes what the optimizer built before the trials (e.g. warm-start candidates) into the
+        run folder ``folder``; returns the files written (none by default)."""
+        return []
 
     @property
     def X(self) -> np.ndarray:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from pathlib import Path
 import numpy as np
 import torch
 
@@ -106,6 +107,15 @@ class ViPTLOptimizer(BayesianOptimizer):
             noise = torch.randn(self.n_pool_candidates, self.dim, generator=self._pool_gen, dtype=DTYPE)
             parts.append((self._candidates_unit[idx] + self.candidate_scale * noise).clamp(0.0, 1.0))
         return torch.cat(parts, dim=0)
+
+    def save_artifacts(self, folder: Path) -> list[Path]:
+        """``imagined_candidates.npz``: the candidates' waypoints (C, L, 3) m, distances (C,), segments (C, N)."""
+        path = Path(folder) / "imagined_candidates.npz"
+        np.savez_compressed(
+            path, waypoints=self.candidates.waypoints, distances=self.candidates.distances,
+            segments=self.candidates.segments, n_warm=np.array(self.n_warm),
+        )
+        return [path]
 
     def describe(self) -> dict:
         """The warm start's figures, for the run's summary."""
