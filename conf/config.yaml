@@ -11,8 +11,9 @@ defaults:
   - play: random
   - perception: transporter
   - periodicity: selfsim
-  - override hydra/help: viptl
   - _self_
+  - experiment: null   # a ready recipe (conf/experiment/), e.g. -m experiment=paper_sim
+  - override hydra/help: viptl
 
 seed: 0      # seeds the optimizer (numpy and torch); one run folder per seed in a -m sweep
 trials: 50   # executions per run; the best one (by objective value) is what the run reports

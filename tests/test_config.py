@@ -178,3 +178,21 @@ def test_schema_matches_the_constructor_it_builds(group, option, node):
         )
     missing = [p for p, v in params.items() if p not in fields and p not in runtime and v.kind is v.POSITIONAL_OR_KEYWORD]
     assert not missing, f"{node._target_} arguments without a config field: {missing}"
+
+
+def test_experiment_recipes_sweep_over_real_options():
+    """experiment=paper_sim: 3 tasks x 4 optimizers x 3 seeds, every option one that exists."""
+    from hydra import compose, initialize_config_dir
+
+    from viptl.config import register_configs
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=["experiment=paper_sim"], return_hydra_config=True)
+    params = {k: str(v).split(",") for k, v in cfg.hydra.sweeper.params.items()}
+    assert set(params["task"]) == set(_options("task")) and set(params["optimizer"]) == set(_options("optimizer"))
+    assert params["seed"] == ["0", "1", "2"]
+    assert len(params["task"]) * len(params["optimizer"]) * len(params["seed"]) == 36
+    assert cfg.trials == 50 and cfg.threads == 1 and cfg.objective._target_.endswith("KeypointObjective")
+    # Without a recipe nothing is swept and the defaults stay.
+    assert compose_config([]).threads is None
