@@ -11,6 +11,7 @@ import pytest
 import torch
 from botorch.exceptions.errors import ModelFittingError
 
+import viptl.optimizers.bo as bo_module
 import viptl.optimizers.turbo as turbo_module
 from viptl.optimizers import RandomSearch
 from viptl.optimizers.turbo import TrustRegionState, TuRBO
@@ -297,7 +298,7 @@ def test_fit_failure_is_logged_and_turbo_keeps_going(monkeypatch, caplog):
     def failing_fit(mll, **kwargs):
         raise ModelFittingError("All attempts to fit the model have failed.")
 
-    monkeypatch.setattr(turbo_module, "fit_gpytorch_mll", failing_fit)
+    monkeypatch.setattr(bo_module, "fit_gpytorch_mll", failing_fit)  # the shared fit of viptl.optimizers.bo
     opt = TuRBO(bounds=BOUNDS, seed=0, n_initial=3, n_candidates=64)
     with caplog.at_level(logging.WARNING, logger="viptl.optimizers.turbo"):
         asks = _run(opt, _f, 5)

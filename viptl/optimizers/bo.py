@@ -42,7 +42,7 @@ from gpytorch.priors import LogNormalPrior
 
 from viptl.optimizers.base import Optimizer, validate_points
 
-__all__ = ["BayesianOptimizer", "make_covar_module"]
+__all__ = ["BayesianOptimizer", "fit_hyperparameters", "make_covar_module", "make_gp"]
 
 logger = logging.getLogger(__name__)
 
@@ -78,6 +78,49 @@ def make_covar_module(dim: int) -> ScaleKernel:
         lengthscale_constraint=GreaterThan(MIN_LENGTHSCALE, transform=None, initial_value=prior.mode),
     )
     return ScaleKernel(base)
+
+
+def make_gp(train_X: torch.Tensor, train_Y: torch.Tensor) -> SingleTaskGP:
+    """The GP of viptl's model-based optimizers: ``make_covar_module`` kernel, standardised outputs.
+
+    Args:
+        train_X: (n, d) float64 unit-cube inputs.
+        train_Y: (n, 1) float64 observations.
+    """
+    return SingleTaskGP(train_X, train_Y, covar_module=make_covar_module(train_X.shape[-1]), outcome_transform=Standardize(m=1))
+
+
+def fit_hyperparameters(
+    model: SingleTaskGP, seed: int, n_observed: int, warm_state: dict[str, torch.Tensor] | None, what: str
+) -> dict[str, torch.Tensor] | None:
+    """Maximises the exact marginal likelihood of ``model`` in place, deterministically.
+
+    The fit starts from ``warm_state`` (the last fit's hyper-parameters; the optimum moves little
+    with one new point, which halves the L-BFGS work at d = 21) and runs under
+    ``torch.random.fork_rng`` seeded from ``(seed, n_observed)``, because BoTorch's retries
+    resample hyper-parameters from the global torch RNG. If fitting raises
+    (``ModelFittingError``, or a ``RuntimeError``/``ValueError`` such as ``NotPSDError``), a
+    warning naming ``what`` was fitted is logged and the model keeps its starting values.
+
+    Returns:
+        The fitted hyper-parameters (outcome transform excluded), for the next warm start; None
+        if the fit failed.
+    """
+    if warm_state is not None:
+        model.load_state_dict(warm_state, strict=False)
+    mll = ExactMarginalLogLikelihood(model.likelihood, model)
+    fit_seed = int(np.random.SeedSequence([seed, n_observed]).generate_state(1)[0])
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(fit_seed)
+        try:
+            fit_gpytorch_mll(mll)
+        except (ModelFittingError, RuntimeError, ValueError) as err:
+            logger.warning(
+                "GP hyper-parameter fit failed with %s (%s: %s); continuing with unfitted hyper-parameters",
+                what, type(err).__name__, err,
+            )
+            return None
+    return {k: v.detach().clone() for k, v in model.state_dict().items() if not k.startswith("outcome_transform.")}
 
 
 def _check_int(name: str, value: Any, minimum: int) -> int:
@@ -277,41 +320,16 @@ class BayesianOptimizer(Optimizer):
         """
         if self.n_observed == 0:
             raise RuntimeError("BayesianOptimizer.fit_model: no observation has been told yet")
-        train_X, train_Y = self.train_data()
-        model = SingleTaskGP(
-            train_X,
-            train_Y,
-            covar_module=make_covar_module(self.dim),
-            outcome_transform=Standardize(m=1),
-        )
+        model = make_gp(*self.train_data())
         needs_fit = self._hyper_state is None or self.n_observed - self._n_at_last_fit >= self.refit_every
         if needs_fit:
             self.n_fits += 1
-            if self._hyper_state is not None:
-                # Warm start from the last fit: the optimum moves little with one new point.
-                model.load_state_dict(self._hyper_state, strict=False)
-            mll = ExactMarginalLogLikelihood(model.likelihood, model)
-            fit_seed = int(np.random.SeedSequence([self.seed, self.n_observed]).generate_state(1)[0])
-            with torch.random.fork_rng(devices=[]):
-                torch.manual_seed(fit_seed)
-                try:
-                    fit_gpytorch_mll(mll)
-                except (ModelFittingError, RuntimeError, ValueError) as err:
-                    self.n_fit_failures += 1
-                    logger.warning(
-                        "GP hyper-parameter fit failed with n=%d observations (%s: %s); "
-                        "continuing with unfitted hyper-parameters",
-                        self.n_observed,
-                        type(err).__name__,
-                        err,
-                    )
-                else:
-                    self._hyper_state = {
-                        k: v.detach().clone()
-                        for k, v in model.state_dict().items()
-                        if not k.startswith("outcome_transform.")
-                    }
-                    self._n_at_last_fit = self.n_observed
+            state = fit_hyperparameters(model, self.seed, self.n_observed, self._hyper_state, f"n={self.n_observed} observations")
+            if state is None:
+                self.n_fit_failures += 1
+            else:
+                self._hyper_state = state
+                self._n_at_last_fit = self.n_observed
         else:
             assert self._hyper_state is not None
             model.load_state_dict(self._hyper_state, strict=False)

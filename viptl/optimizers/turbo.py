@@ -35,15 +35,11 @@ from typing import Any
 import gpytorch
 import numpy as np
 import torch
-from botorch.exceptions.errors import ModelFittingError
-from botorch.fit import fit_gpytorch_mll
 from botorch.models import SingleTaskGP
-from botorch.models.transforms.outcome import Standardize
-from gpytorch.mlls import ExactMarginalLogLikelihood
 from linear_operator.utils.warnings import NumericalWarning
 
 from viptl.optimizers.base import Optimizer
-from viptl.optimizers.bo import DTYPE, _check_float, _check_int, make_covar_module
+from viptl.optimizers.bo import DTYPE, _check_float, _check_int, fit_hyperparameters, make_gp
 
 __all__ = ["TrustRegionState", "TuRBO"]
 
@@ -466,41 +462,18 @@ class TuRBO(Optimizer):
         n = self.n_restart_observed
         if n == 0:
             raise RuntimeError("TuRBO.fit_model: the current restart has no observation yet")
-        train_X, train_Y = self.train_data()
-        model = SingleTaskGP(
-            train_X,
-            train_Y,
-            covar_module=make_covar_module(self.dim),
-            outcome_transform=Standardize(m=1),
-        )
+        model = make_gp(*self.train_data())
         needs_fit = self._hyper_state is None or n - self._n_at_last_fit >= self.refit_every
         if needs_fit:
             self.n_fits += 1
-            if self._hyper_state is not None:
-                model.load_state_dict(self._hyper_state, strict=False)
-            mll = ExactMarginalLogLikelihood(model.likelihood, model)
-            fit_seed = int(np.random.SeedSequence([self.seed, self.n_observed]).generate_state(1)[0])
-            with torch.random.fork_rng(devices=[]):
-                torch.manual_seed(fit_seed)
-                try:
-                    fit_gpytorch_mll(mll)
-                except (ModelFittingError, RuntimeError, ValueError) as err:
-                    self.n_fit_failures += 1
-                    logger.warning(
-                        "GP hyper-parameter fit failed with n=%d observations in restart %d (%s: %s); "
-                        "continuing with unfitted hyper-parameters",
-                        n,
-                        self.n_restarts,
-                        type(err).__name__,
-                        err,
-                    )
-                else:
-                    self._hyper_state = {
-                        k: v.detach().clone()
-                        for k, v in model.state_dict().items()
-                        if not k.startswith("outcome_transform.")
-                    }
-                    self._n_at_last_fit = n
+            state = fit_hyperparameters(
+                model, self.seed, self.n_observed, self._hyper_state, f"n={n} observations in restart {self.n_restarts}"
+            )
+            if state is None:
+                self.n_fit_failures += 1
+            else:
+                self._hyper_state = state
+                self._n_at_last_fit = n
         else:
             assert self._hyper_state is not None
             model.load_state_dict(self._hyper_state, strict=False)
