@@ -11,6 +11,7 @@ defaults:
   - play: random
   - perception: transporter
   - periodicity: selfsim
+  - logger: rerun      # logger=none records nothing beyond trials.csv and summary.json
   - _self_
   - experiment: null   # a ready recipe (conf/experiment/), e.g. -m experiment=paper_sim
   - override hydra/help: viptl

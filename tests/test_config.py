@@ -13,7 +13,7 @@ from omegaconf.errors import ConfigAttributeError, ValidationError
 
 from tests.conftest import CONF, ROOT, compose_config
 
-GROUPS = ["task", "backend", "policy", "objective", "optimizer", "demo", "play", "perception", "periodicity"]
+GROUPS = ["task", "backend", "policy", "objective", "optimizer", "demo", "play", "perception", "periodicity", "logger"]
 
 
 def _options(group: str) -> list[str]:
@@ -93,6 +93,7 @@ def test_every_option_composes_and_builds(group, option, tmp_path):
         "play": lambda: instantiate(cfg.play),
         "perception": lambda: instantiate(cfg.perception),
         "periodicity": lambda: instantiate(cfg.periodicity),
+        "logger": lambda: instantiate(cfg.logger)(folder=tmp_path),
     }[group]()
     assert type(built).__module__.startswith("viptl.")
     if hasattr(built, "close"):
@@ -164,7 +165,7 @@ def test_schema_matches_the_constructor_it_builds(group, option, node):
     params = inspect.signature(target.__init__).parameters
     # Given at run time by the experiment (arrays and components), not by the config.
     runtime = {"self", "task", "bounds", "seed", "n_waypoints", "n_periods", "period_s", "anchors", "initial_points", "demo", "keypoints",
-               "n_rep", "warm_start"}
+               "n_rep", "warm_start", "folder"}
     for name, f in fields.items():
         assert name in params, f"{node.__name__}.{name} is not an argument of {node._target_}"
         default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default

@@ -266,6 +266,24 @@ class RandomPlayConfig:
     seed: int = 0
 
 
+# ---------------------------------------------------------------------------------- logger
+@dataclass
+class RerunLoggerConfig:
+    _target_: str = "viptl.recording.rerun_recorder.RerunRecorder"
+    _partial_: bool = True
+    file: str = "recording.rrd"  # in the run folder; open with `rerun <run dir>/recording.rrd`
+    image_size: int = 64  # side in pixels of the recorded demo/robot frames
+    jpeg_quality: int = 85
+    frames: bool = True  # record the N_s time-aligned frame pairs of every trial (False: paths and scalars only)
+    max_play_points: int = 3000
+
+
+@dataclass
+class NoLoggerConfig:
+    _target_: str = "viptl.recording.base.NullRecorder"
+    _partial_: bool = True
+
+
 @dataclass
 class PathsConfig:
     cache_dir: str = "outputs/cache"  # shared artefacts (play data, demos, keypoint models), keyed by their config
@@ -285,6 +303,7 @@ class ExperimentConfig:
     play: Any = MISSING
     perception: Any = MISSING
     periodicity: Any = MISSING
+    logger: Any = MISSING
     paths: PathsConfig = field(default_factory=PathsConfig)
     seed: int = 0
     trials: int = 50
@@ -305,7 +324,19 @@ SCHEMAS: dict[str, dict[str, type]] = {
     "periodicity": {
         "selfsim": SelfSimilarityPeriodicityConfig, "repnet": RepNetPeriodicityConfig, "fixed": FixedPeriodicityConfig,
     },
+    "logger": {"rerun": RerunLoggerConfig, "none": NoLoggerConfig},
 }
+
+
+def option_name(group: str, target: str) -> str:
+    """The ``conf/<group>/`` option whose class is ``target`` (e.g. optimizer, BayesianOptimizer -> "bo").
+
+    Falls back to the class name when no option of ``group`` builds ``target``.
+    """
+    for name, schema in SCHEMAS.get(group, {}).items():
+        if getattr(schema, "_target_", None) == target:
+            return name
+    return target.rsplit(".", 1)[-1]
 
 
 def register_configs() -> None:

@@ -19,13 +19,16 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
-from viptl.data.store import load_demo
+from viptl.config import option_name
+from viptl.data.play import play_summary
+from viptl.data.store import cached_play, load_demo
 from viptl.data.video import write_video
 from viptl.metrics import score_trajectory
 from viptl.data.demo import Demo
 from viptl.perception.store import KeypointModelSource
 from viptl.periodicity.estimator import PeriodEstimate, single_period_clip
-from viptl.run_folder import RunFolder, TrialRecord
+from viptl.recording.base import Recorder, RunStart
+from viptl.run_folder import RunFolder, RunStatus, TrialRecord
 from viptl.types import Video
 from viptl.warm_start import WarmStartSource
 
@@ -34,6 +37,9 @@ log = logging.getLogger(__name__)
 
 def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
     """Run one experiment; return the best trial's score in [0, 1].
+
+    The run folder's ``run.json`` says what the run is (task, optimizer, objective, seed) and how
+    it stands: ``running``, then ``complete``, or ``failed`` with the error, which is re-raised.
 
     Args:
         cfg: the composed config (see ``conf/config.yaml`` and ``viptl.config``).
@@ -53,10 +59,22 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
     torch.manual_seed(cfg.seed)
 
     task = instantiate(cfg.task)
-    estimator = instantiate(cfg.periodicity)
     bounds = task.parameter_bounds
     folder = RunFolder(output_dir, n_params=bounds.shape[1])
     folder.write_config(cfg)
+    status = RunStatus(folder, run_identity(cfg))
+    try:
+        best = _run(cfg, task, folder)
+    except BaseException as err:
+        status.failed(err)
+        raise
+    status.complete()
+    return best
+
+
+def _run(cfg: DictConfig, task, folder: RunFolder) -> float:
+    estimator = instantiate(cfg.periodicity)
+    bounds = task.parameter_bounds
     demo = load_demo(cfg, task)
     write_video(folder.root / "demo.mp4", demo.video)
     log.info("demo: %s, %d frames at %.1f fps (%.1f s)", demo.source, len(demo.video), demo.video.fps, demo.video.duration_s)
@@ -88,14 +106,20 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
     )
     backend = instantiate(cfg.backend)(task=task)
     exemplary = task.exemplary_trajectory(policy.dt).positions
+    recorder: Recorder = instantiate(cfg.logger)(folder=folder.root)
     best = None  # (objective, score, trial)
     started = time.perf_counter()
-    with backend:
+    with backend, recorder:
+        if recorder.path is not None:
+            used_play = keypoints.path is not None or "warm_start" in extra
+            recorder.start(run_start(cfg, task, demo, objective, n_rep, exemplary, periodicity, used_play))
+            log.info("recording to %s (open with: rerun %s)", recorder.path, recorder.path)
         for trial in range(1, cfg.trials + 1):
             t0 = time.perf_counter()
             x = optimizer.ask()
             propose_s = time.perf_counter() - t0
-            skill = policy.fit(policy.waypoints_from_params(x))
+            waypoints = policy.waypoints_from_params(x)
+            skill = policy.fit(waypoints)
             rollout = backend.execute(skill.trajectory())
             value = float(objective(rollout))
             optimizer.tell(x, value)
@@ -104,13 +128,13 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
                 best = (value, score.score, trial)
                 skill.save(folder.best_policy_path)
             seconds = time.perf_counter() - t0
-            folder.append(
-                TrialRecord(
-                    trial=trial, params=x, objective=value, score=score.score, distance=score.distance,
-                    best_trial=best[2], best_objective=best[0], best_score=best[1], seconds=seconds,
-                    propose_seconds=propose_s, stable=rollout.stable,
-                )
+            record = TrialRecord(
+                trial=trial, params=x, objective=value, score=score.score, distance=score.distance,
+                best_trial=best[2], best_objective=best[0], best_score=best[1], seconds=seconds,
+                propose_seconds=propose_s, stable=rollout.stable,
             )
+            folder.append(record)
+            recorder.trial(record, waypoints, rollout, objective.last_keypoints)
             log.info(
                 "trial %d/%d  objective=%.4f score=%.3f  best score=%.3f (trial %d)  %.1f s",
                 trial, cfg.trials, value, score.score, best[1], best[2], seconds,
@@ -131,6 +155,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
         "keypoint_model": keypoints.path,
         "periodicity": periodicity,
         "optimizer_state": optimizer.describe(),
+        "recording": None if recorder.path is None else recorder.path.name,
     }
     folder.write_summary(summary)
     log.info(
@@ -138,6 +163,41 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
         best[1], best[2], cfg.trials, best[0], total_s, folder.root,
     )
     return best[1]
+
+
+def run_identity(cfg: DictConfig) -> dict:
+    """The run's task, optimizer and objective as config-group option names, its seed and trials.
+
+    Hydra's choices when Hydra composed the run (``python run.py``), else the option whose
+    ``_target_`` the config names (:func:`viptl.config.option_name`).
+    """
+    choices = {}
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        if HydraConfig.initialized():
+            choices = dict(HydraConfig.get().runtime.choices)
+    except ValueError:
+        pass
+    out = {g: choices.get(g) or option_name(g, cfg[g]._target_) for g in ("task", "optimizer", "objective", "periodicity", "logger")}
+    return {**out, "seed": int(cfg.seed), "trials": int(cfg.trials)}
+
+
+def run_start(cfg, task, demo, objective, n_rep, exemplary, periodicity, used_play: bool) -> RunStart:
+    """What the recorder shows before the first trial (play data only if the run used it and it is cached)."""
+    play, play_ee = {}, None
+    if used_play:
+        for embodiment in ("robot", "human"):
+            data = cached_play(cfg, embodiment)
+            if data is not None:
+                play[embodiment] = play_summary(data)
+                if data.ee_positions is not None:
+                    play_ee = data.ee_positions
+    n_samples = objective.n_samples or max(2, 10 * n_rep)
+    return RunStart(
+        info=run_identity(cfg), demo=demo.video, demo_keypoints=objective.demo_keypoints, n_samples=n_samples,
+        exemplary=exemplary, waypoint_bounds=task.parameter_bounds, periodicity=periodicity, play=play, play_ee_positions=play_ee,
+    )
 
 
 def periodicity_record(periods: PeriodEstimate, demo: Demo, estimator: str) -> dict:

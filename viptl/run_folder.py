@@ -8,6 +8,9 @@ Files:
     demo.mp4          the demonstration; demo_period.mp4 its single-period clip V_H*
     imagined_candidates.npz  (optimizer=viptl) the warm start's candidates, best first
     summary.json      the final figures, written at the end
+    run.json          what the run is (task, optimizer, objective, seed, trials) and its status:
+                      "running", then "complete" or "failed" (with the error and traceback)
+    recording.rrd     (logger=rerun) the Rerun recording of every trial
 """
 
 from __future__ import annotations
@@ -15,6 +18,9 @@ from __future__ import annotations
 import csv
 import json
 import os
+import socket
+import traceback
+from datetime import datetime, timezone
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -91,6 +97,42 @@ class RunFolder:
         tmp.write_text(json.dumps(contents, indent=2, default=_jsonable))
         os.replace(tmp, path)
         return path
+
+
+class RunStatus:
+    """Keeps ``<run>/run.json`` up to date: written as "running" on creation, then complete or failed.
+
+    Args:
+        folder: the run folder.
+        identity: task, optimizer, objective (option names), seed, trials, ... (kept as given).
+    """
+
+    def __init__(self, folder: RunFolder, identity: dict) -> None:
+        self._folder = folder
+        self._record = {
+            "status": "running", **identity, "started": _now(), "finished": None,
+            "host": socket.gethostname(), "pid": os.getpid(), "error": None, "traceback": None,
+        }
+        self._write()
+
+    def complete(self) -> None:
+        self._record.update(status="complete", finished=_now())
+        self._write()
+
+    def failed(self, err: BaseException) -> None:
+        """Record ``err`` (KeyboardInterrupt included: the run did not finish)."""
+        self._record.update(
+            status="failed", finished=_now(), error=f"{type(err).__name__}: {err}",
+            traceback="".join(traceback.format_exception(type(err), err, err.__traceback__))[-8000:],
+        )
+        self._write()
+
+    def _write(self) -> None:
+        self._folder.write_json("run.json", self._record)
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
 
 def read_trials(path: str | os.PathLike) -> list[dict[str, float]]:

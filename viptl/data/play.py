@@ -67,6 +67,26 @@ class PlayData:
             return cls(video=video, embodiment=str(data["embodiment"]), episode=data["episode"], ee_positions=ee)
 
 
+def play_summary(play: PlayData) -> dict:
+    """What a play data set holds: frames, fps, minutes, episodes and (robot) the end-effector range in metres."""
+    out = {
+        "embodiment": play.embodiment,
+        "frames": len(play.video),
+        "fps": play.video.fps,
+        "minutes": round(play.video.duration_s / 60.0, 2),
+        "episodes": int(len(np.unique(play.episode))),
+        "image_size": list(play.video.frames.shape[1:3]),
+    }
+    if play.video.agent_masks is not None:
+        out["agent_pixel_fraction"] = round(float(play.video.agent_masks.mean()), 4)
+    if play.ee_positions is not None:
+        out["ee_low_m"] = np.round(play.ee_positions.min(axis=0), 3).tolist()
+        out["ee_high_m"] = np.round(play.ee_positions.max(axis=0), 3).tolist()
+        steps = np.linalg.norm(np.diff(play.ee_positions, axis=0), axis=1)[np.diff(play.episode) == 0]
+        out["ee_path_m"] = round(float(steps.sum()), 2)
+    return out
+
+
 class RandomPlay:
     """Generates play data with a smooth random policy.
 

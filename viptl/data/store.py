@@ -35,7 +35,16 @@ def load_play(cfg: DictConfig, task: Task, embodiment: str) -> PlayData:
     """Play data of ``embodiment`` ("robot" or "human") for ``cfg.play``, generated once and cached."""
     play = instantiate(cfg.play)
     backend_factory = instantiate(cfg.backend)
-    spec = {**_spec(cfg, "task", "backend", "play"), "embodiment": embodiment}
     cache = ArtifactCache(cfg.paths.cache_dir)
-    path = cache.get_or_create("play", spec, lambda tmp: play.generate(task, backend_factory, embodiment).save(tmp))
+    path = cache.get_or_create("play", _play_spec(cfg, embodiment), lambda tmp: play.generate(task, backend_factory, embodiment).save(tmp))
     return PlayData.load(path)
+
+
+def cached_play(cfg: DictConfig, embodiment: str) -> PlayData | None:
+    """The play data :func:`load_play` would return if it is in the cache already, else None (never generates)."""
+    path = ArtifactCache(cfg.paths.cache_dir).path("play", _play_spec(cfg, embodiment))
+    return PlayData.load(path) if path.exists() else None
+
+
+def _play_spec(cfg: DictConfig, embodiment: str) -> dict:
+    return {**_spec(cfg, "task", "backend", "play"), "embodiment": embodiment}

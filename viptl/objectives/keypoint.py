@@ -69,4 +69,5 @@ class KeypointObjective(Objective):
         if len(rollout.frames) == 0:
             raise ValueError("The keypoint objective needs the execution's frames: set backend.render=true.")
         robot = self.detector(rollout.frames)
+        self.last_keypoints = robot
         return -keypoint_distance(self.demo_keypoints, robot, self.n_samples)

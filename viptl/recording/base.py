@@ -1,0 +1,94 @@
+"""The recorder interface the experiment calls, and the recorder that records nothing.
+
+The experiment calls :meth:`Recorder.start` once (the demo, the hidden exemplary trajectory for
+display, the periodicity estimate, the play data summary), :meth:`Recorder.trial` after every
+trial and :meth:`Recorder.close` at the end, also when the run fails, so that what was recorded
+up to the failure stays readable.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from viptl.run_folder import TrialRecord
+from viptl.types import Rollout, Video
+
+
+@dataclass(frozen=True)
+class RunStart:
+    """What a recorder gets before the first trial.
+
+    Attributes:
+        info: the run's identity: task, optimizer, objective (config-group option names), seed, trials.
+        demo: the human demonstration video.
+        demo_keypoints: (F_H, K, 2) the demo's keypoints as (x, y) fractions of the image in [0, 1],
+            or None when the objective uses no keypoints.
+        n_samples: N_s, the number of time-aligned frames the objective compares per execution.
+        exemplary: (T, 3) the exemplary end-effector trajectory in metres (display only).
+        waypoint_bounds: (2, L, 3) lower and upper waypoint bounds in metres.
+        periodicity: the periodicity record (``periodicity.json``).
+        play: per embodiment ("robot", "human") a summary dict of the play data the run used
+            (:func:`viptl.data.play.play_summary`); empty when the run used none.
+        play_ee_positions: (F, 3) robot play end-effector positions in metres, or None.
+    """
+
+    info: dict
+    demo: Video
+    demo_keypoints: np.ndarray | None
+    n_samples: int
+    exemplary: np.ndarray
+    waypoint_bounds: np.ndarray
+    periodicity: dict
+    play: dict[str, dict] = field(default_factory=dict)
+    play_ee_positions: np.ndarray | None = None
+
+
+class Recorder(abc.ABC):
+    """Receives a run's data as it happens. ``path`` is the recording file (None: nothing written)."""
+
+    path: Path | None = None
+
+    @abc.abstractmethod
+    def start(self, run: RunStart) -> None:
+        """Record the run's inputs, before the first trial."""
+
+    @abc.abstractmethod
+    def trial(self, record: TrialRecord, waypoints: np.ndarray, rollout: Rollout, robot_keypoints: np.ndarray | None) -> None:
+        """Record one finished trial.
+
+        Args:
+            record: the trial's row of ``trials.csv`` (objective, score, best so far, times).
+            waypoints: (L, 3) the single-period waypoints the optimizer proposed, metres.
+            rollout: what the backend observed (executed end-effector path, frames).
+            robot_keypoints: (F_R, K, 2) keypoints of ``rollout.frames`` in [0, 1], or None.
+        """
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Flush and close the recording (safe to call twice)."""
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class NullRecorder(Recorder):
+    """``logger=none``: records nothing."""
+
+    def __init__(self, folder: str | Path | None = None) -> None:
+        self.path = None
+
+    def start(self, run: RunStart) -> None:
+        pass
+
+    def trial(self, record: TrialRecord, waypoints: np.ndarray, rollout: Rollout, robot_keypoints: np.ndarray | None) -> None:
+        pass
+
+    def close(self) -> None:
+        pass

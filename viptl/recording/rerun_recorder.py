@@ -1,0 +1,197 @@
+"""``logger=rerun``: one Rerun recording (``recording.rrd``) per run, written to file as it goes.
+
+Open it with ``rerun <run dir>/recording.rrd``. Two timelines:
+
+* ``trial`` (1, 2, ...): per trial, the executed end-effector path, the waypoints, the best path
+  so far and the scalars ``objective``, ``score``, ``best_score``, ``best_objective``,
+  ``seconds``, and a text log line.
+* ``frame``: the N_s time-aligned frame pairs the objective compares, trial after trial: frame
+  ``(trial - 1) * N_s + i`` holds demo frame i and robot frame i (downscaled JPEGs) with their
+  keypoints drawn over them. Per-trial data is logged at the trial's first frame too, so both
+  timelines show everything.
+
+Static (on every timeline): the exemplary end-effector trajectory (display only: no method reads
+it), the waypoint box, the robot play's end-effector positions, and text documents with the run,
+the periodicity estimate and the play data summary.
+
+Entity paths (metres in ``world/``, pixels of the logged image in ``video/``)::
+
+    world/exemplary  world/executed  world/best  world/waypoints  world/waypoint_box  world/play
+    video/demo  video/demo/keypoints  video/robot  video/robot/keypoints
+    scalars/objective  scalars/score  scalars/best_score  scalars/best_objective  scalars/seconds
+    log  run  periodicity  play/robot  play/human
+
+A failed run's recording holds every trial up to the failure.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from viptl.objectives.keypoint import progress_indices
+from viptl.recording.base import Recorder, RunStart
+from viptl.run_folder import TrialRecord
+from viptl.types import Rollout
+
+APPLICATION_ID = "viptl"
+TRIAL, FRAME = "trial", "frame"
+
+# RGB colours
+EXEMPLARY, EXECUTED, BEST, WAYPOINT, PLAY = (60, 180, 75), (245, 130, 48), (0, 130, 200), (230, 25, 75), (150, 150, 150)
+
+
+def keypoint_colours(n: int) -> np.ndarray:
+    """(n, 3) uint8 distinct colours, the same for keypoint k in every image of a recording."""
+    hues = (np.arange(n) * 180 // max(n, 1)).astype(np.uint8)
+    hsv = np.stack([hues, np.full(n, 220, np.uint8), np.full(n, 255, np.uint8)], axis=-1)[None]
+    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0]
+
+
+def encode_frame(frame: np.ndarray, size: int, quality: int) -> rr.EncodedImage:
+    """An (H, W, 3) uint8 RGB frame as a ``size`` x ``size`` JPEG Rerun image."""
+    small = cv2.resize(frame, (size, size), interpolation=cv2.INTER_AREA) if frame.shape[:2] != (size, size) else frame
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(small, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise RuntimeError("OpenCV could not encode a frame as JPEG.")
+    return rr.EncodedImage(contents=buf.tobytes(), media_type="image/jpeg")
+
+
+def box_edges(low: np.ndarray, high: np.ndarray) -> list[np.ndarray]:
+    """The 12 edges of the axis-aligned box [low, high] (metres) as 2-point line strips."""
+    corners = np.array([[(high if (i >> a) & 1 else low)[a] for a in range(3)] for i in range(8)])
+    return [corners[[i, i | (1 << a)]] for i in range(8) for a in range(3) if not (i >> a) & 1]
+
+
+def markdown_table(values: dict) -> str:
+    """A two-column Markdown table of ``values`` (nested values as JSON)."""
+    rows = [f"| {k} | {json.dumps(v) if isinstance(v, (dict, list)) else v} |" for k, v in values.items()]
+    return "\n".join(["| | |", "|---|---|", *rows])
+
+
+def blueprint() -> rrb.Blueprint:
+    """The layout the viewer opens with: demo and robot frames, the 3-D paths, the scalars, the log."""
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="video/demo", name="demo"),
+                rrb.Spatial2DView(origin="video/robot", name="robot execution"),
+            ),
+            rrb.Vertical(
+                rrb.Spatial3DView(origin="world", name="end-effector paths (m)"),
+                rrb.TimeSeriesView(origin="scalars", name="objective and score"),
+            ),
+            rrb.Vertical(
+                rrb.TextDocumentView(origin="run", name="run"),
+                rrb.TextDocumentView(origin="periodicity", name="periodicity"),
+                rrb.TextDocumentView(origin="play", name="play data"),
+                rrb.TextLogView(origin="log", name="trials"),
+            ),
+            column_shares=[2, 3, 2],
+        ),
+        rrb.TimePanel(timeline=TRIAL),
+        collapse_panels=False,
+    )
+
+
+class RerunRecorder(Recorder):
+    """Writes ``<folder>/<file>`` with the Rerun SDK (no viewer needed).
+
+    Args:
+        folder: the run folder.
+        file: the recording's file name.
+        image_size: side in pixels of the logged frames (downscaled from the camera's).
+        jpeg_quality: JPEG quality of the logged frames, 1-100.
+        frames: record the time-aligned demo/robot frame pairs (False: paths and scalars only).
+        max_play_points: at most this many robot play end-effector positions are drawn.
+    """
+
+    def __init__(
+        self,
+        folder: str | Path,
+        file: str = "recording.rrd",
+        image_size: int = 64,
+        jpeg_quality: int = 85,
+        frames: bool = True,
+        max_play_points: int = 3000,
+    ) -> None:
+        if image_size < 8:
+            raise ValueError(f"logger.image_size must be >= 8 pixels, got {image_size}.")
+        if not 1 <= jpeg_quality <= 100:
+            raise ValueError(f"logger.jpeg_quality must be in 1..100, got {jpeg_quality}.")
+        if not file.endswith(".rrd"):
+            raise ValueError(f"logger.file must end in .rrd (Rerun's format), got '{file}'.")
+        self.path = Path(folder) / file
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.image_size, self.jpeg_quality, self.frames, self.max_play_points = int(image_size), int(jpeg_quality), bool(frames), int(max_play_points)
+        self._stream: rr.RecordingStream | None = rr.RecordingStream(APPLICATION_ID)
+        self._stream.save(self.path, default_blueprint=blueprint())
+        self._run: RunStart | None = None
+        self._demo_idx: np.ndarray | None = None
+
+    def _log(self, entity: str, *archetypes, static: bool = False) -> None:
+        self._stream.log(entity, *archetypes, static=static)
+
+    def start(self, run: RunStart) -> None:
+        self._run = run
+        info = run.info
+        self._stream.send_recording_name(f"{info.get('task')} / {info.get('optimizer')} / {info.get('objective')} / seed {info.get('seed')}")
+        self._log("run", rr.TextDocument(markdown_table(info), media_type="text/markdown"), static=True)
+        self._log("periodicity", rr.TextDocument(markdown_table(run.periodicity), media_type="text/markdown"), static=True)
+        for embodiment, summary in run.play.items():
+            self._log(f"play/{embodiment}", rr.TextDocument(markdown_table(summary), media_type="text/markdown"), static=True)
+        if not run.play:
+            self._log("play/none", rr.TextDocument("This run used no play data."), static=True)
+        self._log("world/exemplary", rr.LineStrips3D([run.exemplary], colors=[EXEMPLARY], radii=0.002, labels=["exemplary"]), static=True)
+        low, high = (np.asarray(b, float).reshape(-1, 3) for b in run.waypoint_bounds)
+        self._log("world/waypoint_box", rr.LineStrips3D(box_edges(low.min(0), high.max(0)), colors=[(200, 200, 200)], radii=0.0007), static=True)
+        if run.play_ee_positions is not None and len(run.play_ee_positions):
+            step = max(1, int(np.ceil(len(run.play_ee_positions) / self.max_play_points)))
+            self._log("world/play", rr.Points3D(run.play_ee_positions[::step], colors=[PLAY], radii=0.001), static=True)
+        self._demo_idx = progress_indices(len(run.demo), run.n_samples)
+
+    def trial(self, record: TrialRecord, waypoints: np.ndarray, rollout: Rollout, robot_keypoints: np.ndarray | None) -> None:
+        if self._run is None:
+            raise RuntimeError("RerunRecorder.trial() before start().")
+        n_samples, k = self._run.n_samples, record.trial
+        self._stream.set_time(TRIAL, sequence=k)
+        self._stream.set_time(FRAME, sequence=(k - 1) * n_samples)
+        self._log("world/executed", rr.LineStrips3D([rollout.ee_positions], colors=[EXECUTED], radii=0.002, labels=[f"trial {k}"]))
+        self._log("world/waypoints", rr.Points3D(np.asarray(waypoints).reshape(-1, 3), colors=[WAYPOINT], radii=0.006,
+                                                 labels=[f"w{i + 1}" for i in range(np.asarray(waypoints).reshape(-1, 3).shape[0])]))
+        if record.best_trial == k:
+            self._log("world/best", rr.LineStrips3D([rollout.ee_positions], colors=[BEST], radii=0.0025, labels=[f"best: trial {k}"]))
+        for name in ("objective", "score", "best_score", "best_objective", "seconds"):
+            self._log(f"scalars/{name}", rr.Scalars(float(getattr(record, name))))
+        level = "INFO" if rollout.stable else "WARN"
+        self._log("log", rr.TextLog(
+            f"trial {k}: objective {record.objective:.4f}, score {record.score:.3f}; best score {record.best_score:.3f} (trial {record.best_trial})"
+            + ("" if rollout.stable else "; simulator unstable"), level=level))
+        if self.frames and len(rollout.frames):
+            self._trial_frames(k, rollout, robot_keypoints)
+        self._stream.reset_time()
+
+    def _trial_frames(self, k: int, rollout: Rollout, robot_keypoints: np.ndarray | None) -> None:
+        run, size = self._run, self.image_size
+        robot_idx = progress_indices(len(rollout.frames), run.n_samples)
+        colours = None
+        for i, (d, r) in enumerate(zip(self._demo_idx, robot_idx)):
+            self._stream.set_time(FRAME, sequence=(k - 1) * run.n_samples + i)
+            self._log("video/demo", encode_frame(run.demo.frames[d], size, self.jpeg_quality))
+            self._log("video/robot", encode_frame(rollout.frames[r], size, self.jpeg_quality))
+            for name, kps, idx in (("demo", run.demo_keypoints, d), ("robot", robot_keypoints, r)):
+                if kps is None:
+                    continue
+                colours = keypoint_colours(kps.shape[1]) if colours is None else colours
+                self._log(f"video/{name}/keypoints", rr.Points2D(kps[idx] * size, colors=colours, radii=1.5, keypoint_ids=np.arange(kps.shape[1])))
+
+    def close(self) -> None:
+        if self._stream is not None:
+            self._stream.flush()
+            self._stream.disconnect()
+            self._stream = None
