@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import inspect
 import logging
+import os
 import time
 from pathlib import Path
 
@@ -51,10 +52,9 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
         from hydra.core.hydra_config import HydraConfig
 
         output_dir = HydraConfig.get().runtime.output_dir
-    if cfg.threads is not None:
-        if cfg.threads < 1:
-            raise ValueError(f"threads must be >= 1 (torch CPU threads) or null for torch's default, got {cfg.threads}.")
-        torch.set_num_threads(cfg.threads)
+    threads = torch_threads(cfg)
+    if threads is not None:
+        torch.set_num_threads(threads)
     np.random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
 
@@ -163,6 +163,44 @@ def _run(cfg: DictConfig, task, folder: RunFolder) -> float:
         best[1], best[2], cfg.trials, best[0], total_s, folder.root,
     )
     return best[1]
+
+
+def torch_threads(cfg: DictConfig) -> int | None:
+    """Torch CPU threads for this run: ``cfg.threads``, or a share of the cores under a parallel launcher.
+
+    With ``threads=null``: under ``hydra/launcher=joblib`` the cores divided by the launcher's
+    parallel jobs (``n_jobs``, -1 = one per core); under the submitit launchers the job's
+    ``cpus_per_task`` (1 when unset); otherwise None (torch's default, all cores). Parallel jobs
+    that each take every core run ~10x slower on a small machine.
+    """
+    if cfg.threads is not None:
+        if cfg.threads < 1:
+            raise ValueError(f"threads must be >= 1 (torch CPU threads) or null for torch's default, got {cfg.threads}.")
+        return int(cfg.threads)
+    launcher = _hydra_launcher()
+    if launcher is None:
+        return None
+    target = str(launcher.get("_target_", ""))
+    cores = os.cpu_count() or 1
+    if target.endswith("JoblibLauncher"):
+        n_jobs = int(launcher.get("n_jobs") or 1)
+        parallel = cores + 1 + n_jobs if n_jobs < 0 else n_jobs  # joblib: -1 = all cores, -2 = all but one, ...
+        threads = max(1, cores // max(1, parallel))
+    elif "submitit_launcher" in target:
+        threads = int(launcher.get("cpus_per_task") or 1)
+    else:
+        return None
+    log.info("threads=null under %s: torch uses %d thread(s) per job", target.rsplit(".", 1)[-1], threads)
+    return threads
+
+
+def _hydra_launcher() -> DictConfig | None:
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        return HydraConfig.get().launcher if HydraConfig.initialized() else None
+    except ValueError:
+        return None
 
 
 def run_identity(cfg: DictConfig) -> dict:
