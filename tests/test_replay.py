@@ -59,3 +59,21 @@ def test_python_m_viptl_replay_runs_as_documented(run_dir):
                             cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     assert json.loads((run_dir / "replay_p2_a1_s2" / "replay.json").read_text())["duration_s"] == pytest.approx(0.5, abs=0.011)
+
+
+def test_the_replay_is_recorded_for_rerun(run_dir):
+    from viptl.recording.read import read_recording
+
+    out = replay(run_dir, periods=2, amplitude=0.5)
+    record = json.loads((out / "replay.json").read_text())
+    rec = read_recording(out / "replay.rrd")
+    assert {"/world/reference", "/world/executed", "/world/learned", "/world/waypoints", "/replay"} <= rec.static
+    assert rec.rows["/video/robot"] == rec.rows["/world/ee"] == rec.rows["/scalars/tracking_error_mm"] == record["frames"]
+    assert "| amplitude | 0.5 |" in rec.texts["/replay"]
+
+
+def test_a_run_without_recording_replays_without_one(tmp_path):
+    cfg = compose_config([*tiny("random"), "trials=1", "objective=trajectory", "logger=none"], cache_dir=tmp_path / "cache")
+    run(cfg, output_dir=tmp_path / "run")
+    out = replay(tmp_path / "run", periods=1)
+    assert (out / "replay.json").exists() and not (out / "replay.rrd").exists()

@@ -6,8 +6,9 @@ No retraining: the run's ``best_policy.npz`` is rolled out with ``periods`` repe
 oscillation scaled by ``amplitude`` about the moving centre (the drift per period is kept) and
 its frequency multiplied by ``speed``, on the run's own task and backend (``config.yaml``).
 The replay goes to ``<run>/replay_p<periods>_a<amplitude>_s<speed>/``: ``replay.mp4`` (the
-task camera), ``trajectory.npz`` (reference and executed end-effector positions, metres) and
-``replay.json`` (the settings, duration, stability, the executed path's length, the largest
+task camera), ``replay.rrd`` (a Rerun recording: camera, paths as replayed and as learned,
+tracking error over time; ``rerun replay.rrd``), ``trajectory.npz`` (reference and executed
+end-effector positions, metres) and ``replay.json`` (the settings, duration, stability, the executed path's length, the largest
 tracking error and how far the scaled reference leaves the workspace, where the backend clips it).
 """
 
@@ -91,6 +92,14 @@ def replay(run_dir: str | Path, periods: int | None = None, amplitude: float = 1
         "max_tracking_error_m": _max_error(rollout.ee_positions, trajectory.positions),
     }
     (out / "replay.json").write_text(json.dumps(record, indent=2))
+    if cfg.get("logger", {}).get("_target_", "").endswith("RerunRecorder"):  # the run's logger=none records nothing here either
+        from viptl.recording.rerun_recorder import record_replay
+
+        learned = skill.trajectory()
+        record_replay(
+            out / "replay.rrd", trajectory.positions, rollout.ee_positions, trajectory.dt, rollout.frames, rollout.frame_times,
+            learned.positions, skill.waypoints, record,
+        )
     log.info("replay: %d periods x %.2f s, amplitude %g -> %s", periods, record["period_s"], amplitude, out)
     return out
 

@@ -195,3 +195,60 @@ class RerunRecorder(Recorder):
             self._stream.flush()
             self._stream.disconnect()
             self._stream = None
+
+
+def record_replay(
+    path: str | Path,
+    reference: np.ndarray,
+    executed: np.ndarray,
+    dt: float,
+    frames: np.ndarray,
+    frame_times: np.ndarray,
+    learned: np.ndarray,
+    waypoints: np.ndarray,
+    settings: dict,
+    image_size: int = 96,
+    jpeg_quality: int = 85,
+) -> Path:
+    """Write the Rerun recording of a replayed skill (``python -m viptl.replay``) to ``path``.
+
+    Timeline ``time`` (seconds since the motion started): the camera frames (``video/robot``),
+    the end effector (``world/ee``) and its tracking error (``scalars/tracking_error_mm``).
+    Static: the replayed reference (``world/reference``), the executed path (``world/executed``),
+    the skill as learned (``world/learned``), its waypoints and the settings (``replay``).
+
+    Args:
+        reference, executed: (T, 3) reference and executed end-effector positions, metres, every ``dt`` s.
+        frames: (F, H, W, 3) uint8 camera frames at ``frame_times`` (F,) seconds.
+        learned: (T', 3) the skill's reference with the settings it was learned with, metres.
+        waypoints: (L, 3) its single-period waypoints, metres.
+        settings: the replay's record (periods, amplitude, speed, ...), shown as a table.
+    """
+    path = Path(path)
+    stream = rr.RecordingStream(APPLICATION_ID)
+    stream.save(path, default_blueprint=rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial2DView(origin="video", name="camera"),
+            rrb.Vertical(rrb.Spatial3DView(origin="world", name="end-effector paths (m)"),
+                         rrb.TimeSeriesView(origin="scalars", name="tracking error (mm)")),
+            rrb.TextDocumentView(origin="replay", name="settings"),
+        ),
+        rrb.TimePanel(timeline="time"),
+    ))
+    stream.send_recording_name(f"replay: {settings.get('periods')} periods, amplitude {settings.get('amplitude')}, speed {settings.get('speed')}")
+    stream.log("replay", rr.TextDocument(markdown_table(settings), media_type="text/markdown"), static=True)
+    stream.log("world/reference", rr.LineStrips3D([reference], colors=[EXEMPLARY], radii=0.0015, labels=["replayed reference"]), static=True)
+    stream.log("world/executed", rr.LineStrips3D([executed], colors=[EXECUTED], radii=0.002, labels=["executed"]), static=True)
+    stream.log("world/learned", rr.LineStrips3D([learned], colors=[BEST], radii=0.001, labels=["as learned"]), static=True)
+    stream.log("world/waypoints", rr.Points3D(np.asarray(waypoints).reshape(-1, 3), colors=[WAYPOINT], radii=0.006), static=True)
+    n = min(len(reference), len(executed))
+    error_mm = 1000.0 * np.linalg.norm(executed[:n] - reference[:n], axis=1)
+    for t, frame in zip(frame_times, frames):
+        step = min(int(round(t / dt)), n - 1)
+        stream.set_time("time", duration=float(t))
+        stream.log("video/robot", encode_frame(frame, image_size, jpeg_quality))
+        stream.log("world/ee", rr.Points3D(executed[step : step + 1], colors=[EXECUTED], radii=0.008))
+        stream.log("scalars/tracking_error_mm", rr.Scalars(float(error_mm[step])))
+    stream.flush()
+    stream.disconnect()
+    return path
