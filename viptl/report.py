@@ -307,6 +307,7 @@ def plot_task(task: str, groups: list[GroupSummary], out: Path, colours: dict) -
     """``<out>/<task>.png``: best-so-far score per trial, mean line and ± std band per group."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg  # the Agg backend, no pyplot state
     from matplotlib.figure import Figure
+    from matplotlib.ticker import MaxNLocator
 
     fig = Figure(figsize=(6.4, 4.2), dpi=120)
     FigureCanvasAgg(fig)
@@ -316,7 +317,9 @@ def plot_task(task: str, groups: list[GroupSummary], out: Path, colours: dict) -
         colour = colours[(g.optimizer, g.objective)]
         ax.plot(trials, g.mean, color=colour, lw=1.8, label=f"{g.optimizer} ({g.objective}), n={len(g.runs)}")
         ax.fill_between(trials, np.clip(g.mean - g.std, 0, 1), np.clip(g.mean + g.std, 0, 1), color=colour, alpha=0.2, lw=0)
-    ax.set(title=task, xlabel="trial", ylabel="best-so-far score", ylim=(-0.02, 1.02), xlim=(1, max(len(g.mean) for g in groups)))
+    ax.set(title=task, xlabel="trial", ylabel="score of the best trial so far (by objective)", ylim=(-0.02, 1.02),
+           xlim=(1, max(len(g.mean) for g in groups)))
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()

@@ -13,8 +13,16 @@ footer: |
     python run.py optimizer=bo objective=trajectory trials=20
     python run.py perception.mask_agents=false     (the no-masking ablation: a second keypoint model)
     python run.py optimizer=random -m seed=0,1,2
+    python run.py -m task=wiping,rope seed=0,1 hydra/launcher=joblib   (jobs in parallel processes)
+    python run.py -m experiment=paper_sim hydra/launcher=slurm hydra.launcher.partition=<p>
+    python run.py logger=none                      (no Rerun recording)
 
-  Each run writes config.yaml, trials.csv and best_policy.npz under outputs/ (see README).
+  After a run:
+    rerun <run dir>/recording.rrd                  (every trial in the Rerun viewer)
+    python -m viptl.report <outputs or multirun dir>   (figures and tables over all runs below it)
+    python -m viptl.replay <run dir> periods=6 amplitude=1.5 speed=0.5
+
+  Each run writes config.yaml, run.json, trials.csv, best_policy.npz and recording.rrd under outputs/ (see README).
   Use --hydra-help for Hydra's own options; --cfg job prints the composed config.
 template: |
   ${hydra.help.header}
