@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import csv
+import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -209,3 +211,21 @@ def test_python_m_viptl_report_writes_next_to_the_runs(tmp_path):
     report = tmp_path / "runs" / "report"
     assert f"wrote {report / 'report.md'}" in result.stdout and (report / "wiping.png").is_file()
     assert "None: every run folder is complete and included." in (report / "report.md").read_text()
+
+
+def test_a_running_run_whose_process_is_gone_is_reported_as_killed(tmp_path):
+    import socket
+
+    from viptl.report import read_run
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()  # a pid that no longer exists
+    folder = make_run(tmp_path / "killed", best=[0.1, 0.2], trials=5, status="running")
+    meta = json.loads((folder / "run.json").read_text())
+    (folder / "run.json").write_text(json.dumps({**meta, "host": socket.gethostname(), "pid": dead.pid}))
+    result = read_run(folder)
+    assert result.status == "incomplete" and f"process {dead.pid}" in result.error and "gone" in result.error
+    (folder / "run.json").write_text(json.dumps({**meta, "host": socket.gethostname(), "pid": os.getpid()}))
+    assert read_run(folder).error == "still running"
+    (folder / "run.json").write_text(json.dumps({**meta, "host": "another-node", "pid": dead.pid}))
+    assert read_run(folder).error is None  # another machine's process: cannot tell

@@ -19,7 +19,9 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import re
+import socket
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -128,12 +130,26 @@ def read_run(folder: Path) -> RunResult:
     if status == "complete" and (not len(best) or (planned is not None and len(best) < int(planned))):
         status, error = "incomplete", f"marked complete but trials.csv has {len(best)} of {planned} rows"
     elif status not in ("complete", "failed"):
-        status = "incomplete"
+        status, error = "incomplete", _gone(meta) or error
     return RunResult(
         path=folder, seed=None if seed is None else int(seed), status=status,
         trials_planned=None if planned is None else int(planned), trials_done=len(best),
         best_so_far=best, seconds=seconds, error=error, config=config, **names,
     )
+
+
+def _gone(meta: dict) -> str | None:
+    """A note when a run marked running on this host has no live process (killed, or the machine stopped)."""
+    pid, host = meta.get("pid"), meta.get("host")
+    if not pid or host != socket.gethostname():
+        return None
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return f"marked running, but its process {pid} on {host} is gone (killed?)"
+    except PermissionError:
+        pass  # alive, another user's
+    return "still running"
 
 
 def flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
