@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         kind = "static" if entity in contents.static else f"{len(set(contents.trial_rows[entity]))} trials"
         print(f"{entity:32s} {contents.rows[entity]:6d} rows  ({kind})")
     scores = contents.scalars.get("/scalars/score", {})
-    print(f"{len(scores)} trials recorded" + (f"; best score {max(scores.values()):.3f}" if scores else ""))
+    print(f"{len(scores)} trials recorded" + (f"; highest score executed {max(scores.values()):.3f}" if scores else ""))
     return 0
 
 
