@@ -181,19 +181,41 @@ def test_schema_matches_the_constructor_it_builds(group, option, node):
     assert not missing, f"{node._target_} arguments without a config field: {missing}"
 
 
-def test_experiment_recipes_sweep_over_real_options():
-    """experiment=paper_sim: 3 tasks x 4 optimizers x 3 seeds, every option one that exists."""
+def _recipe(*overrides: str):
     from hydra import compose, initialize_config_dir
 
     from viptl.config import register_configs
 
     register_configs()
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=["experiment=paper_sim"], return_hydra_config=True)
+        return compose(config_name="config", overrides=list(overrides), return_hydra_config=True)
+
+
+def test_paper_sim_is_every_task_and_optimizer_over_three_seeds_in_parallel():
+    """experiment=paper_sim: 3 tasks x 4 optimizers x 3 seeds, 50 trials, keypoint objective, joblib."""
+    cfg = _recipe("experiment=paper_sim")
     params = {k: str(v).split(",") for k, v in cfg.hydra.sweeper.params.items()}
     assert set(params["task"]) == set(_options("task")) and set(params["optimizer"]) == set(_options("optimizer"))
     assert params["seed"] == ["0", "1", "2"]
     assert len(params["task"]) * len(params["optimizer"]) * len(params["seed"]) == 36
-    assert cfg.trials == 50 and cfg.threads == 1 and cfg.objective._target_.endswith("KeypointObjective")
+    assert cfg.trials == 50 and cfg.threads is None and cfg.objective._target_.endswith("KeypointObjective")
+    assert cfg.hydra.launcher._target_.endswith("JoblibLauncher")
+    # The command line still chooses another launcher.
+    assert _recipe("experiment=paper_sim", "hydra/launcher=slurm").hydra.launcher._target_.endswith("SlurmLauncher")
     # Without a recipe nothing is swept and the defaults stay.
     assert compose_config([]).threads is None
+
+
+@pytest.mark.parametrize("recipe", _options("experiment"))
+def test_every_recipe_sweeps_over_options_that_exist(recipe):
+    cfg = _recipe(f"experiment={recipe}")
+    for key, values in cfg.hydra.sweeper.params.items():
+        if key in GROUPS:
+            assert set(str(values).split(",")) <= set(_options(key)), f"{recipe}: {key}={values}"
+    assert cfg.trials >= 1
+
+
+def test_the_oracle_recipe_uses_the_trajectory_objective():
+    cfg = _recipe("experiment=oracle_sim")
+    assert cfg.objective._target_.endswith("TrajectoryObjective")
+    assert str(cfg.hydra.sweeper.params.optimizer).split(",") == ["viptl", "bo"]

@@ -1,12 +1,15 @@
 # @package _global_
 # The paper's simulation study: every task x the method and its optimizer baselines x seeds 0-2,
-# 50 trials each, keypoint objective (36 runs; about an hour on 2 cores with two jobs at a time).
+# 50 trials each, keypoint objective (36 runs). Jobs run in parallel processes, one per core, each
+# with a share of the cores' torch threads (about an hour on 2 cores); on a cluster:
 #   python run.py -m experiment=paper_sim
+#   python run.py -m experiment=paper_sim hydra/launcher=slurm hydra.launcher.partition=<partition>
+#   python -m viptl.report outputs/multirun/<date>_<time>
 defaults:
   - override /objective: keypoint
+  - override /hydra/launcher: joblib
 
 trials: 50
-threads: 1   # one torch thread per job: parallel jobs share the cores
 
 hydra:
   sweeper:
