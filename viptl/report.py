@@ -33,6 +33,7 @@ from omegaconf import OmegaConf
 from viptl.config import option_name
 
 GROUPS = ("task", "optimizer", "objective")
+LINE_STYLES = ("-", "--", "-.", ":")
 CHECKPOINTS = (10, 25, 50)  # trials at which the table reports the best-so-far score
 IGNORED_KEYS = re.compile(r"^(seed|paths(\..*)?)$")  # config keys allowed to differ within a group
 RUN_FOLDER_HELP = "a run folder is one holding trials.csv, next to run.json, summary.json and config.yaml"
@@ -330,8 +331,8 @@ def plot_task(task: str, groups: list[GroupSummary], out: Path, colours: dict) -
     ax = fig.add_subplot()
     for g in groups:
         trials = np.arange(1, len(g.mean) + 1)
-        colour = colours[(g.optimizer, g.objective)]
-        ax.plot(trials, g.mean, color=colour, lw=1.8, label=f"{g.optimizer} ({g.objective}), n={len(g.runs)}")
+        colour, style = colours[(g.optimizer, g.objective)]
+        ax.plot(trials, g.mean, color=colour, lw=1.8, ls=style, label=f"{g.optimizer} ({g.objective}), n={len(g.runs)}")
         ax.fill_between(trials, np.clip(g.mean - g.std, 0, 1), np.clip(g.mean + g.std, 0, 1), color=colour, alpha=0.2, lw=0)
     ax.set(title=task, xlabel="trial", ylabel="score of the best trial so far (by objective)", ylim=(-0.02, 1.02),
            xlim=(1, max(len(g.mean) for g in groups)))
@@ -344,13 +345,16 @@ def plot_task(task: str, groups: list[GroupSummary], out: Path, colours: dict) -
     return path
 
 
-def _colours(summary: Summary) -> dict[tuple[str, str], Any]:
-    """One colour per (optimizer, objective), the same in every task's figure."""
+def _colours(summary: Summary) -> dict[tuple[str, str], tuple[Any, str]]:
+    """A colour and a line style per (optimizer, objective), the same in every task's figure.
+
+    The line styles keep methods with the same curve (all at 0, say) visible on top of each other.
+    """
     from matplotlib import colormaps
 
     pairs = sorted({(g.optimizer, g.objective) for g in summary.groups})
     cmap = colormaps["tab10" if len(pairs) <= 10 else "tab20"]
-    return {pair: cmap(i % cmap.N) for i, pair in enumerate(pairs)}
+    return {pair: (cmap(i % cmap.N), LINE_STYLES[i % len(LINE_STYLES)]) for i, pair in enumerate(pairs)}
 
 
 def _mean_std(value: tuple[float, float] | None) -> str:
