@@ -101,7 +101,7 @@ def test_the_slurm_preset_sets_partition_time_and_cpus():
     ],
 )
 def test_torch_threads_share_the_cores_among_parallel_jobs(monkeypatch, threads, launcher, cores, expected):
-    monkeypatch.setattr(experiment, "_hydra_launcher", lambda: None if launcher is None else OmegaConf.create(launcher))
+    monkeypatch.setattr(experiment, "_hydra", lambda: None if launcher is None else OmegaConf.create({"launcher": launcher}))
     monkeypatch.setattr(experiment.os, "cpu_count", lambda: cores)
     assert experiment.torch_threads(OmegaConf.create({"threads": threads})) == expected
 

@@ -49,9 +49,10 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
     if cfg.trials < 1:
         raise ValueError(f"trials must be >= 1, got {cfg.trials}.")
     if output_dir is None:
-        from hydra.core.hydra_config import HydraConfig
-
-        output_dir = HydraConfig.get().runtime.output_dir
+        hydra = _hydra()
+        if hydra is None:
+            raise ValueError("run(cfg) outside `python run.py` needs output_dir (the run folder to write).")
+        output_dir = hydra.runtime.output_dir
     threads = torch_threads(cfg)
     if threads is not None:
         torch.set_num_threads(threads)
@@ -62,9 +63,10 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
     bounds = task.parameter_bounds
     folder = RunFolder(output_dir, n_params=bounds.shape[1])
     folder.write_config(cfg)
-    status = RunStatus(folder, run_identity(cfg))
+    identity = run_identity(cfg)
+    status = RunStatus(folder, identity)
     try:
-        best = _run(cfg, task, folder)
+        best = _run(cfg, task, folder, identity)
     except BaseException as err:
         status.failed(err)
         raise
@@ -72,7 +74,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
     return best
 
 
-def _run(cfg: DictConfig, task, folder: RunFolder) -> float:
+def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict) -> float:
     estimator = instantiate(cfg.periodicity)
     bounds = task.parameter_bounds
     demo = load_demo(cfg, task)
@@ -112,7 +114,7 @@ def _run(cfg: DictConfig, task, folder: RunFolder) -> float:
     with backend, recorder:
         if recorder.path is not None:
             used_play = keypoints.path is not None or "warm_start" in extra
-            recorder.start(run_start(cfg, task, demo, objective, n_rep, exemplary, periodicity, used_play))
+            recorder.start(run_start(cfg, identity, task, demo, objective, n_rep, exemplary, periodicity, used_play))
             log.info("recording to %s (open with: rerun %s)", recorder.path, recorder.path)
         for trial in range(1, cfg.trials + 1):
             t0 = time.perf_counter()
@@ -177,7 +179,8 @@ def torch_threads(cfg: DictConfig) -> int | None:
         if cfg.threads < 1:
             raise ValueError(f"threads must be >= 1 (torch CPU threads) or null for torch's default, got {cfg.threads}.")
         return int(cfg.threads)
-    launcher = _hydra_launcher()
+    hydra = _hydra()
+    launcher = None if hydra is None else hydra.launcher
     if launcher is None:
         return None
     target = str(launcher.get("_target_", ""))
@@ -194,13 +197,11 @@ def torch_threads(cfg: DictConfig) -> int | None:
     return threads
 
 
-def _hydra_launcher() -> DictConfig | None:
-    try:
-        from hydra.core.hydra_config import HydraConfig
+def _hydra() -> DictConfig | None:
+    """Hydra's own config of this job (``hydra.*``), or None when Hydra did not launch the run."""
+    from hydra.core.hydra_config import HydraConfig
 
-        return HydraConfig.get().launcher if HydraConfig.initialized() else None
-    except ValueError:
-        return None
+    return HydraConfig.get() if HydraConfig.initialized() else None
 
 
 def run_identity(cfg: DictConfig) -> dict:
@@ -209,19 +210,13 @@ def run_identity(cfg: DictConfig) -> dict:
     Hydra's choices when Hydra composed the run (``python run.py``), else the option whose
     ``_target_`` the config names (:func:`viptl.config.option_name`).
     """
-    choices = {}
-    try:
-        from hydra.core.hydra_config import HydraConfig
-
-        if HydraConfig.initialized():
-            choices = dict(HydraConfig.get().runtime.choices)
-    except ValueError:
-        pass
+    hydra = _hydra()
+    choices = {} if hydra is None else dict(hydra.runtime.choices)
     out = {g: choices.get(g) or option_name(g, cfg[g]._target_) for g in ("task", "optimizer", "objective", "periodicity", "logger")}
     return {**out, "seed": int(cfg.seed), "trials": int(cfg.trials)}
 
 
-def run_start(cfg, task, demo, objective, n_rep, exemplary, periodicity, used_play: bool) -> RunStart:
+def run_start(cfg, identity, task, demo, objective, n_rep, exemplary, periodicity, used_play: bool) -> RunStart:
     """What the recorder shows before the first trial (play data only if the run used it and it is cached)."""
     play, play_ee = {}, None
     if used_play:
@@ -233,7 +228,7 @@ def run_start(cfg, task, demo, objective, n_rep, exemplary, periodicity, used_pl
                     play_ee = data.ee_positions
     n_samples = objective.n_samples or max(2, 10 * n_rep)
     return RunStart(
-        info=run_identity(cfg), demo=demo.video, demo_keypoints=objective.demo_keypoints, n_samples=n_samples,
+        info=identity, demo=demo.video, demo_keypoints=objective.demo_keypoints, n_samples=n_samples,
         exemplary=exemplary, waypoint_bounds=task.parameter_bounds, periodicity=periodicity, play=play, play_ee_positions=play_ee,
     )
 

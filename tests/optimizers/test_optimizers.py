@@ -11,6 +11,7 @@ import torch
 from botorch.exceptions.errors import ModelFittingError
 
 import viptl.optimizers.bo as bo_module
+from tests.optimizers.helpers import assert_deterministic_by_seed, run_optimizer as _run
 from viptl.optimizers import BayesianOptimizer, Optimizer, RandomSearch
 
 D = 6
@@ -25,15 +26,6 @@ def quadratic(x: np.ndarray, centre: np.ndarray, weights: np.ndarray) -> float:
 
 def _sphere(x: np.ndarray) -> float:
     return quadratic(x, np.linspace(-1.0, 2.0, x.shape[0]), np.ones(x.shape[0]))
-
-
-def _run(opt: Optimizer, f, n: int) -> list[np.ndarray]:
-    asks = []
-    for _ in range(n):
-        x = opt.ask()
-        asks.append(x)
-        opt.tell(x, f(x))
-    return asks
 
 
 def _fake_fit(mll, **kwargs):
@@ -183,16 +175,7 @@ def test_initial_phase_waits_for_a_first_observation(monkeypatch):
 
 def test_equal_seeds_give_identical_sequences_and_global_rng_is_untouched():
     kwargs = dict(bounds=BOUNDS, n_initial=4, n_pool_random=256, n_pool_local=256, refit_every=2)
-    torch.manual_seed(123)
-    state = torch.get_rng_state()
-    a = _run(BayesianOptimizer(seed=5, **kwargs), _sphere, 8)
-    assert torch.equal(torch.get_rng_state(), state)
-    torch.manual_seed(999)  # a different global state must not matter
-    b = _run(BayesianOptimizer(seed=5, **kwargs), _sphere, 8)
-    c = _run(BayesianOptimizer(seed=6, **kwargs), _sphere, 8)
-    for xa, xb in zip(a, b):
-        assert np.array_equal(xa, xb)
-    assert not np.allclose(a[0], c[0]) and not np.allclose(a[-1], c[-1])
+    assert_deterministic_by_seed(lambda seed: BayesianOptimizer(seed=seed, **kwargs), _sphere, 8)
 
 
 def test_ucb_uses_paper_beta_convention(monkeypatch):

@@ -13,6 +13,7 @@ from botorch.exceptions.errors import ModelFittingError
 
 import viptl.optimizers.bo as bo_module
 import viptl.optimizers.turbo as turbo_module
+from tests.optimizers.helpers import assert_deterministic_by_seed, run_optimizer as _run
 from viptl.optimizers import RandomSearch
 from viptl.optimizers.turbo import TrustRegionState, TuRBO
 
@@ -31,15 +32,6 @@ def _f(x: np.ndarray) -> float:
     """Smooth test function on BOUNDS (optimum inside the box, coordinates scaled to their ranges)."""
     u = (x - BOUNDS[0]) / (BOUNDS[1] - BOUNDS[0])
     return quadratic(u, np.array([0.3, 0.6, 0.45]), np.ones(D))
-
-
-def _run(opt, f, n: int) -> list[np.ndarray]:
-    asks = []
-    for _ in range(n):
-        x = opt.ask()
-        asks.append(x)
-        opt.tell(x, f(x))
-    return asks
 
 
 def _assert_state(st: TrustRegionState, length: float, succ: int, fail: int, best: float) -> None:
@@ -280,17 +272,7 @@ def test_forced_restart_starts_a_new_design_and_forgets_old_data(caplog):
 
 def test_equal_seeds_give_identical_sequences_and_global_rng_is_untouched():
     kwargs = dict(bounds=BOUNDS, n_initial=4, n_candidates=200, failure_tolerance=1, length_min=0.3)
-    torch.manual_seed(123)
-    state = torch.get_rng_state()
-    a = _run(TuRBO(seed=5, **kwargs), _f, 12)
-    assert torch.equal(torch.get_rng_state(), state)
-    torch.manual_seed(999)  # a different global state must not matter
-    opt_b = TuRBO(seed=5, **kwargs)
-    b = _run(opt_b, _f, 12)
-    c = _run(TuRBO(seed=6, **kwargs), _f, 12)
-    for xa, xb in zip(a, b):
-        assert np.array_equal(xa, xb)
-    assert not np.allclose(a[0], c[0]) and not np.allclose(a[-1], c[-1])
+    opt_b = assert_deterministic_by_seed(lambda seed: TuRBO(seed=seed, **kwargs), _f, 12)
     assert opt_b.n_restarts >= 1  # the sequence covered a restart, whose design is seeded too
 
 

@@ -179,16 +179,15 @@ class RerunRecorder(Recorder):
     def _trial_frames(self, k: int, rollout: Rollout, robot_keypoints: np.ndarray | None) -> None:
         run, size = self._run, self.image_size
         robot_idx = progress_indices(len(rollout.frames), run.n_samples)
-        colours = None
-        for i, (d, r) in enumerate(zip(self._demo_idx, robot_idx)):
+        tracks = {"demo": (run.demo.frames, self._demo_idx, run.demo_keypoints), "robot": (rollout.frames, robot_idx, robot_keypoints)}
+        for i in range(run.n_samples):
             self._stream.set_time(FRAME, sequence=(k - 1) * run.n_samples + i)
-            self._log("video/demo", encode_frame(run.demo.frames[d], size, self.jpeg_quality))
-            self._log("video/robot", encode_frame(rollout.frames[r], size, self.jpeg_quality))
-            for name, kps, idx in (("demo", run.demo_keypoints, d), ("robot", robot_keypoints, r)):
-                if kps is None:
-                    continue
-                colours = keypoint_colours(kps.shape[1]) if colours is None else colours
-                self._log(f"video/{name}/keypoints", rr.Points2D(kps[idx] * size, colors=colours, radii=1.5, keypoint_ids=np.arange(kps.shape[1])))
+            for name, (frames, idx, keypoints) in tracks.items():
+                self._log(f"video/{name}", encode_frame(frames[idx[i]], size, self.jpeg_quality))
+                if keypoints is not None:
+                    k_ids = np.arange(keypoints.shape[1])
+                    self._log(f"video/{name}/keypoints", rr.Points2D(keypoints[idx[i]] * size, colors=keypoint_colours(len(k_ids)),
+                                                                     radii=1.5, keypoint_ids=k_ids))
 
     def close(self) -> None:
         if self._stream is not None:
