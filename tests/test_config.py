@@ -35,7 +35,8 @@ def _random_demo():
     from viptl.types import Video
 
     frames = np.random.default_rng(0).integers(0, 256, (12, 32, 32, 3), dtype=np.uint8)
-    return Demo(video=Video(frames=frames, fps=10.0), source="test")
+    # As a generated demo (its exemplary trajectory known), so the oracle objective can be built too.
+    return Demo(video=Video(frames=frames, fps=10.0), source="test", true_periods=2, speed=1.0, phase_s=0.1)
 
 
 def _untrained_detector():
@@ -165,7 +166,7 @@ def test_schema_matches_the_constructor_it_builds(group, option, node):
     params = inspect.signature(target.__init__).parameters
     # Given at run time by the experiment (arrays and components), not by the config.
     runtime = {"self", "task", "bounds", "seed", "n_waypoints", "n_periods", "period_s", "anchors", "initial_points", "demo", "keypoints",
-               "n_rep", "warm_start", "folder"}
+               "n_rep", "warm_start", "folder", "limits"}
     for name, f in fields.items():
         assert name in params, f"{node.__name__}.{name} is not an argument of {node._target_}"
         default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default

@@ -34,7 +34,8 @@ def a_curve(seed: int, n: int = 12) -> np.ndarray:
 
 
 def make_run(folder: Path, *, task="wiping", optimizer="viptl", objective="keypoint", seed=0, trials=12,
-             best=(), seconds=1.0, status="complete", error=None, legacy=False, targets=None) -> Path:
+             best=(), seconds=1.0, status="complete", error=None, legacy=False, targets=None, success=None,
+             kept=None) -> Path:
     """Write a run folder as viptl.experiment.run does: config.yaml, trials.csv, run.json, summary.json."""
     targets = {**TARGETS, **(targets or {})}
     cfg = {"task": {"_target_": targets[task], "n_waypoints": 1}, "optimizer": {"_target_": targets[optimizer], "beta": 0.1},
@@ -43,15 +44,18 @@ def make_run(folder: Path, *, task="wiping", optimizer="viptl", objective="keypo
     run = RunFolder(folder, n_params=3)
     OmegaConf.save(OmegaConf.create(cfg), folder / "config.yaml")
     for k, b in enumerate(best, start=1):
-        run.append(TrialRecord(trial=k, params=np.zeros(3), objective=-1.0, score=b, distance=0.1, best_trial=k,
-                               best_objective=-1.0, best_score=float(b), seconds=seconds, propose_seconds=0.01, stable=True))
+        run.append(TrialRecord(trial=k, params=np.zeros(3), objective=-1.0, score=b, distance=None if b is None else 0.1,
+                               best_trial=k if kept is None else kept[k - 1], best_objective=-1.0,
+                               best_score=None if b is None else float(b), seconds=seconds, propose_seconds=0.01,
+                               stable=True, success=None if success is None else success[k - 1]))
     if not legacy:
         run.write_json("run.json", {"status": status, "task": task, "optimizer": optimizer, "objective": objective,
                                     "seed": seed, "trials": trials, "started": "2026-12-14T20:00:00", "finished": None,
                                     "error": error, "traceback": "Traceback ...\n" if error else None})
     if status == "complete" and (not legacy or len(best) == trials):
         run.write_summary({"task": task, "optimizer": "X", "objective": "Y", "seed": seed, "trials": trials,
-                           "best_trial": len(best), "best_score": float(best[-1]), "seconds": 1.0})
+                           "best_trial": len(best), "best_score": None if best[-1] is None else float(best[-1]),
+                           "seconds": 1.0})
     return folder
 
 
@@ -150,8 +154,8 @@ def test_markdown_lists_the_table_warnings_and_runs_not_included(report):
     out, written = report
     text = written["markdown"].read_text()
     assert written["markdown"] == out / "report.md"
-    assert "| wiping | viptl | keypoint | 3 (0, 1, 2) | 0.600 ± 0.082 | — | — | 0.700 ± 0.082 | 2.00 |" in text
-    assert "| wiping | bo | keypoint | 3 (0, 1, 1) | 0.500 ± 0.294 | 0.300 ± 0.100 | — | 0.500 ± 0.294 | 0.50 |" in text
+    assert "| wiping | viptl | keypoint | 3 (0, 1, 2) | 0.600 ± 0.082 | — | — | 0.700 ± 0.082 | — | 2.00 |" in text
+    assert "| wiping | bo | keypoint | 3 (0, 1, 1) | 0.500 ± 0.294 | 0.300 ± 0.100 | — | 0.500 ± 0.294 | — | 0.50 |" in text
     assert "| rope | turbo | trajectory | 1 (0) | — | — | — | 0.300 ± 0.000 |" in text
     excluded = text.split("## Runs not included", 1)[1]
     assert "| failed | wiping | viptl | keypoint | 7 | failed | 4 / 12 | ValueError: trials went wrong |" in excluded
@@ -229,3 +233,24 @@ def test_a_running_run_whose_process_is_gone_is_reported_as_killed(tmp_path):
     assert read_run(folder).error == "still running"
     (folder / "run.json").write_text(json.dumps({**meta, "host": "another-node", "pid": dead.pid}))
     assert read_run(folder).error is None  # another machine's process: cannot tell
+
+
+def test_success_rate_of_the_kept_execution_and_absent_scores(tmp_path):
+    # Three runs; the kept execution after the last trial is trial 2 (success), trial 3 (no), trial 1 (success).
+    make_run(tmp_path / "s0", seed=0, trials=3, best=[0.1, 0.5, 0.5], success=[False, True, False], kept=[1, 2, 2])
+    make_run(tmp_path / "s1", seed=1, trials=3, best=[0.1, 0.2, 0.3], success=[True, True, False], kept=[1, 2, 3])
+    make_run(tmp_path / "s2", seed=2, trials=3, best=[0.4, 0.4, 0.4], success=[True, False, True], kept=[1, 1, 1])
+    # A demo read from a file: no score at all, but the effect is known.
+    make_run(tmp_path / "file", optimizer="bo", trials=2, best=[None, None], success=[False, True], kept=[1, 2])
+    summary = summarise(find_runs(tmp_path))
+    viptl, bo = (next(g for g in summary.groups if g.optimizer == name) for name in ("viptl", "bo"))
+    assert viptl.success == (2, 3) and viptl.success_rate == "2/3"
+    assert viptl.final[0] == pytest.approx((0.5 + 0.3 + 0.4) / 3)
+    assert bo.success == (1, 1) and np.isnan(bo.final[0]) and np.isnan(bo.mean).all()
+    written = write_report(tmp_path)
+    text = written["markdown"].read_text()
+    assert "| wiping | bo | keypoint | 1 (0) | — | — | — | absent | 1/1 |" in text
+    assert "| 2/3 |" in text
+    rows = {r["optimizer"]: r for r in csv.DictReader(open(written["csv"]))}
+    assert rows["bo"]["final_mean"] == "" and rows["bo"]["success_runs"] == "1"
+    assert (rows["viptl"]["success_runs"], rows["viptl"]["success_known"]) == ("2", "3")

@@ -112,6 +112,8 @@ class RhythmicPolicyConfig:
     alpha_g: float = 0.3183098861837907  # 1/pi: half-period time constant, see viptl.policy.rhythmic
     samples_per_period: int = 200
     width: Optional[float] = None  # von Mises concentration; None = chosen from n_basis
+    feasible: bool = True  # shrink each motion until it respects the backend's speed bound and the workspace
+    speed_margin: float = 0.9  # fraction of backend.max_speed the plan may use
 
 
 # -------------------------------------------------------------------------------- objectives

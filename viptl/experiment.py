@@ -24,10 +24,11 @@ from viptl.config import option_name
 from viptl.data.play import play_summary
 from viptl.data.store import cached_play, load_demo
 from viptl.data.video import write_video
-from viptl.metrics import score_trajectory
+from viptl.metrics import Evaluator
 from viptl.data.demo import Demo
 from viptl.perception.store import KeypointModelSource
 from viptl.periodicity.estimator import PeriodEstimate, single_period_clip
+from viptl.policy.rhythmic import MotionLimits
 from viptl.recording.base import Recorder, RunStart
 from viptl.run_folder import RunFolder, RunStatus, TrialRecord
 from viptl.types import Video
@@ -36,8 +37,8 @@ from viptl.warm_start import WarmStartSource
 log = logging.getLogger(__name__)
 
 
-def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
-    """Run one experiment; return the best trial's score in [0, 1].
+def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float | None:
+    """Run one experiment; return the best trial's score in [0, 1] (None for a demo without tau_E).
 
     The run folder's ``run.json`` says what the run is (task, optimizer, objective, seed) and how
     it stands: ``running``, then ``complete``, or ``failed`` with the error, which is re-raised.
@@ -74,7 +75,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float:
     return best
 
 
-def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict) -> float:
+def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict) -> float | None:
     estimator = instantiate(cfg.periodicity)
     bounds = task.parameter_bounds
     demo = load_demo(cfg, task)
@@ -91,7 +92,9 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict) -> float:
         clip.start, clip.stop - 1,
     )
     n_rep = periods.n_periods
-    policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s)
+    backend = instantiate(cfg.backend)(task=task)
+    limits = MotionLimits(backend.max_speed, task.workspace.low, task.workspace.high)
+    policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits)
     # The keypoint model is trained (or loaded) only if the objective or the optimizer asks for it.
     keypoints = KeypointModelSource(cfg, task)
     objective = instantiate(cfg.objective)(task=task, demo=demo, keypoints=keypoints, n_rep=n_rep)
@@ -106,15 +109,16 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict) -> float:
         task.name, task.n_waypoints, n_rep, task.period_s, bounds.shape[1], cfg.backend._target_.rsplit(".", 1)[-1],
         type(objective).__name__, type(optimizer).__name__, cfg.seed, cfg.trials,
     )
-    backend = instantiate(cfg.backend)(task=task)
-    exemplary = task.exemplary_trajectory(policy.dt).positions
+    evaluate = Evaluator.for_demo(task, demo, policy.dt)
+    if not evaluate.available:
+        log.info("the demo (%s) has no exemplary trajectory: executions are not scored (score cells stay empty)", demo.source)
     recorder: Recorder = instantiate(cfg.logger)(folder=folder.root)
     best = None  # (objective, score, trial)
     started = time.perf_counter()
     with backend, recorder:
         if recorder.path is not None:
             used_play = keypoints.path is not None or "warm_start" in extra
-            recorder.start(run_start(cfg, identity, task, demo, objective, n_rep, exemplary, periodicity, used_play))
+            recorder.start(run_start(cfg, identity, task, demo, objective, n_rep, evaluate.exemplary, periodicity, used_play))
             log.info("recording to %s (open with: rerun %s)", recorder.path, recorder.path)
         for trial in range(1, cfg.trials + 1):
             t0 = time.perf_counter()
@@ -125,21 +129,24 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict) -> float:
             rollout = backend.execute(skill.trajectory())
             value = float(objective(rollout))
             optimizer.tell(x, value)
-            score = score_trajectory(rollout.ee_positions, exemplary, task.home)
+            score = evaluate(rollout.ee_positions)
+            effect = task_effect(task, rollout)
             if best is None or value > best[0]:
-                best = (value, score.score, trial)
+                best = (value, None if score is None else score.score, trial, effect)
                 skill.save(folder.best_policy_path)
             seconds = time.perf_counter() - t0
             record = TrialRecord(
-                trial=trial, params=x, objective=value, score=score.score, distance=score.distance,
-                best_trial=best[2], best_objective=best[0], best_score=best[1], seconds=seconds,
-                propose_seconds=propose_s, stable=rollout.stable,
+                trial=trial, params=x, objective=value, score=None if score is None else score.score,
+                distance=None if score is None else score.distance, best_trial=best[2], best_objective=best[0],
+                best_score=best[1], seconds=seconds, propose_seconds=propose_s, stable=rollout.stable,
+                effect=effect, success=None if effect is None else bool(effect > task.effect_threshold),
+                tracking_m=rollout.tracking_error,
             )
             folder.append(record)
             recorder.trial(record, waypoints, rollout, objective.last_keypoints)
             log.info(
-                "trial %d/%d  objective=%.4f score=%.3f  best score=%.3f (trial %d)  %.1f s",
-                trial, cfg.trials, value, score.score, best[1], best[2], seconds,
+                "trial %d/%d  objective=%.4f score=%s effect=%s (scale %.2f)  best score=%s (trial %d)  %.1f s",
+                trial, cfg.trials, value, _fmt(record.score), _fmt(effect), skill.scale, _fmt(best[1]), best[2], seconds,
             )
 
     total_s = time.perf_counter() - started
@@ -152,6 +159,9 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict) -> float:
         "best_trial": best[2],
         "best_objective": best[0],
         "best_score": best[1],
+        "best_effect": best[3],
+        "best_success": None if best[3] is None else bool(best[3] > task.effect_threshold),
+        "effect_threshold": task.effect_threshold,
         "seconds": total_s,
         "demo": {"source": demo.source, "frames": len(demo.video), "fps": demo.video.fps},
         "keypoint_model": keypoints.path,
@@ -161,10 +171,21 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict) -> float:
     }
     folder.write_summary(summary)
     log.info(
-        "done: best score %.3f at trial %d/%d (objective %.4f), %.0f s; run folder %s",
-        best[1], best[2], cfg.trials, best[0], total_s, folder.root,
+        "done: best score %s at trial %d/%d (objective %.4f, effect %s), %.0f s; run folder %s",
+        _fmt(best[1]), best[2], cfg.trials, best[0], _fmt(best[3]), total_s, folder.root,
     )
     return best[1]
+
+
+def task_effect(task, rollout) -> float | None:
+    """``task.effect`` of an execution (task units), or None when the backend did not observe the objects."""
+    if rollout.initial_object_state is None or rollout.final_object_state is None:
+        return None
+    return float(task.effect(rollout.initial_object_state, rollout.final_object_state))
+
+
+def _fmt(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.3f}"
 
 
 def torch_threads(cfg: DictConfig) -> int | None:

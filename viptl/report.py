@@ -7,7 +7,10 @@ Every folder below ``<dir>`` that holds a ``trials.csv`` is a run (see :mod:`vip
 Complete runs are grouped by (task, optimizer, objective) -- the Hydra option names, from
 ``run.json`` or, for older runs, the option whose class ``config.yaml``'s ``_target_`` names --
 and their seeds averaged. The score is the best-so-far score: the
-hidden evaluation score (0..1) of the best trial by objective so far (``best_score``).
+hidden evaluation score (0..1) of the best trial by objective so far (``best_score``). Runs on a
+demo read from a file have no score (empty cells): their groups show "absent", never 0. The
+success rate is the share of runs whose kept execution (the best trial by objective) achieved
+the task's effect (``success`` in ``trials.csv``).
 
 Writes to the output folder: ``report.md`` (table, figures, warnings, runs not included),
 ``report.csv`` (one row per group) and ``<task>.png`` (mean +- std curves per group). Failed
@@ -48,7 +51,9 @@ class RunResult:
     """One run folder as read back.
 
     ``status`` is ``complete``, ``failed`` or ``incomplete``. ``best_so_far`` (n_trials,) is the
-    ``best_score`` column (0..1) and ``seconds`` (n_trials,) the wall seconds of each trial.
+    ``best_score`` column (0..1; NaN where the run has no score) and ``seconds`` (n_trials,) the
+    wall seconds of each trial. ``kept_success`` (n_trials,) is 1/0 when the execution kept after
+    each trial achieved the task's effect, NaN where unknown (older runs).
     ``config`` is ``config.yaml`` flattened to dotted keys (``optimizer.beta``).
     """
 
@@ -64,6 +69,12 @@ class RunResult:
     seconds: np.ndarray
     error: str | None = None
     config: dict[str, Any] = field(default_factory=dict)
+    kept_success: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def scored(self) -> bool:
+        """False for a run without an exemplary trajectory (a demo read from a file)."""
+        return bool(np.isfinite(self.best_so_far).any())
 
     @property
     def key(self) -> tuple[str, str, str]:
@@ -81,16 +92,22 @@ class GroupSummary:
     mean: np.ndarray  # best-so-far score at each trial over the runs that reached it
     std: np.ndarray  # population std (ddof=0) of the same
     count: np.ndarray  # how many runs reached each trial
-    final: tuple[float, float]  # mean, std of each run's score at its last trial
+    final: tuple[float, float]  # mean, std of each run's score at its last trial (NaN: no score)
     median_seconds: float  # median wall seconds per trial over all the group's trials
+    success: tuple[int, int] = (0, 0)  # (runs whose kept execution achieved the effect, runs that say)
 
     @property
     def seeds(self) -> list[int | None]:
         return sorted((r.seed for r in self.runs), key=lambda s: (s is None, s))
 
     def at(self, trial: int) -> tuple[float, float] | None:
-        """(mean, std) of the best-so-far score at ``trial`` (1-based), None if no run got there."""
+        """(mean, std) of the best-so-far score at ``trial`` (1-based), None if no run got there (NaN: no score)."""
         return (float(self.mean[trial - 1]), float(self.std[trial - 1])) if trial <= len(self.mean) else None
+
+    @property
+    def success_rate(self) -> str:
+        """``"k/n"`` runs whose kept execution achieved the task's effect, or "—" when no run records it."""
+        return "—" if self.success[1] == 0 else f"{self.success[0]}/{self.success[1]}"
 
 
 @dataclass
@@ -122,7 +139,7 @@ def read_run(folder: Path) -> RunResult:
     summary = _read_json(folder / "summary.json")
     tree = _read_config(folder / "config.yaml")
     config = flatten(tree)
-    best, seconds = _read_trials(folder / "trials.csv")
+    best, seconds, kept_success = _read_trials(folder / "trials.csv")
     names = {g: meta.get(g) or _option_name(g, tree.get(g), summary.get(g)) for g in GROUPS}
     planned = _first(meta.get("trials"), config.get("trials"), summary.get("trials"))
     seed = _first(meta.get("seed"), config.get("seed"), summary.get("seed"))
@@ -135,7 +152,7 @@ def read_run(folder: Path) -> RunResult:
     return RunResult(
         path=folder, seed=None if seed is None else int(seed), status=status,
         trials_planned=None if planned is None else int(planned), trials_done=len(best),
-        best_so_far=best, seconds=seconds, error=error, config=config, **names,
+        best_so_far=best, seconds=seconds, error=error, config=config, kept_success=kept_success, **names,
     )
 
 
@@ -178,17 +195,32 @@ def _read_config(path: Path) -> dict:
         return {}
 
 
-def _read_trials(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(best_score, seconds) per trial; stops at the first row that does not parse (a cut-off last line)."""
-    best, seconds = [], []
+def _read_trials(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(best_score, seconds, kept execution's success) per trial.
+
+    An empty score cell (no exemplary trajectory) or a missing success column (older runs) reads
+    as NaN; reading stops at the first row that does not parse (a cut-off last line).
+    """
+    best, seconds, success, kept = [], [], [], []
     with open(path, newline="") as f:
         for row in csv.DictReader(f):
             try:
-                best.append(float(row["best_score"]))
                 seconds.append(float(row["seconds"]))
+                best.append(_optional(row["best_score"]))
+                success.append(_optional(row.get("success", "")))
+                kept_trial = int(row["best_trial"])
             except (KeyError, TypeError, ValueError):
+                seconds, best, success = seconds[: len(kept)], best[: len(kept)], success[: len(kept)]
                 break
-    return np.asarray(best, dtype=float), np.asarray(seconds, dtype=float)
+            kept.append(success[kept_trial - 1] if 1 <= kept_trial <= len(success) else float("nan"))
+    return np.asarray(best, dtype=float), np.asarray(seconds, dtype=float), np.asarray(kept, dtype=float)
+
+
+def _optional(cell: str | None) -> float:
+    """A number cell; empty means "does not exist" (NaN). None (a short row) is an error."""
+    if cell is None:
+        raise ValueError("short row")
+    return float("nan") if cell == "" else float(cell)
 
 
 def _first(*values):
@@ -226,12 +258,17 @@ def _summarise_group(key: tuple[str, str, str], runs: list[RunResult]) -> GroupS
         scores[i, : run.trials_done] = run.best_so_far
     reached = ~np.isnan(scores)
     count = reached.sum(axis=0)
-    mean = np.where(reached, scores, 0.0).sum(axis=0) / count
-    std = np.sqrt(np.where(reached, (scores - mean) ** 2, 0.0).sum(axis=0) / count)
+    with np.errstate(invalid="ignore", divide="ignore"):  # no run scored: NaN ("absent"), never 0
+        mean = np.where(reached, scores, 0.0).sum(axis=0) / count
+        std = np.sqrt(np.where(reached, (scores - mean) ** 2, 0.0).sum(axis=0) / count)
     finals = np.array([r.best_so_far[-1] for r in runs])
+    finals = finals[np.isfinite(finals)]
+    final = (float(finals.mean()), float(finals.std())) if len(finals) else (float("nan"), float("nan"))
+    kept = np.array([r.kept_success[-1] if len(r.kept_success) else np.nan for r in runs])
+    known = kept[np.isfinite(kept)]
     seconds = np.concatenate([r.seconds for r in runs])
-    return GroupSummary(*key, runs=runs, mean=mean, std=std, count=count,
-                        final=(float(finals.mean()), float(finals.std())), median_seconds=float(np.median(seconds)))
+    return GroupSummary(*key, runs=runs, mean=mean, std=std, count=count, final=final,
+                        median_seconds=float(np.median(seconds)), success=(int(known.sum()), len(known)))
 
 
 def _group_warnings(key: tuple[str, str, str], runs: list[RunResult], root: Path | None) -> list[str]:
@@ -275,11 +312,13 @@ def _write(root: Path, out: str | Path | None) -> tuple[Summary, dict[str, Path]
 
 def markdown_table(groups: list[GroupSummary]) -> str:
     """The results table, one row per group."""
-    head = ["task", "optimizer", "objective", "seeds", *(f"score @{k}" for k in CHECKPOINTS), "final", "s/trial"]
+    head = ["task", "optimizer", "objective", "seeds", *(f"score @{k}" for k in CHECKPOINTS), "final", "success",
+            "s/trial"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for g in groups:
         cells = [g.task, g.optimizer, g.objective, f"{len(g.runs)} ({', '.join(map(str, g.seeds))})",
-                 *(_mean_std(g.at(k)) for k in CHECKPOINTS), _mean_std(g.final), f"{g.median_seconds:.2f}"]
+                 *(_mean_std(g.at(k)) for k in CHECKPOINTS), _mean_std(g.final), g.success_rate,
+                 f"{g.median_seconds:.2f}"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -290,6 +329,8 @@ def markdown(root: Path, runs: list[RunResult], summary: Summary, written: dict[
             f"{len(runs)} run folders: {n_in} complete and included, {len(summary.excluded)} not included.", "",
             "Score: best-so-far evaluation score (0..1) of the best trial by objective so far, mean ± std "
             "(population) over the runs that reached the trial; final = each run's last trial; "
+            "\"absent\" = the runs' demo has no exemplary trajectory (a video file), so nothing was scored; "
+            "success = runs whose kept execution achieved the task's effect (task.effect above its threshold); "
             "s/trial = median wall seconds per trial.", "",
             markdown_table(summary.groups) if summary.groups else "No complete runs.", "", "## Figures", ""]
     text += [f"![{task}]({path.name})" for task, path in written.items() if path.suffix == ".png"] or ["None."]
@@ -310,14 +351,14 @@ def write_csv(summary: Summary, path: Path) -> None:
     """One row per group; empty cells where no run reached a checkpoint."""
     header = ["task", "optimizer", "objective", "n_runs", "seeds"]
     header += [f"score_at_{k}_{s}" for k in CHECKPOINTS for s in ("mean", "std")]
-    header += ["final_mean", "final_std", "median_s_per_trial"]
+    header += ["final_mean", "final_std", "success_runs", "success_known", "median_s_per_trial"]
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(header)
         for g in summary.groups:
             at = [v for k in CHECKPOINTS for v in (g.at(k) or ("", ""))]
             writer.writerow([g.task, g.optimizer, g.objective, len(g.runs), ";".join(map(str, g.seeds)),
-                             *(_number(v) for v in [*at, *g.final, g.median_seconds])])
+                             *(_number(v) for v in [*at, *g.final]), *g.success, _number(g.median_seconds)])
 
 
 def plot_task(task: str, groups: list[GroupSummary], out: Path, colours: dict) -> Path:
@@ -358,11 +399,13 @@ def _colours(summary: Summary) -> dict[tuple[str, str], tuple[Any, str]]:
 
 
 def _mean_std(value: tuple[float, float] | None) -> str:
-    return "—" if value is None else f"{value[0]:.3f} ± {value[1]:.3f}"
+    if value is None:
+        return "—"
+    return "absent" if not np.isfinite(value[0]) else f"{value[0]:.3f} ± {value[1]:.3f}"
 
 
 def _number(value) -> str:
-    return "" if value == "" else f"{value:.6g}"
+    return "" if value == "" or not np.isfinite(value) else f"{value:.6g}"
 
 
 def _relative(path: Path, root: Path | None) -> str:

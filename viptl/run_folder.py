@@ -30,19 +30,29 @@ from omegaconf import DictConfig, OmegaConf
 
 @dataclass(frozen=True)
 class TrialRecord:
-    """One trial. Times in seconds; ``best_*`` refer to the best trial by objective so far."""
+    """One trial. Times in seconds; ``best_*`` refer to the best trial by objective so far.
+
+    ``score``, ``distance`` (m) and ``best_score`` are None when the demo has no exemplary
+    trajectory (a video file): ``trials.csv`` leaves those cells empty, never 0. ``effect`` is
+    ``task.effect`` of the execution (task units: m, rad, mixing index), ``success`` whether it
+    passed ``task.effect_threshold``; ``tracking_m`` the largest distance between the executed
+    and the planned position (m).
+    """
 
     trial: int
     params: np.ndarray
     objective: float
-    score: float
-    distance: float
+    score: float | None
+    distance: float | None
     best_trial: int
     best_objective: float
-    best_score: float
+    best_score: float | None
     seconds: float
     propose_seconds: float
     stable: bool
+    effect: float | None = None
+    success: bool | None = None
+    tracking_m: float | None = None
 
 
 def param_names(n_params: int) -> list[str]:
@@ -64,7 +74,8 @@ class RunFolder:
         self._columns = (
             ["trial"]
             + param_names(n_params)
-            + ["objective", "score", "distance", "best_trial", "best_objective", "best_score", "seconds", "propose_seconds", "stable"]
+            + ["objective", "score", "distance", "best_trial", "best_objective", "best_score", "seconds", "propose_seconds",
+               "stable", "effect", "success", "tracking_m"]
         )
         self._n_params = n_params
         with open(self.trials_path, "w", newline="") as f:
@@ -80,9 +91,10 @@ class RunFolder:
         row = (
             [record.trial]
             + [f"{v:.6g}" for v in params]
-            + [f"{record.objective:.6g}", f"{record.score:.6g}", f"{record.distance:.6g}", record.best_trial,
-               f"{record.best_objective:.6g}", f"{record.best_score:.6g}", f"{record.seconds:.4g}",
-               f"{record.propose_seconds:.4g}", int(record.stable)]
+            + [f"{record.objective:.6g}", _cell(record.score), _cell(record.distance), record.best_trial,
+               f"{record.best_objective:.6g}", _cell(record.best_score), f"{record.seconds:.4g}",
+               f"{record.propose_seconds:.4g}", int(record.stable), _cell(record.effect),
+               "" if record.success is None else int(record.success), _cell(record.tracking_m)]
         )
         with open(self.trials_path, "a", newline="") as f:
             csv.writer(f).writerow(row)
@@ -135,13 +147,22 @@ def _now() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
 
+def _cell(value: float | None) -> str:
+    """A CSV cell: the number, or empty for a value that does not exist (never 0)."""
+    return "" if value is None else f"{value:.6g}"
+
+
 def read_trials(path: str | os.PathLike) -> list[dict[str, float]]:
-    """Read a ``trials.csv`` back as a list of rows (numbers as floats, ``trial`` as int)."""
+    """Read a ``trials.csv`` back as a list of rows (numbers as floats, ``trial`` as int).
+
+    An empty cell (a score without an exemplary trajectory, a column an older run lacks) reads
+    as NaN.
+    """
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     out = []
     for row in rows:
-        parsed = {k: float(v) for k, v in row.items()}
+        parsed = {k: float(v) if v not in ("", None) else float("nan") for k, v in row.items()}
         parsed["trial"] = int(parsed["trial"])
         out.append(parsed)
     return out

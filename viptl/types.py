@@ -35,6 +35,11 @@ class Rollout:
         agent_masks: (F, H, W) bool, True where the agent (robot or hand) is visible.
         frame_times: (F,) seconds since t = 0 of each frame.
         sim_warnings: simulator warning counts raised during the episode (empty when clean).
+        reference: (T, 3) the reference positions the controller tracked, metres, one per
+            control step (None when the backend does not report it).
+        initial_object_state, final_object_state: ``task.object_state`` when the episode began
+            (the scene reset, before moving to the trajectory's start) and when it ended, for
+            ``task.effect`` (None when the backend cannot observe the objects).
     """
 
     ee_positions: np.ndarray
@@ -43,11 +48,21 @@ class Rollout:
     agent_masks: np.ndarray
     frame_times: np.ndarray
     sim_warnings: dict[str, int] = field(default_factory=dict)
+    reference: np.ndarray | None = None
+    initial_object_state: np.ndarray | None = None
+    final_object_state: np.ndarray | None = None
 
     @property
     def stable(self) -> bool:
         """True when the simulator reported no instability during the episode."""
         return not self.sim_warnings
+
+    @property
+    def tracking_error(self) -> float | None:
+        """Largest distance (m) between the executed and the reference position at a control step; None if unknown."""
+        if self.reference is None or len(self.reference) != len(self.ee_positions):
+            return None
+        return float(np.linalg.norm(self.ee_positions - self.reference, axis=1).max())
 
 
 @dataclass(frozen=True)

@@ -6,3 +6,5 @@ defaults:
 n_basis: 50        # von Mises basis functions per period
 alpha_z: 25.0      # transformation-system gain (beta_z = alpha_z / 4)
 alpha_g: 0.3183    # goal-filter rate per radian of phase (1/pi: tracks the per-period drift)
+feasible: true     # shrink each motion about its centre until it respects backend.max_speed and the workspace (false: the paper's setting; the backend clips)
+speed_margin: 0.9  # fraction of backend.max_speed the plan may use

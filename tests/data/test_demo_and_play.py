@@ -17,14 +17,14 @@ SMALL = ["backend.image_size=32", "backend.settle_s=0.05", "task.period_s=1.0", 
 def test_human_trajectory_varies_speed_phase_and_jitter():
     task = WipingTask(period_s=1.0)
     src = DemoSource(n_periods=3, seed=1)
-    traj, n, speed = src.human_trajectory(task, np.random.default_rng(1))
+    traj, n, speed, _ = src.human_trajectory(task, np.random.default_rng(1))
     assert n == 3 and 0.85 <= speed <= 1.15
     assert traj.duration == pytest.approx(3 / speed, abs=0.01)
     # It is the exemplary motion at the demonstrator's speed, started somewhere in the first
     # quarter of the cycle, plus millimetres of jitter.
     diffs = [np.abs(traj.positions - task.exemplary_motion(speed * traj.times + p)).max() for p in np.linspace(0, 0.25, 251)]
     assert 1e-3 < min(diffs) < 4 * src.jitter_m
-    other, _, speed2 = DemoSource(n_periods=3, seed=2).human_trajectory(task, np.random.default_rng(2))
+    other, _, speed2, _ = DemoSource(n_periods=3, seed=2).human_trajectory(task, np.random.default_rng(2))
     assert speed2 != speed
 
 

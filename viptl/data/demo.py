@@ -2,8 +2,11 @@
 
 A generated demo is the human hand performing the task's exemplary motion the way a person
 would: at its own speed, starting at another point of the cycle, with a little hand jitter, for
-``n_periods`` periods. The true number of periods is stored with it as ground truth for tests
-and benchmarks; no method may read it (they estimate it from the frames).
+``n_periods`` periods. The true number of periods, the speed and the starting phase are stored
+with it as ground truth for evaluation, tests and benchmarks; no method may read them (methods
+estimate the periods from the frames). From them :meth:`Demo.exemplary_trajectory` gives the
+demo's exemplary trajectory tau_E: what the demonstrator did, without its jitter, which the
+evaluation score compares every execution with (``viptl.metrics``).
 """
 
 from __future__ import annotations
@@ -31,12 +34,41 @@ class Demo:
         source: "generated" or the path of the video file.
         true_periods: ground-truth number of periods (generated demos only); hidden from methods.
         speed: the demonstrator's speed relative to the task's nominal period (generated only).
+        phase_s: where in the task's cycle the demo starts, seconds of the task's exemplary
+            motion (``task.exemplary_motion(phase_s + speed * t)`` at demo time t; generated only).
     """
 
     video: Video
     source: str
     true_periods: int | None = None
     speed: float | None = None
+    phase_s: float | None = None
+
+    @property
+    def has_exemplary(self) -> bool:
+        """True when the demo's exemplary trajectory is known (a generated demo), so executions can be scored."""
+        return self.true_periods is not None and self.speed is not None and self.phase_s is not None
+
+    def exemplary_trajectory(self, task: Task, dt: float) -> Trajectory | None:
+        """tau_E, the demonstrator's own motion without its jitter, for the demo's true periods (evaluation only).
+
+        ``task.exemplary_motion(phase_s + speed * t)`` for demo time t in [0, true_periods *
+        period_s / speed], sampled every ``dt`` seconds of demo time and clipped to the
+        workspace, exactly as the hand's reference was made before its jitter was added. The
+        score compares it with an execution by fraction of progress (``viptl.metrics``), so the
+        robot may take its own time per period. None for a demo read from a file (nothing is
+        known of what its demonstrator did): its executions have no score.
+
+        Returns:
+            Positions (T, 3) in metres every ``dt`` seconds, or None.
+        """
+        if not self.has_exemplary:
+            return None
+        if dt <= 0:
+            raise ValueError(f"dt must be positive (seconds), got {dt}.")
+        duration = self.true_periods * task.period_s / self.speed
+        t = np.arange(int(round(duration / dt)) + 1) * dt
+        return Trajectory(positions=task.workspace.clip(task.exemplary_motion(self.speed * t + self.phase_s)), dt=dt)
 
     def save(self, path) -> None:
         """Write to a compressed ``.npz`` (frames, masks when known, metadata)."""
@@ -46,6 +78,8 @@ class Demo:
         if self.true_periods is not None:
             arrays["true_periods"] = np.array(self.true_periods)
             arrays["speed"] = np.array(self.speed)
+        if self.phase_s is not None:
+            arrays["phase_s"] = np.array(self.phase_s)
         with open(path, "wb") as f:
             np.savez_compressed(f, **arrays)
 
@@ -56,7 +90,8 @@ class Demo:
             video = Video(frames=d["frames"], fps=float(d["fps"]), agent_masks=masks)
             periods = int(d["true_periods"]) if "true_periods" in d.files else None
             speed = float(d["speed"]) if "speed" in d.files else None
-            return cls(video=video, source=str(d["source"]), true_periods=periods, speed=speed)
+            phase = float(d["phase_s"]) if "phase_s" in d.files else None
+            return cls(video=video, source=str(d["source"]), true_periods=periods, speed=speed, phase_s=phase)
 
 
 class DemoSource:
@@ -104,8 +139,8 @@ class DemoSource:
         self.seed = int(seed)
         self.dt = float(dt)
 
-    def human_trajectory(self, task: Task, rng: np.random.Generator) -> tuple[Trajectory, int, float]:
-        """The hand's reference: (trajectory, true number of periods, speed)."""
+    def human_trajectory(self, task: Task, rng: np.random.Generator) -> tuple[Trajectory, int, float, float]:
+        """The hand's reference: (trajectory, true number of periods, speed, starting phase in seconds)."""
         n_periods = self.n_periods or task.n_periods
         if n_periods < 2:
             raise ValueError(f"A demonstration must show at least 2 periods; the task has n_periods={n_periods}.")
@@ -115,7 +150,7 @@ class DemoSource:
         t = np.arange(int(round(duration / self.dt)) + 1) * self.dt
         positions = task.exemplary_motion(speed * t + phase)
         positions = positions + self._jitter(t, rng)
-        return Trajectory(positions=task.workspace.clip(positions), dt=self.dt), n_periods, speed
+        return Trajectory(positions=task.workspace.clip(positions), dt=self.dt), n_periods, speed, phase
 
     def _jitter(self, t: np.ndarray, rng: np.random.Generator, n_components: int = 6) -> np.ndarray:
         """Smooth jitter (T, 3): a sum of random low-frequency sinusoids of amplitude ~jitter_m."""
@@ -139,11 +174,14 @@ class DemoSource:
             log.info("demo: %d frames at %.1f fps from %s", len(video), video.fps, self.path)
             return Demo(video=video, source=str(self.path))
         rng = np.random.default_rng(self.seed)
-        trajectory, n_periods, speed = self.human_trajectory(task, rng)
+        trajectory, n_periods, speed, phase = self.human_trajectory(task, rng)
         with backend_factory(task=task, embodiment="human") as backend:
             rollout = backend.execute(trajectory)
         if len(rollout.frames) < MIN_FRAMES:
             raise ValueError(f"The generated demo has only {len(rollout.frames)} frames; raise backend.fps.")
         video = Video(frames=rollout.frames, fps=backend.fps, agent_masks=rollout.agent_masks)
-        log.info("demo: generated, %d periods at speed %.2f, %d frames at %.1f fps", n_periods, speed, len(video), video.fps)
-        return Demo(video=video, source="generated", true_periods=n_periods, speed=speed)
+        log.info(
+            "demo: generated, %d periods at speed %.2f from phase %.3f, %d frames at %.1f fps",
+            n_periods, speed, phase / task.period_s, len(video), video.fps,
+        )
+        return Demo(video=video, source="generated", true_periods=n_periods, speed=speed, phase_s=phase)

@@ -19,13 +19,17 @@ def _spec(cfg: DictConfig, *keys: str) -> dict:
     return {k: OmegaConf.to_container(cfg[k], resolve=True) for k in keys}
 
 
+DEMO_FORMAT = 2
+"""Version of the cached demo's contents (2: the starting phase is stored, for tau_E); older files are not read."""
+
+
 def load_demo(cfg: DictConfig, task: Task) -> Demo:
     """The human demonstration of ``cfg.demo``: read from ``demo.path``, or generated once and cached."""
     source = instantiate(cfg.demo)
     backend_factory = instantiate(cfg.backend)
     if source.path:
         return source.load(task, backend_factory, image_size=cfg.backend.image_size)
-    spec = _spec(cfg, "task", "backend", "demo")
+    spec = {**_spec(cfg, "task", "backend", "demo"), "format": DEMO_FORMAT}
     cache = ArtifactCache(cfg.paths.cache_dir)
     path = cache.get_or_create("demo", spec, lambda tmp: source.load(task, backend_factory, cfg.backend.image_size).save(tmp))
     return Demo.load(path)

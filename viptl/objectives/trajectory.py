@@ -6,29 +6,35 @@ only the evaluation may read.
 
 from __future__ import annotations
 
-from viptl.metrics import score_trajectory
+from viptl.metrics import Evaluator
 from viptl.objectives.base import Objective
 from viptl.tasks.base import Task
 from viptl.types import Rollout
 
 
 class TrajectoryObjective(Objective):
-    """Value = 1 - d / d_0, the score before clipping (see ``viptl.metrics``).
+    """Value = 1 - d / d_0 against the demo's tau_E, the score before clipping (see ``viptl.metrics``).
 
     Unclipped so the optimiser still sees a slope among trials worse than standing still.
 
     Args:
-        task: the task whose exemplary trajectory is the target.
-        dt: sampling period in seconds of the exemplary trajectory used for the comparison.
-        demo, keypoints, n_rep: unused (every objective is given them; this one reads no video and
-            compares against the task's own number of periods).
+        task: the task.
+        demo: the generated demonstration whose tau_E is the target (a demo read from a video
+            file has none, so this objective cannot be used with it).
+        dt: sampling period in seconds of tau_E used for the comparison.
+        keypoints, n_rep: unused (every objective is given them; this one reads no video).
     """
 
-    def __init__(self, task: Task, demo: object = None, keypoints: object = None, n_rep: int | None = None, dt: float = 0.01) -> None:
+    def __init__(self, task: Task, demo=None, keypoints: object = None, n_rep: int | None = None, dt: float = 0.01) -> None:
         if dt <= 0:
             raise ValueError(f"dt must be positive (seconds), got {dt}.")
+        if demo is None or not demo.has_exemplary:
+            raise ValueError(
+                "objective=trajectory compares executions with the generated demo's exemplary trajectory; "
+                "a demo read from a video file (demo.path) has none. Use objective=keypoint with it."
+            )
         self.task = task
-        self._exemplary = task.exemplary_trajectory(dt).positions
+        self._evaluate = Evaluator.for_demo(task, demo, dt)
 
     def __call__(self, rollout: Rollout) -> float:
-        return score_trajectory(rollout.ee_positions, self._exemplary, self.task.home).unclipped
+        return self._evaluate(rollout.ee_positions).unclipped

@@ -9,6 +9,14 @@ periods. The first period oscillates about the closed curve's centre; the goal t
 ``shift`` at each of the following period boundaries (``n_periods - 1`` steps in all), through
 the DMP's first-order goal filter, so positions and accelerations stay continuous.
 
+Executable by construction: given the backend's speed bound and the workspace box
+(:class:`MotionLimits`), :meth:`RhythmicPolicy.fit` shrinks the motion about its initial
+centre by the largest factor ``scale`` in (0, 1] that keeps the reference's peak speed below
+``speed_margin * max_speed`` and every position inside the box. The rDMP is linear in its
+forcing amplitude and its goal shift, so scaling both by ``scale`` scales the excursion
+``y(t) - goal`` exactly (one rollout gives the factor in closed form). The plan is then the
+motion: a velocity-bounded controller follows it without clipping.
+
 Typical use with an optimiser that proposes flat parameter vectors::
 
     policy = RhythmicPolicy(n_waypoints=6, n_periods=4, period_s=1.5, dt=0.002)
@@ -37,7 +45,7 @@ from viptl.policy.rdmp import (
 )
 from viptl.types import Trajectory
 
-__all__ = ["RhythmicPolicy", "RhythmicSkill", "periodic_curve"]
+__all__ = ["MotionLimits", "RhythmicPolicy", "RhythmicSkill", "feasible_scale", "periodic_curve"]
 
 _SKILL_FORMAT_VERSION = 1
 _DMP_PREFIX = "dmp__"
@@ -85,6 +93,51 @@ def periodic_curve(waypoints: np.ndarray, n_samples: int) -> tuple[np.ndarray, n
     return spline(phase), shift
 
 
+@dataclass(frozen=True)
+class MotionLimits:
+    """What an executed reference must respect.
+
+    Attributes:
+        max_speed: the largest end-effector speed the plan may ask for, m/s.
+        low, high: (3,) corners of the box every position must stay in, metres.
+    """
+
+    max_speed: float
+    low: np.ndarray
+    high: np.ndarray
+
+    def __post_init__(self) -> None:
+        if not self.max_speed > 0:
+            raise ValueError(f"MotionLimits.max_speed must be > 0 m/s, got {self.max_speed}.")
+        low, high = np.asarray(self.low, dtype=float), np.asarray(self.high, dtype=float)
+        if low.shape != (3,) or high.shape != (3,) or not np.all(low < high):
+            raise ValueError(f"MotionLimits needs a box with low < high on 3 axes, got {low} and {high}.")
+        object.__setattr__(self, "low", low)
+        object.__setattr__(self, "high", high)
+
+
+def feasible_scale(centre: np.ndarray, excursion: np.ndarray, velocity: np.ndarray, limits: MotionLimits) -> float:
+    """The largest k in [0, 1] such that ``centre + k * excursion`` stays in the box and ``k * velocity`` under the speed bound.
+
+    Args:
+        centre: (3,) the point the motion is scaled about, metres (inside the box, else 0 is returned).
+        excursion: (T, 3) positions minus ``centre``, metres.
+        velocity: (T, 3) velocities, m/s.
+        limits: the bounds.
+    """
+    centre = np.asarray(centre, dtype=float)
+    if not np.all((centre >= limits.low) & (centre <= limits.high)):
+        return 0.0
+    k = 1.0
+    peak = float(np.linalg.norm(velocity, axis=1).max())
+    if peak > limits.max_speed:
+        k = limits.max_speed / peak
+    with np.errstate(divide="ignore"):
+        up = np.where(excursion > 0, (limits.high - centre) / excursion, np.inf)
+        down = np.where(excursion < 0, (limits.low - centre) / excursion, np.inf)
+    return float(max(0.0, min(k, up.min(), down.min())))
+
+
 @dataclass(eq=False)
 class RhythmicSkill:
     """A periodic skill fitted from waypoints.
@@ -96,6 +149,9 @@ class RhythmicSkill:
         period_s: nominal period in seconds.
         n_periods: nominal number of periods of :meth:`trajectory`.
         dt: output sampling interval in seconds.
+        scale: the factor in (0, 1] the motion about its initial centre (oscillation and drift)
+            was shrunk by to respect the backend's limits; 1 when the waypoints' motion was
+            feasible as it is (see :class:`RhythmicPolicy`).
     """
 
     dmp: RhythmicDMP
@@ -104,6 +160,7 @@ class RhythmicSkill:
     period_s: float
     n_periods: int
     dt: float
+    scale: float = 1.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.dmp, RhythmicDMP) or not self.dmp.is_fitted:
@@ -120,6 +177,9 @@ class RhythmicSkill:
         self.period_s = _positive_float(self.period_s, "period_s")
         self.n_periods = _positive_int(self.n_periods, "n_periods")
         self.dt = _positive_float(self.dt, "dt")
+        self.scale = float(self.scale)
+        if not 0.0 <= self.scale <= 1.0:
+            raise ValueError(f"scale must lie in [0, 1], got {self.scale}")
 
     def rollout(
         self,
@@ -134,7 +194,7 @@ class RhythmicSkill:
             n_periods: number of periods (default: the skill's ``n_periods``).
             period_s: base period in seconds (default: the skill's ``period_s``).
             amplitude: scale (>= 0) of the oscillation about the (moving) centre; the drift per
-                period is not scaled.
+                period is not scaled. Both come on top of the skill's feasibility ``scale``.
             speed: frequency multiplier (> 0); the executed period is ``period_s / speed``. No
                 refitting is involved: the DMP's time constant is scaled.
 
@@ -149,7 +209,8 @@ class RhythmicSkill:
         speed = _positive_float(speed, "speed")
         tau = tau_for_period(base / speed)
         return self.dmp.rollout(
-            n_periods, self.dt, tau=tau, amplitude=amplitude, goal_shift=self.shift, first_shift_period=0
+            n_periods, self.dt, tau=tau, amplitude=amplitude * self.scale, goal_shift=self.scale * self.shift,
+            first_shift_period=0,
         )
 
     def trajectory(
@@ -199,6 +260,7 @@ class RhythmicSkill:
             "period_s": np.array(self.period_s),
             "n_periods": np.array(self.n_periods),
             "dt": np.array(self.dt),
+            "scale": np.array(self.scale),
         }
         for key, value in self.dmp.to_dict().items():
             arrays[_DMP_PREFIX + key] = np.asarray(value)
@@ -245,6 +307,7 @@ class RhythmicSkill:
             period_s=float(contents["period_s"]),
             n_periods=_as_int(contents["n_periods"], "n_periods"),
             dt=float(contents["dt"]),
+            scale=float(contents["scale"]) if "scale" in contents else 1.0,
         )
 
 
@@ -264,6 +327,15 @@ class RhythmicPolicy:
             (>= 2 * n_basis).
         width: von Mises concentration of the DMP bases; ``None`` uses
             :func:`~viptl.policy.rdmp.default_width`.
+        limits: the speed bound and box the reference must respect (the experiment passes the
+            backend's ``max_speed`` and the task's workspace); None fits the waypoints' motion
+            as it is.
+        feasible: with ``limits``, shrink every fitted motion until it respects them (see the
+            module docstring); False executes the motion as the waypoints give it, and the
+            backend then clips speed and position (the paper's setting, and what the GP then
+            models is the clipping).
+        speed_margin: fraction (0, 1] of ``limits.max_speed`` the plan may use, so finite
+            differences of the sampled reference stay below the bound too.
 
     Raises:
         ValueError: on invalid arguments.
@@ -280,6 +352,9 @@ class RhythmicPolicy:
         alpha_g: float = 1.0 / np.pi,
         samples_per_period: int = 200,
         width: float | None = None,
+        limits: MotionLimits | None = None,
+        feasible: bool = True,
+        speed_margin: float = 0.9,
     ) -> None:
         self.n_waypoints = _as_int(n_waypoints, "n_waypoints")
         if self.n_waypoints < 3:
@@ -300,6 +375,11 @@ class RhythmicPolicy:
         self.width = RhythmicDMP(
             n_basis=self.n_basis, width=width, alpha_z=self.alpha_z, alpha_g=self.alpha_g
         ).width
+        if not 0.0 < speed_margin <= 1.0:
+            raise ValueError(f"policy.speed_margin must lie in (0, 1] (a fraction of the speed bound), got {speed_margin}")
+        self.feasible = bool(feasible)
+        self.speed_margin = float(speed_margin)
+        self.limits = limits
         if self.samples_per_period < max(2 * self.n_basis, 8):
             raise ValueError(
                 f"samples_per_period must be >= {max(2 * self.n_basis, 8)} (2 * n_basis), "
@@ -351,7 +431,7 @@ class RhythmicPolicy:
         curve, shift = periodic_curve(waypoints, self.samples_per_period)
         dmp = RhythmicDMP(n_basis=self.n_basis, width=self.width, alpha_z=self.alpha_z, alpha_g=self.alpha_g)
         dmp.fit(curve, tau=tau_for_period(self.period_s))
-        return RhythmicSkill(
+        skill = RhythmicSkill(
             dmp=dmp,
             waypoints=waypoints,
             shift=shift,
@@ -359,6 +439,12 @@ class RhythmicPolicy:
             n_periods=self.n_periods,
             dt=self.dt,
         )
+        if self.limits is None or not self.feasible:
+            return skill
+        full = skill.rollout()
+        bound = MotionLimits(self.speed_margin * self.limits.max_speed, self.limits.low, self.limits.high)
+        skill.scale = feasible_scale(dmp.goal, full.y - dmp.goal, full.dy, bound)
+        return skill
 
     def trajectory(self, waypoints: np.ndarray) -> Trajectory:
         """Shorthand for ``fit(waypoints).trajectory()``.

@@ -28,7 +28,8 @@ class RunStart:
         demo_keypoints: (F_H, K, 2) the demo's keypoints as (x, y) fractions of the image in [0, 1],
             or None when the objective uses no keypoints.
         n_samples: N_s, the number of time-aligned frames the objective compares per execution.
-        exemplary: (T, 3) the exemplary end-effector trajectory in metres (display only).
+        exemplary: (T, 3) the demo's exemplary end-effector trajectory tau_E in metres (display
+            only); None for a demo read from a file.
         waypoint_bounds: (2, L, 3) lower and upper waypoint bounds in metres.
         periodicity: the periodicity record (``periodicity.json``).
         play: per embodiment ("robot", "human") a summary dict of the play data the run used
@@ -40,7 +41,7 @@ class RunStart:
     demo: Video
     demo_keypoints: np.ndarray | None
     n_samples: int
-    exemplary: np.ndarray
+    exemplary: np.ndarray | None
     waypoint_bounds: np.ndarray
     periodicity: dict
     play: dict[str, dict] = field(default_factory=dict)

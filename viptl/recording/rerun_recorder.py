@@ -4,14 +4,15 @@ Open it with ``rerun <run dir>/recording.rrd``. Two timelines:
 
 * ``trial`` (1, 2, ...): per trial, the executed end-effector path, the waypoints, the best path
   so far and the scalars ``objective``, ``score``, ``best_score``, ``best_objective``,
-  ``seconds``, and a text log line.
+  ``seconds``, ``effect`` (``task.effect``) and ``tracking_m``, and a text log line (a demo read
+  from a file has no score: those scalars are not logged).
 * ``frame``: the N_s time-aligned frame pairs the objective compares, trial after trial: frame
   ``(trial - 1) * N_s + i`` holds demo frame i and robot frame i (downscaled JPEGs) with their
   keypoints drawn over them. Per-trial data is logged at the trial's first frame too, so both
   timelines show everything.
 
-Static (on every timeline): the exemplary end-effector trajectory (display only: no method reads
-it), the waypoint box, the robot play's end-effector positions, and text documents with the run,
+Static (on every timeline): the demo's exemplary end-effector trajectory tau_E (display only: no
+method reads it; absent for a demo read from a file), the waypoint box, the robot play's end-effector positions, and text documents with the run,
 the periodicity estimate and the play data summary.
 
 Entity paths (metres in ``world/``, pixels of the logged image in ``video/``)::
@@ -19,6 +20,7 @@ Entity paths (metres in ``world/``, pixels of the logged image in ``video/``)::
     world/exemplary  world/executed  world/best  world/waypoints  world/waypoint_box  world/play
     video/demo  video/demo/keypoints  video/robot  video/robot/keypoints
     scalars/objective  scalars/score  scalars/best_score  scalars/best_objective  scalars/seconds
+    scalars/effect  scalars/tracking_m
     log  run  periodicity  play/robot  play/human
 
 A failed run's recording holds every trial up to the failure.
@@ -147,7 +149,8 @@ class RerunRecorder(Recorder):
             self._log(f"play/{embodiment}", rr.TextDocument(markdown_table(summary), media_type="text/markdown"), static=True)
         if not run.play:
             self._log("play/none", rr.TextDocument("This run used no play data."), static=True)
-        self._log("world/exemplary", rr.LineStrips3D([run.exemplary], colors=[EXEMPLARY], radii=0.002, labels=["exemplary"]), static=True)
+        if run.exemplary is not None:  # a demo read from a file has none
+            self._log("world/exemplary", rr.LineStrips3D([run.exemplary], colors=[EXEMPLARY], radii=0.002, labels=["exemplary"]), static=True)
         low, high = (np.asarray(b, float).reshape(-1, 3) for b in run.waypoint_bounds)
         self._log("world/waypoint_box", rr.LineStrips3D(box_edges(low.min(0), high.max(0)), colors=[(200, 200, 200)], radii=0.0007), static=True)
         if run.play_ee_positions is not None and len(run.play_ee_positions):
@@ -166,11 +169,15 @@ class RerunRecorder(Recorder):
                                                  labels=[f"w{i + 1}" for i in range(np.asarray(waypoints).reshape(-1, 3).shape[0])]))
         if record.best_trial == k:
             self._log("world/best", rr.LineStrips3D([rollout.ee_positions], colors=[BEST], radii=0.0025, labels=[f"best: trial {k}"]))
-        for name in ("objective", "score", "best_score", "best_objective", "seconds"):
-            self._log(f"scalars/{name}", rr.Scalars(float(getattr(record, name))))
+        for name in ("objective", "score", "best_score", "best_objective", "seconds", "effect", "tracking_m"):
+            value = getattr(record, name)
+            if value is not None:  # no score without an exemplary trajectory; no effect without object state
+                self._log(f"scalars/{name}", rr.Scalars(float(value)))
         level = "INFO" if rollout.stable else "WARN"
         self._log("log", rr.TextLog(
-            f"trial {k}: objective {record.objective:.4f}, score {record.score:.3f}; best score {record.best_score:.3f} (trial {record.best_trial})"
+            f"trial {k}: objective {record.objective:.4f}, score {_fmt(record.score)}, effect {_fmt(record.effect)}"
+            f"{'' if record.success is None else (' (success)' if record.success else ' (no success)')}; "
+            f"best score {_fmt(record.best_score)} (trial {record.best_trial})"
             + ("" if rollout.stable else "; simulator unstable"), level=level))
         if self.frames and len(rollout.frames):
             self._trial_frames(k, rollout, robot_keypoints)
@@ -251,3 +258,7 @@ def record_replay(
     stream.flush()
     stream.disconnect()
     return path
+
+
+def _fmt(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.3f}"

@@ -136,6 +136,7 @@ class MujocoBackend(Backend):
         if not np.all(np.isfinite(positions)):
             raise ValueError("The trajectory contains NaN or infinite positions.")
         self.reset()
+        initial_state = np.array(self.task.object_state(self.physics), dtype=float, copy=True)
         self._move_to(positions[0])
 
         n_control = int(np.floor(trajectory.duration / self.control_dt + 1e-9)) + 1
@@ -167,6 +168,9 @@ class MujocoBackend(Backend):
             agent_masks=np.stack(masks) if masks else np.zeros((0, size, size), bool),
             frame_times=frame_times if self.render else np.zeros(0),
             sim_warnings=warnings,
+            reference=reference,
+            initial_object_state=initial_state,
+            final_object_state=np.array(self.task.object_state(self.physics), dtype=float, copy=True),
         )
 
     def close(self) -> None:
