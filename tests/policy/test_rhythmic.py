@@ -292,3 +292,45 @@ def test_policy_acceleration_is_continuous_at_period_boundaries() -> None:
     tau = PERIOD_S / (2 * math.pi)
     jump = 25.0 * 25.0 / 4 * np.abs(SHIFT).max() / tau**2
     assert coarse < 0.01 * jump
+
+
+# ------------------------------------------------------------------ executable by construction
+def _fast_waypoints() -> np.ndarray:
+    """A wide period (0.4 m strokes in 1 s): far above 0.5 m/s as it is."""
+    return np.array([[-0.2, 0.0, 0.1], [0.0, 0.1, 0.1], [0.2, 0.0, 0.1], [0.0, -0.1, 0.1], [-0.2, 0.05, 0.1]])
+
+
+def test_feasible_motion_respects_the_speed_bound_and_the_box(tmp_path):
+    from viptl.policy.rhythmic import MotionLimits
+
+    limits = MotionLimits(0.5, np.array([-0.15, -0.3, 0.0]), np.array([0.3, 0.3, 0.3]))
+    free = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01).fit(_fast_waypoints())
+    skill = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, limits=limits, speed_margin=0.9).fit(_fast_waypoints())
+    y_free, y = free.trajectory().positions, skill.trajectory().positions
+    speed = lambda p: np.linalg.norm(np.diff(p, axis=0), axis=1) / 0.01  # noqa: E731
+    assert speed(y_free).max() > 1.0 and 0 < skill.scale < 1
+    assert speed(y).max() <= 0.9 * 0.5 * 1.001
+    assert np.all(y >= limits.low - 1e-9) and np.all(y <= limits.high + 1e-9)
+    # The plan is the free motion shrunk about its initial centre: oscillation and drift alike.
+    centre = free.dmp.goal
+    np.testing.assert_allclose(y, centre + skill.scale * (y_free - centre), atol=1e-9)
+    # The largest such factor: the speed bound or the box is active.
+    speed_active = np.isclose(speed(y).max(), 0.45, rtol=0.02)
+    box_active = np.isclose(y.min(axis=0), limits.low, atol=1e-6).any() or np.isclose(y.max(axis=0), limits.high, atol=1e-6).any()
+    assert speed_active or box_active
+    # The factor travels with the saved skill.
+    loaded = RhythmicSkill.load(skill.save(tmp_path / "skill"))
+    assert loaded.scale == skill.scale
+    np.testing.assert_allclose(loaded.trajectory().positions, y)
+
+
+def test_feasible_leaves_a_slow_motion_alone_and_can_be_switched_off():
+    from viptl.policy.rhythmic import MotionLimits
+
+    limits = MotionLimits(0.5, np.full(3, -1.0), np.full(3, 1.0))
+    slow = 0.1 * _fast_waypoints()
+    assert RhythmicPolicy(n_waypoints=5, n_periods=2, period_s=1.0, dt=0.01, limits=limits).fit(slow).scale == 1.0
+    off = RhythmicPolicy(n_waypoints=5, n_periods=2, period_s=1.0, dt=0.01, limits=limits, feasible=False)
+    assert off.fit(_fast_waypoints()).scale == 1.0
+    with pytest.raises(ValueError, match="speed_margin"):
+        RhythmicPolicy(n_waypoints=5, n_periods=2, period_s=1.0, dt=0.01, speed_margin=0.0)
