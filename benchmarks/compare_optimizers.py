@@ -1,25 +1,32 @@
-"""ViPTL against its baselines: best-so-far hidden score after 10, 25 and 50 trials.
+"""ViPTL against its baselines: best-so-far hidden score after 10, 25 and 50 trials, success, tracking.
 
-    python benchmarks/compare_optimizers.py                       # 3 tasks x 4 optimizers x seeds 0-2, 50 trials
+    python benchmarks/compare_optimizers.py                       # 3 tasks x 5 optimizers x seeds 0-2 (+ demo seeds 1, 2), 50 trials
+    python benchmarks/compare_optimizers.py objective=trajectory --out outputs/benchmarks/compare_oracle
     python benchmarks/compare_optimizers.py --tasks wiping --seeds 0 --trials 20
     python benchmarks/compare_optimizers.py --report-only         # re-print the table from finished runs
 
 Every run is ``python run.py task=T optimizer=O seed=S trials=N threads=1`` with the default
-(keypoint) objective, in its own folder under ``--out`` (default
-``outputs/benchmarks/compare_optimizers``), ``--jobs`` at a time (one torch thread each).
-Finished runs (a ``summary.json``) are not run again, so an interrupted benchmark resumes
-where it stopped. Runs go seed by seed, so a partial benchmark has whole seeds.
+(keypoint) objective unless an override says otherwise, in its own folder under ``--out``
+(default ``outputs/benchmarks/compare_optimizers``), ``--jobs`` at a time (one torch thread
+each). For the optimizers of ``--demo-seed-optimizers`` (viptl and viptl_paper) it adds one run
+per task and demo seed of ``--demo-seeds`` (1 and 2: demos of another speed and phase) with
+``demo.seed=D`` at optimizer seed 0. Finished runs (a ``summary.json``) are not run again, so an
+interrupted benchmark resumes where it stopped. Runs go seed by seed, so a partial benchmark has
+whole seeds.
 
 The figure of a run after k trials is the hidden score of the execution it would keep: the
-best trial by objective among the first k (``best_score`` in ``trials.csv``). The table gives
-its mean +- std over seeds, and the median seconds per trial. Targets, for every task: viptl
->= 0.8 at trial 50, and viptl ahead of turbo, bo and random at trials 10 and 50.
+best trial by objective among the first k (``best_score`` in ``trials.csv``), against its demo's
+exemplary trajectory. The table gives its mean +- std over the runs, the share of runs whose
+kept execution (after the last trial) achieved the task's effect, the largest tracking error
+of the kept executions (mm: executed vs planned position), and the median seconds per trial.
+Targets, for every task: viptl >= 0.85 at trial 50 and >= 0.7 at trial 10 over its 5 runs
+(3 seeds + 2 demo seeds), the effect in >= 4 of 5, ahead of bo, turbo and random by >= 0.1 at
+trial 50; kept skills tracked within 10 mm. With ``objective=trajectory``: viptl >= 0.9 at 50.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import subprocess
 import sys
@@ -29,62 +36,89 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from viptl.run_folder import read_trials  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 CHECKPOINTS = (10, 25, 50)
 
 
-def run_dir(out: Path, task: str, optimizer: str, seed: int) -> Path:
-    return out / task / f"{optimizer}_seed{seed}"
+def run_dir(out: Path, task: str, optimizer: str, seed: int, demo_seed: int = 0) -> Path:
+    return out / task / (f"{optimizer}_seed{seed}" + (f"_demo{demo_seed}" if demo_seed else ""))
 
 
-def launch(out: Path, task: str, optimizer: str, seed: int, trials: int, overrides: list[str]) -> str:
-    folder = run_dir(out, task, optimizer, seed)
+def launch(out: Path, task: str, optimizer: str, seed: int, demo_seed: int, trials: int, overrides: list[str]) -> str:
+    folder = run_dir(out, task, optimizer, seed, demo_seed)
+    name = f"{task} {optimizer} seed {seed}" + (f" demo seed {demo_seed}" if demo_seed else "")
     if (folder / "summary.json").exists():
-        return f"{task} {optimizer} seed {seed}: done before"
+        return f"{name}: done before"
     folder.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "run.py", f"task={task}", f"optimizer={optimizer}", f"seed={seed}", f"trials={trials}",
-           "threads=1", f"hydra.run.dir={folder}", *overrides]
+           "threads=1", f"hydra.run.dir={folder}", *([f"demo.seed={demo_seed}"] if demo_seed else []), *overrides]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     started = time.perf_counter()
     with open(folder / "stdout.log", "w") as log:
         result = subprocess.run(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env=env)
     status = "ok" if result.returncode == 0 else f"FAILED (exit {result.returncode}, see {folder / 'stdout.log'})"
-    return f"{task} {optimizer} seed {seed}: {status} in {time.perf_counter() - started:.0f} s"
+    return f"{name}: {status} in {time.perf_counter() - started:.0f} s"
 
 
 def read_run(folder: Path) -> dict | None:
-    """Best-so-far scores (by objective) and seconds per trial of a finished run, or None."""
+    """A finished run: best-so-far scores, seconds per trial, the kept execution's success and tracking (m); else None."""
     if not (folder / "summary.json").exists():
         return None
-    with open(folder / "trials.csv", newline="") as f:
-        rows = list(csv.DictReader(f))
-    return {"best_score": np.array([float(r["best_score"]) for r in rows]), "seconds": np.array([float(r["seconds"]) for r in rows])}
+    rows = read_trials(folder / "trials.csv")
+    kept = rows[int(rows[-1]["best_trial"]) - 1]
+    return {
+        "best_score": np.array([r["best_score"] for r in rows]),
+        "seconds": np.array([r["seconds"] for r in rows]),
+        "success": kept.get("success", float("nan")),
+        "tracking_m": kept.get("tracking_m", float("nan")),
+    }
 
 
-def table(out: Path, tasks: list[str], optimizers: list[str], seeds: list[int], trials: int) -> str:
+def plan(tasks, optimizers, seeds, demo_seeds, demo_seed_optimizers) -> list[tuple[str, str, int, int]]:
+    """(task, optimizer, seed, demo seed) of every run, seed by seed, then the other demos."""
+    jobs = [(t, o, s, 0) for s in seeds for t in tasks for o in optimizers]
+    jobs += [(t, o, 0, d) for d in demo_seeds for t in tasks for o in optimizers if o in demo_seed_optimizers]
+    return jobs
+
+
+def table(out: Path, jobs: list[tuple[str, str, int, int]], trials: int) -> str:
     checkpoints = [k for k in CHECKPOINTS if k <= trials] or [trials]
-    head = "| task | optimizer | seeds | " + " | ".join(f"score @{k}" for k in checkpoints) + " | s/trial |"
-    lines = [head, "|" + "---|" * (4 + len(checkpoints))]
-    for task in tasks:
-        for optimizer in optimizers:
-            runs = [r for s in seeds if (r := read_run(run_dir(out, task, optimizer, s))) is not None]
-            if not runs:
-                lines.append(f"| {task} | {optimizer} | 0 | " + " | ".join("-" for _ in checkpoints) + " | - |")
-                continue
-            cells = []
-            for k in checkpoints:
-                values = [r["best_score"][k - 1] for r in runs if len(r["best_score"]) >= k]
-                cells.append(f"{np.mean(values):.3f} ± {np.std(values):.3f}" if values else "-")
-            seconds = np.median(np.concatenate([r["seconds"] for r in runs]))
-            lines.append(f"| {task} | {optimizer} | {len(runs)} | " + " | ".join(cells) + f" | {seconds:.1f} |")
+    head = "| task | optimizer | runs | " + " | ".join(f"score @{k}" for k in checkpoints) + " | success | max tracking mm | s/trial |"
+    lines = [head, "|" + "---|" * (6 + len(checkpoints))]
+    groups: dict[tuple[str, str], list[tuple[int, int]]] = {}
+    for task, optimizer, seed, demo_seed in jobs:
+        groups.setdefault((task, optimizer), []).append((seed, demo_seed))
+    for (task, optimizer), members in groups.items():
+        runs = [r for s, d in members if (r := read_run(run_dir(out, task, optimizer, s, d))) is not None]
+        if not runs:
+            lines.append(f"| {task} | {optimizer} | 0 of {len(members)} | " + " | ".join("-" for _ in checkpoints) + " | - | - | - |")
+            continue
+        cells = []
+        for k in checkpoints:
+            values = [r["best_score"][k - 1] for r in runs if len(r["best_score"]) >= k]
+            cells.append(f"{np.mean(values):.3f} ± {np.std(values):.3f}" if values else "-")
+        success = [r["success"] for r in runs if np.isfinite(r["success"])]
+        tracking = [r["tracking_m"] for r in runs if np.isfinite(r["tracking_m"])]
+        seconds = np.median(np.concatenate([r["seconds"] for r in runs]))
+        lines.append(
+            f"| {task} | {optimizer} | {len(runs)} of {len(members)} | " + " | ".join(cells)
+            + f" | {int(sum(success))}/{len(success)} | {1000 * max(tracking):.1f} | {seconds:.1f} |"
+            if tracking else f"| {task} | {optimizer} | {len(runs)} of {len(members)} | " + " | ".join(cells) + f" | - | - | {seconds:.1f} |"
+        )
     return "\n".join(lines)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--tasks", nargs="+", default=["wiping", "rope", "stirring"])
-    parser.add_argument("--optimizers", nargs="+", default=["viptl", "bo", "turbo", "random"])
+    parser.add_argument("--optimizers", nargs="+", default=["viptl", "viptl_paper", "bo", "turbo", "random"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--demo-seeds", nargs="*", type=int, default=[1, 2], help="extra demos (demo.seed), at optimizer seed 0")
+    parser.add_argument("--demo-seed-optimizers", nargs="*", default=["viptl", "viptl_paper"],
+                        help="the optimizers that also run on the extra demos")
     parser.add_argument("--trials", type=int, default=50)
     parser.add_argument("--jobs", type=int, default=2, help="runs at a time (one torch thread each)")
     parser.add_argument("--out", type=Path, default=ROOT / "outputs" / "benchmarks" / "compare_optimizers")
@@ -92,17 +126,19 @@ def main() -> None:
     parser.add_argument("overrides", nargs="*", help="config overrides for every run, e.g. objective=trajectory")
     args = parser.parse_args()
 
+    jobs = plan(args.tasks, args.optimizers, args.seeds, args.demo_seeds, args.demo_seed_optimizers)
     if not args.report_only:
-        jobs = [(t, o, s) for s in args.seeds for t in args.tasks for o in args.optimizers]
         with ThreadPoolExecutor(max_workers=args.jobs) as pool:
             for line in pool.map(lambda j: launch(args.out, *j, args.trials, args.overrides), jobs):
                 print(line, flush=True)
-    text = table(args.out, args.tasks, args.optimizers, args.seeds, args.trials)
+                (args.out / "table.md").write_text(table(args.out, jobs, args.trials) + "\n")  # partial results as they come
+    text = table(args.out, jobs, args.trials)
     print()
     print(text)
     (args.out / "table.md").parent.mkdir(parents=True, exist_ok=True)
     (args.out / "table.md").write_text(text + "\n")
-    print(f"\nTargets: viptl >= 0.8 at trial 50 and ahead of the others at trials 10 and 50 on every task. Table: {args.out / 'table.md'}")
+    print("\nTargets: viptl >= 0.85 at trial 50 and >= 0.7 at trial 10 on every task, success in >= 4 of 5 runs, ahead of "
+          f"bo, turbo and random by >= 0.1 at trial 50; max tracking <= 10 mm (oracle objective: >= 0.9). Table: {args.out / 'table.md'}")
 
 
 if __name__ == "__main__":

@@ -14,11 +14,16 @@ from the cache, exactly as ``run.py`` would):
   exemplary motion and moves the object, and (b) when the agent makes the same motion over a
   frozen scene (its body is moved kinematically, no physics step: the object stays still).
   (a) should be large and (b) near 0.
-* objective fidelity: for ``--policies`` random policies (waypoints uniform in the task's
-  bounds, as BO's first proposals), the Spearman rank correlation between the objective -D and
-  the hidden score. The clipped score in [0, 1] ties every policy worse than standing still at
-  0, so the correlation is computed with the unclipped score 1 - d/d0 (the target, >= 0.7) and
-  also printed with the clipped one.
+* objective fidelity: the Spearman rank correlation between the objective -D and the hidden
+  score (against the demo's tau_E, as every run is scored) over a policy set that spans what an
+  optimizer visits: ``--policies`` random policies (waypoints uniform in the task's bounds, as
+  BO's first proposals) and as many perturbations of the exemplar's waypoints (tau_E's first
+  period at the rDMP's waypoint phases) with Gaussian noise of std 2 % ... 20 % of the box
+  (evenly spread). Policies are fitted and executed as ``run.py`` does (n_rep from the
+  periodicity estimate, the backend's speed bound). The clipped score in [0, 1] ties every
+  policy worse than standing still at 0, so the correlation is computed with the unclipped
+  score 1 - d/d0 (the target, >= 0.8) and also printed with the clipped one, and for the random
+  and the perturbed halves alone.
 * training seconds (from the cache's training report) and inference milliseconds per frame.
 
 It writes ``outputs/benchmarks/keypoints_<task>.png``: demo frames with their keypoints drawn
@@ -48,7 +53,8 @@ from scipy.stats import spearmanr  # noqa: E402
 from viptl.cache import ArtifactCache  # noqa: E402
 from viptl.config import register_configs  # noqa: E402
 from viptl.data.store import load_demo  # noqa: E402
-from viptl.metrics import score_trajectory  # noqa: E402
+from viptl.metrics import Evaluator  # noqa: E402
+from viptl.policy.rhythmic import MotionLimits  # noqa: E402
 from viptl.objectives.keypoint import KeypointObjective, progress_indices  # noqa: E402
 from viptl.perception.store import keypoint_model_spec, load_keypoint_detector  # noqa: E402
 
@@ -76,11 +82,31 @@ def _mean_l1(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.abs(a - b).sum(axis=-1).mean())
 
 
+def exemplar_waypoints(task, demo) -> np.ndarray:
+    """(L, 3) the exemplar's waypoints: tau_E's first period at the phases where the rDMP puts v_1 .. v_L (evaluation only)."""
+    period = task.period_s / demo.speed  # one period of the demo, seconds
+    t = period * np.arange(task.n_waypoints) / (task.n_waypoints - 1)
+    return task.waypoint_bounds.clip(task.exemplary_motion(demo.speed * t + demo.phase_s))
+
+
+def policy_set(task, demo, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(2 n, 3 L) parameters: n uniform in the bounds, then n exemplar perturbations, std 2 % ... 20 % of the box."""
+    lo, hi = task.parameter_bounds
+    uniform = rng.uniform(lo, hi, size=(n, len(lo)))
+    centre = exemplar_waypoints(task, demo).ravel()
+    fractions = np.linspace(0.02, 0.20, n)[:, None]
+    perturbed = np.clip(centre + fractions * (hi - lo) * rng.standard_normal((n, len(lo))), lo, hi)
+    return np.concatenate([uniform, perturbed])
+
+
+def _spearman(a: np.ndarray, b: np.ndarray) -> float:
+    return float(spearmanr(a, b).statistic) if np.ptp(a) > 0 and np.ptp(b) > 0 else float("nan")
+
+
 def measure(task_name: str, n_policies: int, overrides: list[str], out_dir: Path) -> dict:
     cfg = _cfg(task_name, overrides)
     task = instantiate(cfg.task)
     factory = instantiate(cfg.backend)
-    policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=task.n_periods, period_s=task.period_s)
 
     t0 = time.perf_counter()
     detector = load_keypoint_detector(cfg, task)
@@ -88,7 +114,8 @@ def measure(task_name: str, n_policies: int, overrides: list[str], out_dir: Path
     report_path = ArtifactCache(cfg.paths.cache_dir).path("keypoints", keypoint_model_spec(cfg), suffix=".training.json")
     training = json.loads(report_path.read_text()) if report_path.exists() else {}
     demo = load_demo(cfg, task)
-    objective = instantiate(cfg.objective)(task=task, demo=demo, keypoints=detector)
+    n_rep = instantiate(cfg.periodicity).estimate_frames(demo.video.frames).n_periods
+    objective = instantiate(cfg.objective)(task=task, demo=demo, keypoints=detector, n_rep=n_rep)
     if not isinstance(objective, KeypointObjective):
         raise SystemExit(f"This benchmark measures the keypoint objective; got objective={cfg.objective._target_}.")
     out: dict = {"train_s": training.get("seconds", float("nan")), "final_loss": training.get("final_loss", float("nan")),
@@ -96,6 +123,8 @@ def measure(task_name: str, n_policies: int, overrides: list[str], out_dir: Path
 
     exemplary = task.exemplary_trajectory(0.01)
     with factory(task=task, embodiment="robot") as robot, factory(task=task, embodiment="human") as human:
+        limits = MotionLimits(robot.max_speed, task.workspace.low, task.workspace.high)
+        policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits)
         # Agent invariance: the same motion by both embodiments.
         r = robot.execute(exemplary)
         h = human.execute(exemplary)
@@ -123,21 +152,23 @@ def measure(task_name: str, n_policies: int, overrides: list[str], out_dir: Path
             detector(r.frames)
         out["infer_ms"] = (time.perf_counter() - t0) * 1000 / (3 * len(r.frames))
 
-        # Objective fidelity over random policies.
-        rng = np.random.default_rng(12345)
+        # Objective fidelity over random policies and perturbations of the exemplar.
+        evaluate = Evaluator.for_demo(task, demo, dt=0.01)
         lo, hi = task.parameter_bounds
         values, scores, unclipped = [], [], []
-        home = task.home
-        for _ in range(n_policies):
-            x = rng.uniform(lo, hi)
+        for x in policy_set(task, demo, n_policies, np.random.default_rng(12345)):
             rollout = robot.execute(policy.fit(policy.waypoints_from_params(x)).trajectory())
             values.append(objective(rollout))
-            s = score_trajectory(rollout.ee_positions, exemplary.positions, home)
+            s = evaluate(rollout.ee_positions)
             scores.append(s.score)
             unclipped.append(s.unclipped)
-        out["spearman"] = float(spearmanr(values, unclipped).statistic)
-        out["spearman_clipped"] = float(spearmanr(values, scores).statistic) if np.ptp(scores) > 0 else float("nan")
-        out["policies"] = n_policies
+        values, scores, unclipped = map(np.asarray, (values, scores, unclipped))
+        out["spearman"] = _spearman(values, unclipped)
+        out["spearman_clipped"] = _spearman(values, scores)
+        out["spearman_random"] = _spearman(values[:n_policies], unclipped[:n_policies])
+        out["spearman_perturbed"] = _spearman(values[n_policies:], unclipped[n_policies:])
+        out["policies"] = len(values)
+        out["n_rep"] = int(n_rep)
         out["score_range"] = (float(np.min(unclipped)), float(np.max(unclipped)))
 
     # Picture: demo (top) and the robot's exemplary motion (bottom) at the same fractions of progress.
@@ -156,7 +187,8 @@ def measure(task_name: str, n_policies: int, overrides: list[str], out_dir: Path
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--tasks", nargs="+", default=["wiping", "rope", "stirring"])
-    parser.add_argument("--policies", type=int, default=50, help="random policies for the fidelity correlation")
+    parser.add_argument("--policies", type=int, default=50,
+                        help="random policies, and as many exemplar perturbations, for the fidelity correlation")
     parser.add_argument("--out", type=Path, default=ROOT / "outputs" / "benchmarks")
     parser.add_argument("overrides", nargs="*", help="config overrides, e.g. perception.steps=500")
     args = parser.parse_args()
@@ -166,13 +198,14 @@ def main() -> None:
         print(f"{task}: {json.dumps(m)}", flush=True)
     print()
     print("| task | invariance (robot vs human) | same robot, half a period apart | tracking: object moved | "
-          "tracking: agent only | Spearman(-D, score) | (clipped score) | train s | infer ms/frame |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "tracking: agent only | Spearman(-D, score) | (clipped score) | random only | perturbed only | train s | "
+          "infer ms/frame |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for task, m in rows.items():
         print(f"| {task} | {m['invariance']:.4f} | {m['half_period_self']:.4f} | {m['moved_object']:.4f} | "
               f"{m['agent_only']:.4f} | {m['spearman']:.3f} (n={m['policies']}) | {m['spearman_clipped']:.3f} | "
-              f"{m['train_s']:.0f} | {m['infer_ms']:.2f} |")
-    print("\nDistances are mean |dx| + |dy| per keypoint in units of the image side. Target: Spearman >= 0.7.")
+              f"{m['spearman_random']:.3f} | {m['spearman_perturbed']:.3f} | {m['train_s']:.0f} | {m['infer_ms']:.2f} |")
+    print("\nDistances are mean |dx| + |dy| per keypoint in units of the image side. Target: Spearman >= 0.8.")
 
 
 if __name__ == "__main__":
