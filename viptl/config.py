@@ -62,6 +62,8 @@ class RopeTaskConfig:
     waypoint_high: list[float] = field(default_factory=lambda: [0.09, 0.17, 0.5])
     play_low: list[float] = field(default_factory=lambda: [-0.25, -0.17, 0.41])
     play_high: list[float] = field(default_factory=lambda: [0.09, 0.17, 0.47])
+    camera_xy: list[float] = field(default_factory=lambda: [-0.03, 0.05])  # where the top camera looks, m
+    camera_fovy: float = 42.0  # its vertical field of view, degrees
 
 
 @dataclass

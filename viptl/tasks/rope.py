@@ -121,6 +121,8 @@ class RopeTask(Task):
             contain the exemplary circles.
         play_low, play_high: corners of the box random play moves in, m: around the spool and
             low, so the held rope is dragged over the table and around the spool.
+        camera_xy: (x, y) the top camera looks straight down on, 0.9 m above the table, m.
+        camera_fovy: the top camera's vertical field of view, degrees.
     """
 
     name = "rope"
@@ -149,6 +151,8 @@ class RopeTask(Task):
         waypoint_high: tuple[float, float, float] = (0.09, 0.17, 0.5),
         play_low: tuple[float, float, float] = (-0.25, -0.17, 0.41),
         play_high: tuple[float, float, float] = (0.09, 0.17, 0.47),
+        camera_xy: tuple[float, float] = (-0.03, 0.05),
+        camera_fovy: float = 42.0,
     ) -> None:
         lengths = {
             "circle_radius": circle_radius,
@@ -180,6 +184,12 @@ class RopeTask(Task):
             )
         if hold_height + n_periods * rise >= spool_height:
             raise ValueError("The exemplary helix would rise above the spool: reduce rise or n_periods.")
+        if not 0 < camera_fovy < 180:
+            raise ValueError(f"camera_fovy must lie in (0, 180) degrees, got {camera_fovy}.")
+        self.camera_xy = np.asarray(camera_xy, dtype=float)
+        if self.camera_xy.shape != (2,):
+            raise ValueError(f"camera_xy must have 2 coordinates, got {camera_xy}.")
+        self.camera_fovy = float(camera_fovy)
         self.spool_xy = np.asarray(spool_xy, dtype=float)
         if self.spool_xy.shape != (2,):
             raise ValueError(f"spool_xy must have 2 coordinates, got {spool_xy}.")
@@ -250,10 +260,10 @@ class RopeTask(Task):
         h = self.spool_height
         # The camera looks straight down on the spool and the area the rope sweeps (its U-turn
         # reaches ~0.35 m in +x, its loops ~0.25 m around the spool while it is wound).
-        cam_x, cam_y = sx + 0.05, sy + 0.05
+        cam_x, cam_y = self.camera_xy
         world = f"""
     <geom name="table" type="box" size="0.45 0.42 0.02" pos="0 0 {TABLE_TOP_Z - 0.02}" material="table"/>
-    <camera name="top" pos="{cam_x} {cam_y} {TABLE_TOP_Z + 0.9}" xyaxes="1 0 0 0 1 0" fovy="42"/>
+    <camera name="top" pos="{cam_x} {cam_y} {TABLE_TOP_Z + 0.9}" xyaxes="1 0 0 0 1 0" fovy="{self.camera_fovy:g}"/>
     <light name="top_light" pos="{cam_x} {cam_y} {TABLE_TOP_Z + 1.5}" dir="0 0 -1" diffuse="0.8 0.8 0.8" castshadow="false"/>
     <body name="spool" pos="{sx} {sy} {TABLE_TOP_Z}">
       <geom name="spool" type="cylinder" size="{self.spool_radius} {h / 2}" pos="0 0 {h / 2}" material="spool"
