@@ -163,7 +163,14 @@ def test_schema_matches_the_constructor_it_builds(group, option, node):
 
     fields = {f.name: f for f in dataclasses.fields(node) if not f.name.startswith("_")}
     target = get_class(node._target_)
-    params = inspect.signature(target.__init__).parameters
+    params = dict(inspect.signature(target.__init__).parameters)
+    own = dict(params)  # what the class itself declares: each needs a config field
+    # Arguments a constructor forwards with **kwargs to its base class are the base's arguments.
+    for base in target.__mro__[1:]:
+        if not any(p.kind is p.VAR_KEYWORD for p in params.values()) or "__init__" not in vars(base):
+            continue
+        params = {k: v for k, v in params.items() if v.kind is not v.VAR_KEYWORD}
+        params.update({k: v for k, v in inspect.signature(base.__init__).parameters.items() if k not in params})
     # Given at run time by the experiment (arrays and components), not by the config.
     runtime = {"self", "task", "bounds", "seed", "n_waypoints", "n_periods", "period_s", "anchors", "initial_points", "demo", "keypoints",
                "n_rep", "warm_start", "folder", "limits"}
@@ -178,7 +185,7 @@ def test_schema_matches_the_constructor_it_builds(group, option, node):
         assert default == pytest.approx(expected) if isinstance(expected, (float, list)) else default == expected, (
             f"{node.__name__}.{name} defaults to {default!r} but {node._target_} to {expected!r}"
         )
-    missing = [p for p, v in params.items() if p not in fields and p not in runtime and v.kind is v.POSITIONAL_OR_KEYWORD]
+    missing = [p for p, v in own.items() if p not in fields and p not in runtime and v.kind is v.POSITIONAL_OR_KEYWORD]
     assert not missing, f"{node._target_} arguments without a config field: {missing}"
 
 

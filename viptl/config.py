@@ -204,7 +204,7 @@ class BayesianOptimizerConfig:
 class ImaginedTrajectoriesConfig:
     _target_: str = "viptl.optimizers.imagined.ImaginedTrajectories"
     n_segments: int = 10  # N segments per imagined trajectory
-    segment_steps: int = 10  # T_s play frames per segment
+    segment_steps: Optional[int] = None  # T_s play frames per segment; None: 1 + round(P / N), P = demo period in play frames
     n_imagined: int = 5000
     n_top: int = 100  # initial candidates kept
     d_seg_fraction: float = 0.16666666666666666  # d_seg = d_seg_fraction * lambda_disp
@@ -213,11 +213,35 @@ class ImaginedTrajectoriesConfig:
 
 
 @dataclass
-class ViPTLOptimizerConfig(BayesianOptimizerConfig):
-    _target_: str = "viptl.optimizers.viptl.ViPTLOptimizer"
+class PaperImaginedTrajectoriesConfig(ImaginedTrajectoriesConfig):
+    segment_steps: Optional[int] = 10  # the paper's T_s
+
+
+@dataclass
+class ViPTLPaperOptimizerConfig(BayesianOptimizerConfig):
+    _target_: str = "viptl.optimizers.viptl_paper.ViPTLPaperOptimizer"
     n_warm: int = 10  # initial trials taken from the best imagined candidates
     n_pool_candidates: int = 2048  # Gaussian samples around the candidates in every later pool
     candidate_scale: float = 0.05  # their std, fraction of each bound's width
+    imagined: ImaginedTrajectoriesConfig = field(default_factory=PaperImaginedTrajectoriesConfig)
+
+
+@dataclass
+class ViPTLOptimizerConfig:
+    _target_: str = "viptl.optimizers.viptl.ViPTLOptimizer"
+    _partial_: bool = True
+    n_warm: int = 10  # first trials: the best imagined candidates
+    length_init: float = 0.4  # trust-region side at every (re)start, fraction of each bound's width
+    length_min: float = 0.05  # restart around the next distinct candidate below this
+    length_max: float = 0.8
+    success_tolerance: int = 2  # consecutive improvements before doubling the side
+    failure_tolerance: int = 4  # consecutive non-improvements before halving it
+    n_candidates: Optional[int] = None  # Thompson-sampling perturbations of the centre; None: min(100 d, 5000)
+    n_pool_candidates: int = 0  # Gaussian samples around the imagined candidates, projected into the region
+    candidate_scale: float = 0.05  # their std, fraction of each bound's width
+    acquisition: str = "thompson"  # thompson (TuRBO) | ucb (mean + beta * std)
+    beta: float = 0.1  # UCB's exploration weight, paper convention
+    refit_every: int = 1
     imagined: ImaginedTrajectoriesConfig = field(default_factory=ImaginedTrajectoriesConfig)
 
 
@@ -320,7 +344,8 @@ SCHEMAS: dict[str, dict[str, type]] = {
     "policy": {"rdmp": RhythmicPolicyConfig},
     "objective": {"keypoint": KeypointObjectiveConfig, "trajectory": TrajectoryObjectiveConfig},
     "optimizer": {
-        "viptl": ViPTLOptimizerConfig, "bo": BayesianOptimizerConfig, "turbo": TurboConfig, "random": RandomSearchConfig,
+        "viptl": ViPTLOptimizerConfig, "viptl_paper": ViPTLPaperOptimizerConfig, "bo": BayesianOptimizerConfig,
+        "turbo": TurboConfig, "random": RandomSearchConfig,
     },
     "demo": {"human": DemoConfig},
     "play": {"random": RandomPlayConfig},

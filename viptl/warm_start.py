@@ -1,5 +1,8 @@
 """What the imagined warm start reads from a run: robot play, its keypoints and the demo's period.
 
+The period reaches the optimizer in robot-play frames (``WarmStartData.period_frames``), which
+sets the imagined trajectories' time scale (``optimizer.imagined.segment_steps=null``).
+
 Kept out of the optimiser so that :mod:`viptl.optimizers` never touches the data or the cache:
 the experiment hands the ``viptl`` optimizer a :class:`WarmStartSource`, which loads the inputs
 when the optimizer asks for them (other optimizers never do, so they cost nothing).
@@ -42,4 +45,16 @@ class WarmStartSource:
             episode=play.episode,
             play_keypoints=load_play_keypoints(self._cfg, self._task, "robot", detector),
             clip_keypoints=detector(clip),
+            period_frames=play_period_frames(self._periods, self._demo.video.fps, play.video.fps),
         )
+
+
+def play_period_frames(periods: PeriodEstimate, demo_fps: float, play_fps: float) -> float:
+    """P, the demo's estimated period in robot-play frames: period (s) x play fps (frames/s).
+
+    Args:
+        periods: the demo's period estimate (its ``period_frames`` are demo frames).
+        demo_fps: the demo video's frame rate, frames/s.
+        play_fps: the robot play video's frame rate, frames/s.
+    """
+    return periods.period_s(demo_fps) * play_fps

@@ -8,6 +8,24 @@ import numpy as np
 import torch
 
 from viptl.optimizers.base import Optimizer
+from viptl.optimizers.imagined import WarmStartData
+
+#: The waypoint box of the hand-made play data (metres).
+LOW, HIGH = np.array([-0.2, -0.2, 0.4]), np.array([0.2, 0.2, 0.5])
+
+
+def random_walk_play(n_frames=600, episode_len=100, seed=0, period_frames=None) -> WarmStartData:
+    """A random walk in the box; keypoints are a fixed function of the end effector (so they 'see' it).
+
+    The clip is 20 consecutive play frames' keypoints.
+    """
+    rng = np.random.default_rng(seed)
+    steps = rng.normal(0, 0.01, (n_frames, 3))
+    ee = np.clip(np.cumsum(steps, axis=0) * [1, 1, 0.2] + (LOW + HIGH) / 2, LOW, HIGH)
+    kp = np.stack([(ee[:, :2] - LOW[:2]) / (HIGH[:2] - LOW[:2]), 1 - (ee[:, :2] - LOW[:2]) / (HIGH[:2] - LOW[:2])], axis=1)
+    clip = kp[rng.integers(0, n_frames - 30) + np.arange(20)]
+    return WarmStartData(ee_positions=ee, episode=np.arange(n_frames) // episode_len, play_keypoints=kp, clip_keypoints=clip,
+                         period_frames=period_frames)
 
 
 def run_optimizer(opt: Optimizer, f: Callable[[np.ndarray], float], n: int) -> list[np.ndarray]:
@@ -38,3 +56,45 @@ def assert_deterministic_by_seed(make: Callable[[int], Optimizer], f: Callable[[
         assert np.array_equal(xa, xb)
     assert not np.allclose(a[0], c[0]) and not np.allclose(a[-1], c[-1])
     return opt_b
+
+
+def seeded_problem(seed: int, n_waypoints: int = 7, n_candidates: int = 100, spread: float = 0.08, roughness: float = 0.03):
+    """A 3 L-dimensional maximisation problem whose optimum lies near, not at, a ranked candidate set.
+
+    ``f(x) = -|A (u - c)|^2 + roughness * r(u)`` with ``u`` the point in the unit cube of the waypoint
+    box (:data:`LOW`, :data:`HIGH` per waypoint), ``A`` a random rotation with per-axis scales in
+    [0.5, 3] (condition number up to 36), ``c`` the optimum in [0.25, 0.75]^d, and ``r`` a
+    deterministic ripple of unit amplitude and wavelength ~0.16 (32 random plane waves), like the
+    small-scale effects of contact in the simulator. The candidates are ``c`` plus N(0, spread^2)
+    per coordinate, ranked best first by their value plus noise of half their spread (imagined
+    rankings are imperfect).
+
+    Returns:
+        ``(f, candidates, bounds)``: ``f`` maps (3 L,) metres to a float; ``candidates`` are
+        ready :class:`~viptl.optimizers.imagined.ImaginedCandidates`; ``bounds`` (2, 3 L).
+    """
+    from viptl.optimizers.imagined import ImaginedCandidates
+
+    d = 3 * n_waypoints
+    low, high = np.tile(LOW, n_waypoints), np.tile(HIGH, n_waypoints)
+    rng = np.random.default_rng([seed, 2024])
+    centre = rng.uniform(0.25, 0.75, d)
+    q, _ = np.linalg.qr(rng.normal(size=(d, d)))
+    a = q * np.exp(rng.uniform(np.log(0.5), np.log(3.0), d))
+    waves = rng.normal(size=(32, d))
+    waves *= 40.0 / np.linalg.norm(waves, axis=1, keepdims=True)
+    phases = rng.uniform(0.0, 2 * np.pi, 32)
+
+    def f_unit(u: np.ndarray) -> float:
+        ripple = np.sqrt(2.0) * float(np.mean(np.sin(waves @ u + phases)))
+        return -float(np.sum((a @ (u - centre)) ** 2)) + roughness * ripple
+
+    units = np.clip(centre + rng.normal(0.0, spread, (n_candidates, d)), 0.0, 1.0)
+    values = np.array([f_unit(u) for u in units])
+    order = np.argsort(-(values + 0.5 * values.std() * rng.normal(size=n_candidates)))
+    waypoints = (low + units[order] * (high - low)).reshape(n_candidates, n_waypoints, 3)
+    candidates = ImaginedCandidates(
+        waypoints=waypoints, distances=np.linspace(0.1, 0.2, n_candidates), segments=np.zeros((n_candidates, 10), int),
+        displacement=0.0, d_seg=0.0, n_imagined=n_candidates, n_dead_ends=0, segment_steps=3,
+    )
+    return (lambda x: f_unit((np.asarray(x) - low) / (high - low))), candidates, np.stack([low, high])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.optimizers.helpers import HIGH, LOW, random_walk_play
 from viptl.objectives.keypoint import keypoint_distance, progress_indices
 from viptl.optimizers.imagined import (
     ImaginedTrajectories,
@@ -12,21 +13,14 @@ from viptl.optimizers.imagined import (
     displacement_scale,
     segment_starts,
 )
-from viptl.optimizers.viptl import ViPTLOptimizer
+from viptl.optimizers.viptl_paper import ViPTLPaperOptimizer
+from viptl.periodicity.estimator import PeriodEstimate
+from viptl.warm_start import play_period_frames
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
-LOW, HIGH = np.array([-0.2, -0.2, 0.4]), np.array([0.2, 0.2, 0.5])
 
-
-def _play(n_frames=600, episode_len=100, seed=0) -> WarmStartData:
-    """A random walk in the box; keypoints are a fixed function of the end effector (so they 'see' it)."""
-    rng = np.random.default_rng(seed)
-    steps = rng.normal(0, 0.01, (n_frames, 3))
-    ee = np.clip(np.cumsum(steps, axis=0) * [1, 1, 0.2] + (LOW + HIGH) / 2, LOW, HIGH)
-    kp = np.stack([(ee[:, :2] - LOW[:2]) / (HIGH[:2] - LOW[:2]), 1 - (ee[:, :2] - LOW[:2]) / (HIGH[:2] - LOW[:2])], axis=1)
-    clip = kp[rng.integers(0, n_frames - 30) + np.arange(20)]
-    return WarmStartData(ee_positions=ee, episode=np.arange(n_frames) // episode_len, play_keypoints=kp, clip_keypoints=clip)
+_play = random_walk_play
 
 
 def test_segments_never_cross_an_episode_reset():
@@ -121,6 +115,68 @@ def test_bad_inputs_are_refused_with_what_to_change():
         WarmStartData(data.ee_positions, data.episode[:-1], data.play_keypoints, data.clip_keypoints)
 
 
+# ---------------------------------------------------------------------------- time scale
+@pytest.mark.parametrize("period, n_segments, expected", [(20, 10, 3), (40, 10, 5), (25, 10, 4), (24.9, 10, 3), (5, 10, 2), (3, 4, 2), (60, 4, 16)])
+def test_segment_steps_derived_from_the_period(period, n_segments, expected):
+    """T_s = max(2, 1 + round half up(P / N)): N (T_s - 1) frame intervals are within N / 2 frames of P."""
+    imagined = ImaginedTrajectories(n_segments=n_segments)
+    assert imagined.segment_steps is None
+    steps = imagined.segment_steps_for(period)
+    assert steps == expected
+    if expected > 2:
+        assert abs(n_segments * (steps - 1) - period) <= n_segments / 2
+    assert ImaginedTrajectories(n_segments=n_segments, segment_steps=10).segment_steps_for(period) == 10
+
+
+def test_candidate_duration_follows_the_period_estimate():
+    """Doubling the demo period in play frames doubles the play a candidate spans (the join frames counted once)."""
+    imagined = ImaginedTrajectories(n_segments=4, n_imagined=200, n_top=5, d_seg_fraction=1.0)
+    spans = {}
+    for period in (12.0, 24.0):
+        result = imagined.imagine(_play(period_frames=period), n_waypoints=5, low=LOW, high=HIGH, seed=0)
+        steps = result.segment_steps
+        assert steps == 1 + round(period / 4)
+        frames = imagined.at_time_scale(period).frame_indices(result.segments)
+        assert frames.shape == (5, 4 * steps)
+        # Each segment covers steps - 1 play frame intervals; the next starts where it ended.
+        np.testing.assert_array_equal(frames[:, steps - 1 :: steps] - frames[:, ::steps], steps - 1)
+        spans[period] = result.span_frames
+        assert result.summary()["segment_steps"] == steps and result.summary()["period_frames"] == period
+        assert result.segment_steps_derived
+    assert spans == {12.0: 12, 24.0: 24}
+    assert imagined.segment_steps is None  # imagine() does not fix the setting
+
+
+def test_the_paper_setting_ignores_the_period_and_a_missing_period_uses_the_clip():
+    paper = ImaginedTrajectories(n_segments=4, segment_steps=5, n_imagined=50, n_top=5)
+    result = paper.imagine(_play(period_frames=40.0), n_waypoints=5, low=LOW, high=HIGH, seed=0)
+    assert result.segment_steps == 5 and not result.segment_steps_derived and result.span_frames == 16
+    assert result.period_frames == 40.0  # recorded all the same
+    derived = ImaginedTrajectories(n_segments=4, n_imagined=50, n_top=5, d_seg_fraction=1.0)
+    data = _play()  # no period given: the clip's 20 frames
+    assert data.play_period_frames == 20.0
+    assert derived.imagine(data, n_waypoints=5, low=LOW, high=HIGH, seed=0).segment_steps == 6
+
+
+def test_the_period_in_play_frames_converts_frame_rates():
+    periods = PeriodEstimate(period_frames=21.0, n_periods=4, periods_exact=4.2, confidence=0.9)
+    assert play_period_frames(periods, demo_fps=10.0, play_fps=20.0) == pytest.approx(42.0)  # 2.1 s at 20 fps
+    assert play_period_frames(periods, demo_fps=30.0, play_fps=10.0) == pytest.approx(7.0)
+
+
+def test_bad_periods_are_refused():
+    data = _play()
+    for bad in (0.0, -3.0, float("nan")):
+        with pytest.raises(ValueError, match="period_frames"):
+            WarmStartData(data.ee_positions, data.episode, data.play_keypoints, data.clip_keypoints, period_frames=bad)
+    with pytest.raises(ValueError, match="segment_steps"):
+        ImaginedTrajectories().segment_steps_for(0.0)
+    with pytest.raises(ValueError, match="at_time_scale"):
+        ImaginedTrajectories().frame_indices(np.zeros((1, 10), int))
+    with pytest.raises(ValueError, match="or null"):
+        ImaginedTrajectories(segment_steps=1)
+
+
 # ---------------------------------------------------------------------------- the optimizer
 BOUNDS = np.stack([np.tile(LOW, 5), np.tile(HIGH, 5)])
 SMALL = dict(n_pool_random=128, n_pool_local=64, n_pool_candidates=64, imagined=ImaginedTrajectories(
@@ -128,7 +184,7 @@ SMALL = dict(n_pool_random=128, n_pool_local=64, n_pool_candidates=64, imagined=
 
 
 def test_the_first_trials_are_the_best_candidates_in_order():
-    opt = ViPTLOptimizer(BOUNDS, seed=0, warm_start=_play, n_warm=4, n_initial=6, **SMALL)
+    opt = ViPTLPaperOptimizer(BOUNDS, seed=0, warm_start=_play, n_warm=4, n_initial=6, **SMALL)
     flat = opt.candidates.waypoints.reshape(12, -1)
     asked = []
     for _ in range(6):
@@ -143,7 +199,7 @@ def test_the_first_trials_are_the_best_candidates_in_order():
 
 
 def test_later_pools_hold_the_candidates_and_samples_near_them():
-    opt = ViPTLOptimizer(BOUNDS, seed=1, warm_start=_play(), n_warm=2, n_initial=2, candidate_scale=0.02, **SMALL)
+    opt = ViPTLPaperOptimizer(BOUNDS, seed=1, warm_start=_play(), n_warm=2, n_initial=2, candidate_scale=0.02, **SMALL)
     for _ in range(2):
         x = opt.ask()
         opt.tell(x, 0.0)
@@ -157,9 +213,19 @@ def test_later_pools_hold_the_candidates_and_samples_near_them():
     np.testing.assert_allclose(pool[-64 - 12 : -64], cand)
 
 
+def test_the_candidates_file_records_the_time_scale(tmp_path):
+    opt = ViPTLPaperOptimizer(BOUNDS, seed=0, warm_start=_play(), n_warm=4, **SMALL)
+    (path,) = opt.save_artifacts(tmp_path)
+    with np.load(path) as saved:
+        assert int(saved["segment_steps"]) == 5 and int(saved["span_frames"]) == 16 and int(saved["n_warm"]) == 4
+        assert float(saved["period_frames"]) == 20.0 and not bool(saved["segment_steps_derived"])
+        np.testing.assert_array_equal(saved["waypoints"], opt.candidates.waypoints)
+    assert opt.describe()["warm_start"]["segment_steps"] == 5
+
+
 def test_observed_points_are_not_proposed_again():
     """A candidate that already ran (and looks best) is not re-run: the simulator is deterministic."""
-    opt = ViPTLOptimizer(BOUNDS, seed=2, warm_start=_play(), n_warm=3, n_initial=3, **SMALL)
+    opt = ViPTLPaperOptimizer(BOUNDS, seed=2, warm_start=_play(), n_warm=3, n_initial=3, **SMALL)
     for k in range(3):
         x = opt.ask()
         opt.tell(x, 1.0 if k == 0 else -1.0)
@@ -171,6 +237,6 @@ def test_observed_points_are_not_proposed_again():
 
 def test_viptl_needs_its_warm_start():
     with pytest.raises(ValueError, match="optimizer=bo"):
-        ViPTLOptimizer(BOUNDS, seed=0)
+        ViPTLPaperOptimizer(BOUNDS, seed=0)
     with pytest.raises(ValueError, match="n_warm"):
-        ViPTLOptimizer(BOUNDS, seed=0, warm_start=_play(), n_warm=20, **SMALL)
+        ViPTLPaperOptimizer(BOUNDS, seed=0, warm_start=_play(), n_warm=20, **SMALL)

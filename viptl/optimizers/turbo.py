@@ -381,19 +381,35 @@ class TuRBO(Optimizer):
         if self.state.restart_needed:
             self._restart()
         if self.in_initial_phase:
-            self._n_initial_issued += 1
-            u = self._init_engine.draw(1, dtype=DTYPE)[0]
-            return self.from_unit(u.numpy())
+            return self._initial_ask()
+        return self.from_unit(self._trust_region_ask().numpy())
+
+    def _initial_ask(self) -> np.ndarray:
+        """Next point of the current restart's Sobol design, shape ``(d,)`` in problem units."""
+        self._n_initial_issued += 1
+        u = self._init_engine.draw(1, dtype=DTYPE)[0]
+        return self.from_unit(u.numpy())
+
+    def _trust_region_ask(self) -> torch.Tensor:
+        """Fits the GP, builds the trust region around :meth:`tr_center` and Thompson-samples in it.
+
+        Returns:
+            Float64 tensor of shape ``(d,)``, unit cube.
+        """
         model = self.fit_model()
-        train_X, train_Y = self.train_data()
-        center = train_X[int(torch.argmax(train_Y.squeeze(-1)))]
+        center = self.tr_center()
         tr_lb, tr_ub = self.trust_region(model, center)
         cand = self.make_candidates(center, tr_lb, tr_ub)
-        x_next = self.thompson_sample(model, cand)
+        x_next = self.select_candidate(model, cand)
         self.model = model
         self.last_tr_center = center.numpy().copy()
         self.last_tr_bounds = torch.stack([tr_lb, tr_ub]).numpy().copy()
-        return self.from_unit(x_next.numpy())
+        return x_next
+
+    def tr_center(self) -> torch.Tensor:
+        """Centre of the trust region: the current restart's best point, float64 ``(d,)`` unit cube."""
+        train_X, train_Y = self.train_data()
+        return train_X[int(torch.argmax(train_Y.squeeze(-1)))]
 
     def describe(self) -> dict:
         """The trust region's state, for the run's summary."""
@@ -531,6 +547,10 @@ class TuRBO(Optimizer):
         cand = center.to(DTYPE).expand(n, d).clone()
         cand[mask] = pert[mask]
         return torch.minimum(torch.maximum(cand, tr_lb), tr_ub)
+
+    def select_candidate(self, model: SingleTaskGP, candidates: torch.Tensor) -> torch.Tensor:
+        """The proposal among ``candidates`` (n, d) unit cube: :meth:`thompson_sample` (TuRBO's rule)."""
+        return self.thompson_sample(model, candidates)
 
     def thompson_sample(self, model: SingleTaskGP, candidates: torch.Tensor) -> torch.Tensor:
         """Argmax of one joint posterior sample over the candidates.

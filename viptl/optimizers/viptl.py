@@ -1,122 +1,97 @@
-"""The ViPTL optimiser: GP-UCB Bayesian optimisation warm-started from imagined trajectories.
+"""``optimizer=viptl``: trust-region BO seeded by imagined trajectories (the default).
 
-It is :class:`~viptl.optimizers.bo.BayesianOptimizer` with two changes:
+The imagined warm start of the paper (:mod:`viptl.optimizers.imagined`: robot play stitched into
+single periods whose keypoints look like the demo's, ranked by keypoint distance) gives a ranked
+list of candidate waypoint vectors. :class:`ViPTLOptimizer` searches around them with
+:class:`~viptl.optimizers.seeded_turbo.SeededTuRBO`:
 
-* its first ``n_warm`` trials are the best ``n_warm`` imagined candidates (robot play stitched
-  into single periods whose keypoints look like the demo's, see
-  :mod:`viptl.optimizers.imagined`), instead of random points; the rest of the ``n_initial``
-  initial trials stay random;
-* every later candidate pool also holds all ``n_top`` candidates and ``n_pool_candidates``
-  Gaussian samples around them (std ``candidate_scale`` of each bound's width), besides the
-  uniform and incumbent-local samples of plain BO.
+1. Trials 1 .. ``n_warm``: the ``n_warm`` best candidates, in rank order.
+2. Then a trust region (a box in the unit cube of the waypoint bounds, side ``length`` scaled per
+   coordinate by the GP's ARD lengthscales, geometric mean 1) centred on the best observation of
+   the current restart, starting with side ``length_init`` around the best warm trial. Each trial
+   is the argmax of one Thompson sample of a GP (ScaleKernel(RBF-ARD), Standardize, fitted to all
+   observations) over ``n_candidates`` perturbations of the centre inside the box, the not yet
+   run candidates inside it and ``n_pool_candidates`` Gaussian samples around all candidates
+   (std ``candidate_scale``) projected into it.
+3. The side doubles (up to ``length_max``) after ``success_tolerance`` consecutive improvements
+   of the restart's best (by more than 1e-3 of its magnitude) and halves after
+   ``failure_tolerance`` consecutive non-improvements. Below ``length_min`` the region restarts,
+   with side ``length_init``, around the next-best distinct candidate (evaluated candidates by
+   their observed value first, then the others by rank; distinct = outside the initial box of
+   every finished restart), which costs one trial if it was not run yet.
 
-The search space is the task's waypoint box, as for every optimizer; the candidates only add
-where the acquisition looks first.
+Units: ``length_*`` and ``candidate_scale`` are fractions of each waypoint coordinate's range
+(unit cube); tolerances are counts of trials. With the defaults (side 0.4 -> 0.05: three halvings,
+4 failures each) a restart that never improves lasts 12 trials, so 40 trials after the warm start
+leave room for about three regions. The paper's search (GP-UCB over pools, ``beta = 0.1``) is
+``optimizer=viptl_paper`` (:mod:`viptl.optimizers.viptl_paper`).
 """
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Callable
 from pathlib import Path
-import numpy as np
-import torch
+from typing import Any
 
-from viptl.optimizers.bo import DTYPE, BayesianOptimizer, _check_float, _check_int
-from viptl.optimizers.imagined import ImaginedCandidates, ImaginedTrajectories, WarmStartData
+import numpy as np
+
+from viptl.optimizers.bo import _check_int
+from viptl.optimizers.imagined import ImaginedCandidates, ImaginedTrajectories, WarmStartData, imagine_for_bounds
+from viptl.optimizers.seeded_turbo import SeededTuRBO
 
 __all__ = ["ViPTLOptimizer"]
 
-log = logging.getLogger(__name__)
 
-
-class ViPTLOptimizer(BayesianOptimizer):
-    """BO whose first trials and candidate pools come from imagined trajectories.
+class ViPTLOptimizer(SeededTuRBO):
+    """Trust-region BO over the waypoints, seeded by the imagined candidates (see the module doc).
 
     Args:
         bounds: (2, 3 L) bounds of the flattened waypoints ``[x1, y1, z1, x2, ...]``, metres.
         seed: non-negative seed (also seeds the imagined trajectories' segment draws).
-        warm_start: the run's robot play and demo clip (:class:`WarmStartData`), or a callable
-            returning it (called once, here). Built by :func:`viptl.experiment.run`.
-        imagined: how the imagined trajectories are made and scored.
-        n_warm: initial trials taken from the best candidates (<= ``n_initial``).
-        n_pool_candidates: Gaussian samples around the candidates in every later pool.
-        candidate_scale: their std, as a fraction of each bound's width (> 0).
-        n_initial, beta, n_pool_random, n_pool_local, local_scale, local_top_k, refit_every,
-        anchors: as for :class:`BayesianOptimizer` (``n_initial`` counts the warm trials).
+        warm_start: the run's robot play and demo clip (:class:`WarmStartData`), a callable
+            returning it (called once, here), or ready :class:`ImaginedCandidates`. Built by
+            :func:`viptl.experiment.run`.
+        imagined: how the imagined trajectories are made and scored (default: T_s derived from
+            the demo's period).
+        n_warm: first trials taken from the best candidates, 1 <= n_warm <= ``imagined.n_top``.
+        n_pool_candidates: Gaussian samples around the candidates among the Thompson candidates.
+        candidate_scale: their std, fraction of each bound's width (> 0).
+        **search: the trust region's settings, as for :class:`SeededTuRBO` (``length_init``,
+            ``length_min``, ``length_max``, ``success_tolerance``, ``failure_tolerance``,
+            ``n_candidates``, ``acquisition``, ``beta``, ``refit_every``).
 
     Attributes:
         candidates: the :class:`ImaginedCandidates` (best first).
     """
 
+    #: The config option that builds this class (for messages).
+    option = "viptl"
+
     def __init__(
         self,
         bounds: np.ndarray,
         seed: int,
-        warm_start: WarmStartData | Callable[[], WarmStartData] | None = None,
+        warm_start: WarmStartData | ImaginedCandidates | Callable[[], WarmStartData] | None = None,
         imagined: ImaginedTrajectories | None = None,
         n_warm: int = 10,
-        n_pool_candidates: int = 2048,
+        n_pool_candidates: int = 0,
         candidate_scale: float = 0.05,
-        n_initial: int = 10,
-        beta: float = 0.1,
-        n_pool_random: int = 2048,
-        n_pool_local: int = 2048,
-        local_scale: float = 0.1,
-        local_top_k: int = 5,
-        refit_every: int = 1,
-        anchors: np.ndarray | None = None,
+        **search: Any,
     ) -> None:
-        if warm_start is None:
-            raise ValueError(
-                "optimizer=viptl needs the robot play data and the demo's single period to imagine trajectories "
-                "(viptl.experiment.run passes them); for BO without a warm start use optimizer=bo."
-            )
-        bounds_arr = np.asarray(bounds, dtype=float)
-        if bounds_arr.ndim != 2 or bounds_arr.shape[1] % 3:
-            raise ValueError(f"optimizer=viptl needs waypoint bounds of shape (2, 3 L), got {bounds_arr.shape}.")
-        n_waypoints = bounds_arr.shape[1] // 3
-        self.n_warm = _check_int("n_warm", n_warm, 0)
-        self.n_pool_candidates = _check_int("n_pool_candidates", n_pool_candidates, 0)
-        self.candidate_scale = _check_float("candidate_scale", candidate_scale, minimum=0.0, strict=True)
         imagined = imagined or ImaginedTrajectories()
-        if self.n_warm > imagined.n_top:
-            raise ValueError(f"n_warm ({self.n_warm}) cannot exceed the imagined candidates' n_top ({imagined.n_top}).")
-        data = warm_start() if callable(warm_start) else warm_start
-        low, high = bounds_arr[0].reshape(n_waypoints, 3), bounds_arr[1].reshape(n_waypoints, 3)
-        if not (np.allclose(low, low[0]) and np.allclose(high, high[0])):
-            raise ValueError("optimizer=viptl expects the same box for every waypoint (the task's waypoint bounds).")
-        self.candidates: ImaginedCandidates = imagined.imagine(data, n_waypoints, low[0], high[0], seed=seed)
-        flat = self.candidates.waypoints.reshape(len(self.candidates.waypoints), -1)
+        if _check_int("n_warm", n_warm, 1) > imagined.n_top:
+            raise ValueError(f"n_warm ({n_warm}) cannot exceed the imagined candidates' n_top ({imagined.n_top}).")
+        self.candidates: ImaginedCandidates = imagine_for_bounds(bounds, warm_start, imagined, seed, self.option)
+        seeds = self.candidates.waypoints.reshape(len(self.candidates.waypoints), -1)
         super().__init__(
-            bounds=bounds_arr, seed=seed, n_initial=n_initial, beta=beta, n_pool_random=n_pool_random,
-            n_pool_local=n_pool_local, local_scale=local_scale, local_top_k=local_top_k, anchors=anchors,
-            initial_points=flat[: self.n_warm] if self.n_warm else None, refit_every=refit_every,
+            bounds=bounds, seed=seed, seeds=seeds, n_warm=n_warm, n_seed_samples=n_pool_candidates,
+            seed_scale=candidate_scale, **search,
         )
-        self._candidates_unit = torch.as_tensor(self.to_unit(flat), dtype=DTYPE)
-
-    def candidate_pool(self) -> torch.Tensor:
-        """Plain BO's pool plus the candidates and Gaussian samples around them (unit cube).
-
-        Returns:
-            Float64 tensor (n, d) with ``n = super().candidate_pool() rows + n_top + n_pool_candidates``.
-        """
-        parts = [super().candidate_pool(), self._candidates_unit]
-        if self.n_pool_candidates > 0:
-            idx = torch.arange(self.n_pool_candidates) % len(self._candidates_unit)
-            noise = torch.randn(self.n_pool_candidates, self.dim, generator=self._pool_gen, dtype=DTYPE)
-            parts.append((self._candidates_unit[idx] + self.candidate_scale * noise).clamp(0.0, 1.0))
-        return torch.cat(parts, dim=0)
 
     def save_artifacts(self, folder: Path) -> list[Path]:
-        """``imagined_candidates.npz``: the candidates' waypoints (C, L, 3) m, distances (C,), segments (C, N)."""
-        path = Path(folder) / "imagined_candidates.npz"
-        np.savez_compressed(
-            path, waypoints=self.candidates.waypoints, distances=self.candidates.distances,
-            segments=self.candidates.segments, n_warm=np.array(self.n_warm),
-        )
-        return [path]
+        """``imagined_candidates.npz`` (see :meth:`ImaginedCandidates.save`)."""
+        return [self.candidates.save(Path(folder) / "imagined_candidates.npz", self.n_warm)]
 
     def describe(self) -> dict:
-        """The warm start's figures, for the run's summary."""
-        return {"warm_start": self.candidates.summary(), "n_warm": self.n_warm}
+        """The warm start's figures (T_s used included) and the trust region's state, for the run's summary."""
+        return {"warm_start": self.candidates.summary(), "n_warm": self.n_warm, **super().describe()}

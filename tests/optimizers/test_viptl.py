@@ -1,0 +1,158 @@
+"""The default viptl optimizer: trust-region BO seeded by imagined candidates (SeededTuRBO)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from tests.optimizers.helpers import HIGH, LOW, assert_deterministic_by_seed, random_walk_play, run_optimizer
+from viptl.optimizers.imagined import ImaginedTrajectories
+from viptl.optimizers.seeded_turbo import SeededTuRBO
+from viptl.optimizers.viptl import ViPTLOptimizer
+from viptl.optimizers.viptl_paper import ViPTLPaperOptimizer
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+D = 3
+UNIT = np.array([[0.0] * D, [1.0] * D])
+WAYPOINT_BOUNDS = np.stack([np.tile(LOW, 5), np.tile(HIGH, 5)])
+SMALL_IMAGINED = ImaginedTrajectories(n_segments=4, segment_steps=5, n_imagined=200, n_top=12)
+
+
+def _bowl(x: np.ndarray) -> float:
+    """Maximum 0 at the centre of the waypoint box."""
+    return -float(np.sum(((x - WAYPOINT_BOUNDS.mean(axis=0)) / (WAYPOINT_BOUNDS[1] - WAYPOINT_BOUNDS[0])) ** 2))
+
+
+# ----------------------------------------------------------------------------- the seeded trust region
+def test_warm_trials_are_the_seeds_then_the_region_starts_at_the_best_of_them():
+    seeds = np.array([[0.2, 0.2, 0.2], [0.5, 0.5, 0.5], [0.8, 0.8, 0.8], [0.1, 0.9, 0.1]])
+    opt = SeededTuRBO(UNIT, seed=0, seeds=seeds, n_warm=3, n_candidates=64)
+    values = [1.0, 3.0, 2.0]
+    for k in range(3):
+        x = opt.ask()
+        np.testing.assert_array_equal(x, seeds[k])
+        opt.tell(x, values[k])
+    assert opt.state.best_value == 3.0 and opt.state.failure_counter == 0  # warm values are only recorded
+    x = opt.ask()
+    np.testing.assert_allclose(opt.last_tr_center, seeds[1])
+    assert np.all(x >= opt.last_tr_bounds[0]) and np.all(x <= opt.last_tr_bounds[1])
+    side = opt.last_tr_bounds[1] - opt.last_tr_bounds[0]
+    assert np.exp(np.log(side).mean()) == pytest.approx(0.4)  # length_init, lengthscale-weighted
+    opt.tell(x, 0.0)
+    assert opt.state.failure_counter == 1
+    assert opt.restart_seeds == [1]
+
+
+def _collapse(opt: SeededTuRBO) -> list[np.ndarray]:
+    """Asks and tells a failure until the next restart has begun; returns the asks made."""
+    asks = []
+    restarts = opt.n_restarts
+    while opt.n_restarts == restarts:
+        x = opt.ask()
+        asks.append(x)
+        if opt.n_restarts == restarts:
+            opt.tell(x, -10.0)
+    return asks
+
+
+def test_restarts_go_to_the_next_best_distinct_seed():
+    # Seed 0 lies next to seed 1 (not distinct from it); 2 is far; 3 is far but unevaluated.
+    seeds = np.array([[0.5, 0.5, 0.55], [0.5, 0.5, 0.5], [0.9, 0.1, 0.9], [0.1, 0.9, 0.1]])
+    opt = SeededTuRBO(UNIT, seed=1, seeds=seeds, n_warm=3, length_init=0.4, length_min=0.2, failure_tolerance=1,
+                      n_candidates=64)
+    for k, y in enumerate([1.0, 3.0, 0.5]):
+        opt.tell(opt.ask(), y)
+    assert opt.restart_order() == [1, 0, 2, 3]  # evaluated by value, then the rest by rank
+    # 0.4 -> 0.2 -> 0.1 < length_min after two failures: restart. Seed 1 is the finished region, seed 0
+    # is within 0.2 of it, so seed 2 (evaluated before) is next and is not run again.
+    asks = _collapse(opt)
+    assert len(asks) == 3 and opt.restart_seeds == [1, 2]
+    np.testing.assert_allclose(opt.last_tr_center, seeds[2])
+    assert opt.state.length == 0.4 and opt.state.best_value == 0.5
+    assert np.abs(asks[-1] - seeds).max(axis=1).min() > 1e-9
+    opt.tell(asks[-1], -10.0)
+    # Next collapse: seed 3 was never run, so the restart's first trial is seed 3 itself.
+    asks = _collapse(opt)
+    np.testing.assert_array_equal(asks[-1], seeds[3])
+    assert opt.restart_seeds == [1, 2, 3]
+    opt.tell(asks[-1], -1.0)
+    x = opt.ask()
+    np.testing.assert_allclose(opt.last_tr_center, seeds[3])
+    opt.tell(x, -10.0)
+    # No distinct seed left: the region restarts around the best observation (seed 1).
+    _collapse(opt)
+    assert opt.restart_seeds[-1] == -1
+    np.testing.assert_allclose(opt.last_tr_center, seeds[1])
+
+
+def test_unevaluated_seeds_inside_the_region_are_thompson_candidates():
+    seeds = np.array([[0.5, 0.5, 0.5], [0.9, 0.1, 0.9], [0.52, 0.5, 0.5], [0.1, 0.9, 0.1]])
+    opt = SeededTuRBO(UNIT, seed=0, seeds=seeds, n_warm=2, n_candidates=16, n_seed_samples=8, seed_scale=0.3)
+    run_optimizer(opt, lambda x: -float(np.sum(x**2)), 2)
+    centre = torch.as_tensor(seeds[0])
+    lb, ub = centre - 0.2, centre + 0.2
+    cand = opt.make_candidates(centre, lb, ub).numpy()
+    assert cand.shape == (16 + 1 + 8, D)  # seed 2 is inside and new; seeds 0 and 1 were run; seed 3 is outside
+    np.testing.assert_allclose(cand[16], seeds[2])
+    assert np.all(cand >= lb.numpy()) and np.all(cand <= ub.numpy())
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"n_warm": 0}, "n_warm"),
+        ({"n_warm": 5}, "n_warm"),
+        ({"failure_tolerance": 0}, "failure_tolerance"),
+        ({"failure_tolerance": None}, "failure_tolerance"),
+        ({"length_min": 0.5}, "length_min"),
+        ({"n_seed_samples": -1}, "n_seed_samples"),
+        ({"seed_scale": 0.0}, "seed_scale"),
+        ({"acquisition": "ei"}, "acquisition"),
+        ({"beta": -1.0}, "beta"),
+        ({"seeds": np.full((2, D), 2.0)}, "inside bounds"),
+        ({"seeds": np.zeros((2, D + 1))}, "seeds"),
+    ],
+)
+def test_seeded_turbo_argument_validation(kwargs, match):
+    args = {"seeds": np.full((4, D), 0.5), "n_warm": 2, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        SeededTuRBO(UNIT, seed=0, **args)
+
+
+# ----------------------------------------------------------------------------- the viptl options
+def _viptl(seed: int) -> ViPTLOptimizer:
+    return ViPTLOptimizer(WAYPOINT_BOUNDS, seed=seed, warm_start=random_walk_play(), imagined=SMALL_IMAGINED, n_warm=4,
+                          n_candidates=128, n_pool_candidates=32)
+
+
+def _paper(seed: int) -> ViPTLPaperOptimizer:
+    return ViPTLPaperOptimizer(WAYPOINT_BOUNDS, seed=seed, warm_start=random_walk_play(), imagined=SMALL_IMAGINED, n_warm=4,
+                               n_initial=4, n_pool_random=128, n_pool_local=64, n_pool_candidates=64)
+
+
+@pytest.mark.parametrize("make", [_viptl, _paper], ids=["viptl", "viptl_paper"])
+def test_viptl_options_are_deterministic_by_seed(make):
+    opt = assert_deterministic_by_seed(make, _bowl, 9)
+    np.testing.assert_allclose(opt.X[:4], opt.candidates.waypoints[:4].reshape(4, -1))
+
+
+def test_viptl_records_its_warm_start_and_region(tmp_path):
+    opt = _viptl(0)
+    run_optimizer(opt, _bowl, 6)
+    summary = opt.describe()
+    assert summary["warm_start"]["segment_steps"] == 5 and summary["n_warm"] == 4
+    assert summary["restarts"] == 0 and summary["restart_seeds"] == [opt.restart_order()[0]]
+    (path,) = opt.save_artifacts(tmp_path)
+    with np.load(path) as saved:
+        assert int(saved["segment_steps"]) == 5 and int(saved["n_warm"]) == 4
+
+
+def test_viptl_needs_its_warm_start():
+    with pytest.raises(ValueError, match="optimizer=viptl needs"):
+        ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0)
+    with pytest.raises(ValueError, match="n_top"):
+        ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=random_walk_play(), imagined=SMALL_IMAGINED, n_warm=13)
+    with pytest.raises(ValueError, match="same box"):
+        ViPTLOptimizer(np.stack([np.arange(15.0), np.arange(15.0) + 1]), seed=0, warm_start=random_walk_play())
