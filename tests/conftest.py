@@ -43,8 +43,8 @@ TINY = [*TINY_BASE, *TINY_VIPTL]
 
 
 def tiny(optimizer: str = "viptl") -> list[str]:
-    """TINY with ``optimizer`` chosen (its tiny settings included)."""
-    return [*TINY_BASE, f"optimizer={optimizer}", *(TINY_VIPTL if optimizer == "viptl" else [])]
+    """TINY with ``optimizer`` chosen (the imagined warm start's tiny settings for viptl and viptl_paper)."""
+    return [*TINY_BASE, f"optimizer={optimizer}", *(TINY_VIPTL if optimizer in ("viptl", "viptl_paper") else [])]
 
 
 def compose_config(overrides: list[str] | tuple[str, ...] = (), cache_dir: str | Path | None = None):

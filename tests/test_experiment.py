@@ -13,12 +13,12 @@ from omegaconf import OmegaConf
 
 from tests.conftest import ROOT, TINY, TINY_BASE, compose_config, tiny
 from viptl.experiment import run
-from viptl.policy.rhythmic import RhythmicSkill
+from viptl.policy.rhythmic import MotionLimits, RhythmicSkill
 from viptl.run_folder import read_trials
 
 
 def test_tiny_run_writes_the_run_folder(tmp_path):
-    cfg = compose_config([*TINY, "trials=4", "optimizer.n_initial=2", "seed=3"])
+    cfg = compose_config([*TINY, "trials=4", "seed=3"])
     best = run(cfg, output_dir=tmp_path)
 
     rows = read_trials(tmp_path / "trials.csv")
@@ -79,10 +79,12 @@ def test_keypoint_objective_is_minus_the_keypoint_distance_to_the_demo(tmp_path)
 
     task = instantiate(cfg.task)
     n_rep = json.loads((tmp_path / "run" / "periodicity.json").read_text())["n_periods"]
-    policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s)
     x = np.array([rows[0][f"w{i + 1}_{a}"] for i in range(task.n_waypoints) for a in "xyz"])
     detector = load_keypoint_detector(cfg, task)
     with instantiate(cfg.backend)(task=task) as backend:
+        # The run's policy respects the backend's speed bound and the workspace (policy.feasible).
+        limits = MotionLimits(backend.max_speed, task.workspace.low, task.workspace.high)
+        policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits)
         rollout = backend.execute(policy.fit(policy.waypoints_from_params(x)).trajectory())
     demo = load_demo(cfg, task)
     expected = -keypoint_distance(detector(demo.video.frames), detector(rollout.frames), 10 * n_rep)
@@ -130,7 +132,7 @@ def test_run_py_sweep_makes_one_folder_per_seed(tmp_path):
     assert "done: best score" in result.stderr + result.stdout
 
 
-OPTIMIZER_CLASSES = {"viptl": "ViPTLOptimizer", "bo": "BayesianOptimizer", "turbo": "TuRBO", "random": "RandomSearch"}
+OPTIMIZER_CLASSES = {"viptl": "ViPTLOptimizer", "viptl_paper": "ViPTLPaperOptimizer", "bo": "BayesianOptimizer", "turbo": "TuRBO", "random": "RandomSearch"}
 
 
 @pytest.mark.parametrize("objective", ["keypoint", "trajectory"])
@@ -138,7 +140,7 @@ OPTIMIZER_CLASSES = {"viptl": "ViPTLOptimizer", "bo": "BayesianOptimizer", "turb
 @pytest.mark.parametrize("optimizer", list(OPTIMIZER_CLASSES))
 def test_every_optimizer_runs_with_every_objective_and_task(optimizer, task, objective, tmp_path, one_torch_thread):
     """Three trials, the third one past the initial design (model-based for viptl, bo and turbo)."""
-    extra = [] if optimizer == "random" else ["optimizer.n_initial=2"]
+    extra = ["optimizer.n_initial=2"] if optimizer in ("bo", "turbo", "viptl_paper") else []  # viptl: tiny n_warm=2
     cfg = compose_config([*tiny(optimizer), f"task={task}", f"objective={objective}", "trials=3", *extra])
     run(cfg, output_dir=tmp_path)
     rows = read_trials(tmp_path / "trials.csv")
