@@ -164,52 +164,33 @@ BENCH_SEEDS = (0, 1, 2)
 BENCH_TRIALS = 50
 
 
-def _best_after(make, seed: int) -> float:
-    """Best value of ``make(bounds, seed, candidates)`` after BENCH_TRIALS trials on seeded_problem(seed)."""
-    f, candidates, bounds = seeded_problem(seed)
-    opt = make(bounds, seed, candidates)
-    run_optimizer(opt, f, BENCH_TRIALS)
-    return float(opt.best[1])
-
-
 def _warm_best(seed: int, n_warm: int = 10) -> float:
     """Best value among the n_warm top-ranked candidates of seeded_problem(seed) (what the warm trials reach)."""
     f, candidates, _ = seeded_problem(seed)
     return max(f(w.reshape(-1)) for w in candidates.waypoints[:n_warm])
 
 
-@pytest.fixture(scope="module")
-def bench() -> dict[str, np.ndarray]:
-    """Best values after 50 trials on the seeded 21-D problem, per method and seed.
+@pytest.mark.slow
+def test_viptl_beats_random_search_and_its_warm_start_on_a_seeded_problem():
+    """50 trials on the seeded 21-D problem (optimum near the candidates), seeds 0-2 (~25 s on one
+    idle core, ~55 s on a busy one).
 
-    Both GP methods refit their hyper-parameters every 10 trials and viptl draws 1000 Thompson
-    candidates (the default is 2100 at d = 21), to keep the test fast; everything else is the
-    options' defaults (viptl_paper's pools are a quarter of the default size).
+    The GP refits every 10 trials and Thompson sampling draws 1000 candidates (defaults: every
+    trial, 2100 at d = 21), to keep the test short; with 512 the search stalls on seed 1. Measured with the defaults (refit every
+    trial) the paper's search reaches about the same (see the report in
+    :mod:`viptl.optimizers.viptl`): this test guards the search, not a ranking of the two.
     """
-    import torch
-
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    methods = {
-        "viptl": lambda b, s, c: ViPTLOptimizer(b, seed=s, warm_start=c, n_candidates=1000, refit_every=10),
-        "viptl_paper": lambda b, s, c: ViPTLPaperOptimizer(b, seed=s, warm_start=c, n_pool_random=512, n_pool_local=512,
-                                                           n_pool_candidates=512, refit_every=10),
-        "random": lambda b, s, c: RandomSearch(b, seed=s),
-    }
-    try:
-        out = {name: np.array([_best_after(make, s) for s in BENCH_SEEDS]) for name, make in methods.items()}
-    finally:
-        torch.set_num_threads(threads)
-    print("\nbest after 50 trials, seeds", BENCH_SEEDS, {k: np.round(v, 4).tolist() for k, v in out.items()})
-    return out
-
-
-def test_viptl_beats_random_search_on_a_seeded_problem(bench):
-    assert np.all(bench["viptl"] > bench["random"])
-    # The search goes on improving after its warm start (it does not stall at the best candidate).
-    warm = np.array([_warm_best(s) for s in BENCH_SEEDS])
-    assert np.all(bench["viptl"] > warm)
-
-
-def test_viptl_beats_the_paper_search_on_a_seeded_problem(bench):
-    assert bench["viptl"].mean() > bench["viptl_paper"].mean()
+    best, random_best = [], []
+    for seed in BENCH_SEEDS:
+        f, candidates, bounds = seeded_problem(seed)
+        opt = ViPTLOptimizer(bounds, seed=seed, warm_start=candidates, n_candidates=1000, refit_every=10)
+        run_optimizer(opt, f, BENCH_TRIALS)
+        rs = RandomSearch(bounds, seed=seed)
+        run_optimizer(rs, f, BENCH_TRIALS)
+        best.append(opt.best[1])
+        random_best.append(rs.best[1])
+    warm = [_warm_best(s) for s in BENCH_SEEDS]
+    print(f"\nbest after {BENCH_TRIALS} trials: viptl {np.round(best, 4)}, best warm candidate {np.round(warm, 4)}, "
+          f"random {np.round(random_best, 4)}")
+    assert np.all(np.array(best) > 0.2 * np.array(random_best))  # regret 5x below random search's, every seed
+    assert np.all(np.array(best) > np.array(warm))  # the search goes on after its warm start

@@ -1,29 +1,42 @@
 """``optimizer=viptl``: trust-region BO seeded by imagined trajectories (the default).
 
 The imagined warm start of the paper (:mod:`viptl.optimizers.imagined`: robot play stitched into
-single periods whose keypoints look like the demo's, ranked by keypoint distance) gives a ranked
-list of candidate waypoint vectors. :class:`ViPTLOptimizer` searches around them with
-:class:`~viptl.optimizers.seeded_turbo.SeededTuRBO`:
+single demo periods whose keypoints look like the demo's, ranked by keypoint distance) gives a
+ranked list of candidate waypoint vectors. :class:`ViPTLOptimizer` searches around them with
+:class:`~viptl.optimizers.seeded_turbo.SeededTuRBO` (TuRBO-1's trust region and Thompson
+sampling, seeded by the candidates):
 
 1. Trials 1 .. ``n_warm``: the ``n_warm`` best candidates, in rank order.
-2. Then a trust region (a box in the unit cube of the waypoint bounds, side ``length`` scaled per
-   coordinate by the GP's ARD lengthscales, geometric mean 1) centred on the best observation of
-   the current restart, starting with side ``length_init`` around the best warm trial. Each trial
-   is the argmax of one Thompson sample of a GP (ScaleKernel(RBF-ARD), Standardize, fitted to all
-   observations) over ``n_candidates`` perturbations of the centre inside the box, the not yet
-   run candidates inside it and ``n_pool_candidates`` Gaussian samples around all candidates
-   (std ``candidate_scale``) projected into it.
+2. Then a trust region: a box in the unit cube of the waypoint bounds, of side ``length``
+   scaled per coordinate by the GP's ARD lengthscales (geometric mean 1), centred on the best
+   observation of the current restart; the first one has side ``length_init`` around the best
+   warm trial. Each trial is the argmax of one Thompson sample of a GP (ScaleKernel(RBF-ARD),
+   Standardize, fitted to all observations) over ``n_candidates`` perturbations of the centre
+   inside the box, the not yet run candidates inside it and ``n_pool_candidates`` Gaussian
+   samples around all candidates (std ``candidate_scale``) projected into it.
 3. The side doubles (up to ``length_max``) after ``success_tolerance`` consecutive improvements
    of the restart's best (by more than 1e-3 of its magnitude) and halves after
    ``failure_tolerance`` consecutive non-improvements. Below ``length_min`` the region restarts,
    with side ``length_init``, around the next-best distinct candidate (evaluated candidates by
    their observed value first, then the others by rank; distinct = outside the initial box of
-   every finished restart), which costs one trial if it was not run yet.
+   every finished restart); that costs one trial if the candidate was not run yet.
 
-Units: ``length_*`` and ``candidate_scale`` are fractions of each waypoint coordinate's range
-(unit cube); tolerances are counts of trials. With the defaults (side 0.4 -> 0.05: three halvings,
-4 failures each) a restart that never improves lasts 12 trials, so 40 trials after the warm start
-leave room for about three regions. The paper's search (GP-UCB over pools, ``beta = 0.1``) is
+Parameters and units (defaults): ``n_warm`` = 10 trials; ``length_init`` = 0.4,
+``length_min`` = 0.05, ``length_max`` = 0.8, fractions of each waypoint coordinate's range (unit
+cube); ``success_tolerance`` = 2 and ``failure_tolerance`` = 4 trials; ``n_candidates`` =
+min(100 d, 5000) points (2100 for L = 7); ``n_pool_candidates`` = 0 points, ``candidate_scale``
+= 0.05 (unit cube); ``acquisition`` = "thompson" ("ucb": the largest ``mean + beta * std``,
+``beta`` = 0.1). A restart that never improves lasts 16 trials (four halvings of four failures),
+so the 40 trials after the warm start leave room for about two regions.
+
+Measured (oracle objective, 50 trials, best score by objective at trials 10 / 25 / 50, mean
+over seeds): wiping (seeds 0-2) viptl 0.616 / 0.688 / 0.756, viptl_paper 0.551 / 0.692 / 0.741,
+bo (seed 0) 0.350 / 0.496 / 0.553; stirring (seeds 0-1) viptl 0.067 / 0.268 / 0.491,
+viptl_paper 0.068 / 0.373 / 0.470, bo 0.000 / 0.162 / 0.355. The differences at trial 50 are
+within the seeds' spread (std 0.03-0.08); the lead at trial 10 on wiping is the warm start at
+the demo's time scale. Variants measured on wiping: UCB in the trust region 0.702 (stirring
+0.513; it won on smooth synthetic problems), length_init = 0.2 0.720, n_pool_candidates = 300
+0.665 (seeds 0-1). The paper's search (GP-UCB over pools, ``beta = 0.1``) is
 ``optimizer=viptl_paper`` (:mod:`viptl.optimizers.viptl_paper`).
 """
 
