@@ -9,7 +9,7 @@ footer: |
   Examples:
     python run.py                                  (wiping, keypoint objective, viptl, 50 trials)
     python run.py task=rope optimizer=turbo -m seed=0,1,2
-    python run.py -m experiment=paper_sim          (3 tasks x 4 optimizers x seeds 0-2)
+    python run.py -m experiment=paper_sim          (3 tasks x 5 optimizers x seeds 0-2)
     python run.py optimizer=bo objective=trajectory trials=20
     python run.py perception.mask_agents=false     (the no-masking ablation: a second keypoint model)
     python run.py optimizer=random -m seed=0,1,2
