@@ -158,15 +158,22 @@ class TransporterPerceptionConfig:
 # ------------------------------------------------------------------------------ periodicity
 @dataclass
 class SelfSimilarityPeriodicityConfig:
+    """Training-free counting on appearance + camera-compensated optical flow (viptl.periodicity.estimator)."""
+
     _target_: str = "viptl.periodicity.estimator.SelfSimilarityPeriodEstimator"
-    min_period_frames: int = 4
-    min_periods: int = 2
-    peak_tolerance: float = 0.85
-    min_confidence: float = 0.3
-    drift_window: float = 1.0
-    partial_tolerance: float = 0.2
-    feature_size: int = 16
-    feature_blur: float = 1.5
+    min_period_frames: int = 4  # shortest period considered, frames
+    min_periods: int = 2  # fewer counted cycles are refused
+    peak_tolerance: float = 0.85  # a divisor L/m of the best lag wins if its peaks reach this fraction of L's
+    min_confidence: float = 0.1  # autocorrelation at the period below this: "no clear repetition"
+    drift_window: float = 2.0  # drift removal: moving average over this many x the longest period (0: none)
+    partial_tolerance: float = 0.5  # a last cycle counts if >= 1 - this of it was shown (0.5: rounding)
+    feature_size: int = 16  # appearance thumbnails, pixels per side
+    feature_blur: float = 1.5  # their Gaussian blur, thumbnail pixels
+    flow_size: int = 48  # optical flow on frames of this longer side, pixels (0: appearance only)
+    compensate_camera: bool = True  # subtract each frame's median flow (camera translation)
+    period_drift: float = 1.6  # the local period stays within [P0 / this, P0 * this] of the global P0
+    local_span: float = 2.5  # local-period windows, in global periods
+    trim_ratio: float = 0.5  # frames matching their neighbour period < this x the median are not counted (0: all)
 
 
 @dataclass
