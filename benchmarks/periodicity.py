@@ -1,21 +1,35 @@
-"""Period counting on generated demos with known periods.
+"""Period counting on generated demos with known periods, or on annotated real videos.
 
-    python benchmarks/periodicity.py                        # 20 demos per task
+    python benchmarks/periodicity.py                        # 20 generated demos per task
     python benchmarks/periodicity.py --tasks wiping --demos 5
+    python benchmarks/periodicity.py --videos ../shared/data/quva-dev
+    python benchmarks/periodicity.py --videos ../shared/data/quva-dev periodicity.flow_size=0
 
-For each task, ``--demos`` human demos are generated with the default demo config but their own
-seed (so their own speed in ``demo.speed_range`` and phase in ``demo.phase_range``) and a number
-of periods cycling through 2 ... 6. The config's estimator (``periodicity=selfsim``, the
-training-free default, unless overridden) counts the periods from the
-frames alone; the benchmark prints the share of demos whose count is exact and the mean and
-largest relative error of the period length (true period = frames / true periods). Targets:
-exact count on >= 95 % of demos, period error <= 5 %. The ground truth is read here only.
+Generated demos: for each task, ``--demos`` human demos with the default demo config but their own
+seed (so their own speed in ``demo.speed_range`` and phase in ``demo.phase_range``) and a number of
+periods cycling through 2 ... 6, generated once and kept in the artefact cache
+(``paths.cache_dir``) as ``run.py`` does. The benchmark prints the share of demos whose count is
+exact and the mean and largest relative error of the period length (true period = frames / true
+periods). Targets: exact count on >= 98 % of demos, period error <= 5 %.
+
+Real videos (``--videos DIR``): every ``DIR/videos/*.mp4`` with ``DIR/annotations/<name>.npy``,
+the frame index at the end of each cycle (QUVA Repetition's format; the true count is its
+length). Each video is read as ``run.py`` reads ``demo.path`` (square centre crop at
+``backend.image_size`` pixels). Per clip: the true and estimated counts, the estimated period
+against the median annotated cycle, the confidence and the estimator's time (decoding excluded);
+then exact %, off-by-one accuracy (OBOA: |n - n*| <= 1), MAE = mean |n - n*| / n* (a refused
+clip counts as n = 0) and the refusals, and the time of a 30 s clip at 30 fps (the longest clip
+looped to 900 frames). Targets: OBOA >= 0.85, MAE <= 0.15, at most one refusal.
+
+Timings use one OpenCV thread (set OMP_NUM_THREADS=1 too for one core). The estimator is the config's (``periodicity=selfsim``, the training-free default, unless
+overridden). The ground truth is read here only.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -28,6 +42,8 @@ from hydra.utils import instantiate  # noqa: E402
 
 from viptl.config import register_configs  # noqa: E402
 
+LONG_CLIP_FRAMES = 900  # 30 s at 30 fps
+
 
 def _cfg(overrides: list[str]):
     register_configs()
@@ -35,42 +51,132 @@ def _cfg(overrides: list[str]):
         return compose(config_name="config", overrides=overrides)
 
 
+def _timed(estimator, frames: np.ndarray):
+    """(estimate or the refusal's message, seconds)."""
+    start = time.perf_counter()
+    try:
+        result = estimator.estimate_frames(frames)
+    except ValueError as e:
+        result = str(e)
+    return result, time.perf_counter() - start
+
+
+# ---------------------------------------------------------------------------- generated demos
 def measure(task_name: str, n_demos: int, overrides: list[str]) -> dict:
-    exact, errors, refused = 0, [], 0
+    from viptl.data.store import load_demo
+
+    exact, errors, refused, seconds = 0, [], 0, []
     for k in range(n_demos):
         n_periods = 2 + k % 5
         cfg = _cfg([f"task={task_name}", f"demo.n_periods={n_periods}", f"demo.seed={100 + k}", *overrides])
         task = instantiate(cfg.task)
         estimator = instantiate(cfg.periodicity)  # periodicity=selfsim by default, as in run.py
-        demo = instantiate(cfg.demo).load(task, instantiate(cfg.backend), cfg.backend.image_size)
+        demo = load_demo(cfg, task)  # generated once, then read from the artefact cache
         true_period = len(demo.video) / demo.true_periods
-        try:
-            est = estimator.estimate_frames(demo.video.frames)
-        except ValueError as e:
+        est, dt = _timed(estimator, demo.video.frames)
+        seconds.append(dt)
+        if isinstance(est, str):
             refused += 1
-            print(f"  {task_name} demo {k}: {n_periods} periods, speed {demo.speed:.2f}: refused ({e})", flush=True)
+            print(f"  {task_name} demo {k}: {n_periods} periods, speed {demo.speed:.2f}: refused ({est})", flush=True)
             continue
         exact += est.n_periods == demo.true_periods
         errors.append(abs(est.period_frames - true_period) / true_period)
         print(f"  {task_name} demo {k}: {n_periods} periods, speed {demo.speed:.2f}: counted {est.n_periods}, "
-              f"period {est.period_frames:.2f} vs {true_period:.2f} frames", flush=True)
+              f"period {est.period_frames:.2f} vs {true_period:.2f} frames, {dt * 1000:.0f} ms", flush=True)
     return {"demos": n_demos, "exact": exact / n_demos, "refused": refused,
             "mean_err": float(np.mean(errors)) if errors else float("nan"),
-            "max_err": float(np.max(errors)) if errors else float("nan")}
+            "max_err": float(np.max(errors)) if errors else float("nan"),
+            "ms": 1000 * float(np.mean(seconds))}
+
+
+def simulated(tasks: list[str], n_demos: int, overrides: list[str]) -> None:
+    rows = {task: measure(task, n_demos, overrides) for task in tasks}
+    print("\n| task | demos | exact count | refused | mean period error | max period error | ms per demo |")
+    print("|---|---|---|---|---|---|---|")
+    for task, m in rows.items():
+        print(f"| {task} | {m['demos']} | {m['exact']:.0%} | {m['refused']} | {m['mean_err']:.1%} | {m['max_err']:.1%} "
+              f"| {m['ms']:.0f} |")
+    print("\nTargets: exact count on >= 98 % of demos, period error <= 5 %.")
+
+
+# ---------------------------------------------------------------------------- real videos
+def clips(folder: Path) -> list[tuple[Path, np.ndarray]]:
+    """(video, annotation) pairs of a QUVA-style folder: videos/NAME.mp4 and annotations/NAME.npy."""
+    videos = sorted((folder / "videos").glob("*.mp4"))
+    if not videos:
+        raise SystemExit(f"No videos/*.mp4 under {folder}.")
+    out = []
+    for video in videos:
+        annotation = folder / "annotations" / f"{video.stem}.npy"
+        if not annotation.is_file():
+            raise SystemExit(f"{video.name} has no annotation {annotation}.")
+        out.append((video, np.asarray(np.load(annotation)).ravel()))
+    return out
+
+
+def summary(true_counts: list[int], counts: list[int | None]) -> dict:
+    """exact share, OBOA, MAE (a refusal counts as 0) and refusals of estimated against true counts."""
+    t = np.asarray(true_counts, dtype=float)
+    c = np.asarray([0 if n is None else n for n in counts], dtype=float)
+    ok = np.asarray([n is not None for n in counts])
+    return {"clips": len(t), "exact": float(np.mean(ok & (c == t))), "oboa": float(np.mean(ok & (np.abs(c - t) <= 1))),
+            "mae": float(np.mean(np.abs(c - t) / t)), "refused": int((~ok).sum())}
+
+
+def real(folder: Path, overrides: list[str]) -> None:
+    from viptl.data.video import read_video
+
+    cfg = _cfg(overrides)
+    estimator = instantiate(cfg.periodicity)
+    size = int(cfg.backend.image_size)
+    print(f"{type(estimator).__name__} on {folder} (frames read as run.py reads demo.path: {size} px square)\n")
+    print("| clip | frames | fps | true count | count | period (frames) | true period (median) | confidence | ms |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    true_counts, counts, seconds, longest = [], [], [], None
+    notes = []
+    for path, ends in clips(folder):
+        video = read_video(path, size)
+        est, dt = _timed(estimator, video.frames)
+        seconds.append(dt)
+        true_counts.append(len(ends))
+        cycle = float(np.median(np.diff(ends))) if len(ends) > 1 else float("nan")
+        if longest is None or len(video) > len(longest):
+            longest = video.frames
+        if isinstance(est, str):
+            counts.append(None)
+            notes.append(f"{path.stem}: refused: {est}")
+            print(f"| {path.stem} | {len(video)} | {video.fps:.0f} | {len(ends)} | refused | - | {cycle:.1f} | - | {dt * 1000:.0f} |")
+            continue
+        counts.append(est.n_periods)
+        print(f"| {path.stem} | {len(video)} | {video.fps:.0f} | {len(ends)} | {est.n_periods} | {est.period_frames:.1f} "
+              f"| {cycle:.1f} | {est.confidence:.2f} | {dt * 1000:.0f} |", flush=True)
+    m = summary(true_counts, counts)
+    for note in notes:
+        print(note)
+    looped = np.concatenate([longest] * int(np.ceil(LONG_CLIP_FRAMES / len(longest))))[:LONG_CLIP_FRAMES]
+    _, long_dt = _timed(estimator, looped)
+    print(f"\n| clips | exact | OBOA | MAE | refused | mean ms per clip | max ms | {LONG_CLIP_FRAMES} frames (30 s at 30 fps) |")
+    print("|---|---|---|---|---|---|---|---|")
+    print(f"| {m['clips']} | {m['exact']:.0%} | {m['oboa']:.2f} | {m['mae']:.3f} | {m['refused']} | "
+          f"{1000 * np.mean(seconds):.0f} | {1000 * np.max(seconds):.0f} | {long_dt:.2f} s |")
+    print("\nTargets: OBOA >= 0.85, MAE <= 0.15, at most 1 clip refused; under 1 s for 900 frames.")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--tasks", nargs="+", default=["wiping", "rope", "stirring"])
     parser.add_argument("--demos", type=int, default=20)
-    parser.add_argument("overrides", nargs="*", help="config overrides, e.g. demo.jitter_m=0.01")
+    parser.add_argument("--videos", type=Path, default=None,
+                        help="a folder with videos/*.mp4 and annotations/*.npy (cycle ends), e.g. ../shared/data/quva-dev")
+    parser.add_argument("overrides", nargs="*", help="config overrides, e.g. demo.jitter_m=0.01 periodicity.flow_size=0")
     args = parser.parse_args()
-    rows = {task: measure(task, args.demos, args.overrides) for task in args.tasks}
-    print("\n| task | demos | exact count | refused | mean period error | max period error |")
-    print("|---|---|---|---|---|---|")
-    for task, m in rows.items():
-        print(f"| {task} | {m['demos']} | {m['exact']:.0%} | {m['refused']} | {m['mean_err']:.1%} | {m['max_err']:.1%} |")
-    print("\nTargets: exact count on >= 95 % of demos, period error <= 5 %.")
+    import cv2
+
+    cv2.setNumThreads(1)  # timings are on one core
+    if args.videos is not None:
+        real(args.videos, args.overrides)
+    else:
+        simulated(args.tasks, args.demos, args.overrides)
 
 
 if __name__ == "__main__":
