@@ -17,13 +17,16 @@ A periodic video returns to similar frames every period. The estimator:
    of it (half or a third of a period never wins unless the video really repeats that fast). This
    is done on the whole clip and on three overlapping halves (a period that drifts is sharp within
    a half), and across descriptions: when appearance repeats every 2 or 3 motion periods (left and
-   right arm, a turn that shows the other side), the shorter period is the cycle;
+   right arm, a turn that shows the other side), the shorter period is the cycle. Where nothing
+   repeats clearly enough, drift is removed over one period instead of ``drift_window`` (a short
+   clip whose look drifts within two periods), for periods that already show as a local peak;
 4. estimates the **local period** P(t) around every frame in windows of ``local_span`` global
    periods, searching only between P0 / ``period_drift`` and P0 x ``period_drift`` (so the local
    estimate drifts with the demonstrator but cannot jump to a harmonic);
-5. finds the **repeating part**: frames whose neighbourhood matches the one a period later or
-   earlier at least ``trim_ratio`` x the clip's median match, and that move (a still lead-in or
-   tail, or a one-off gesture before the repetitions, is left out);
+5. finds the **repeating part**: frames that move (a still lead-in or tail is left out) and, in a
+   clip of at least ``min_periods`` + 1 periods, whose neighbourhood matches the one a period later
+   or earlier at least ``trim_ratio`` x the clip's median match (a reach into the start position
+   is left out); less than half a period at either end is kept as a partial cycle;
 6. **counts cycles** as the annotators of real data sets do: the integral of 1 / P(t) over the
    repeating part, rounded down past ``partial_tolerance``. The period reported is the median
    P(t) there, and the single-period clip starts where one period matches its neighbours best
@@ -310,10 +313,11 @@ class SelfSimilarityPeriodEstimator:
                 f"{self.min_period_frames} frames. Use a longer video."
             )
 
-    def _prepare(self, x: np.ndarray, max_lag: int) -> np.ndarray:
-        """Smoothed over 3 frames, drift removed (moving average), centred: (F, D)."""
-        x = _smooth3(x)
-        window = int(round(self.drift_window * max_lag))
+    def _prepare(self, x: np.ndarray, max_lag: int, drift_window: float | None = None) -> np.ndarray:
+        """Smoothed over 3 frames, drift removed (moving average over drift_window x max_lag frames), centred: (F, D)."""
+        if self.min_period_frames >= 4:  # [1, 2, 1] / 4 keeps half of a 4-frame period, a quarter of a 3-frame one
+            x = _smooth3(x)
+        window = int(round((self.drift_window if drift_window is None else drift_window) * max_lag))
         x = x - (_moving_average(x, window) if window >= 2 else x.mean(axis=0))
         return x - x.mean(axis=0)
 
@@ -336,16 +340,25 @@ class SelfSimilarityPeriodEstimator:
                 chosen = i
         return chosen, float(ac[chosen])
 
-    def _window_period(self, sources: dict, lo: int, hi: int, max_lag: int) -> tuple[int, float] | None:
-        """The period in frames [lo, hi), reconciled across sources: a period that another source sees 2 or 3 times in one wins."""
+    def _window_period(self, sources: dict, lo: int, hi: int, max_lag: int, drift_window: float | None = None) -> tuple[int, float] | None:
+        """The period in frames [lo, hi), reconciled across sources: a period that another source sees 2 or 3 times in one wins.
+
+        With ``drift_window`` other than the configured one, a source's period counts only where its
+        autocorrelation with the configured drift removal already has a local maximum.
+        """
         found = []
         for x, floor in sources.values():
             part = x[lo:hi]
             if not self._moving(part, floor, max_lag):
                 continue
             # One lag beyond max_lag: with exactly min_periods periods the peak may sit a frame past it.
-            ac = autocorrelation(self._prepare(part, max_lag), max_lag + 2)
+            ac = autocorrelation(self._prepare(part, max_lag, drift_window), max_lag + 2)
             sel = self._select(ac, max_lag + 1)
+            if sel is not None and drift_window is not None:
+                plain = autocorrelation(self._prepare(part, max_lag), max_lag + 2)
+                near = range(max(1, int(sel[0] * 0.88)), min(len(plain) - 1, int(np.ceil(sel[0] * 1.12)) + 1))
+                if not any(plain[i] >= plain[i - 1] and plain[i] >= plain[i + 1] for i in near):
+                    sel = None
             if sel is not None:
                 found.append((*sel, ac))
         if not found:
@@ -372,6 +385,11 @@ class SelfSimilarityPeriodEstimator:
         if half // 3 >= self.min_period_frames + 2:
             candidates += [self._window_period(sources, lo, lo + half, half // 3) for lo in (0, n // 4, n - half)]
         candidates = [c for c in candidates if c is not None]
+        if not any(c[1] >= self.min_confidence for c in candidates):
+            # The scene's look may drift within two periods (a short clip): remove drift over one
+            # period, for periods that already show as a local peak.
+            again = self._window_period(sources, 0, n, max_lag, drift_window=min(self.drift_window, 1.0))
+            candidates += [again] if again is not None else []
         if not candidates:
             raise ValueError(
                 f"No repetition found in the demo ({n} frames): its self-similarity has no clear peak; it shows "
@@ -476,12 +494,19 @@ class SelfSimilarityPeriodEstimator:
         width = max(1, int(round(np.median(local))))
         smooth = np.convolve(np.pad(match, (width // 2, width - 1 - width // 2), mode="edge"), np.ones(width) / width, mode="valid")
         keep = moving.copy()
-        if self.trim_ratio > 0 and moving.any():
+        # Telling a lead-in from a partial cycle takes a period more than the minimum.
+        if self.trim_ratio > 0 and moving.any() and n >= (self.min_periods + 1) * np.median(local):
             keep &= smooth >= self.trim_ratio * np.median(smooth[moving])
         inside = np.flatnonzero(keep)
         if len(inside) == 0:
             return 0, n
-        return int(inside[0]), int(inside[-1]) + 1
+        first, stop = int(inside[0]), int(inside[-1]) + 1
+        # Less than half a period left out at an end is a partial cycle, not a lead-in or a tail.
+        if first < 0.5 * local[first]:
+            first = 0
+        if n - stop < 0.5 * local[stop - 1]:
+            stop = n
+        return first, stop
 
     @staticmethod
     def _representative_start(corr: _WindowedCorrelation, period: float, first: int, stop: int) -> int:
