@@ -263,6 +263,8 @@ def periodicity_record(periods: PeriodEstimate, demo: Demo, estimator: str) -> d
         "period_s": periods.period_s(demo.video.fps),
         "periods_exact": periods.periods_exact,
         "confidence": periods.confidence,
+        "period_start_frame": periods.start_frame,  # the single-period clip (demo_period.mp4) starts here
+        "repeating_frames": [periods.first_frame, len(demo.video) if periods.stop_frame is None else periods.stop_frame],
         "demo_frames": len(demo.video),
         "true_periods": demo.true_periods,  # ground truth of a generated demo, for the record only
     }
