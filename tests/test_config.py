@@ -173,7 +173,7 @@ def test_schema_matches_the_constructor_it_builds(group, option, node):
         params.update({k: v for k, v in inspect.signature(base.__init__).parameters.items() if k not in params})
     # Given at run time by the experiment (arrays and components), not by the config.
     runtime = {"self", "task", "bounds", "seed", "n_waypoints", "n_periods", "period_s", "anchors", "initial_points", "demo", "keypoints",
-               "n_rep", "warm_start", "folder", "limits"}
+               "n_rep", "warm_start", "folder", "limits", "objective_form", "candidate_suffix"}
     for name, f in fields.items():
         assert name in params, f"{node.__name__}.{name} is not an argument of {node._target_}"
         default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default

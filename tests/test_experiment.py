@@ -169,3 +169,46 @@ def test_the_rope_turbo_sweep_of_the_issue_runs_as_written(tmp_path):
     for name in folders:
         summary = json.loads((tmp_path / name / "summary.json").read_text())
         assert summary["optimizer"] == "TuRBO" and summary["task"] == "rope" and summary["trials"] == 2
+
+
+@pytest.mark.parametrize("objective", ["keypoint", "trajectory"])
+def test_the_composite_model_and_a_searched_onset_run_end_to_end(objective, tmp_path, one_torch_thread):
+    """model=composite models the objective's features; the searched onset is the last parameter."""
+    cfg = compose_config([*tiny("viptl"), f"objective={objective}", "trials=4", "optimizer.model=composite",
+                          "policy.search_onset=true", "policy.onset=0.25"])
+    run(cfg, output_dir=tmp_path)
+    rows = read_trials(tmp_path / "trials.csv")
+    header = (tmp_path / "trials.csv").read_text().splitlines()[0].split(",")
+    assert header[header.index("objective") - 1] == "onset"
+    # The warm trials start at the policy's onset; the region's proposals search it, inside [0, onset_max].
+    assert rows[0]["onset"] == 0.25 and all(0.0 <= r["onset"] <= 1.0 for r in rows)
+    assert len({r["onset"] for r in rows}) > 1
+    skill = RhythmicSkill.load(tmp_path / "best_policy.npz")
+    best = min(rows, key=lambda r: -r["objective"])
+    assert skill.onset == pytest.approx(best["onset"], abs=1e-5)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["optimizer_state"]["restarts"] >= 0
+
+
+def test_the_objectives_are_their_composite_forms(tmp_path):
+    """form.value(last_features) is the value each L1 objective returns (what model=composite relies on)."""
+    from hydra.utils import instantiate
+
+    from viptl.data.store import load_demo
+    from viptl.perception.store import KeypointModelSource
+
+    cfg = compose_config([*tiny("random")], cache_dir=tmp_path / "cache")
+    task = instantiate(cfg.task)
+    demo = load_demo(cfg, task)
+    rng = np.random.default_rng(0)
+    with instantiate(cfg.backend)(task=task) as backend:
+        policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=2, period_s=task.period_s)
+        lo, hi = task.parameter_bounds
+        rollouts = [backend.execute(policy.skill_from_params(rng.uniform(lo, hi)).trajectory()) for _ in range(2)]
+    for name in ("keypoint", "trajectory"):
+        ocfg = compose_config([*tiny("random"), f"objective={name}"], cache_dir=tmp_path / "cache")
+        objective = instantiate(ocfg.objective)(task=task, demo=demo, keypoints=KeypointModelSource(ocfg, task), n_rep=2)
+        for rollout in rollouts:
+            value = objective(rollout)
+            assert objective.form.value(objective.last_features) == pytest.approx(value, abs=1e-12)
+        assert objective.form.target.shape == objective.last_features.shape

@@ -61,8 +61,8 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float | None:
     torch.manual_seed(cfg.seed)
 
     task = instantiate(cfg.task)
-    bounds = task.parameter_bounds
-    folder = RunFolder(output_dir, n_params=bounds.shape[1])
+    bounds = search_bounds(cfg, task)
+    folder = RunFolder(output_dir, n_params=bounds.shape[1], onset=bool(cfg.policy.search_onset))
     folder.write_config(cfg)
     identity = run_identity(cfg)
     status = RunStatus(folder, identity)
@@ -77,7 +77,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float | None:
 
 def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict) -> float | None:
     estimator = instantiate(cfg.periodicity)
-    bounds = task.parameter_bounds
+    bounds = search_bounds(cfg, task)
     demo = load_demo(cfg, task)
     write_video(folder.root / "demo.mp4", demo.video)
     log.info("demo: %s, %d frames at %.1f fps (%.1f s)", demo.source, len(demo.video), demo.video.fps, demo.video.duration_s)
@@ -102,6 +102,11 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict) -> float | No
     extra = {}
     if "warm_start" in inspect.signature(optimizer_factory).parameters:
         extra["warm_start"] = WarmStartSource(cfg, task, demo, periods, keypoints)
+    accepts = inspect.signature(optimizer_factory).parameters
+    if "objective_form" in accepts:
+        extra["objective_form"] = objective.form
+    if "candidate_suffix" in accepts:  # imagined candidates are waypoints: the onset starts at the policy's
+        extra["candidate_suffix"] = policy.params_from_waypoints(np.zeros((task.n_waypoints, 3)))[3 * task.n_waypoints :]
     optimizer = optimizer_factory(bounds=bounds, seed=cfg.seed, **extra)
     optimizer.save_artifacts(folder.root)
     log.info(
@@ -124,11 +129,11 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict) -> float | No
             t0 = time.perf_counter()
             x = optimizer.ask()
             propose_s = time.perf_counter() - t0
-            waypoints = policy.waypoints_from_params(x)
-            skill = policy.fit(waypoints)
+            skill = policy.skill_from_params(x)
+            waypoints = skill.waypoints
             rollout = backend.execute(skill.trajectory())
             value = float(objective(rollout))
-            optimizer.tell(x, value)
+            optimizer.tell(x, value, features=objective.last_features)
             score = evaluate(rollout.ee_positions)
             effect = task_effect(task, rollout)
             if best is None or value > best[0]:
@@ -175,6 +180,12 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict) -> float | No
         _fmt(best[1]), best[2], cfg.trials, best[0], _fmt(best[3]), total_s, folder.root,
     )
     return best[1]
+
+
+def search_bounds(cfg: DictConfig, task) -> np.ndarray:
+    """The optimizer's box (2, n_params): the task's waypoint bounds (metres), plus the onset (periods) when the policy searches it."""
+    policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=task.n_periods, period_s=task.period_s)
+    return policy.parameter_bounds(task.parameter_bounds)
 
 
 def task_effect(task, rollout) -> float | None:

@@ -55,17 +55,18 @@ class TrialRecord:
     tracking_m: float | None = None
 
 
-def param_names(n_params: int) -> list[str]:
-    """Column names of the flattened waypoints: ``w1_x, w1_y, w1_z, w2_x, ...``."""
-    if n_params % 3:
+def param_names(n_params: int, onset: bool = False) -> list[str]:
+    """Column names of the flattened waypoints, ``w1_x, w1_y, w1_z, w2_x, ...``, then ``onset`` when it is searched."""
+    n_waypoint = n_params - int(onset)
+    if n_waypoint % 3 or n_waypoint < 0:
         return [f"p{i}" for i in range(n_params)]
-    return [f"w{i // 3 + 1}_{'xyz'[i % 3]}" for i in range(n_params)]
+    return [f"w{i // 3 + 1}_{'xyz'[i % 3]}" for i in range(n_waypoint)] + (["onset"] if onset else [])
 
 
 class RunFolder:
     """Writes a run's artefacts under ``root`` (Hydra's output directory)."""
 
-    def __init__(self, root: str | os.PathLike, n_params: int) -> None:
+    def __init__(self, root: str | os.PathLike, n_params: int, onset: bool = False) -> None:
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
         self.trials_path = self.root / "trials.csv"
@@ -73,7 +74,7 @@ class RunFolder:
         self.summary_path = self.root / "summary.json"
         self._columns = (
             ["trial"]
-            + param_names(n_params)
+            + param_names(n_params, onset)
             + ["objective", "score", "distance", "best_trial", "best_objective", "best_score", "seconds", "propose_seconds",
                "stable", "effect", "success", "tracking_m"]
         )

@@ -19,6 +19,7 @@ candidate_scale: 0.05    # their std, fraction of each bound's width
 acquisition: thompson    # thompson (TuRBO: argmax of one posterior sample) | ucb (argmax of mean + beta * std)
 beta: 0.1                # UCB's exploration weight, paper convention
 refit_every: 1
+model: scalar            # scalar (GP on the objective) | composite (GP on its keypoint/path features, composed into it)
 imagined:
   n_segments: 10         # N segments per imagined trajectory
   segment_steps: null    # T_s play frames per segment; null: 1 + round(P / N), P = the demo period in play frames

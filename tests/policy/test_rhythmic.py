@@ -334,3 +334,81 @@ def test_feasible_leaves_a_slow_motion_alone_and_can_be_switched_off():
     assert off.fit(_fast_waypoints()).scale == 1.0
     with pytest.raises(ValueError, match="speed_margin"):
         RhythmicPolicy(n_waypoints=5, n_periods=2, period_s=1.0, dt=0.01, speed_margin=0.0)
+
+
+# ------------------------------------------------------------------------------------ onset
+def test_ease_in_is_a_c2_step_from_zero_to_one():
+    from viptl.policy.rhythmic import ease_in
+
+    u = np.linspace(-0.5, 1.5, 4001)
+    s, ds, dds = ease_in(u)
+    assert s[0] == 0.0 and s[-1] == 1.0 and ease_in(np.array(0.5))[0] == pytest.approx(0.5)
+    assert np.all(np.diff(s) >= 0)
+    h = u[1] - u[0]
+    np.testing.assert_allclose(np.gradient(s, h)[1:-1], ds[1:-1], atol=2e-3)
+    np.testing.assert_allclose(np.gradient(ds, h)[1:-1], dds[1:-1], atol=2e-2)
+    # Slope and curvature vanish at both ends, so position, velocity and acceleration stay continuous.
+    for end in (0.0, 1.0):
+        _, d1, d2 = ease_in(np.array([end]))
+        assert d1[0] == 0.0 and d2[0] == 0.0
+
+
+def test_an_onset_grows_the_oscillation_from_rest_at_its_centre(policy: RhythmicPolicy) -> None:
+    plain = policy.fit(WAYPOINTS)
+    eased = policy.fit(WAYPOINTS, onset=1.0)
+    r, r0 = eased.rollout(), plain.rollout()
+    # It starts at the motion's centre, at rest.
+    np.testing.assert_allclose(r.y[0], plain.dmp.goal, atol=1e-12)
+    np.testing.assert_allclose(r.dy[0], 0.0, atol=1e-9)
+    # After the onset (one period) it is the plain motion.
+    np.testing.assert_allclose(r.y[PER:], r0.y[PER:], atol=1e-12)
+    # Halfway through the onset the excursion about the centre is half the plain one's (S(1/2) = 1/2).
+    centre = plain.dmp.rollout(N_PERIODS, DT, amplitude=0.0, goal_shift=plain.shift, first_shift_period=0).y
+    half = PER // 2
+    np.testing.assert_allclose(r.y[half] - centre[half], 0.5 * (r0.y[half] - centre[half]), atol=1e-12)
+    # During the onset its velocities and accelerations are those of its positions (finite differences,
+    # independent of the product rule; away from t = 0 and the period boundary, where the goal step's
+    # jerk jump makes central differences of the plain motion err too).
+    inside = slice(5, PER - 5)
+    np.testing.assert_allclose(np.gradient(r.y, DT, axis=0)[inside], r.dy[inside], atol=2e-3 * np.abs(r.dy).max())
+    np.testing.assert_allclose(np.gradient(r.dy, DT, axis=0)[inside], r.ddy[inside], atol=4e-3 * np.abs(r.ddy).max())
+    # And the end of the onset adds no acceleration jump to what the period boundary's goal step gives.
+    jumps = np.abs(np.diff(r.ddy, axis=0)).max(axis=1)[PER - 3 : PER + 3]
+    plain_jumps = np.abs(np.diff(r0.ddy, axis=0)).max(axis=1)[PER - 3 : PER + 3]
+    np.testing.assert_allclose(jumps, plain_jumps, atol=0.02 * plain_jumps.max())
+    # Speeding the skill up scales the onset with the period.
+    fast = eased.rollout(speed=2.0)
+    np.testing.assert_allclose(fast.y[PER // 2 :: 2][: len(r.y[PER::4])], r0.y[PER::4][: len(fast.y[PER // 2 :: 2])], atol=1e-3)
+
+
+def test_a_searched_onset_is_the_last_parameter(tmp_path: Path) -> None:
+    from viptl.policy.rhythmic import MotionLimits
+
+    searched = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, search_onset=True, onset_max=0.8, onset=0.25)
+    assert searched.n_params == 16
+    box = np.stack([np.full(15, -1.0), np.full(15, 1.0)])
+    bounds = searched.parameter_bounds(box)
+    assert bounds.shape == (2, 16) and bounds[0, -1] == 0.0 and bounds[1, -1] == 0.8
+    x = searched.params_from_waypoints(WAYPOINTS)
+    assert x[-1] == 0.25  # the fixed onset is where searches start
+    x[-1] = 0.6
+    skill = searched.skill_from_params(x)
+    assert skill.onset == 0.6
+    np.testing.assert_array_equal(skill.waypoints, WAYPOINTS)
+    loaded = RhythmicSkill.load(skill.save(tmp_path / "eased"))
+    assert loaded.onset == 0.6
+    np.testing.assert_allclose(loaded.trajectory().positions, skill.trajectory().positions)
+    # Without search_onset the vector is the waypoints and the fixed onset applies.
+    fixed = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, onset=0.5)
+    assert fixed.n_params == 15 and fixed.skill_from_params(WAYPOINTS.ravel()).onset == 0.5
+    np.testing.assert_array_equal(fixed.parameter_bounds(box), box)
+    # Feasibility holds for the eased motion too.
+    limits = MotionLimits(0.5, np.full(3, -1.0), np.full(3, 1.0))
+    eased = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, limits=limits, onset=1.0).fit(_fast_waypoints())
+    y = eased.trajectory().positions
+    assert 0 < eased.scale < 1 and (np.linalg.norm(np.diff(y, axis=0), axis=1) / 0.01).max() <= 0.45 * 1.001
+    for kwargs, message in (({"onset": -0.1}, "policy.onset"), ({"onset_max": 0.0}, "policy.onset_max")):
+        with pytest.raises(ValueError, match=message):
+            RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, **kwargs)
+    with pytest.raises(ValueError, match="onset must be"):
+        RhythmicSkill(dmp=skill.dmp, waypoints=WAYPOINTS, shift=SHIFT, period_s=1.0, n_periods=3, dt=0.01, onset=-1.0)

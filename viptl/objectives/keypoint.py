@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from viptl.data.demo import Demo
-from viptl.objectives.base import Objective
+from viptl.objectives.base import CompositeForm, Objective
 from viptl.perception.detector import KeypointDetector
 from viptl.tasks.base import Task
 from viptl.types import Rollout
@@ -64,10 +64,14 @@ class KeypointObjective(Objective):
         self.n_samples = max(2, samples_per_period * self.n_rep)
         self.detector: KeypointDetector = keypoints.get() if hasattr(keypoints, "get") else keypoints
         self.demo_keypoints = self.detector(demo.video.frames)  # (F_H, K, 2)
+        demo_samples = self.demo_keypoints[progress_indices(len(self.demo_keypoints), self.n_samples)]
+        # D = sum |robot - demo| / (N_s K) over the sampled coordinates: the features are the robot's.
+        self.form = CompositeForm(target=demo_samples.reshape(-1), offset=0.0, weight=1.0 / (self.n_samples * demo_samples.shape[1]))
 
     def __call__(self, rollout: Rollout) -> float:
         if len(rollout.frames) == 0:
             raise ValueError("The keypoint objective needs the execution's frames: set backend.render=true.")
         robot = self.detector(rollout.frames)
         self.last_keypoints = robot
+        self.last_features = np.asarray(robot, dtype=float)[progress_indices(len(robot), self.n_samples)].reshape(-1)
         return -keypoint_distance(self.demo_keypoints, robot, self.n_samples)

@@ -6,8 +6,10 @@ only the evaluation may read.
 
 from __future__ import annotations
 
-from viptl.metrics import Evaluator
-from viptl.objectives.base import Objective
+import numpy as np
+
+from viptl.metrics import Evaluator, resample
+from viptl.objectives.base import CompositeForm, Objective
 from viptl.tasks.base import Task
 from viptl.types import Rollout
 
@@ -35,6 +37,11 @@ class TrajectoryObjective(Objective):
             )
         self.task = task
         self._evaluate = Evaluator.for_demo(task, demo, dt)
+        exemplary = self._evaluate.exemplary
+        reference = self._evaluate(np.broadcast_to(task.home, exemplary.shape)).distance  # d_0
+        # 1 - d / d_0 with d = sum |p_R' - p_E| / T_E: the features are the resampled executed path.
+        self.form = CompositeForm(target=exemplary.reshape(-1), offset=1.0, weight=1.0 / (len(exemplary) * reference))
 
     def __call__(self, rollout: Rollout) -> float:
+        self.last_features = resample(rollout.ee_positions, len(self._evaluate.exemplary)).reshape(-1)
         return self._evaluate(rollout.ee_positions).unclipped

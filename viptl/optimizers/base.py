@@ -167,6 +167,7 @@ class Optimizer(abc.ABC):
         self.n_asked: int = 0
         self._X: list[np.ndarray] = []
         self._Y: list[float] = []
+        self._F: list[np.ndarray | None] = []
 
     @abc.abstractmethod
     def ask(self) -> np.ndarray:
@@ -176,13 +177,16 @@ class Optimizer(abc.ABC):
             Array of shape ``(d,)`` inside :attr:`bounds`, in the problem's units.
         """
 
-    def tell(self, x: np.ndarray, y: float) -> None:
+    def tell(self, x: np.ndarray, y: float, features: np.ndarray | None = None) -> None:
         """Records one observation.
 
         Args:
             x: Evaluated point, shape ``(d,)`` (``(1, d)`` is accepted), in the
                 problem's units; must be finite and inside :attr:`bounds`.
             y: Observed objective value (higher is better); must be finite.
+            features: The objective's features of this evaluation, shape ``(m,)``
+                (``Objective.last_features``; ``y`` is composed of them), or None.
+                Stored for optimizers that model them (:attr:`F`); others ignore them.
 
         Raises:
             ValueError: If ``x`` has the wrong shape, is non-finite or outside
@@ -201,8 +205,17 @@ class Optimizer(abc.ABC):
                 f"tell: y must be finite; got {y_val!r}. Map failed trials to a finite penalty "
                 "before telling the optimizer."
             )
+        f_arr = None
+        if features is not None:
+            f_arr = np.array(features, dtype=np.float64).reshape(-1)
+            if not np.all(np.isfinite(f_arr)):
+                raise ValueError("tell: features must be finite")
+            previous = next((f for f in self._F if f is not None), None)
+            if previous is not None and previous.shape != f_arr.shape:
+                raise ValueError(f"tell: features must keep one length; got {f_arr.size} after {previous.size}")
         self._X.append(x_arr)
         self._Y.append(y_val)
+        self._F.append(f_arr)
         self._on_tell(x_arr, y_val)
 
     def _on_tell(self, x: np.ndarray, y: float) -> None:
@@ -233,6 +246,13 @@ class Optimizer(abc.ABC):
     def Y(self) -> np.ndarray:
         """Observed values, shape ``(n,)``."""
         return np.asarray(self._Y, dtype=np.float64)
+
+    @property
+    def F(self) -> np.ndarray | None:
+        """Observed features, shape ``(n, m)``, or None unless every observation was told with features."""
+        if not self._F or any(f is None for f in self._F):
+            return None
+        return np.stack(self._F, axis=0)
 
     @property
     def n_observed(self) -> int:

@@ -53,7 +53,7 @@ from viptl.objectives.keypoint import progress_indices
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "ImaginedCandidates", "ImaginedTrajectories", "WarmStartData", "displacement_scale", "imagine_for_bounds",
+    "ImaginedCandidates", "ImaginedTrajectories", "WarmStartData", "candidate_points", "displacement_scale", "imagine_for_bounds",
     "segment_starts",
 ]
 
@@ -366,6 +366,34 @@ class ImaginedTrajectories:
             self.n_top, result.distances[0], result.distances[-1], float(np.median(dist)), time.perf_counter() - started,
         )
         return result
+
+
+def candidate_points(
+    bounds: np.ndarray,
+    warm_start: "WarmStartData | ImaginedCandidates | Callable[[], WarmStartData] | None",
+    imagined: ImaginedTrajectories,
+    seed: int,
+    option: str,
+    suffix: np.ndarray | None = None,
+) -> tuple[ImaginedCandidates, np.ndarray]:
+    """The imagined candidates and the search points (C, 3 L + e) they give, best first.
+
+    The search vector is the flattened waypoints followed by ``e`` parameters the policy searches
+    besides them (its onset, periods), which imagined play says nothing about: every candidate
+    gets ``suffix`` (e,) there (the policy's default values).
+
+    Args:
+        bounds: (2, 3 L + e) search bounds; the first 3 L columns are the waypoints' (metres).
+        warm_start, imagined, seed, option: as for :func:`imagine_for_bounds`.
+        suffix: (e,) values of the trailing parameters, inside their bounds; None: e = 0.
+    """
+    suffix = np.zeros(0) if suffix is None else np.asarray(suffix, dtype=float).reshape(-1)
+    bounds = np.asarray(bounds, dtype=float)
+    n_waypoint = bounds.shape[-1] - len(suffix)
+    candidates = imagine_for_bounds(bounds[:, :n_waypoint], warm_start, imagined, seed, option)
+    flat = candidates.waypoints.reshape(len(candidates.waypoints), -1)
+    points = np.concatenate([flat, np.broadcast_to(suffix, (len(flat), len(suffix)))], axis=1)
+    return candidates, points
 
 
 def imagine_for_bounds(

@@ -29,6 +29,15 @@ the trust region (pulling the search towards other good guesses): by Thompson sa
 argmax of one joint GP posterior sample, TuRBO's rule, ``acquisition="thompson"``) or by the
 largest ``mean + beta * std`` (``acquisition="ucb"``, paper convention, greedier).
 
+The model (``model``): ``"scalar"`` is TuRBO's GP on the objective value. ``"composite"`` models
+the objective's features instead (:class:`~viptl.optimizers.composite.CompositeGP`: the N_s x K
+keypoint coordinates of the keypoint objective, the resampled path of the oracle), when the
+objective gives its :class:`~viptl.objectives.base.CompositeForm` (``objective_form``) and every
+observation was told with its features; a Thompson sample of the features is composed into the
+objective (``form.value``) and the trust region is shaped by the composite model's lengthscales.
+Without a form (an objective that is not an L1 distance) it falls back to the scalar GP, with a
+warning.
+
 All lengths are in unit-cube coordinates (a fraction of each parameter's range): the trust
 region's box is ``centre +- length * w / 2`` with ``w`` the GP's ARD lengthscales normalised to
 geometric mean 1, clipped to the cube.
@@ -43,8 +52,10 @@ import numpy as np
 import torch
 from botorch.models import SingleTaskGP
 
+from viptl.objectives.base import CompositeForm
 from viptl.optimizers.base import validate_points
 from viptl.optimizers.bo import DTYPE, _check_float, _check_int
+from viptl.optimizers.composite import CompositeGP
 from viptl.optimizers.turbo import TuRBO
 
 __all__ = ["SeededTuRBO"]
@@ -55,7 +66,11 @@ logger = logging.getLogger(__name__)
 SAME_POINT_TOL = 1e-9
 #: How a proposal is chosen among the candidates: one joint posterior sample's argmax (TuRBO), or
 #: the largest ``mean + beta * std``.
-ACQUISITIONS = ("thompson", "ucb")
+ACQUISITIONS = ("thompson", "ucb", "mean")
+#: Starts (the candidates of best predicted value) of the ``mean`` acquisition's local optimisation.
+MEAN_STARTS = 8
+#: What the GP models: the objective's value, or its features composed into it.
+MODELS = ("scalar", "composite")
 
 
 class SeededTuRBO(TuRBO):
@@ -88,6 +103,9 @@ class SeededTuRBO(TuRBO):
             ``mean + beta * std``, paper convention).
         beta: UCB's exploration weight, >= 0 (unused by Thompson sampling).
         refit_every: refit the GP hyper-parameters every this many new observations, >= 1.
+        model: "scalar" (a GP on the value) or "composite" (a GP on the objective's features,
+            composed into the value through ``objective_form``; see the module doc).
+        objective_form: the objective's :class:`CompositeForm` (given by the experiment), or None.
 
     Raises:
         ValueError: on invalid arguments; the message names the argument and value.
@@ -110,6 +128,8 @@ class SeededTuRBO(TuRBO):
         acquisition: str = "thompson",
         beta: float = 0.1,
         refit_every: int = 1,
+        model: str = "scalar",
+        objective_form: CompositeForm | None = None,
     ) -> None:
         n_warm = _check_int("n_warm", n_warm, 1)
         super().__init__(
@@ -128,6 +148,17 @@ class SeededTuRBO(TuRBO):
             raise ValueError(f"acquisition must be one of {ACQUISITIONS}; got {acquisition!r}")
         self.acquisition = acquisition
         self.beta = _check_float("beta", beta, minimum=0.0, strict=False)
+        if model not in MODELS:
+            raise ValueError(f"model must be one of {MODELS}; got {model!r}")
+        if model == "composite" and objective_form is None:
+            logger.warning(
+                "model=composite needs an objective that is an L1 distance to a target (keypoint, trajectory); "
+                "this objective gives no form, so the GP models its value (model=scalar)"
+            )
+            model = "scalar"
+        self.model_kind = model
+        self.objective_form = objective_form
+        self._composite_ls: torch.Tensor | None = None  # last composite fit's lengthscales (warm start)
         self._seeds_unit = torch.as_tensor(self.to_unit(self.seeds), dtype=DTYPE)
         self._seed_obs: dict[int, int] = {}  # seed index -> index of its observation
         self._members: list[int] = []  # observations of the current restart
@@ -186,6 +217,7 @@ class SeededTuRBO(TuRBO):
             Float64 tensor (n, d) inside ``[tr_lb, tr_ub]``, unit cube, with ``n_candidates +
             n_seed_samples`` rows plus the unevaluated seeds inside the region.
         """
+        self._region = (tr_lb, tr_ub)  # the ``mean`` acquisition optimises inside it
         parts = [super().make_candidates(center, tr_lb, tr_ub)]
         fresh = ((self._seeds_unit >= tr_lb) & (self._seeds_unit <= tr_ub)).all(dim=1)
         fresh[list(self._seed_obs)] = False
@@ -196,8 +228,45 @@ class SeededTuRBO(TuRBO):
             parts.append(torch.minimum(torch.maximum(self._seeds_unit[idx] + self.seed_scale * noise, tr_lb), tr_ub))
         return torch.cat(parts, dim=0)
 
-    def select_candidate(self, model: SingleTaskGP, candidates: torch.Tensor) -> torch.Tensor:
-        """Thompson sampling (TuRBO) or the largest UCB ``mean + beta * std`` among ``candidates`` (n, d)."""
+    # ------------------------------------------------------------------ model
+    def fit_model(self) -> SingleTaskGP | CompositeGP:
+        """TuRBO's scalar GP, or (``model="composite"`` with every observation's features) a :class:`CompositeGP`."""
+        features = self.F if self.model_kind == "composite" else None
+        if features is None:
+            return super().fit_model()
+        refit = self._composite_ls is None or self.n_observed - self._n_at_last_fit >= self.refit_every
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self._derive_seed(2, self.n_observed))
+            model = CompositeGP(self.to_unit(self.X), features, init_lengthscale=self._composite_ls, fit=refit)
+        if refit:
+            self.n_fits += 1
+            self._composite_ls = model.lengthscale.clone()
+            self._n_at_last_fit = self.n_observed
+        return model
+
+    def lengthscales(self, model: SingleTaskGP | CompositeGP) -> torch.Tensor:
+        if isinstance(model, CompositeGP):
+            return model.lengthscale.clone()
+        return super().lengthscales(model)
+
+    def select_candidate(self, model: SingleTaskGP | CompositeGP, candidates: torch.Tensor) -> torch.Tensor:
+        """Thompson sampling (TuRBO) or the largest UCB ``mean + beta * std`` among ``candidates`` (n, d).
+
+        With a :class:`CompositeGP`: the candidate whose sampled features (Thompson) or predicted
+        features (``ucb``, which then has no exploration term: the composition of the mean) give the
+        largest ``objective_form.value``.
+        """
+        if isinstance(model, CompositeGP):
+            if self.acquisition == "thompson":
+                features = model.sample(candidates, self._cand_gen)
+            else:
+                features = model.posterior_mean(candidates)
+            values = self.objective_form.value(features.numpy())
+            if self.acquisition != "mean":
+                return candidates[int(np.argmax(values))].clone()
+            starts = candidates[torch.as_tensor(np.argsort(-values)[:MEAN_STARTS].copy())]
+            low, high = self._region
+            return model.maximise_mean(self.objective_form, starts, low, high)[0]
         if self.acquisition == "thompson":
             return super().select_candidate(model, candidates)
         with torch.no_grad():

@@ -511,11 +511,15 @@ class TuRBO(Optimizer):
             ``ub = clamp(center + length * w / 2, 0, 1)``,
             ``w = ls / prod(ls) ** (1 / d)``.
         """
-        ls = model.covar_module.base_kernel.lengthscale.detach().reshape(-1).to(DTYPE)
+        ls = self.lengthscales(model)
         weights = ls / torch.exp(torch.log(ls).mean())  # geometric mean 1
         half = 0.5 * self.state.length * weights
         center = center.to(DTYPE)
         return (center - half).clamp(0.0, 1.0), (center + half).clamp(0.0, 1.0)
+
+    def lengthscales(self, model: Any) -> torch.Tensor:
+        """The model's ARD lengthscales, float64 ``(d,)`` unit cube (they shape the trust region)."""
+        return model.covar_module.base_kernel.lengthscale.detach().reshape(-1).to(DTYPE)
 
     def make_candidates(self, center: torch.Tensor, tr_lb: torch.Tensor, tr_ub: torch.Tensor) -> torch.Tensor:
         """Thompson-sampling candidates in the trust region (TuRBO / BoTorch tutorial).

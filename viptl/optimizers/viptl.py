@@ -48,8 +48,9 @@ from typing import Any
 
 import numpy as np
 
+from viptl.objectives.base import CompositeForm
 from viptl.optimizers.bo import _check_int
-from viptl.optimizers.imagined import ImaginedCandidates, ImaginedTrajectories, WarmStartData, imagine_for_bounds
+from viptl.optimizers.imagined import ImaginedCandidates, ImaginedTrajectories, WarmStartData, candidate_points
 from viptl.optimizers.seeded_turbo import SeededTuRBO
 
 __all__ = ["ViPTLOptimizer"]
@@ -59,7 +60,8 @@ class ViPTLOptimizer(SeededTuRBO):
     """Trust-region BO over the waypoints, seeded by the imagined candidates (see the module doc).
 
     Args:
-        bounds: (2, 3 L) bounds of the flattened waypoints ``[x1, y1, z1, x2, ...]``, metres.
+        bounds: (2, 3 L + e) bounds of the flattened waypoints ``[x1, y1, z1, x2, ...]``, metres,
+            then of the ``e`` parameters the policy searches besides them (``candidate_suffix``).
         seed: non-negative seed (also seeds the imagined trajectories' segment draws).
         warm_start: the run's robot play and demo clip (:class:`WarmStartData`), a callable
             returning it (called once, here), or ready :class:`ImaginedCandidates`. Built by
@@ -69,9 +71,13 @@ class ViPTLOptimizer(SeededTuRBO):
         n_warm: first trials taken from the best candidates, 1 <= n_warm <= ``imagined.n_top``.
         n_pool_candidates: Gaussian samples around the candidates among the Thompson candidates.
         candidate_scale: their std, fraction of each bound's width (> 0).
+        objective_form: the objective's :class:`CompositeForm` (given by the experiment), which
+            ``model="composite"`` composes the modelled features with.
+        candidate_suffix: (e,) values given to every candidate for the parameters after the
+            waypoints (the policy's onset when it is searched; given by the experiment).
         **search: the trust region's settings, as for :class:`SeededTuRBO` (``length_init``,
             ``length_min``, ``length_max``, ``success_tolerance``, ``failure_tolerance``,
-            ``n_candidates``, ``acquisition``, ``beta``, ``refit_every``).
+            ``n_candidates``, ``acquisition``, ``beta``, ``refit_every``, ``model``).
 
     Attributes:
         candidates: the :class:`ImaginedCandidates` (best first).
@@ -89,16 +95,17 @@ class ViPTLOptimizer(SeededTuRBO):
         n_warm: int = 10,
         n_pool_candidates: int = 0,
         candidate_scale: float = 0.05,
+        objective_form: CompositeForm | None = None,
+        candidate_suffix: np.ndarray | None = None,
         **search: Any,
     ) -> None:
         imagined = imagined or ImaginedTrajectories()
         if _check_int("n_warm", n_warm, 1) > imagined.n_top:
             raise ValueError(f"n_warm ({n_warm}) cannot exceed the imagined candidates' n_top ({imagined.n_top}).")
-        self.candidates: ImaginedCandidates = imagine_for_bounds(bounds, warm_start, imagined, seed, self.option)
-        seeds = self.candidates.waypoints.reshape(len(self.candidates.waypoints), -1)
+        self.candidates, seeds = candidate_points(bounds, warm_start, imagined, seed, self.option, candidate_suffix)
         super().__init__(
             bounds=bounds, seed=seed, seeds=seeds, n_warm=n_warm, n_seed_samples=n_pool_candidates,
-            seed_scale=candidate_scale, **search,
+            seed_scale=candidate_scale, objective_form=objective_form, **search,
         )
 
     def save_artifacts(self, folder: Path) -> list[Path]:

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from viptl.optimizers.bo import DTYPE, BayesianOptimizer, _check_float, _check_int
-from viptl.optimizers.imagined import ImaginedCandidates, ImaginedTrajectories, WarmStartData, imagine_for_bounds
+from viptl.optimizers.imagined import ImaginedCandidates, ImaginedTrajectories, WarmStartData, candidate_points
 
 __all__ = ["ViPTLPaperOptimizer"]
 
@@ -34,7 +34,8 @@ class ViPTLPaperOptimizer(BayesianOptimizer):
     """BO whose first trials and candidate pools come from imagined trajectories (the paper's ViPTL).
 
     Args:
-        bounds: (2, 3 L) bounds of the flattened waypoints ``[x1, y1, z1, x2, ...]``, metres.
+        bounds: (2, 3 L + e) bounds of the flattened waypoints ``[x1, y1, z1, x2, ...]``, metres,
+            then of the ``e`` parameters the policy searches besides them (``candidate_suffix``).
         seed: non-negative seed (also seeds the imagined trajectories' segment draws).
         warm_start: the run's robot play and demo clip (:class:`WarmStartData`), a callable
             returning it (called once, here), or ready :class:`ImaginedCandidates`. Built by
@@ -46,6 +47,8 @@ class ViPTLPaperOptimizer(BayesianOptimizer):
         candidate_scale: their std, as a fraction of each bound's width (> 0).
         n_initial, beta, n_pool_random, n_pool_local, local_scale, local_top_k, refit_every,
         anchors: as for :class:`BayesianOptimizer` (``n_initial`` counts the warm trials).
+        candidate_suffix: (e,) values given to every candidate for the parameters after the
+            waypoints (the policy's onset when it is searched; given by the experiment).
 
     Attributes:
         candidates: the :class:`ImaginedCandidates` (best first).
@@ -71,6 +74,7 @@ class ViPTLPaperOptimizer(BayesianOptimizer):
         local_top_k: int = 5,
         refit_every: int = 1,
         anchors: np.ndarray | None = None,
+        candidate_suffix: np.ndarray | None = None,
     ) -> None:
         self.n_warm = _check_int("n_warm", n_warm, 0)
         self.n_pool_candidates = _check_int("n_pool_candidates", n_pool_candidates, 0)
@@ -78,8 +82,7 @@ class ViPTLPaperOptimizer(BayesianOptimizer):
         imagined = imagined or ImaginedTrajectories(segment_steps=10)
         if self.n_warm > imagined.n_top:
             raise ValueError(f"n_warm ({self.n_warm}) cannot exceed the imagined candidates' n_top ({imagined.n_top}).")
-        self.candidates: ImaginedCandidates = imagine_for_bounds(bounds, warm_start, imagined, seed, self.option)
-        flat = self.candidates.waypoints.reshape(len(self.candidates.waypoints), -1)
+        self.candidates, flat = candidate_points(bounds, warm_start, imagined, seed, self.option, candidate_suffix)
         super().__init__(
             bounds=bounds, seed=seed, n_initial=n_initial, beta=beta, n_pool_random=n_pool_random,
             n_pool_local=n_pool_local, local_scale=local_scale, local_top_k=local_top_k, anchors=anchors,

@@ -9,6 +9,14 @@ periods. The first period oscillates about the closed curve's centre; the goal t
 ``shift`` at each of the following period boundaries (``n_periods - 1`` steps in all), through
 the DMP's first-order goal filter, so positions and accelerations stay continuous.
 
+Onset (``onset``, in periods; 0 by default, the paper's policy): a person starting a rhythmic
+motion from rest often grows it over the first period (a stirring spoon spirals out from the
+centre). With ``onset > 0`` the oscillation about the moving centre is multiplied by the quintic
+ease-in ``S(u) = 10 u^3 - 15 u^4 + 6 u^5``, ``u = t / (onset * period)`` clipped to [0, 1]
+(C2: positions, velocities and accelerations stay continuous), so the motion starts at rest at
+its centre and reaches the limit cycle after ``onset`` periods. With ``search_onset`` the onset
+is the last entry of the parameter vector, searched in ``[0, onset_max]`` like the waypoints.
+
 Executable by construction: given the backend's speed bound and the workspace box
 (:class:`MotionLimits`), :meth:`RhythmicPolicy.fit` shrinks the motion about its initial
 centre by the largest factor ``scale`` in (0, 1] that keeps the reference's peak speed below
@@ -45,7 +53,7 @@ from viptl.policy.rdmp import (
 )
 from viptl.types import Trajectory
 
-__all__ = ["MotionLimits", "RhythmicPolicy", "RhythmicSkill", "feasible_scale", "periodic_curve"]
+__all__ = ["MotionLimits", "RhythmicPolicy", "RhythmicSkill", "ease_in", "feasible_scale", "periodic_curve"]
 
 _SKILL_FORMAT_VERSION = 1
 _DMP_PREFIX = "dmp__"
@@ -91,6 +99,16 @@ def periodic_curve(waypoints: np.ndarray, n_samples: int) -> tuple[np.ndarray, n
     spline = CubicSpline(knots, closed, axis=0, bc_type="periodic")
     phase = 2.0 * math.pi * np.arange(n_samples) / n_samples
     return spline(phase), shift
+
+
+def ease_in(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The quintic ease-in ``S(u) = 10 u^3 - 15 u^4 + 6 u^5`` on u clipped to [0, 1], with dS/du and d2S/du2."""
+    u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+    inside = (u > 0.0) & (u < 1.0)
+    value = u**3 * (10.0 - 15.0 * u + 6.0 * u**2)
+    slope = np.where(inside, 30.0 * u**2 * (1.0 - u) ** 2, 0.0)
+    curvature = np.where(inside, 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u), 0.0)
+    return value, slope, curvature
 
 
 @dataclass(frozen=True)
@@ -152,6 +170,8 @@ class RhythmicSkill:
         scale: the factor in (0, 1] the motion about its initial centre (oscillation and drift)
             was shrunk by to respect the backend's limits; 1 when the waypoints' motion was
             feasible as it is (see :class:`RhythmicPolicy`).
+        onset: periods (>= 0) over which the oscillation grows from rest (module doc); 0 starts
+            on the limit cycle.
     """
 
     dmp: RhythmicDMP
@@ -161,6 +181,7 @@ class RhythmicSkill:
     n_periods: int
     dt: float
     scale: float = 1.0
+    onset: float = 0.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.dmp, RhythmicDMP) or not self.dmp.is_fitted:
@@ -180,6 +201,9 @@ class RhythmicSkill:
         self.scale = float(self.scale)
         if not 0.0 <= self.scale <= 1.0:
             raise ValueError(f"scale must lie in [0, 1], got {self.scale}")
+        self.onset = float(self.onset)
+        if not (np.isfinite(self.onset) and self.onset >= 0.0):
+            raise ValueError(f"onset must be a finite number of periods >= 0, got {self.onset}")
 
     def rollout(
         self,
@@ -208,9 +232,24 @@ class RhythmicSkill:
         base = self.period_s if period_s is None else _positive_float(period_s, "period_s")
         speed = _positive_float(speed, "speed")
         tau = tau_for_period(base / speed)
-        return self.dmp.rollout(
+        full = self.dmp.rollout(
             n_periods, self.dt, tau=tau, amplitude=amplitude * self.scale, goal_shift=self.scale * self.shift,
             first_shift_period=0,
+        )
+        if self.onset == 0.0:
+            return full
+        # The centre's own motion (no forcing), and the oscillation about it grown by the ease-in.
+        centre = self.dmp.rollout(n_periods, self.dt, tau=tau, amplitude=0.0, goal_shift=self.scale * self.shift, first_shift_period=0)
+        duration = self.onset * base / speed
+        a, da, dda = ease_in(full.t / duration)
+        da, dda = da / duration, dda / duration**2
+        e, de, dde = full.y - centre.y, full.dy - centre.dy, full.ddy - centre.ddy
+        return RDMPRollout(
+            t=full.t,
+            y=centre.y + a[:, None] * e,
+            dy=centre.dy + a[:, None] * de + da[:, None] * e,
+            ddy=centre.ddy + a[:, None] * dde + 2.0 * da[:, None] * de + dda[:, None] * e,
+            goal=full.goal,
         )
 
     def trajectory(
@@ -261,6 +300,7 @@ class RhythmicSkill:
             "n_periods": np.array(self.n_periods),
             "dt": np.array(self.dt),
             "scale": np.array(self.scale),
+            "onset": np.array(self.onset),
         }
         for key, value in self.dmp.to_dict().items():
             arrays[_DMP_PREFIX + key] = np.asarray(value)
@@ -308,6 +348,7 @@ class RhythmicSkill:
             n_periods=_as_int(contents["n_periods"], "n_periods"),
             dt=float(contents["dt"]),
             scale=float(contents["scale"]) if "scale" in contents else 1.0,
+            onset=float(contents["onset"]) if "onset" in contents else 0.0,
         )
 
 
@@ -336,6 +377,12 @@ class RhythmicPolicy:
             models is the clipping).
         speed_margin: fraction (0, 1] of ``limits.max_speed`` the plan may use, so finite
             differences of the sampled reference stay below the bound too.
+        onset: periods (>= 0) over which the oscillation grows from rest (module doc); 0 (the
+            paper's policy) starts on the limit cycle. With ``search_onset``: the value every imagined
+            candidate starts the search with.
+        search_onset: make the onset a search parameter: the last entry of the parameter
+            vector (:attr:`n_params` = 3 L + 1), bounded by ``[0, onset_max]``.
+        onset_max: the largest searched onset, periods (> 0).
 
     Raises:
         ValueError: on invalid arguments.
@@ -355,6 +402,9 @@ class RhythmicPolicy:
         limits: MotionLimits | None = None,
         feasible: bool = True,
         speed_margin: float = 0.9,
+        onset: float = 0.0,
+        search_onset: bool = False,
+        onset_max: float = 1.0,
     ) -> None:
         self.n_waypoints = _as_int(n_waypoints, "n_waypoints")
         if self.n_waypoints < 3:
@@ -380,6 +430,13 @@ class RhythmicPolicy:
         self.feasible = bool(feasible)
         self.speed_margin = float(speed_margin)
         self.limits = limits
+        if not (np.isfinite(onset) and onset >= 0.0):
+            raise ValueError(f"policy.onset must be a number of periods >= 0, got {onset}")
+        if not (np.isfinite(onset_max) and onset_max > 0.0):
+            raise ValueError(f"policy.onset_max must be a number of periods > 0, got {onset_max}")
+        self.onset = float(onset)
+        self.search_onset = bool(search_onset)
+        self.onset_max = float(onset_max)
         if self.samples_per_period < max(2 * self.n_basis, 8):
             raise ValueError(
                 f"samples_per_period must be >= {max(2 * self.n_basis, 8)} (2 * n_basis), "
@@ -388,14 +445,30 @@ class RhythmicPolicy:
 
     @property
     def n_params(self) -> int:
-        """Length 3 L of the flat parameter vector."""
-        return 3 * self.n_waypoints
+        """Length of the flat parameter vector: 3 L, plus 1 with ``search_onset``."""
+        return 3 * self.n_waypoints + int(self.search_onset)
+
+    def parameter_bounds(self, waypoint_bounds: np.ndarray) -> np.ndarray:
+        """The search box (2, n_params): the task's waypoint bounds (2, 3 L), metres, and ``[0, onset_max]`` periods with ``search_onset``."""
+        waypoint_bounds = np.asarray(waypoint_bounds, dtype=float)
+        if waypoint_bounds.shape != (2, 3 * self.n_waypoints):
+            raise ValueError(f"expected waypoint bounds of shape (2, {3 * self.n_waypoints}), got {waypoint_bounds.shape}")
+        if not self.search_onset:
+            return waypoint_bounds.copy()
+        return np.concatenate([waypoint_bounds, [[0.0], [self.onset_max]]], axis=1)
+
+    def skill_from_params(self, x: np.ndarray) -> RhythmicSkill:
+        """Fit the skill a flat parameter vector describes: its waypoints, and its onset with ``search_onset``."""
+        waypoints = self.waypoints_from_params(x)
+        onset = float(np.asarray(x, dtype=float).reshape(-1)[-1]) if self.search_onset else self.onset
+        return self.fit(waypoints, onset=onset)
 
     def waypoints_from_params(self, x: np.ndarray) -> np.ndarray:
         """Reshape a flat parameter vector into waypoints.
 
         Args:
-            x: (3 L,) parameters ``[v_1x, v_1y, v_1z, v_2x, ...]`` in metres.
+            x: (n_params,) parameters ``[v_1x, v_1y, v_1z, v_2x, ...]`` in metres (and, with
+                ``search_onset``, the onset in periods last).
 
         Returns:
             (L, 3) waypoints in metres (a copy).
@@ -409,17 +482,21 @@ class RhythmicPolicy:
                 f"expected a flat vector of {self.n_params} parameters (3 x {self.n_waypoints} waypoints), "
                 f"got shape {x.shape}"
             )
-        return x.reshape(self.n_waypoints, 3).copy()
+        return x[: 3 * self.n_waypoints].reshape(self.n_waypoints, 3).copy()
 
-    def params_from_waypoints(self, waypoints: np.ndarray) -> np.ndarray:
-        """Inverse of :meth:`waypoints_from_params`: (L, 3) metres -> (3 L,)."""
-        return self._check_waypoints(waypoints).ravel().copy()
+    def params_from_waypoints(self, waypoints: np.ndarray, onset: float | None = None) -> np.ndarray:
+        """Inverse of :meth:`waypoints_from_params`: (L, 3) metres -> (n_params,) (the onset, periods, last with ``search_onset``; default the fixed ``onset``)."""
+        flat = self._check_waypoints(waypoints).ravel().copy()
+        if not self.search_onset:
+            return flat
+        return np.append(flat, self.onset if onset is None else float(onset))
 
-    def fit(self, waypoints: np.ndarray) -> RhythmicSkill:
+    def fit(self, waypoints: np.ndarray, onset: float | None = None) -> RhythmicSkill:
         """Fit a skill to one period of waypoints.
 
         Args:
             waypoints: (L, 3) waypoints ``v_1 .. v_L`` in metres, L = ``n_waypoints``.
+            onset: periods over which the oscillation grows from rest; None: the policy's ``onset``.
 
         Returns:
             The fitted :class:`RhythmicSkill`.
@@ -438,6 +515,7 @@ class RhythmicPolicy:
             period_s=self.period_s,
             n_periods=self.n_periods,
             dt=self.dt,
+            onset=self.onset if onset is None else onset,
         )
         if self.limits is None or not self.feasible:
             return skill
@@ -473,5 +551,6 @@ class RhythmicPolicy:
         return (
             f"RhythmicPolicy(n_waypoints={self.n_waypoints}, n_periods={self.n_periods}, "
             f"period_s={self.period_s:g}, dt={self.dt:g}, n_basis={self.n_basis}, alpha_z={self.alpha_z:g}, "
-            f"alpha_g={self.alpha_g:g}, samples_per_period={self.samples_per_period}, width={self.width:g})"
+            f"alpha_g={self.alpha_g:g}, samples_per_period={self.samples_per_period}, width={self.width:g}, "
+            f"onset={'searched' if self.search_onset else self.onset})"
         )

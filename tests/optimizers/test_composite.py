@@ -1,0 +1,133 @@
+"""The composite model: a shared-kernel GP over an objective's features, composed into the objective."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+import torch
+
+from viptl.objectives.base import CompositeForm
+from viptl.optimizers import RandomSearch
+from viptl.optimizers.composite import CompositeGP
+from viptl.optimizers.seeded_turbo import SeededTuRBO
+
+D, M = 8, 30
+
+
+def _linear_problem(seed: int):
+    """Features z = A x + b (m = 30) and a target reachable at x* inside the cube."""
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(M, D))
+    b = rng.normal(size=M)
+    return (lambda x: np.asarray(x) @ a.T + b), rng
+
+
+def test_the_posterior_mean_recovers_a_linear_map_from_few_points():
+    f, rng = _linear_problem(0)
+    x = rng.uniform(size=(25, D))
+    model = CompositeGP(x, f(x))
+    test = rng.uniform(0.2, 0.8, size=(50, D))
+    predicted = model.posterior_mean(test).numpy()
+    # Relative to the features' spread over the cube, the prediction error is small.
+    assert np.abs(predicted - f(test)).mean() < 0.05 * f(rng.uniform(size=(200, D))).std()
+    # At the observations it interpolates (the simulator is deterministic: eta stays small).
+    np.testing.assert_allclose(model.posterior_mean(x).numpy(), f(x), atol=0.02 * f(x).std())
+    assert model.lengthscale.shape == (D,) and model.eta < 0.1
+
+
+def test_lengthscales_follow_the_relevant_inputs():
+    rng = np.random.default_rng(1)
+    x = rng.uniform(size=(30, 4))
+    z = np.stack([np.sin(3 * x[:, 0]), np.cos(3 * x[:, 0]) + 0.1 * x[:, 1], x[:, 0] ** 2], axis=1)  # x2, x3 irrelevant
+    ls = CompositeGP(x, z).lengthscale.numpy()
+    assert ls[0] < ls[2] and ls[0] < ls[3] and ls[1] < ls[2]
+
+
+def test_samples_agree_with_the_posterior():
+    f, rng = _linear_problem(2)
+    x = rng.uniform(size=(12, D))
+    z = f(x)
+    z[:, 3] = 7.0  # a constant feature is predicted by its value, with no spread
+    model = CompositeGP(x, z)
+    far = rng.uniform(size=(40, D))
+    gen = torch.Generator().manual_seed(0)
+    draws = np.stack([model.sample(far, gen).numpy() for _ in range(300)])
+    mean = model.posterior_mean(far).numpy()
+    spread = draws.std(axis=0)
+    assert np.abs(draws.mean(axis=0) - mean).max() < 4 * spread.max() / np.sqrt(300) + 1e-9
+    np.testing.assert_array_equal(draws[:, :, 3], 7.0)
+    # At an observation the sample is (almost) the observation.
+    at = model.sample(x[:5], gen).numpy()
+    np.testing.assert_allclose(at, z[:5], atol=0.05 * z.std())
+
+
+def test_composite_model_validation():
+    with pytest.raises(ValueError, match=r"inputs \(n, d\) and features \(n, m\)"):
+        CompositeGP(np.zeros((3, 2)), np.zeros((4, 5)))
+    with pytest.raises(ValueError, match="finite"):
+        CompositeGP(np.zeros((3, 2)), np.full((3, 5), np.nan))
+    with pytest.raises(ValueError, match="weight must be > 0"):
+        CompositeForm(target=np.zeros(3), offset=0.0, weight=0.0)
+
+
+def _composite_run(model: str, seed: int, n_trials: int = 25):
+    """SeededTuRBO on value = -mean |A x + b - t|, seeded by perturbations of x*, for ``model``."""
+    f, rng = _linear_problem(10 + seed)
+    f_nl = lambda x: np.tanh(0.3 * f(x))  # noqa: E731
+    x_star = rng.uniform(0.25, 0.75, D)
+    form = CompositeForm(target=f_nl(x_star), offset=0.0, weight=1.0 / M)
+    seeds = np.clip(x_star + rng.normal(0, 0.2, (30, D)), 0, 1)
+    seeds = seeds[np.argsort(-form.value(f_nl(seeds)))]
+    opt = SeededTuRBO(
+        bounds=np.stack([np.zeros(D), np.ones(D)]), seed=seed, seeds=seeds, n_warm=5, n_candidates=300,
+        model=model, objective_form=form,
+    )
+    for _ in range(n_trials):
+        x = opt.ask()
+        z = f_nl(x)
+        opt.tell(x, float(form.value(z)), features=z)
+    return opt, form, f_nl
+
+
+def test_composite_beats_the_scalar_model_and_random_search_on_a_composite_problem():
+    for seed in range(2):
+        composite, form, f = _composite_run("composite", seed)
+        scalar, _, _ = _composite_run("scalar", seed)
+        rs = RandomSearch(bounds=composite.bounds, seed=seed)
+        for _ in range(25):
+            x = rs.ask()
+            rs.tell(x, float(form.value(f(x))))
+        assert composite.best[1] > scalar.best[1] and composite.best[1] > rs.best[1]
+        assert composite.best[1] > composite.Y[:5].max()  # it improved on its warm start
+        assert composite.model_kind == "composite" and composite.n_fits > 0
+
+
+def test_composite_is_deterministic_by_seed():
+    a, _, _ = _composite_run("composite", 0, n_trials=12)
+    b, _, _ = _composite_run("composite", 0, n_trials=12)
+    np.testing.assert_array_equal(a.X, b.X)
+    c, _, _ = _composite_run("composite", 1, n_trials=12)
+    assert not np.allclose(a.X[-1], c.X[-1])
+
+
+def test_composite_without_a_form_models_the_value(caplog):
+    seeds = np.random.default_rng(0).uniform(size=(5, 3))
+    with caplog.at_level(logging.WARNING):
+        opt = SeededTuRBO(bounds=np.stack([np.zeros(3), np.ones(3)]), seed=0, seeds=seeds, n_warm=2, model="composite")
+    assert opt.model_kind == "scalar" and "gives no form" in caplog.text
+    with pytest.raises(ValueError, match="model must be one of"):
+        SeededTuRBO(bounds=np.stack([np.zeros(3), np.ones(3)]), seed=0, seeds=seeds, n_warm=2, model="pca")
+
+
+def test_features_must_keep_their_length():
+    opt = RandomSearch(bounds=np.stack([np.zeros(2), np.ones(2)]), seed=0)
+    opt.tell(np.full(2, 0.5), 1.0, features=np.zeros(4))
+    with pytest.raises(ValueError, match="one length"):
+        opt.tell(np.full(2, 0.5), 1.0, features=np.zeros(5))
+    with pytest.raises(ValueError, match="features must be finite"):
+        opt.tell(np.full(2, 0.5), 1.0, features=np.array([np.inf, 0, 0, 0]))
+    assert opt.F.shape == (1, 4)
+    opt.tell(np.full(2, 0.5), 1.0)  # one observation without features: F is not defined
+    assert opt.F is None
