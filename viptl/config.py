@@ -182,7 +182,7 @@ class SelfSimilarityPeriodicityConfig:
 @dataclass
 class RepNetPeriodicityConfig:
     _target_: str = "viptl.periodicity.repnet.RepNetPeriodEstimator"
-    weights_path: Optional[str] = None  # a .pt written by viptl.periodicity.repnet.save_repnet; nothing is downloaded
+    weights_path: Optional[str] = None  # a .pt written by viptl.periodicity.repnet.save_repnet, or RepNet-pytorch's pytorch_weights.pth; nothing is downloaded
     num_frames: int = 64  # frames sampled from the demo; must match the weights
     min_periods: int = 2
     periodicity_threshold: float = 0.5

@@ -1,5 +1,6 @@
 # A RepNet network (Dwibedi et al. 2020) counts the periods. Its weights are a local file written
-# by viptl.periodicity.repnet.save_repnet (nothing is downloaded), e.g.
+# by viptl.periodicity.repnet.save_repnet, or the public RepNet-pytorch port's checkpoint of the
+# authors' weights (pytorch_weights.pth; 64 frames at 112 px). Nothing is downloaded. E.g.
 #   python run.py periodicity=repnet periodicity.weights_path=/data/repnet.pt
 defaults:
   - /schema/periodicity/repnet@_here_

@@ -16,7 +16,9 @@ sampled frames, and a predicted period shorter than :data:`MIN_PERIOD` (classes 
 two sampled frames) means "no period" - such frames count as not periodic.
 
 Weights are never downloaded: :class:`RepNetPeriodEstimator` reads a local ``.pt`` written by
-:func:`save_repnet`, holding the weights and the architecture's settings.
+:func:`save_repnet`, holding the weights and the architecture's settings, or the public PyTorch
+port's checkpoint of the authors' weights (``pytorch_weights.pth``, see
+:mod:`viptl.periodicity.repnet_public`).
 
 Shapes: frames for the network (B, F, 3, H, W) float in [0, 1]; frames for the estimator
 (F, H, W, 3) uint8 RGB.
@@ -33,6 +35,7 @@ import torch
 from torch import nn
 
 from viptl.periodicity.estimator import PeriodEstimate
+from viptl.periodicity.repnet_public import is_public_checkpoint, public_repnet
 
 FORMAT = "viptl-repnet"
 FORMAT_VERSION = 1
@@ -234,8 +237,10 @@ def save_repnet(model: RepNet, path: str | Path) -> None:
         torch.save(payload, f)
 
 
-def load_repnet(path: str | Path) -> RepNet:
-    """The :class:`RepNet` (in eval mode, on the CPU) in a file written by :func:`save_repnet`.
+def load_repnet(path: str | Path) -> nn.Module:
+    """The RepNet (in eval mode, on the CPU) in a local file: one written by :func:`save_repnet`
+    (a :class:`RepNet`), or the public PyTorch port's checkpoint (``pytorch_weights.pth``, a
+    :class:`~viptl.periodicity.repnet_public.PublicRepNet`, sizes read from its tensors).
 
     Nothing is downloaded: ``path`` must be a local file.
     """
@@ -252,6 +257,11 @@ def load_repnet(path: str | Path) -> RepNet:
             f"{path} is not a viptl RepNet file: it cannot be read as plain torch weights ({e}). "
             "Write the file with viptl.periodicity.repnet.save_repnet."
         ) from e
+    if is_public_checkpoint(payload):
+        try:
+            return public_repnet(payload)
+        except ValueError as e:
+            raise ValueError(f"{path} looks like the public RepNet-pytorch checkpoint, but {e}.") from e
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise ValueError(
@@ -298,7 +308,8 @@ class RepNetPeriodEstimator:
     period is the median p_i of the periodic frames times the stride (original frames).
 
     Args:
-        weights_path: a local ``.pt`` written by :func:`save_repnet` (required; nothing is downloaded).
+        weights_path: a local ``.pt`` written by :func:`save_repnet`, or the public RepNet-pytorch
+            checkpoint ``pytorch_weights.pth`` (required; nothing is downloaded).
         num_frames: frames sampled from the video; must equal the model's ``num_frames``.
         min_periods: fewer whole periods than this is refused as "no repetition".
         periodicity_threshold: a frame is periodic if its periodicity probability exceeds this.
@@ -319,8 +330,8 @@ class RepNetPeriodEstimator:
         if not weights_path:
             raise ValueError(
                 "periodicity=repnet needs the network's weights: pass periodicity.weights_path=/path/to/repnet.pt "
-                "(a file written by viptl.periodicity.repnet.save_repnet), or use the training-free default "
-                "periodicity=selfsim."
+                "(a file written by viptl.periodicity.repnet.save_repnet, or the public RepNet-pytorch checkpoint "
+                "pytorch_weights.pth), or use the training-free default periodicity=selfsim."
             )
         if min_periods < 2:
             raise ValueError(f"periodicity.min_periods must be >= 2 (a period needs a repetition), got {min_periods}.")
