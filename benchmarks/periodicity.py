@@ -9,8 +9,8 @@ Generated demos: for each task, ``--demos`` human demos with the default demo co
 seed (so their own speed in ``demo.speed_range`` and phase in ``demo.phase_range``) and a number of
 periods cycling through 2 ... 6, generated once and kept in the artefact cache
 (``paths.cache_dir``) as ``run.py`` does. The benchmark prints the share of demos whose count is
-exact and the mean and largest relative error of the period length (true period = frames / true
-periods). Targets: exact count on >= 98 % of demos, period error <= 5 %.
+exact and the mean and largest relative error of the period length (true period: the task's
+``period_s`` at the demo's speed, ``period_s / speed * fps`` frames). Targets: exact count on >= 98 % of demos, period error <= 5 %.
 
 Real videos (``--videos DIR``): every ``DIR/videos/*.mp4`` with ``DIR/annotations/<name>.npy``,
 the frame index at the end of each cycle (QUVA Repetition's format; the true count is its
@@ -72,7 +72,9 @@ def measure(task_name: str, n_demos: int, overrides: list[str]) -> dict:
         task = instantiate(cfg.task)
         estimator = instantiate(cfg.periodicity)  # periodicity=selfsim by default, as in run.py
         demo = load_demo(cfg, task)  # generated once, then read from the artefact cache
-        true_period = len(demo.video) / demo.true_periods
+        # The demonstrator's period: the task's period at the demo's speed, in video frames (the
+        # video also shows the hand settling, so frames / periods would overstate it).
+        true_period = task.period_s / demo.speed * demo.video.fps
         est, dt = _timed(estimator, demo.video.frames)
         seconds.append(dt)
         if isinstance(est, str):
