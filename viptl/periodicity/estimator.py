@@ -108,12 +108,9 @@ def pixel_features(frames: np.ndarray, size: int = 16, blur: float = 1.0) -> np.
 
 
 def _pool(field: np.ndarray, grid: int) -> np.ndarray:
-    """(F, grid*grid*C) means of (F, H, W, C) over a grid x grid partition of the image."""
-    h, w = field.shape[1:3]
-    ys = np.linspace(0, h, grid + 1).round().astype(int)
-    xs = np.linspace(0, w, grid + 1).round().astype(int)
-    cells = [field[:, ys[i] : ys[i + 1], xs[j] : xs[j + 1]].mean(axis=(1, 2)) for i in range(grid) for j in range(grid)]
-    return np.concatenate(cells, axis=1)
+    """(F, grid*grid*C) means of (F, H, W, C) float32 over a grid x grid partition of the image (area averaging)."""
+    cells = [cv2.resize(f, (grid, grid), interpolation=cv2.INTER_AREA) for f in field]
+    return np.stack(cells).reshape(len(field), -1)
 
 
 def flow_features(frames: np.ndarray, size: int = 48, grids: tuple[int, ...] = (4, 8), compensate: bool = True) -> np.ndarray:
