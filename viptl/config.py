@@ -249,7 +249,7 @@ class ViPTLOptimizerConfig:
     n_candidates: Optional[int] = None  # Thompson-sampling perturbations of the centre; None: min(100 d, 5000)
     n_pool_candidates: int = 0  # Gaussian samples around the imagined candidates, projected into the region
     candidate_scale: float = 0.05  # their std, fraction of each bound's width
-    acquisition: str = "thompson"  # thompson (TuRBO) | ucb (mean + beta * std)
+    acquisition: str = "thompson"  # thompson (TuRBO) | ucb (mean + beta * std) | mean (composite: the composed mean's maximiser)
     beta: float = 0.1  # UCB's exploration weight, paper convention
     refit_every: int = 1
     model: str = "scalar"  # scalar (a GP on the objective) | composite (a GP on its features, composed into it)

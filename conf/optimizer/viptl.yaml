@@ -16,7 +16,7 @@ failure_tolerance: 4     # consecutive non-improvements before halving it
 n_candidates: null       # Thompson-sampling perturbations of the centre; null: min(100 d, 5000)
 n_pool_candidates: 0     # Gaussian samples around the imagined candidates, projected into the region
 candidate_scale: 0.05    # their std, fraction of each bound's width
-acquisition: thompson    # thompson (TuRBO: argmax of one posterior sample) | ucb (argmax of mean + beta * std)
+acquisition: thompson    # thompson (TuRBO: argmax of one posterior sample) | ucb (argmax of mean + beta * std) | mean (model=composite: the composed mean's maximiser)
 beta: 0.1                # UCB's exploration weight, paper convention
 refit_every: 1
 model: scalar            # scalar (GP on the objective) | composite (GP on its keypoint/path features, composed into it)

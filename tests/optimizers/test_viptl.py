@@ -194,3 +194,25 @@ def test_viptl_beats_random_search_and_its_warm_start_on_a_seeded_problem():
           f"random {np.round(random_best, 4)}")
     assert np.all(np.array(best) > 0.2 * np.array(random_best))  # regret 5x below random search's, every seed
     assert np.all(np.array(best) > np.array(warm))  # the search goes on after its warm start
+
+
+def test_candidate_points_spread_the_parameters_play_says_nothing_about():
+    from viptl.optimizers.imagined import ImaginedCandidates, candidate_points
+
+    rng = np.random.default_rng(0)
+    ready = ImaginedCandidates(
+        waypoints=rng.uniform(LOW, HIGH, (12, 3, 3)), distances=np.arange(12.0), segments=np.zeros((12, 2), int),
+        displacement=0.01, d_seg=0.002, n_imagined=50, n_dead_ends=0, segment_steps=3,
+    )
+    bounds = np.concatenate([np.stack([np.tile(LOW, 3), np.tile(HIGH, 3)]), [[0.0], [0.8]]], axis=1)
+    candidates, points = candidate_points(bounds, ready, ImaginedTrajectories(), 0, "viptl", suffix=np.array([0.2]))
+    assert candidates is ready and points.shape == (12, 10)
+    np.testing.assert_array_equal(points[:, :9], ready.waypoints.reshape(12, 9))
+    assert points[0, 9] == 0.2  # the best candidate starts at the policy's value
+    onsets = points[1:, 9]
+    assert np.all((onsets >= 0) & (onsets <= 0.8)) and len(np.unique(onsets.round(6))) == 11
+    # Evenly spread: every fifth of the range holds some of the 11.
+    assert len(np.unique(np.floor(onsets / 0.16))) == 5
+    # Without trailing parameters the points are the waypoints.
+    _, plain = candidate_points(bounds[:, :9], ready, ImaginedTrajectories(), 0, "viptl")
+    np.testing.assert_array_equal(plain, ready.waypoints.reshape(12, 9))

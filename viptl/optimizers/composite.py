@@ -21,7 +21,8 @@ amplitude profiled out,
 
     -log p = (n / 2) * sum_j log(q_j) + (m / 2) * log|K~| + const,   q_j = z~_j' K~^-1 z~_j,
 
-with ``K~ = k(X, X) + eta I`` (unit amplitude, z~_j the standardised feature j), plus the log
+with ``K~ = k(X, X) + eta I`` (k: RBF-ARD plus a weighted linear kernel, unit amplitude; z~_j
+the standardised feature j), plus the log
 of BoTorch's dimension-scaled lengthscale prior (``LogNormal(sqrt 2 + log(d) / 2, sqrt 3)``, as
 :func:`viptl.optimizers.bo.make_covar_module`) on each lengthscale. Features that are constant
 over the observations (std below 1e-9 of the largest) are predicted by their mean.
@@ -42,6 +43,8 @@ DTYPE = torch.float64
 #: Smallest and largest noise-to-signal ratio eta (the simulator is deterministic; eta stays
 #: above 1e-6 so the Gram matrix factorises, below 1 so the model is not all noise).
 ETA_BOUNDS = (1e-6, 1.0)
+#: The linear part's weight relative to the RBF part is kept in this range (when it is modelled).
+LINEAR_BOUNDS = (1e-4, 1e4)
 #: Lengthscales are kept in [1e-3, 1e3] (unit cube).
 LENGTHSCALE_BOUNDS = (1e-3, 1e3)
 #: A feature whose std over the observations is below this fraction of the largest is constant.
@@ -55,6 +58,19 @@ def _rbf(a: torch.Tensor, b: torch.Tensor, lengthscale: torch.Tensor) -> torch.T
     return torch.exp(-0.5 * torch.cdist(a / lengthscale, b / lengthscale).square())
 
 
+def _kernel(a: torch.Tensor, b: torch.Tensor, lengthscale: torch.Tensor, linear: torch.Tensor | float) -> torch.Tensor:
+    """The shared kernel (n_a, n_b): RBF-ARD plus ``linear`` times the dot product about the cube's centre.
+
+    Both parts divide the coordinates by the same ARD lengthscales, so an input the features do
+    not depend on (a long lengthscale) is ignored by both; the dot product is averaged over the d
+    coordinates.
+    """
+    out = _rbf(a, b, lengthscale)
+    if isinstance(linear, torch.Tensor) or linear > 0:
+        out = out + linear * (((a - 0.5) / lengthscale) @ ((b - 0.5) / lengthscale).T) / a.shape[1]
+    return out
+
+
 class CompositeGP:
     """Independent GPs on m features with one shared RBF-ARD kernel (see the module doc).
 
@@ -66,10 +82,15 @@ class CompositeGP:
         init_eta: starting noise-to-signal ratio.
         fit: maximise the marginal likelihood (False keeps the starting hyper-parameters).
         max_iter: L-BFGS iterations of the fit.
+        linear: add a linear part to the kernel (``linear * sum_k (x_k - 1/2)(x'_k - 1/2) / (d l_k^2)``),
+            so a feature that is (nearly) linear in the inputs, as an rDMP's path is in its
+            waypoints, is extrapolated as one instead of reverting to its mean.
+        init_linear: its starting weight.
 
     Attributes:
         lengthscale: (d,) fitted lengthscales, unit cube (what the trust region is shaped by).
         eta: fitted noise-to-signal ratio.
+        linear: fitted weight of the kernel's linear part (0 without one).
     """
 
     def __init__(
@@ -80,6 +101,8 @@ class CompositeGP:
         init_eta: float = 1e-3,
         fit: bool = True,
         max_iter: int = 60,
+        linear: bool = True,
+        init_linear: float = 1.0,
     ) -> None:
         self.x = torch.as_tensor(np.asarray(train_x, dtype=float), dtype=DTYPE)
         z = torch.as_tensor(np.asarray(train_z, dtype=float), dtype=DTYPE)
@@ -101,21 +124,26 @@ class CompositeGP:
             init = torch.as_tensor(np.asarray(init_lengthscale, dtype=float), dtype=DTYPE).reshape(d)
         self.lengthscale = init.clamp(*LENGTHSCALE_BOUNDS)
         self.eta = float(np.clip(init_eta, *ETA_BOUNDS))
+        self.linear_part = bool(linear)
+        self.linear = float(np.clip(init_linear, *LINEAR_BOUNDS)) if self.linear_part else 0.0
         if fit and n > 1 and self.z.shape[1] > 0:
             self._fit(max_iter)
         self._factorise()
 
     # ------------------------------------------------------------------ fit
-    def _unpack(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        log_ls = theta[:-1].clamp(*(math.log(b) for b in LENGTHSCALE_BOUNDS))
-        log_eta = theta[-1].clamp(*(math.log(b) for b in ETA_BOUNDS))
-        return log_ls, log_eta
+    def _unpack(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        d = self.x.shape[1]
+        log_ls = theta[:d].clamp(*(math.log(b) for b in LENGTHSCALE_BOUNDS))
+        log_eta = theta[d].clamp(*(math.log(b) for b in ETA_BOUNDS))
+        log_lin = theta[d + 1].clamp(*(math.log(b) for b in LINEAR_BOUNDS))
+        return log_ls, log_eta, log_lin
 
     def negative_log_likelihood(self, theta: torch.Tensor) -> torch.Tensor:
-        """The loss of the fit (module doc), for ``theta = [log lengthscales (d), log eta]``, per feature."""
-        log_ls, log_eta = self._unpack(theta)
+        """The loss of the fit (module doc), for ``theta = [log lengthscales (d), log eta, log linear]``, per feature."""
+        log_ls, log_eta, log_lin = self._unpack(theta)
         n, m = self.z.shape
-        gram = _rbf(self.x, self.x, log_ls.exp()) + log_eta.exp() * torch.eye(n, dtype=DTYPE)
+        linear = log_lin.exp() if self.linear_part else 0.0
+        gram = _kernel(self.x, self.x, log_ls.exp(), linear) + log_eta.exp() * torch.eye(n, dtype=DTYPE)
         chol = torch.linalg.cholesky(gram)
         alpha = torch.cholesky_solve(self.z, chol)  # (n, m)
         q = (self.z * alpha).sum(dim=0).clamp_min(1e-300)
@@ -126,7 +154,8 @@ class CompositeGP:
         return nll + prior
 
     def _fit(self, max_iter: int) -> None:
-        theta = torch.cat([self.lengthscale.log(), torch.tensor([math.log(self.eta)], dtype=DTYPE)]).requires_grad_(True)
+        start = [math.log(self.eta), math.log(self.linear if self.linear_part else 1.0)]
+        theta = torch.cat([self.lengthscale.log(), torch.tensor(start, dtype=DTYPE)]).requires_grad_(True)
         best = (float("inf"), theta.detach().clone())
         optimiser = torch.optim.LBFGS([theta], lr=0.5, max_iter=max_iter, line_search_fn="strong_wolfe")
 
@@ -146,13 +175,14 @@ class CompositeGP:
             optimiser.step(closure)
         except (RuntimeError, ValueError):  # keep the best point seen before the failure
             pass
-        log_ls, log_eta = self._unpack(best[1])
+        log_ls, log_eta, log_lin = self._unpack(best[1])
         self.lengthscale = log_ls.exp()
         self.eta = float(log_eta.exp())
+        self.linear = float(log_lin.exp()) if self.linear_part else 0.0
 
     def _factorise(self) -> None:
         n = len(self.x)
-        gram = _rbf(self.x, self.x, self.lengthscale) + self.eta * torch.eye(n, dtype=DTYPE)
+        gram = _kernel(self.x, self.x, self.lengthscale, self.linear) + self.eta * torch.eye(n, dtype=DTYPE)
         self._chol = torch.linalg.cholesky(gram)
         self._alpha = torch.cholesky_solve(self.z, self._chol)  # (n, m')
         # Profiled amplitude of each standardised feature (ML estimate q_j / n).
@@ -162,7 +192,7 @@ class CompositeGP:
     def posterior_mean(self, candidates: np.ndarray | torch.Tensor) -> torch.Tensor:
         """Predicted features at ``candidates`` (c, d): (c, m), in the features' units."""
         c = torch.as_tensor(candidates, dtype=DTYPE)
-        cross = _rbf(self.x, c, self.lengthscale)  # (n, c)
+        cross = _kernel(self.x, c, self.lengthscale, self.linear)  # (n, c)
         out = self.mean.expand(len(c), -1).clone()
         out[:, self.varying] += (cross.T @ self._alpha) * self.std[self.varying]
         return out
@@ -199,7 +229,7 @@ class CompositeGP:
         return x[best].detach().clone(), float(values[best])
 
     def _mean_value(self, x: torch.Tensor, form, target: torch.Tensor) -> torch.Tensor:
-        cross = _rbf(self.x, x, self.lengthscale)
+        cross = _kernel(self.x, x, self.lengthscale, self.linear)
         mean = self.mean.expand(len(x), -1).clone()
         mean[:, self.varying] = mean[:, self.varying] + (cross.T @ self._alpha) * self.std[self.varying]
         return form.offset - form.weight * (mean - target).abs().sum(dim=1)
@@ -212,9 +242,9 @@ class CompositeGP:
         from ``generator``.
         """
         c = torch.as_tensor(candidates, dtype=DTYPE)
-        cross = _rbf(self.x, c, self.lengthscale)
+        cross = _kernel(self.x, c, self.lengthscale, self.linear)
         v = torch.cholesky_solve(cross, self._chol)  # K~^-1 k(X, C), (n, c)
-        cov = _rbf(c, c, self.lengthscale) - cross.T @ v
+        cov = _kernel(c, c, self.lengthscale, self.linear) - cross.T @ v
         cov = 0.5 * (cov + cov.T)
         chol, info = torch.linalg.cholesky_ex(cov + SAMPLE_JITTER * torch.eye(len(c), dtype=DTYPE))
         if int(info) != 0:  # numerically indefinite (near-duplicate candidates): a symmetric square root

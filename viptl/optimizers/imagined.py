@@ -368,6 +368,10 @@ class ImaginedTrajectories:
         return result
 
 
+#: The golden ratio's fractional part: ``frac(k * GOLDEN)`` spreads k = 1, 2, ... evenly over [0, 1).
+GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
+
+
 def candidate_points(
     bounds: np.ndarray,
     warm_start: "WarmStartData | ImaginedCandidates | Callable[[], WarmStartData] | None",
@@ -379,8 +383,11 @@ def candidate_points(
     """The imagined candidates and the search points (C, 3 L + e) they give, best first.
 
     The search vector is the flattened waypoints followed by ``e`` parameters the policy searches
-    besides them (its onset, periods), which imagined play says nothing about: every candidate
-    gets ``suffix`` (e,) there (the policy's default values).
+    besides them (its onset, periods), which imagined play says nothing about. The best candidate
+    gets ``suffix`` (e,) there (the policy's default values); candidate k >= 1 gets the k-th point
+    of the golden-ratio sequence ``frac(k * 0.618...)`` spread over those parameters' bounds (with
+    an offset per parameter), so the warm trials already vary them and a model of the trials
+    sees their effect.
 
     Args:
         bounds: (2, 3 L + e) search bounds; the first 3 L columns are the waypoints' (metres).
@@ -392,8 +399,11 @@ def candidate_points(
     n_waypoint = bounds.shape[-1] - len(suffix)
     candidates = imagine_for_bounds(bounds[:, :n_waypoint], warm_start, imagined, seed, option)
     flat = candidates.waypoints.reshape(len(candidates.waypoints), -1)
-    points = np.concatenate([flat, np.broadcast_to(suffix, (len(flat), len(suffix)))], axis=1)
-    return candidates, points
+    k = np.arange(len(flat))[:, None]
+    golden = (k * GOLDEN + np.arange(len(suffix))[None] / max(len(suffix), 1)) % 1.0
+    extra = bounds[0, n_waypoint:] + golden * (bounds[1, n_waypoint:] - bounds[0, n_waypoint:])
+    extra[0] = suffix
+    return candidates, np.concatenate([flat, extra], axis=1)
 
 
 def imagine_for_bounds(

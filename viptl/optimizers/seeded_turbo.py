@@ -35,6 +35,11 @@ keypoint coordinates of the keypoint objective, the resampled path of the oracle
 objective gives its :class:`~viptl.objectives.base.CompositeForm` (``objective_form``) and every
 observation was told with its features; a Thompson sample of the features is composed into the
 objective (``form.value``) and the trust region is shaped by the composite model's lengthscales.
+With the composite model, ``acquisition="mean"`` proposes the maximiser of the composed posterior
+mean inside the trust region (projected Adam from the ``MEAN_STARTS`` best candidates): a
+model-based trust-region step, which explores only through the region's restarts, and converges
+far faster on an L1 composite than sampling does (a sample's optimum is a sharp valley that
+random candidates rarely hit).
 Without a form (an objective that is not an L1 distance) it falls back to the scalar GP, with a
 warning.
 
@@ -99,8 +104,9 @@ class SeededTuRBO(TuRBO):
         n_candidates: perturbation candidates per Thompson sample, >= 1; None: min(100 d, 5000).
         n_seed_samples: Gaussian samples around the seeds added to the candidates, >= 0.
         seed_scale: their std, unit cube, > 0.
-        acquisition: "thompson" (argmax of one joint posterior sample, TuRBO) or "ucb" (argmax of
-            ``mean + beta * std``, paper convention).
+        acquisition: "thompson" (argmax of one joint posterior sample, TuRBO), "ucb" (argmax of
+            ``mean + beta * std``, paper convention; with the composite model the composed mean)
+            or "mean" (composite model: the composed mean's maximiser in the region).
         beta: UCB's exploration weight, >= 0 (unused by Thompson sampling).
         refit_every: refit the GP hyper-parameters every this many new observations, >= 1.
         model: "scalar" (a GP on the value) or "composite" (a GP on the objective's features,
