@@ -249,10 +249,10 @@ class ViPTLOptimizerConfig:
     n_candidates: Optional[int] = None  # Thompson-sampling perturbations of the centre; None: min(100 d, 5000)
     n_pool_candidates: int = 0  # Gaussian samples around the imagined candidates, projected into the region
     candidate_scale: float = 0.05  # their std, fraction of each bound's width
-    acquisition: str = "thompson"  # thompson (TuRBO) | ucb (mean + beta * std) | mean (composite: the composed mean's maximiser)
+    acquisition: str = "mean"  # mean (composite: the composed mean's maximiser) | thompson (TuRBO) | ucb (mean + beta * std)
     beta: float = 0.1  # UCB's exploration weight, paper convention
     refit_every: int = 1
-    model: str = "scalar"  # scalar (a GP on the objective) | composite (a GP on its features, composed into it)
+    model: str = "composite"  # composite (a GP on the objective's features, composed into it) | scalar (a GP on its value)
     imagined: ImaginedTrajectoriesConfig = field(default_factory=ImaginedTrajectoriesConfig)
 
 

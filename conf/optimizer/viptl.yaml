@@ -1,7 +1,8 @@
 # ViPTL (default): trust-region BO seeded by imagined trajectories (robot play stitched into
 # single demo periods whose keypoints look like the demo's). The first n_warm trials are the best
-# candidates; then Thompson sampling in a box around the best observation, grown on success,
-# shrunk on failure, restarted around the next-best distinct candidate when it collapses.
+# candidates; then, in a box around the best observation (grown on success, shrunk on failure,
+# restarted around the next-best distinct candidate when it collapses), the point whose keypoints
+# a GP over every keypoint coordinate predicts closest to the demo's.
 # See viptl/optimizers/viptl.py. The paper's GP-UCB search is optimizer=viptl_paper.
 defaults:
   - /schema/optimizer/viptl@_here_
@@ -16,10 +17,10 @@ failure_tolerance: 4     # consecutive non-improvements before halving it
 n_candidates: null       # Thompson-sampling perturbations of the centre; null: min(100 d, 5000)
 n_pool_candidates: 0     # Gaussian samples around the imagined candidates, projected into the region
 candidate_scale: 0.05    # their std, fraction of each bound's width
-acquisition: thompson    # thompson (TuRBO: argmax of one posterior sample) | ucb (argmax of mean + beta * std) | mean (model=composite: the composed mean's maximiser)
+acquisition: mean        # mean (the composed mean's maximiser in the region) | thompson (TuRBO: argmax of one posterior sample) | ucb (mean + beta * std)
 beta: 0.1                # UCB's exploration weight, paper convention
 refit_every: 1
-model: scalar            # scalar (GP on the objective) | composite (GP on its keypoint/path features, composed into it)
+model: composite         # composite (a GP on the objective's keypoint/path features, composed into it) | scalar (a GP on its value)
 imagined:
   n_segments: 10         # N segments per imagined trajectory
   segment_steps: null    # T_s play frames per segment; null: 1 + round(P / N), P = the demo period in play frames

@@ -72,7 +72,7 @@ def test_composite_model_validation():
         CompositeForm(target=np.zeros(3), offset=0.0, weight=0.0)
 
 
-def _composite_run(model: str, seed: int, n_trials: int = 25):
+def _composite_run(model: str, seed: int, n_trials: int = 25, acquisition: str = "thompson"):
     """SeededTuRBO on value = -mean |A x + b - t|, seeded by perturbations of x*, for ``model``."""
     f, rng = _linear_problem(10 + seed)
     f_nl = lambda x: np.tanh(0.3 * f(x))  # noqa: E731
@@ -82,7 +82,7 @@ def _composite_run(model: str, seed: int, n_trials: int = 25):
     seeds = seeds[np.argsort(-form.value(f_nl(seeds)))]
     opt = SeededTuRBO(
         bounds=np.stack([np.zeros(D), np.ones(D)]), seed=seed, seeds=seeds, n_warm=5, n_candidates=300,
-        model=model, objective_form=form,
+        model=model, objective_form=form, acquisition=acquisition,
     )
     for _ in range(n_trials):
         x = opt.ask()
@@ -91,9 +91,10 @@ def _composite_run(model: str, seed: int, n_trials: int = 25):
     return opt, form, f_nl
 
 
-def test_composite_beats_the_scalar_model_and_random_search_on_a_composite_problem():
+@pytest.mark.parametrize("acquisition", ["thompson", "mean"])
+def test_composite_beats_the_scalar_model_and_random_search_on_a_composite_problem(acquisition):
     for seed in range(2):
-        composite, form, f = _composite_run("composite", seed)
+        composite, form, f = _composite_run("composite", seed, acquisition=acquisition)
         scalar, _, _ = _composite_run("scalar", seed)
         rs = RandomSearch(bounds=composite.bounds, seed=seed)
         for _ in range(25):
@@ -104,12 +105,26 @@ def test_composite_beats_the_scalar_model_and_random_search_on_a_composite_probl
         assert composite.model_kind == "composite" and composite.n_fits > 0
 
 
-def test_composite_is_deterministic_by_seed():
-    a, _, _ = _composite_run("composite", 0, n_trials=12)
-    b, _, _ = _composite_run("composite", 0, n_trials=12)
+@pytest.mark.parametrize("acquisition", ["thompson", "mean"])
+def test_composite_is_deterministic_by_seed(acquisition):
+    a, _, _ = _composite_run("composite", 0, n_trials=12, acquisition=acquisition)
+    b, _, _ = _composite_run("composite", 0, n_trials=12, acquisition=acquisition)
     np.testing.assert_array_equal(a.X, b.X)
-    c, _, _ = _composite_run("composite", 1, n_trials=12)
+    c, _, _ = _composite_run("composite", 1, n_trials=12, acquisition=acquisition)
     assert not np.allclose(a.X[-1], c.X[-1])
+
+
+def test_the_mean_step_stays_in_the_region_and_beats_the_candidates():
+    """The mean acquisition's proposal lies in the trust region and is predicted no worse than every candidate."""
+    opt, form, _ = _composite_run("composite", 0, n_trials=10, acquisition="mean")
+    model = opt.fit_model()
+    centre = opt.tr_center()
+    low, high = opt.trust_region(model, centre)
+    candidates = opt.make_candidates(centre, low, high)
+    x = opt.select_candidate(model, candidates)
+    assert torch.all(x >= low - 1e-12) and torch.all(x <= high + 1e-12)
+    predicted = form.value(model.posterior_mean(x[None]).numpy())[0]
+    assert predicted >= form.value(model.posterior_mean(candidates).numpy()).max() - 1e-9
 
 
 def test_composite_without_a_form_models_the_value(caplog):

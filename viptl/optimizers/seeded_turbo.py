@@ -277,7 +277,8 @@ class SeededTuRBO(TuRBO):
             return super().select_candidate(model, candidates)
         with torch.no_grad():
             posterior = model.posterior(candidates)
-            ucb = posterior.mean.reshape(-1) + self.beta * posterior.variance.clamp_min(0.0).sqrt().reshape(-1)
+            beta = 0.0 if self.acquisition == "mean" else self.beta  # a scalar GP's "mean": its largest mean
+            ucb = posterior.mean.reshape(-1) + beta * posterior.variance.clamp_min(0.0).sqrt().reshape(-1)
         return candidates[int(torch.argmax(ucb))].clone()
 
     # ------------------------------------------------------------------ restarts
@@ -331,4 +332,5 @@ class SeededTuRBO(TuRBO):
         """The trust region's state, for the run's summary."""
         return {
             "restarts": self.n_restarts, "length": float(self.state.length), "restart_seeds": list(self.restart_seeds),
+            "model": self.model_kind, "acquisition": self.acquisition,
         }

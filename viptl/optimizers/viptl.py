@@ -1,20 +1,25 @@
-"""``optimizer=viptl``: trust-region BO seeded by imagined trajectories (the default).
+"""``optimizer=viptl``: trust-region BO seeded by imagined trajectories, modelling the objective's features (the default).
 
 The imagined warm start of the paper (:mod:`viptl.optimizers.imagined`: robot play stitched into
 single demo periods whose keypoints look like the demo's, ranked by keypoint distance) gives a
 ranked list of candidate waypoint vectors. :class:`ViPTLOptimizer` searches around them with
-:class:`~viptl.optimizers.seeded_turbo.SeededTuRBO` (TuRBO-1's trust region and Thompson
-sampling, seeded by the candidates):
+:class:`~viptl.optimizers.seeded_turbo.SeededTuRBO` (TuRBO-1's trust region, seeded by the
+candidates):
 
 1. Trials 1 .. ``n_warm``: the ``n_warm`` best candidates, in rank order.
-2. Then a trust region: a box in the unit cube of the waypoint bounds, of side ``length``
-   scaled per coordinate by the GP's ARD lengthscales (geometric mean 1), centred on the best
+2. Then a trust region: a box in the unit cube of the search bounds, of side ``length`` scaled
+   per coordinate by the model's ARD lengthscales (geometric mean 1), centred on the best
    observation of the current restart; the first one has side ``length_init`` around the best
-   warm trial. Each trial is the argmax of one Thompson sample of a GP (ScaleKernel(RBF-ARD),
-   Standardize, fitted to all observations) over ``n_candidates`` perturbations of the centre
-   inside the box, the not yet run candidates inside it and ``n_pool_candidates`` Gaussian
-   samples around all candidates (std ``candidate_scale``) projected into it.
-3. The side doubles (up to ``length_max``) after ``success_tolerance`` consecutive improvements
+   warm trial.
+3. The model (``model="composite"``, default): the objective is an L1 distance between the
+   execution's features and the demo's (the N_s x K keypoint coordinates; the oracle's path), so
+   a GP with one shared RBF-ARD + linear kernel models all m features
+   (:class:`~viptl.optimizers.composite.CompositeGP`), and the proposal (``acquisition="mean"``,
+   default) maximises the objective composed of the predicted features inside the region. One
+   trial thus informs the model with m numbers instead of one, and the step is a model-based
+   trust-region step. ``model="scalar"`` is a GP on the objective value with Thompson sampling
+   (``acquisition="thompson"``, TuRBO's rule) or UCB.
+4. The side doubles (up to ``length_max``) after ``success_tolerance`` consecutive improvements
    of the restart's best (by more than 1e-3 of its magnitude) and halves after
    ``failure_tolerance`` consecutive non-improvements. Below ``length_min`` the region restarts,
    with side ``length_init``, around the next-best distinct candidate (evaluated candidates by
@@ -22,22 +27,19 @@ sampling, seeded by the candidates):
    every finished restart); that costs one trial if the candidate was not run yet.
 
 Parameters and units (defaults): ``n_warm`` = 10 trials; ``length_init`` = 0.4,
-``length_min`` = 0.05, ``length_max`` = 0.8, fractions of each waypoint coordinate's range (unit
-cube); ``success_tolerance`` = 2 and ``failure_tolerance`` = 4 trials; ``n_candidates`` =
-min(100 d, 5000) points (2100 for L = 7); ``n_pool_candidates`` = 0 points, ``candidate_scale``
-= 0.05 (unit cube); ``acquisition`` = "thompson" ("ucb": the largest ``mean + beta * std``,
-``beta`` = 0.1). A restart that never improves lasts 16 trials (four halvings of four failures),
-so the 40 trials after the warm start leave room for about two regions.
+``length_min`` = 0.05, ``length_max`` = 0.8, fractions of each coordinate's range (unit cube);
+``success_tolerance`` = 2 and ``failure_tolerance`` = 4 trials; ``n_candidates`` =
+min(100 d, 5000) points (the starts of the mean's optimisation are the best of them);
+``n_pool_candidates`` = 0 points, ``candidate_scale`` = 0.05 (unit cube).
 
-Measured (oracle objective, 50 trials, best score by objective at trials 10 / 25 / 50, mean
-over seeds): wiping (seeds 0-2) viptl 0.616 / 0.688 / 0.756, viptl_paper 0.551 / 0.692 / 0.741,
-bo (seed 0) 0.350 / 0.496 / 0.553; stirring (seeds 0-1) viptl 0.067 / 0.268 / 0.491,
-viptl_paper 0.068 / 0.373 / 0.470, bo 0.000 / 0.162 / 0.355. The differences at trial 50 are
-within the seeds' spread (std 0.03-0.08); the lead at trial 10 on wiping is the warm start at
-the demo's time scale. Variants measured on wiping: UCB in the trust region 0.702 (stirring
-0.513; it won on smooth synthetic problems), length_init = 0.2 0.720, n_pool_candidates = 300
-0.665 (seeds 0-1). The paper's search (GP-UCB over pools, ``beta = 0.1``) is
-``optimizer=viptl_paper`` (:mod:`viptl.optimizers.viptl_paper`).
+Measured (50 trials, demo seed 0, optimizer seed 0, best score by objective at trial 50): oracle
+objective, wiping / rope / stirring: composite + mean 0.942 / 0.914 / 0.712, composite +
+Thompson 0.904 / - / 0.580, scalar + Thompson (the previous default) 0.756 (mean of seeds 0-2)
+/ - / 0.491; keypoint objective: composite + mean 0.804 / 0.099 / 0.340, scalar + Thompson 0.619
+/ 0.335 / 0.190. On the keypoint objective the rope's and stirring's kept executions reach a
+keypoint distance below the demonstrator's own motion's (-0.0053 vs -0.0061, -0.032 vs -0.043):
+there the objective, not the search, is the limit. The paper's search (GP-UCB over pools,
+``beta`` = 0.1) is ``optimizer=viptl_paper`` (:mod:`viptl.optimizers.viptl_paper`).
 """
 
 from __future__ import annotations
@@ -75,9 +77,11 @@ class ViPTLOptimizer(SeededTuRBO):
             ``model="composite"`` composes the modelled features with.
         candidate_suffix: (e,) values given to every candidate for the parameters after the
             waypoints (the policy's onset when it is searched; given by the experiment).
+        model: "composite" (a GP on the objective's features) or "scalar" (a GP on its value).
+        acquisition: "mean" (composite: the composed mean's maximiser), "thompson" or "ucb".
         **search: the trust region's settings, as for :class:`SeededTuRBO` (``length_init``,
             ``length_min``, ``length_max``, ``success_tolerance``, ``failure_tolerance``,
-            ``n_candidates``, ``acquisition``, ``beta``, ``refit_every``, ``model``).
+            ``n_candidates``, ``beta``, ``refit_every``).
 
     Attributes:
         candidates: the :class:`ImaginedCandidates` (best first).
@@ -97,6 +101,8 @@ class ViPTLOptimizer(SeededTuRBO):
         candidate_scale: float = 0.05,
         objective_form: CompositeForm | None = None,
         candidate_suffix: np.ndarray | None = None,
+        model: str = "composite",
+        acquisition: str = "mean",
         **search: Any,
     ) -> None:
         imagined = imagined or ImaginedTrajectories()
@@ -105,7 +111,7 @@ class ViPTLOptimizer(SeededTuRBO):
         self.candidates, seeds = candidate_points(bounds, warm_start, imagined, seed, self.option, candidate_suffix)
         super().__init__(
             bounds=bounds, seed=seed, seeds=seeds, n_warm=n_warm, n_seed_samples=n_pool_candidates,
-            seed_scale=candidate_scale, objective_form=objective_form, **search,
+            seed_scale=candidate_scale, objective_form=objective_form, model=model, acquisition=acquisition, **search,
         )
 
     def save_artifacts(self, folder: Path) -> list[Path]:
