@@ -32,13 +32,19 @@ Parameters and units (defaults): ``n_warm`` = 10 trials; ``length_init`` = 0.4,
 min(100 d, 5000) points (the starts of the mean's optimisation are the best of them);
 ``n_pool_candidates`` = 0 points, ``candidate_scale`` = 0.05 (unit cube).
 
-Measured (50 trials, demo seed 0, optimizer seed 0, best score by objective at trial 50): oracle
-objective, wiping / rope / stirring: composite + mean 0.942 / 0.914 / 0.712, composite +
-Thompson 0.904 / - / 0.580, scalar + Thompson (the previous default) 0.756 (mean of seeds 0-2)
-/ - / 0.491; keypoint objective: composite + mean 0.804 / 0.099 / 0.340, scalar + Thompson 0.619
-/ 0.335 / 0.190. On the keypoint objective the rope's and stirring's kept executions reach a
-keypoint distance below the demonstrator's own motion's (-0.0053 vs -0.0061, -0.032 vs -0.043):
-there the objective, not the search, is the limit. The paper's search (GP-UCB over pools,
+Measured with ``benchmarks/compare_optimizers.py`` (50 trials; 5 runs per task: seeds 0-2 and
+demo seeds 1, 2; best score by objective at trials 10 / 25 / 50, mean +- std):
+
+- oracle objective: wiping 0.519 / 0.738 / 0.950 +- 0.036, rope 0.015 / 0.559 / 0.881 +- 0.046,
+  stirring 0.025 / 0.252 / 0.528 +- 0.308 (two of five stirring runs settle at standing still,
+  the oracle's value 0, which every circle of the wrong phase is worse than). The previous
+  default (a scalar GP with Thompson sampling) reached 0.756 on wiping and 0.491 on stirring.
+- keypoint objective: wiping 0.754 +- 0.094, rope 0.061 +- 0.053, stirring 0.268 +- 0.142
+  (previous default, seed 0: 0.619 / 0.335 / 0.190). On the rope and stirring the kept
+  executions reach a keypoint distance below the demonstrator's own motion's (seed 0: -0.0053
+  vs -0.0061, -0.032 vs -0.043): there the objective, not the search, is the limit.
+
+The paper's search (GP-UCB over pools,
 ``beta`` = 0.1) is ``optimizer=viptl_paper`` (:mod:`viptl.optimizers.viptl_paper`).
 """
 
