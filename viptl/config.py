@@ -116,6 +116,7 @@ class RhythmicPolicyConfig:
     width: Optional[float] = None  # von Mises concentration; None = chosen from n_basis
     feasible: bool = True  # shrink each motion until it respects the backend's speed bound and the workspace
     speed_margin: float = 0.9  # fraction of backend.max_speed the plan may use
+    workspace: str = "clip"  # clip: positions projected onto the workspace | scale: the motion shrinks until it fits
     onset: float = 0.0  # periods over which the oscillation grows from rest (0: starts on the limit cycle, the paper's)
     search_onset: bool = False  # search the onset as the last parameter, in [0, onset_max]
     onset_max: float = 1.0  # periods

@@ -305,7 +305,8 @@ def test_feasible_motion_respects_the_speed_bound_and_the_box(tmp_path):
 
     limits = MotionLimits(0.5, np.array([-0.15, -0.3, 0.0]), np.array([0.3, 0.3, 0.3]))
     free = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01).fit(_fast_waypoints())
-    skill = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, limits=limits, speed_margin=0.9).fit(_fast_waypoints())
+    skill = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, limits=limits, speed_margin=0.9,
+                           workspace="scale").fit(_fast_waypoints())
     y_free, y = free.trajectory().positions, skill.trajectory().positions
     speed = lambda p: np.linalg.norm(np.diff(p, axis=0), axis=1) / 0.01  # noqa: E731
     assert speed(y_free).max() > 1.0 and 0 < skill.scale < 1
@@ -322,6 +323,38 @@ def test_feasible_motion_respects_the_speed_bound_and_the_box(tmp_path):
     loaded = RhythmicSkill.load(skill.save(tmp_path / "skill"))
     assert loaded.scale == skill.scale
     np.testing.assert_allclose(loaded.trajectory().positions, y)
+
+
+def test_the_workspace_is_respected_by_projection_without_shrinking_the_motion(tmp_path):
+    from viptl.policy.rhythmic import MotionLimits
+
+    # A slow motion (no speed limit binds) that pokes out of the box along x only.
+    limits = MotionLimits(0.5, np.array([-0.015, -0.3, 0.0]), np.array([0.3, 0.3, 0.3]))
+    slow = 0.1 * _fast_waypoints() + np.array([0.0, 0.0, 0.05])
+    free = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01).fit(slow).trajectory().positions
+    assert free[:, 0].min() < limits.low[0] - 0.002  # it does leave the box
+    clip = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, limits=limits).fit(slow)
+    scale = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, limits=limits, workspace="scale").fit(slow)
+    # Projection: the motion keeps its size (scale 1) and is the free motion clipped to the box.
+    assert clip.scale == 1.0 and scale.scale < 1.0
+    y = clip.trajectory().positions
+    np.testing.assert_allclose(y, np.clip(free, limits.low, limits.high), atol=1e-12)
+    assert np.all(y >= limits.low - 1e-12) and np.all(y <= limits.high + 1e-12)
+    # Clipping does not raise a speed, and the rollout's velocity is 0 along the face it reaches.
+    speed = lambda p: np.linalg.norm(np.diff(p, axis=0), axis=1) / 0.01  # noqa: E731
+    assert speed(y).max() <= speed(free).max() + 1e-12
+    r = clip.rollout()
+    on_face = np.isclose(r.y[:, 0], limits.low[0])
+    assert on_face.any() and np.all(r.dy[on_face, 0] == 0.0)
+    # A fast motion is slowed to the bound as before, then projected.
+    fast = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, limits=limits).fit(_fast_waypoints())
+    assert speed(fast.trajectory().positions).max() <= 0.45 * 1.001 and fast.scale < 1.0
+    # The box travels with the saved skill.
+    loaded = RhythmicSkill.load(clip.save(tmp_path / "clipped"))
+    np.testing.assert_array_equal(loaded.box_low, limits.low)
+    np.testing.assert_allclose(loaded.trajectory().positions, y)
+    with pytest.raises(ValueError, match="policy.workspace"):
+        RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, workspace="shrink")
 
 
 def test_feasible_leaves_a_slow_motion_alone_and_can_be_switched_off():

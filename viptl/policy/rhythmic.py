@@ -20,10 +20,13 @@ is the last entry of the parameter vector, searched in ``[0, onset_max]`` like t
 Executable by construction: given the backend's speed bound and the workspace box
 (:class:`MotionLimits`), :meth:`RhythmicPolicy.fit` shrinks the motion about its initial
 centre by the largest factor ``scale`` in (0, 1] that keeps the reference's peak speed below
-``speed_margin * max_speed`` and every position inside the box. The rDMP is linear in its
-forcing amplitude and its goal shift, so scaling both by ``scale`` scales the excursion
-``y(t) - goal`` exactly (one rollout gives the factor in closed form). The plan is then the
-motion: a velocity-bounded controller follows it without clipping.
+``speed_margin * max_speed``, and (``workspace="clip"``, default) projects every position onto
+the box. The rDMP is linear in its forcing amplitude and its goal shift, so scaling both by
+``scale`` scales the excursion ``y(t) - goal`` and the velocities exactly (one rollout gives the
+factor in closed form); the projection is 1-Lipschitz per coordinate, so it cannot raise a
+speed. The plan is then the motion: a velocity-bounded controller follows it without clipping.
+``workspace="scale"`` instead makes the box part of the one shrinking factor (the earlier rule:
+a motion that pokes out of the box anywhere shrinks as a whole).
 
 Typical use with an optimiser that proposes flat parameter vectors::
 
@@ -172,6 +175,8 @@ class RhythmicSkill:
             feasible as it is (see :class:`RhythmicPolicy`).
         onset: periods (>= 0) over which the oscillation grows from rest (module doc); 0 starts
             on the limit cycle.
+        box_low, box_high: (3,) corners of the box the positions are projected onto (metres),
+            or None (no projection; see ``RhythmicPolicy(workspace="clip")``).
     """
 
     dmp: RhythmicDMP
@@ -182,6 +187,8 @@ class RhythmicSkill:
     dt: float
     scale: float = 1.0
     onset: float = 0.0
+    box_low: np.ndarray | None = None
+    box_high: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.dmp, RhythmicDMP) or not self.dmp.is_fitted:
@@ -204,6 +211,13 @@ class RhythmicSkill:
         self.onset = float(self.onset)
         if not (np.isfinite(self.onset) and self.onset >= 0.0):
             raise ValueError(f"onset must be a finite number of periods >= 0, got {self.onset}")
+        if (self.box_low is None) != (self.box_high is None):
+            raise ValueError("box_low and box_high must be given together")
+        if self.box_low is not None:
+            self.box_low = np.asarray(self.box_low, dtype=float).reshape(3)
+            self.box_high = np.asarray(self.box_high, dtype=float).reshape(3)
+            if not np.all(self.box_low < self.box_high):
+                raise ValueError(f"the box needs low < high, got {self.box_low} and {self.box_high}")
 
     def rollout(
         self,
@@ -232,6 +246,22 @@ class RhythmicSkill:
         base = self.period_s if period_s is None else _positive_float(period_s, "period_s")
         speed = _positive_float(speed, "speed")
         tau = tau_for_period(base / speed)
+        return self._project(self._eased(n_periods, base, speed, tau, amplitude))
+
+    def _project(self, result: RDMPRollout) -> RDMPRollout:
+        """Positions projected onto the box (when the skill has one); velocity and acceleration 0 where clipped."""
+        if self.box_low is None:
+            return result
+        outside = (result.y < self.box_low) | (result.y > self.box_high)
+        if not outside.any():
+            return result
+        return RDMPRollout(
+            t=result.t, y=np.clip(result.y, self.box_low, self.box_high), dy=np.where(outside, 0.0, result.dy),
+            ddy=np.where(outside, 0.0, result.ddy), goal=result.goal,
+        )
+
+    def _eased(self, n_periods: int, base: float, speed: float, tau: float, amplitude: float) -> RDMPRollout:
+        """The rDMP's rollout with the onset's ease-in applied (module doc), before any projection."""
         full = self.dmp.rollout(
             n_periods, self.dt, tau=tau, amplitude=amplitude * self.scale, goal_shift=self.scale * self.shift,
             first_shift_period=0,
@@ -302,6 +332,8 @@ class RhythmicSkill:
             "scale": np.array(self.scale),
             "onset": np.array(self.onset),
         }
+        if self.box_low is not None:
+            arrays["box_low"], arrays["box_high"] = self.box_low, self.box_high
         for key, value in self.dmp.to_dict().items():
             arrays[_DMP_PREFIX + key] = np.asarray(value)
         np.savez(path, **arrays)
@@ -349,6 +381,8 @@ class RhythmicSkill:
             dt=float(contents["dt"]),
             scale=float(contents["scale"]) if "scale" in contents else 1.0,
             onset=float(contents["onset"]) if "onset" in contents else 0.0,
+            box_low=contents.get("box_low"),
+            box_high=contents.get("box_high"),
         )
 
 
@@ -377,6 +411,12 @@ class RhythmicPolicy:
             models is the clipping).
         speed_margin: fraction (0, 1] of ``limits.max_speed`` the plan may use, so finite
             differences of the sampled reference stay below the bound too.
+        workspace: how ``limits``' box is respected: "clip" (default) projects every position onto
+            it (per coordinate, a 1-Lipschitz map, so the speed bound still holds and the plan is
+            still the motion; the velocity drops to 0 along a face it reaches), "scale" shrinks
+            the whole motion about its centre until it fits (one factor with the speed bound's;
+            on random waypoints the box then binds always and shrinks the motion to a median 0.35
+            of its size, flattening the search space).
         onset: periods (>= 0) over which the oscillation grows from rest (module doc); 0 (the
             paper's policy) starts on the limit cycle. With ``search_onset``: the value every imagined
             candidate starts the search with.
@@ -402,6 +442,7 @@ class RhythmicPolicy:
         limits: MotionLimits | None = None,
         feasible: bool = True,
         speed_margin: float = 0.9,
+        workspace: str = "clip",
         onset: float = 0.0,
         search_onset: bool = False,
         onset_max: float = 1.0,
@@ -434,6 +475,9 @@ class RhythmicPolicy:
             raise ValueError(f"policy.onset must be a number of periods >= 0, got {onset}")
         if not (np.isfinite(onset_max) and onset_max > 0.0):
             raise ValueError(f"policy.onset_max must be a number of periods > 0, got {onset_max}")
+        if workspace not in ("clip", "scale"):
+            raise ValueError(f"policy.workspace must be 'clip' or 'scale', got {workspace!r}")
+        self.workspace = workspace
         self.onset = float(onset)
         self.search_onset = bool(search_onset)
         self.onset_max = float(onset_max)
@@ -520,8 +564,13 @@ class RhythmicPolicy:
         if self.limits is None or not self.feasible:
             return skill
         full = skill.rollout()
-        bound = MotionLimits(self.speed_margin * self.limits.max_speed, self.limits.low, self.limits.high)
-        skill.scale = feasible_scale(dmp.goal, full.y - dmp.goal, full.dy, bound)
+        if self.workspace == "scale":
+            bound = MotionLimits(self.speed_margin * self.limits.max_speed, self.limits.low, self.limits.high)
+            skill.scale = feasible_scale(dmp.goal, full.y - dmp.goal, full.dy, bound)
+            return skill
+        peak = float(np.linalg.norm(full.dy, axis=1).max())
+        skill.scale = min(1.0, self.speed_margin * self.limits.max_speed / peak) if peak > 0 else 1.0
+        skill.box_low, skill.box_high = self.limits.low.copy(), self.limits.high.copy()
         return skill
 
     def trajectory(self, waypoints: np.ndarray) -> Trajectory:
