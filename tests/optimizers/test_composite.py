@@ -146,3 +146,16 @@ def test_features_must_keep_their_length():
     assert opt.F.shape == (1, 4)
     opt.tell(np.full(2, 0.5), 1.0)  # one observation without features: F is not defined
     assert opt.F is None
+
+
+def test_between_refits_the_composite_model_keeps_its_hyperparameters():
+    opt, _, _ = _composite_run("composite", 0, n_trials=8)
+    fitted = opt.fit_model()
+    opt.refit_every = 100  # no refit: the next model reuses every fitted hyper-parameter
+    f, rng = _linear_problem(10)
+    x = opt.ask()
+    opt.tell(x, 0.0, features=np.tanh(0.3 * f(x)))
+    reused = opt.fit_model()
+    np.testing.assert_allclose(reused.lengthscale.numpy(), opt._composite_hyper["init_lengthscale"].numpy())
+    assert reused.eta == pytest.approx(opt._composite_hyper["init_eta"])
+    assert fitted.lengthscale.shape == reused.lengthscale.shape

@@ -164,7 +164,7 @@ class SeededTuRBO(TuRBO):
             model = "scalar"
         self.model_kind = model
         self.objective_form = objective_form
-        self._composite_ls: torch.Tensor | None = None  # last composite fit's lengthscales (warm start)
+        self._composite_hyper: dict[str, Any] | None = None  # last composite fit's hyper-parameters (warm start)
         self._seeds_unit = torch.as_tensor(self.to_unit(self.seeds), dtype=DTYPE)
         self._seed_obs: dict[int, int] = {}  # seed index -> index of its observation
         self._members: list[int] = []  # observations of the current restart
@@ -240,13 +240,19 @@ class SeededTuRBO(TuRBO):
         features = self.F if self.model_kind == "composite" else None
         if features is None:
             return super().fit_model()
-        refit = self._composite_ls is None or self.n_observed - self._n_at_last_fit >= self.refit_every
+        refit = self._composite_hyper is None or self.n_observed - self._n_at_last_fit >= self.refit_every
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self._derive_seed(2, self.n_observed))
-            model = CompositeGP(self.to_unit(self.X), features, init_lengthscale=self._composite_ls, fit=refit)
+            last = self._composite_hyper or {}
+            # A refit starts from the last lengthscales (and the default eta and linear weight); a
+            # model between refits keeps every last hyper-parameter.
+            start = last if not refit else {k: v for k, v in last.items() if k == "init_lengthscale"}
+            model = CompositeGP(self.to_unit(self.X), features, fit=refit, **start)
         if refit:
             self.n_fits += 1
-            self._composite_ls = model.lengthscale.clone()
+            self._composite_hyper = {
+                "init_lengthscale": model.lengthscale.clone(), "init_eta": model.eta, "init_linear": max(model.linear, 1e-4),
+            }
             self._n_at_last_fit = self.n_observed
         return model
 
