@@ -33,16 +33,15 @@ min(100 d, 5000) points (the starts of the mean's optimisation are the best of t
 ``n_pool_candidates`` = 0 points, ``candidate_scale`` = 0.05 (unit cube).
 
 Measured with ``benchmarks/compare_optimizers.py`` (50 trials; 5 runs per task: seeds 0-2 and
-demo seeds 1, 2; best score by objective at trials 10 / 25 / 50, mean +- std):
+demo seeds 1, 2; ``policy.workspace=clip``; best score by objective at trial 50, mean +- std):
 
-- oracle objective: wiping 0.519 / 0.738 / 0.950 +- 0.036, rope 0.015 / 0.559 / 0.881 +- 0.046,
-  stirring 0.025 / 0.252 / 0.528 +- 0.308 (two of five stirring runs settle at standing still,
-  the oracle's value 0, which every circle of the wrong phase is worse than). The previous
-  default (a scalar GP with Thompson sampling) reached 0.756 on wiping and 0.491 on stirring.
-- keypoint objective: wiping 0.754 +- 0.094, rope 0.061 +- 0.053, stirring 0.268 +- 0.142
-  (previous default, seed 0: 0.619 / 0.335 / 0.190). On the rope and stirring the kept
-  executions reach a keypoint distance below the demonstrator's own motion's (seed 0: -0.0053
-  vs -0.0061, -0.032 vs -0.043): there the objective, not the search, is the limit.
+- oracle objective: wiping 0.970 +- 0.015, rope 0.900 +- 0.032, stirring 0.873 +- 0.023. The
+  previous default (a scalar GP with Thompson sampling, with ``workspace=scale``) reached 0.756 on
+  wiping and 0.491 on stirring.
+- keypoint objective: wiping 0.745 +- 0.139, rope 0.119 +- 0.111, stirring 0.480 +- 0.016 (bo:
+  0.558, 0.132, 0.033). On the rope and stirring the kept executions reach a keypoint distance as
+  low as the demonstrator's own motion's (seed 0: -0.0061 vs -0.0061, -0.032 vs -0.043): there
+  the objective, not the search, is the limit.
 
 The paper's search (GP-UCB over pools,
 ``beta`` = 0.1) is ``optimizer=viptl_paper`` (:mod:`viptl.optimizers.viptl_paper`).
