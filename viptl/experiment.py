@@ -77,7 +77,6 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float | None:
 
 def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict) -> float | None:
     estimator = instantiate(cfg.periodicity)
-    bounds = search_bounds(cfg, task)
     demo = load_demo(cfg, task)
     write_video(folder.root / "demo.mp4", demo.video)
     log.info("demo: %s, %d frames at %.1f fps (%.1f s)", demo.source, len(demo.video), demo.video.fps, demo.video.duration_s)
@@ -95,6 +94,7 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict) -> float | No
     backend = instantiate(cfg.backend)(task=task)
     limits = MotionLimits(backend.max_speed, task.workspace.low, task.workspace.high)
     policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits)
+    bounds = policy.parameter_bounds(task.parameter_bounds)
     # The keypoint model is trained (or loaded) only if the objective or the optimizer asks for it.
     keypoints = KeypointModelSource(cfg, task)
     objective = instantiate(cfg.objective)(task=task, demo=demo, keypoints=keypoints, n_rep=n_rep)
@@ -106,7 +106,7 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict) -> float | No
     if "objective_form" in accepts:
         extra["objective_form"] = objective.form
     if "candidate_suffix" in accepts:  # imagined candidates are waypoints: the onset starts at the policy's
-        extra["candidate_suffix"] = policy.params_from_waypoints(np.zeros((task.n_waypoints, 3)))[3 * task.n_waypoints :]
+        extra["candidate_suffix"] = policy.extra_defaults
     optimizer = optimizer_factory(bounds=bounds, seed=cfg.seed, **extra)
     optimizer.save_artifacts(folder.root)
     log.info(

@@ -528,12 +528,16 @@ class RhythmicPolicy:
             )
         return x[: 3 * self.n_waypoints].reshape(self.n_waypoints, 3).copy()
 
+    @property
+    def extra_defaults(self) -> np.ndarray:
+        """(e,) default values of the parameters after the waypoints: ``[onset]`` (periods) with ``search_onset``, else empty."""
+        return np.array([self.onset]) if self.search_onset else np.zeros(0)
+
     def params_from_waypoints(self, waypoints: np.ndarray, onset: float | None = None) -> np.ndarray:
         """Inverse of :meth:`waypoints_from_params`: (L, 3) metres -> (n_params,) (the onset, periods, last with ``search_onset``; default the fixed ``onset``)."""
         flat = self._check_waypoints(waypoints).ravel().copy()
-        if not self.search_onset:
-            return flat
-        return np.append(flat, self.onset if onset is None else float(onset))
+        extra = self.extra_defaults if onset is None or not self.search_onset else np.array([float(onset)])
+        return np.concatenate([flat, extra])
 
     def fit(self, waypoints: np.ndarray, onset: float | None = None) -> RhythmicSkill:
         """Fit a skill to one period of waypoints.
