@@ -23,6 +23,7 @@ from tqdm.auto import tqdm
 
 from viptl.data.play import PlayData
 from viptl.perception.detector import KeypointDetector
+from viptl.perception.device import resolve_device
 from viptl.perception.images import resize_frames, resize_masks
 from viptl.perception.masks import human_mask_source
 from viptl.perception.transporter import Transporter, masked_reconstruction_loss, motion_weights
@@ -103,6 +104,11 @@ class TransporterTraining:
             as in simulation), "skin" or "mediapipe" (see :mod:`viptl.perception.masks`).
         hand_model_path: the MediaPipe hand landmarker ``.task`` file for ``human_masks="mediapipe"``.
         threads: torch CPU threads while training (None: torch's default).
+        device: where the model trains and later infers: "auto" (CUDA when
+            ``torch.cuda.is_available()``, else the CPU), "cpu", "cuda", or a specific "cuda:N".
+            Asking for CUDA where torch reports none is an error here, at construction. The
+            device changes how fast the model trains, not which model (up to float round-off):
+            it is not part of the model's cache key, and the saved weights load on a CPU.
     """
 
     def __init__(
@@ -122,6 +128,7 @@ class TransporterTraining:
         human_masks: str = "recorded",
         hand_model_path: str | None = None,
         threads: int | None = None,
+        device: str = "auto",
     ) -> None:
         if image_size < 8 or image_size % 4:
             raise ValueError(f"perception.image_size must be a multiple of 4 and >= 8 pixels, got {image_size}.")
@@ -156,6 +163,8 @@ class TransporterTraining:
         self.embodiments = tuple(embodiments)
         self.seed = int(seed)
         self.threads = threads
+        self.device = device
+        self.torch_device = resolve_device(device)  # validates; raises if CUDA is asked for and absent
 
     def sampler(self, play: Sequence[PlayData]) -> FramePairSampler:
         """The pair sampler over all ``play`` videos at ``image_size``."""
@@ -204,29 +213,36 @@ class TransporterTraining:
     def _train(self, sampler: FramePairSampler, progress: bool) -> tuple[KeypointDetector, TrainingReport]:
         torch.manual_seed(self.seed)
         rng = np.random.default_rng(self.seed)
-        model = Transporter(self.n_keypoints, self.sigma)
-        model.train()
+        device = self.torch_device
+        model = Transporter(self.n_keypoints, self.sigma)  # initialised on the CPU: the same weights on every device
+        model.to(device).train()
+        log.info("keypoint model: training on %s (perception.device=%s)", device, self.device)
         opt = torch.optim.Adam(model.parameters(), lr=self.lr, weight_decay=self.weight_decay)
         sched = torch.optim.lr_scheduler.LambdaLR(
             opt, lambda s: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(s, self.steps) / self.steps))
         )
-        losses = np.empty(self.steps)
+        # The losses stay on the device and are read back only to be shown: reading every step's
+        # loss would wait for the GPU each step.
+        losses = torch.empty(self.steps, device=device)
         started = time.perf_counter()
         bar = tqdm(range(self.steps), desc="keypoint model", unit="step", disable=not progress, mininterval=1.0)
         for step in bar:
-            source, target, mask = sampler.sample(self.batch_size, rng)
+            source, target, mask = (
+                None if t is None else t.to(device, non_blocking=True) for t in sampler.sample(self.batch_size, rng)
+            )
             weight = motion_weights(source, target, self.motion_weight) if self.motion_weight > 0 else None
             loss = masked_reconstruction_loss(model(source, target), target, mask, weight)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             sched.step()
-            losses[step] = loss.item()
-            if step % 20 == 0:
-                bar.set_postfix(loss=f"{losses[max(0, step - 19):step + 1].mean():.5f}")
+            losses[step] = loss.detach()
+            if step % 20 == 0 and progress:
+                bar.set_postfix(loss=f"{losses[max(0, step - 19):step + 1].mean().item():.5f}")
             if (step + 1) % max(1, self.steps // 10) == 0:
                 log.info("keypoint model: step %d/%d, loss %.5f, %.0f s", step + 1, self.steps,
-                         losses[max(0, step - 49):step + 1].mean(), time.perf_counter() - started)
+                         losses[max(0, step - 49):step + 1].mean().item(), time.perf_counter() - started)
+        losses = losses.cpu().numpy().astype(np.float64)
         bar.close()
         model.eval()
         window = max(1, self.steps // 20)
@@ -237,4 +253,4 @@ class TransporterTraining:
             final_loss=float(losses[-window:].mean()),
             losses=losses,
         )
-        return KeypointDetector(model, self.image_size), report
+        return KeypointDetector(model, self.image_size, device=device), report
