@@ -54,10 +54,10 @@ def launch(out: Path, task: str, optimizer: str, seed: int, demo_seed: int, tria
         return f"{name}: done before"
     folder.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "run.py", f"task={task}", f"optimizer={optimizer}", f"seed={seed}", f"trials={trials}",
-           "threads=1", f"hydra.run.dir={folder}", *([f"demo.seed={demo_seed}"] if demo_seed else []), *overrides]
+           "threads=1", f"hydra.run.dir={folder}", "resume=true", *([f"demo.seed={demo_seed}"] if demo_seed else []), *overrides]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     started = time.perf_counter()
-    with open(folder / "stdout.log", "w") as log:
+    with open(folder / "stdout.log", "a") as log:  # resume=true: an interrupted run goes on where it stopped
         result = subprocess.run(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env=env)
     status = "ok" if result.returncode == 0 else f"FAILED (exit {result.returncode}, see {folder / 'stdout.log'})"
     return f"{name}: {status} in {time.perf_counter() - started:.0f} s"

@@ -20,10 +20,13 @@ seed: 0      # seeds the optimizer (numpy and torch); one run folder per seed in
 trials: 50   # executions per run; the best one (by objective value) is what the run reports
 threads: null  # torch CPU threads (GP fits, keypoints); set 1 per job when parallel jobs share cores
 workers: null  # processes that generate missing play data at once (robot and human in parallel); null: one per core
+resume: null   # continue an interrupted run: resume=<run folder>, or resume=true with hydra.sweep.dir=<multirun folder> for a sweep
+max_consecutive_failures: 5  # failed trials (a diverged simulation, a NaN objective, an exception) in a row that a run tolerates
 
 hydra:
   run:
-    dir: outputs/runs/${now:%Y-%m-%d_%H-%M-%S}_${hydra:runtime.choices.task}_${hydra:runtime.choices.optimizer}_seed${seed}
+    # resume=<run folder> writes into that folder (checked to be a run before anything is written)
+    dir: ${viptl_run_dir:${resume},outputs/runs/${now:%Y-%m-%d_%H-%M-%S}_${hydra:runtime.choices.task}_${hydra:runtime.choices.optimizer}_seed${seed}}
   sweep:
     dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}_${hydra:runtime.choices.task}_${hydra:runtime.choices.optimizer}_seed${seed}

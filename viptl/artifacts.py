@@ -14,8 +14,10 @@ not as the task's config, so a task setting that only the trials use (``n_period
 ``n_waypoints``, the waypoint box) never rebuilds play data or a keypoint model; the demo's key
 holds the hand's reference trajectory itself, so a task setting changes the demo exactly when
 it changes what the demonstrator does. Settings that change how fast an artefact is made, not
-what it is (``perception.threads``), are left out. The imagined warm-start candidates are not
-cached: the optimizer stitches them from the cached play keypoints at the start of a run.
+what it is (``perception.threads``, ``perception.device``), are left out: the device changes how
+fast, not which model is trained, up to float round-off, so a model trained on a GPU is reused on
+a CPU. The imagined warm-start candidates are not cached: the optimizer stitches them from the
+cached play keypoints at the start of a run.
 
 Components receive the :class:`Artifacts` of their run (or the artefacts themselves), never
 the whole config.
@@ -53,7 +55,7 @@ DEMO_FORMAT = 2
 BACKEND_RUNTIME_KEYS = ("embodiment", "render")
 """Backend settings each artefact sets itself (who acts, whether frames are drawn): not part of any key."""
 
-PERCEPTION_RUNTIME_KEYS = ("threads",)
+PERCEPTION_RUNTIME_KEYS = ("threads", "device")
 """Perception settings that change how fast a model trains, not what it learns."""
 
 
@@ -276,7 +278,15 @@ class Artifacts:
             ))
             log.info("keypoint model: trained in %.0f s, loss %.5f -> %.5f", report.seconds, report.first_loss, report.final_loss)
 
-        return KeypointDetector.load(self.cache.get_or_create("keypoints", spec, build, suffix=".pt"))
+        path = self.cache.get_or_create("keypoints", spec, build, suffix=".pt")
+        detector, problem = _load_model(path, training)
+        if problem is not None:  # a file that passed its checksum but is not this config's model
+            self.cache.discard(path, problem)
+            path = self.cache.get_or_create("keypoints", spec, build, suffix=".pt")
+            detector, problem = _load_model(path, training)
+            if problem is not None:
+                raise RuntimeError(f"The keypoint model just trained at {path} {problem}: a bug in training or saving.")
+        return detector
 
     def play_keypoints(self, detector: KeypointDetector, embodiment: str = "robot") -> np.ndarray:
         """(F, K, 2) keypoints in [0, 1] of every frame of ``embodiment``'s play, computed once and cached.
@@ -291,6 +301,20 @@ class Artifacts:
 
         path = self.cache.get_or_create("play_keypoints", self.play_keypoints_spec(embodiment), build, suffix=".npy")
         return np.load(path)
+
+
+def _load_model(path: Path, training) -> tuple[KeypointDetector | None, str | None]:
+    """The detector at ``path`` if it is the model ``training`` describes, else (None, what is wrong with it)."""
+    try:
+        detector = KeypointDetector.load(path, device=training.torch_device)
+    except (ValueError, RuntimeError) as err:  # not a model, or weights of another architecture
+        return None, f"cannot be loaded ({err})"
+    if (detector.n_keypoints, detector.image_size) != (training.n_keypoints, training.image_size):
+        return None, (
+            f"holds {detector.n_keypoints} keypoints at {detector.image_size} px, but perception asks for "
+            f"{training.n_keypoints} at {training.image_size} px"
+        )
+    return detector, None
 
 
 def _generate_play(artifacts: Artifacts, embodiment: str) -> None:
@@ -318,3 +342,8 @@ class KeypointModelSource:
     def path(self) -> str | None:
         """The cached model file, once it has been loaded (None before)."""
         return None if self._detector is None else str(self.artifacts.keypoint_model_path)
+
+    @property
+    def device(self) -> str | None:
+        """Where the loaded model runs (``perception.device`` resolved: "cpu", "cuda:0", ...), None before it is loaded."""
+        return None if self._detector is None else str(self._detector.device)

@@ -6,11 +6,15 @@ input makes a new one. Beside each artefact, ``<key>.json`` records its kind, th
 and the inputs it was made from; artefacts of an older cache version are never read (their keys
 differ) and are reported once, so that their disk space can be reclaimed.
 Builders write to a temporary file that is renamed into place under an exclusive file lock, so
-parallel jobs never see a half-written file and never build the same artefact twice.
+parallel jobs never see a half-written file and never build the same artefact twice. The sidecar
+also records the artefact's SHA-256 and size: a file that does not match them (cut short,
+damaged, replaced) is never loaded; it is deleted and rebuilt with a warning. A full disk while
+building is reported as such, and leaves the cache as it was.
 """
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import hashlib
 import json
@@ -19,6 +23,8 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+from viptl.faults import failpoint
 
 log = logging.getLogger(__name__)
 
@@ -29,6 +35,20 @@ CACHE_VERSION = 2
 """
 
 _reported_stale: set[Path] = set()
+_verified: dict[Path, tuple[int, int]] = {}  # path -> (mtime_ns, size) checked against its sidecar in this process
+
+
+class CacheDiskFull(OSError):
+    """The disk of the cache folder filled up while an artefact was written."""
+
+
+def file_digest(path: Path) -> str:
+    """The SHA-256 of a file's bytes, hex."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(1 << 22):
+            digest.update(chunk)
+    return digest.hexdigest()
 
 
 def stale_sidecars(folder: Path) -> list[Path]:
@@ -64,13 +84,16 @@ class ArtifactCache:
     def get_or_create(
         self, kind: str, spec: dict[str, Any], build: Callable[[Path], None], suffix: str = ".npz"
     ) -> Path:
-        """The artefact's path, building it with ``build(tmp_path)`` first if it is missing.
+        """The artefact's path, building it with ``build(tmp_path)`` first if it is missing or damaged.
 
         ``build`` must write the artefact to the path it is given; it is renamed into place
         only if ``build`` returns normally.
+
+        Raises:
+            CacheDiskFull: the disk filled up while building; the partial file is removed.
         """
         target = self.path(kind, spec, suffix)
-        if target.exists():
+        if target.exists() and self.verify(target):
             log.info("cache: reusing %s %s", kind, target)
             return target
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -79,20 +102,77 @@ class ArtifactCache:
             fcntl.flock(lock, fcntl.LOCK_EX)  # another job building the same artefact: wait for it
             try:
                 if target.exists():
-                    log.info("cache: reusing %s %s (built by another job)", kind, target)
-                    return target
+                    if self.verify(target):
+                        log.info("cache: reusing %s %s (built by another job)", kind, target)
+                        return target
+                    target.unlink()
                 tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
                 try:
                     build(tmp)
-                    sidecar = {"kind": kind, "cache_version": CACHE_VERSION, "key": target.stem, "spec": spec}
-                    target.with_suffix(".json").write_text(json.dumps(sidecar, indent=2, sort_keys=True, default=str))
+                    failpoint("cache_build")
+                    sidecar = {
+                        "kind": kind, "cache_version": CACHE_VERSION, "key": target.stem, "spec": spec,
+                        "sha256": file_digest(tmp), "bytes": tmp.stat().st_size,
+                    }
+                    side = target.with_suffix(".json")
+                    side_tmp = side.with_name(f".{side.name}.{os.getpid()}.tmp")
+                    side_tmp.write_text(json.dumps(sidecar, indent=2, sort_keys=True, default=str))
+                    os.replace(side_tmp, side)
                     os.replace(tmp, target)
+                except OSError as err:
+                    if err.errno in (errno.ENOSPC, errno.EDQUOT) and not isinstance(err, CacheDiskFull):
+                        raise CacheDiskFull(
+                            err.errno,
+                            f"cache: no space left on the disk of {self.root} while writing {kind} {target.name}; the "
+                            "partial file was removed and the cache is as it was. Free space there, or set "
+                            "paths.cache_dir=<a folder with space>",
+                        ) from err
+                    raise
                 finally:
                     tmp.unlink(missing_ok=True)
+                    target.with_name(f".{target.with_suffix('.json').name}.{os.getpid()}.tmp").unlink(missing_ok=True)
+                stat = target.stat()
+                _verified[target] = (stat.st_mtime_ns, stat.st_size)
                 log.info("cache: wrote %s %s", kind, target)
                 return target
             finally:
                 fcntl.flock(lock, fcntl.LOCK_UN)
+
+    @staticmethod
+    def verify(target: Path) -> bool:
+        """Whether ``target`` is the file its sidecar describes (size and SHA-256); warns when it is not.
+
+        A sidecar from before checksums were recorded gets them added (the file is trusted once).
+        Checked once per process and file (again if the file changes).
+        """
+        stat = target.stat()
+        if _verified.get(target) == (stat.st_mtime_ns, stat.st_size):
+            return True
+        side = target.with_suffix(".json")
+        try:
+            sidecar = json.loads(side.read_text())
+        except (OSError, ValueError):
+            log.warning("cache: %s has no readable sidecar %s, so it cannot be checked; rebuilding it", target, side.name)
+            return False
+        if "sha256" not in sidecar:
+            sidecar.update(sha256=file_digest(target), bytes=stat.st_size)
+            tmp = side.with_name(f".{side.name}.{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(sidecar, indent=2, sort_keys=True, default=str))
+            os.replace(tmp, side)
+        elif sidecar.get("bytes") != stat.st_size or file_digest(target) != sidecar["sha256"]:
+            log.warning(
+                "cache: %s is damaged (%d bytes, its sidecar records %s and another checksum: cut short or changed); "
+                "it is not loaded, and is rebuilt", target, stat.st_size, sidecar.get("bytes"),
+            )
+            return False
+        _verified[target] = (stat.st_mtime_ns, stat.st_size)
+        return True
+
+    def discard(self, target: Path, reason: str) -> None:
+        """Delete a cached artefact that cannot be used (``reason`` is logged); the next request rebuilds it."""
+        log.warning("cache: %s %s; deleting it so that it is rebuilt", target, reason)
+        _verified.pop(target, None)
+        target.unlink(missing_ok=True)
 
     @staticmethod
     def _report_stale(folder: Path) -> None:

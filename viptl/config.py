@@ -104,6 +104,7 @@ def _schema(
 # Given at run time by the experiment, never by the config.
 _OPTIMIZER_RUNTIME = ("bounds", "seed", "warm_start", "objective_form", "candidate_suffix", "anchors", "initial_points")
 _OBJECTIVE_RUNTIME = ("task", "demo", "keypoints", "n_rep")
+_RECORDER_RUNTIME = ("folder", "resumed", "recording_id")
 
 ImaginedTrajectoriesConfig = _schema(ImaginedTrajectories)
 # SeededTuRBO's trust-region settings, which ViPTLOptimizer forwards with **search; the
@@ -144,8 +145,8 @@ SCHEMAS: dict[str, dict[str, type]] = {
         "fixed": _schema(FixedPeriods),
     },
     "logger": {
-        "rerun": _schema(RerunRecorder, partial=True, runtime=("folder",)),
-        "none": _schema(NullRecorder, partial=True, runtime=("folder",)),
+        "rerun": _schema(RerunRecorder, partial=True, runtime=_RECORDER_RUNTIME),
+        "none": _schema(NullRecorder, partial=True, runtime=_RECORDER_RUNTIME),
     },
 }
 
@@ -174,6 +175,8 @@ class ExperimentConfig:
     trials: int = 50
     threads: Optional[int] = None  # torch CPU threads of the run (GP fits, keypoints); None: torch's default
     workers: Optional[int] = None  # processes generating missing play data at once; None: one per core (1 under a parallel launcher's share)
+    resume: Any = None  # continue an interrupted run: a run folder's path, or true (this job's folder if it holds a run; sweeps)
+    max_consecutive_failures: int = 5  # failed trials in a row that a run tolerates (viptl/failures.py); one more stops it
 
 
 def option_name(group: str, target: str) -> str:
@@ -189,6 +192,11 @@ def option_name(group: str, target: str) -> str:
 
 def register_configs() -> None:
     """Store the schemas in Hydra's ConfigStore (idempotent)."""
+    from omegaconf import OmegaConf
+
+    from viptl.resume import hydra_run_dir
+
+    OmegaConf.register_new_resolver("viptl_run_dir", hydra_run_dir, replace=True)
     cs = ConfigStore.instance()
     cs.store(name="experiment_schema", node=ExperimentConfig)
     for group, options in SCHEMAS.items():

@@ -4,32 +4,40 @@
 optimizer by Hydra instantiation, runs ``cfg.trials`` trials (ask -> fit rDMP -> execute ->
 objective -> tell), scores every trial against the hidden exemplary trajectory, writes the run
 folder as it goes, and returns the score of the best trial by objective value (what the run
-reports, as the paper evaluates the best execution).
+reports, as the paper evaluates the best execution). A failed trial is recorded and the run
+goes on (:mod:`viptl.failures`); an interrupted run is continued with ``resume=``
+(:mod:`viptl.resume`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import inspect
 import logging
 import os
+import signal
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 from hydra.utils import instantiate
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
+from viptl import failures
 from viptl.artifacts import Artifacts, KeypointModelSource
 from viptl.config import option_name
 from viptl.data.play import play_summary
 from viptl.data.video import write_video
+from viptl.faults import failpoint
 from viptl.metrics import Evaluator
 from viptl.data.demo import Demo
 from viptl.periodicity.estimator import PeriodEstimate, single_period_clip
 from viptl.policy.rhythmic import MotionLimits
 from viptl.recording.base import Recorder, RunStart
-from viptl.run_folder import RunFolder, RunStatus, TrialRecord
+from viptl.resume import check_run_folder, config_differences, replay, resume_request, saved_config
+from viptl.run_folder import RunFolder, RunLock, RunStatus, TrialRecord, holds_run, param_names, read_run_record, read_trials
 from viptl.types import Video
 from viptl.warm_start import WarmStartSource
 
@@ -37,44 +45,137 @@ log = logging.getLogger(__name__)
 
 
 def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float | None:
-    """Run one experiment; return the best trial's score in [0, 1] (None for a demo without tau_E).
+    """Run (or continue) one experiment; return the best trial's score in [0, 1] (None without tau_E).
 
     The run folder's ``run.json`` says what the run is (task, optimizer, objective, seed) and how
-    it stands: ``running``, then ``complete``, or ``failed`` with the error, which is re-raised.
+    it stands: ``running``, then ``complete``, ``interrupted`` (Ctrl-C or SIGTERM, resumable) or
+    ``failed`` with the error, which is re-raised. A folder that already holds a run is only
+    written with ``resume=`` set (``cfg.resume``, :mod:`viptl.resume`); one process at a time.
 
     Args:
         cfg: the composed config (see ``conf/config.yaml`` and ``viptl.config``).
-        output_dir: the run folder; defaults to Hydra's output directory for this job.
+        output_dir: the run folder; defaults to ``cfg.resume`` when that names one, else Hydra's
+            output directory for this job.
     """
     if cfg.trials < 1:
         raise ValueError(f"trials must be >= 1, got {cfg.trials}.")
+    failure_limit = failures.FailureCount(cfg.max_consecutive_failures)
+    request = resume_request(cfg.resume)
+    hydra = _hydra()
+    if isinstance(request, Path):
+        if hydra is not None and str(hydra.mode) == "RunMode.MULTIRUN":
+            raise ValueError(
+                "resume=<run folder> names one run, but this is a sweep (-m). To continue a sweep, rerun it with "
+                "hydra.sweep.dir=<its multirun folder> resume=true: every job continues its own folder."
+            )
+        check_run_folder(request)
+        output_dir = request if output_dir is None else output_dir
     if output_dir is None:
-        hydra = _hydra()
         if hydra is None:
             raise ValueError("run(cfg) outside `python run.py` needs output_dir (the run folder to write).")
         output_dir = hydra.runtime.output_dir
-    threads = torch_threads(cfg)
-    if threads is not None:
-        torch.set_num_threads(threads)
-    np.random.seed(cfg.seed)
-    torch.manual_seed(cfg.seed)
+    output_dir = Path(output_dir)
+    with RunLock(output_dir):
+        previous = _previous_run(cfg, output_dir, request)
+        if previous is not None and previous["done"]:
+            log.info("resume: %s is complete (%d of %d trials); nothing to run", output_dir, previous["rows"], cfg.trials)
+            return previous["best_score"]
+        threads = torch_threads(cfg)
+        if threads is not None:
+            torch.set_num_threads(threads)
+        np.random.seed(cfg.seed)
+        torch.manual_seed(cfg.seed)
 
-    task = instantiate(cfg.task)
-    bounds = search_bounds(cfg, task)
-    folder = RunFolder(output_dir, n_params=bounds.shape[1], onset=bool(cfg.policy.search_onset))
-    folder.write_config(cfg)
-    identity = run_identity(cfg)
-    status = RunStatus(folder, identity)
+        task = instantiate(cfg.task)
+        bounds = search_bounds(cfg, task)
+        onset = bool(cfg.policy.search_onset)
+        if previous is None:
+            OmegaConf.save(cfg, output_dir / "config.yaml", resolve=True)
+            folder = RunFolder(output_dir, n_params=bounds.shape[1], onset=onset)
+        else:
+            folder = RunFolder.reopen(output_dir, n_params=bounds.shape[1], onset=onset)
+            if folder.dropped_lines:
+                log.warning("resume: dropped %d half-written line(s) at the end of %s", folder.dropped_lines, folder.trials_path)
+            if previous["trials_changed"]:
+                saved = OmegaConf.load(output_dir / "config.yaml")
+                saved.trials = int(cfg.trials)
+                OmegaConf.save(saved, output_dir / "config.yaml")
+            folder.summary_path.unlink(missing_ok=True)  # rewritten when the run completes
+        identity = run_identity(cfg)
+        rows = [] if previous is None else read_trials(folder.trials_path)
+        status = RunStatus(folder, identity, resumed_at=None if previous is None else len(rows) + 1)
+        try:
+            with _sigterm_as_interrupt():
+                best = _run(cfg, task, folder, identity, threads, status, rows, failure_limit)
+        except KeyboardInterrupt as err:
+            status.interrupted(err)
+            log.warning("interrupted: every finished trial is in %s; continue with resume=%s", folder.trials_path, folder.root)
+            raise
+        except BaseException as err:
+            status.failed(err)
+            raise
+        status.complete()
+        return best
+
+
+def _previous_run(cfg: DictConfig, folder: Path, request) -> dict | None:
+    """The run already in ``folder`` that this one continues (None: start a new one); refusals as errors.
+
+    Raises:
+        FileExistsError: ``folder`` holds a run and ``resume`` is not set.
+        ValueError: the config differs from the run's in keys other than :data:`viptl.resume.RESUMABLE_KEYS`,
+            or asks for fewer trials than were run.
+    """
+    if not holds_run(folder):
+        return None
+    record = read_run_record(folder)
+    rows = read_trials(folder / "trials.csv") if (folder / "trials.csv").is_file() else []
+    if request is None:
+        raise FileExistsError(
+            f"{folder} already holds a run ({record.get('status', 'unknown status')}, {len(rows)} trial(s) in trials.csv). "
+            f"Continue it with resume={folder} (or resume=true), or give this run another folder (hydra.run.dir=...)."
+        )
+    if not (folder / "config.yaml").is_file():
+        if rows:
+            raise ValueError(f"resume: {folder} has trials but no config.yaml, so its config cannot be checked; start a new run.")
+        log.info("resume: the run in %s never got past its start; starting it afresh", folder)
+        return None
+    current = OmegaConf.to_container(cfg, resolve=True)
+    differences = config_differences(saved_config(folder), current)
+    if differences:
+        raise ValueError(
+            f"resume: the config differs from the run's in {folder / 'config.yaml'} in {len(differences)} key(s):\n  "
+            + "\n  ".join(differences)
+            + "\nA run is continued only with its own config (trials may change). Drop those overrides, or start a new run."
+        )
+    if len(rows) > cfg.trials:
+        raise ValueError(f"resume: {folder} already has {len(rows)} trials, more than trials={cfg.trials}; ask for at least {len(rows)}.")
+    done = record.get("status") == "complete" and len(rows) == cfg.trials
+    ok = [r for r in rows if r.get("status", "ok") == "ok"]
+    best = max(ok, key=lambda r: (r["objective"], -r["trial"]), default=None)
+    best_score = None if best is None or not np.isfinite(best["score"]) else float(best["score"])
+    return {"done": done, "rows": len(rows), "best_score": best_score, "trials_changed": saved_config(folder).get("trials") != cfg.trials}
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM (a scheduler pre-empting the job) stops the run like Ctrl-C: cleanly, after its last written trial."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(f"received {signal.Signals(signum).name}")
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
     try:
-        best = _run(cfg, task, folder, identity, threads)
-    except BaseException as err:
-        status.failed(err)
-        raise
-    status.complete()
-    return best
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
-def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict, threads: int | None) -> float | None:
+def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict, threads: int | None, status: RunStatus,
+         previous_rows: list[dict], failure_limit: failures.FailureCount) -> float | None:
     estimator = instantiate(cfg.periodicity)
     # Play data of the two embodiments are generated in parallel: one process per core, or per
     # torch thread of this job's share when a launcher runs jobs side by side (``threads``).
@@ -119,69 +220,146 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict, threads: int 
     evaluate = Evaluator.for_demo(task, demo, policy.dt)
     if not evaluate.available:
         log.info("the demo (%s) has no exemplary trajectory: executions are not scored (score cells stay empty)", demo.source)
-    recorder: Recorder = instantiate(cfg.logger)(folder=folder.root)
-    best = None  # (objective, score, trial)
+    columns = param_names(bounds.shape[1], bool(cfg.policy.search_onset))
+    best = None  # (objective, score, trial, effect) of the best successful trial
+    if previous_rows:
+        started = time.perf_counter()
+        replayed = replay(optimizer, previous_rows, columns, folder.features_path)
+        best = _best_of(previous_rows)
+        if best is not None:  # rewritten from its row: the kill may have come between the two
+            policy.skill_from_params(np.array([previous_rows[best[2] - 1][c] for c in columns])).save(folder.best_policy_path)
+        log.info(
+            "resume: replayed %d trials into %s in %.1f s (%s); continuing at trial %d of %d",
+            replayed.trials, type(optimizer).__name__, time.perf_counter() - started,
+            "bit-identical" if replayed.identical else f"max deviation {replayed.max_deviation:.3g}",
+            len(previous_rows) + 1, cfg.trials,
+        )
+    recorder: Recorder = instantiate(cfg.logger)(folder=folder.root, resumed=bool(previous_rows) or status.resumed, recording_id=status.run_id)
     started = time.perf_counter()
     with backend, recorder:
         if recorder.path is not None:
             used_play = keypoints.path is not None or "warm_start" in extra
             recorder.start(run_start(artifacts, identity, task, demo, objective, n_rep, evaluate.exemplary, periodicity, used_play))
             log.info("recording to %s (open with: rerun %s)", recorder.path, recorder.path)
-        for trial in range(1, cfg.trials + 1):
+            _record_missing_trials(recorder, previous_rows, columns, task.n_waypoints)
+        for trial in range(len(previous_rows) + 1, cfg.trials + 1):
             t0 = time.perf_counter()
             x = optimizer.ask()
             propose_s = time.perf_counter() - t0
             skill = policy.skill_from_params(x)
-            waypoints = skill.waypoints
-            rollout = backend.execute(skill.trajectory())
-            value = float(objective(rollout))
-            optimizer.tell(x, value, features=objective.last_features)
-            score = evaluate(rollout.ee_positions)
-            effect = task_effect(task, rollout)
-            if best is None or value > best[0]:
-                best = (value, None if score is None else score.score, trial, effect)
-                skill.save(folder.best_policy_path)
-            seconds = time.perf_counter() - t0
+            outcome = failures.execute(backend, objective, skill.trajectory())
+            rollout = outcome.rollout
+            score = _guarded(lambda: evaluate(rollout.ee_positions)) if rollout is not None else None
+            effect = _guarded(lambda: task_effect(task, rollout)) if rollout is not None else None
+            told, features = (outcome.value, objective.last_features) if outcome.ok else (failures.penalty(optimizer) or (None, None))
+            if told is not None:
+                optimizer.tell(x, told, features=features)
+            if outcome.ok and (best is None or outcome.value > best[0]):
+                best = (outcome.value, None if score is None else score.score, trial, effect)
+            failpoint("trial")
             record = TrialRecord(
-                trial=trial, params=x, objective=value, score=None if score is None else score.score,
-                distance=None if score is None else score.distance, best_trial=best[2], best_objective=best[0],
-                best_score=best[1], seconds=seconds, propose_seconds=propose_s, stable=rollout.stable,
-                effect=effect, success=None if effect is None else bool(effect > task.effect_threshold),
-                tracking_m=rollout.tracking_error,
+                trial=trial, params=x, objective=outcome.value, score=None if score is None else score.score,
+                distance=None if score is None else score.distance, best_trial=_at(best, 2), best_objective=_at(best, 0),
+                best_score=_at(best, 1), seconds=time.perf_counter() - t0, propose_seconds=propose_s,
+                stable=rollout is not None and rollout.stable, effect=effect,
+                success=None if effect is None else bool(effect > task.effect_threshold),
+                tracking_m=None if rollout is None else rollout.tracking_error, status=outcome.status,
+                told=told, error=outcome.error,
             )
-            folder.append(record)
-            recorder.trial(record, waypoints, rollout, objective.last_keypoints)
-            log.info(
-                "trial %d/%d  objective=%.4f score=%s effect=%s (scale %.2f)  best score=%s (trial %d)  %.1f s",
-                trial, cfg.trials, value, _fmt(record.score), _fmt(effect), skill.scale, _fmt(best[1]), best[2], seconds,
-            )
+            folder.append(record, features=features if told is not None else None)
+            if outcome.ok and best[2] == trial:
+                skill.save(folder.best_policy_path)
+            recorder.trial(record, skill.waypoints, rollout, objective.last_keypoints if outcome.ok else None)
+            if outcome.ok:
+                log.info(
+                    "trial %d/%d  objective=%.4f score=%s effect=%s (scale %.2f)  best score=%s (trial %d)  %.1f s",
+                    trial, cfg.trials, outcome.value, _fmt(record.score), _fmt(effect), skill.scale, _fmt(best[1]), best[2], record.seconds,
+                )
+            else:
+                log.warning("trial %d/%d FAILED (%s): %s; told the optimizer %s", trial, cfg.trials, outcome.status, outcome.error,
+                            "nothing (no trial told yet)" if told is None else f"the worst value so far, {told:.4f}")
+            failure_limit.add(trial, outcome)
 
     total_s = time.perf_counter() - started
+    rows = read_trials(folder.trials_path)
     summary = {
         "task": task.name,
         "optimizer": type(optimizer).__name__,
         "objective": type(objective).__name__,
         "seed": int(cfg.seed),
         "trials": int(cfg.trials),
-        "best_trial": best[2],
-        "best_objective": best[0],
-        "best_score": best[1],
-        "best_effect": best[3],
-        "best_success": None if best[3] is None else bool(best[3] > task.effect_threshold),
+        "best_trial": _at(best, 2),
+        "best_objective": _at(best, 0),
+        "best_score": _at(best, 1),
+        "best_effect": _at(best, 3),
+        "best_success": None if best is None or best[3] is None else bool(best[3] > task.effect_threshold),
         "effect_threshold": task.effect_threshold,
+        "failed_trials": sum(r["status"] != "ok" for r in rows),
         "seconds": total_s,
+        "resumes": len(status.resumes),
         "demo": {"source": demo.source, "frames": len(demo.video), "fps": demo.video.fps},
         "keypoint_model": keypoints.path,
+        "keypoint_device": keypoints.device,  # perception.device as resolved on this machine
         "periodicity": periodicity,
         "optimizer_state": optimizer.describe(),
         "recording": None if recorder.path is None else recorder.path.name,
     }
     folder.write_summary(summary)
+    if best is None:
+        log.warning("done: all %d trials failed; run folder %s", cfg.trials, folder.root)
+        return None
     log.info(
         "done: best score %s at trial %d/%d (objective %.4f, effect %s), %.0f s; run folder %s",
         _fmt(best[1]), best[2], cfg.trials, best[0], _fmt(best[3]), total_s, folder.root,
     )
     return best[1]
+
+
+def _at(best: tuple | None, i: int):
+    return None if best is None else best[i]
+
+
+def _guarded(compute):
+    """``compute()``, or None when it raises: a failed trial still records what can be measured."""
+    try:
+        return compute()
+    except Exception:  # noqa: BLE001
+        log.debug("could not evaluate a failed trial's execution", exc_info=True)
+        return None
+
+
+def _best_of(rows: list[dict]) -> tuple | None:
+    """(objective, score, trial, effect) of the best successful row, the first on ties (as the loop keeps it)."""
+    ok = [r for r in rows if r["status"] == "ok"]
+    if not ok:
+        return None
+    r = max(ok, key=lambda r: (r["objective"], -r["trial"]))
+    finite = lambda v: None if not np.isfinite(v) else float(v)  # noqa: E731
+    return float(r["objective"]), finite(r["score"]), int(r["trial"]), finite(r["effect"])
+
+
+def _record_missing_trials(recorder: Recorder, rows: list[dict], columns: list[str], n_waypoints: int) -> None:
+    """Log into a resumed run's new segment the trials that ``trials.csv`` has and earlier segments lack."""
+    if not rows:
+        return
+    recorded = recorder.recorded_trials()
+    for row in rows:
+        if row["trial"] not in recorded:
+            recorder.trial(_record_of(row, columns), np.array([row[c] for c in columns[: 3 * n_waypoints]]).reshape(-1, 3), None, None)
+
+
+def _record_of(row: dict, columns: list[str]) -> TrialRecord:
+    """A :class:`TrialRecord` back from its ``trials.csv`` row."""
+    opt = lambda key: None if not np.isfinite(row.get(key, float("nan"))) else float(row[key])  # noqa: E731
+    success = opt("success")
+    best_trial = opt("best_trial")
+    return TrialRecord(
+        trial=int(row["trial"]), params=np.array([row[c] for c in columns]), objective=opt("objective"), score=opt("score"),
+        distance=opt("distance"), best_trial=None if best_trial is None else int(best_trial), best_objective=opt("best_objective"),
+        best_score=opt("best_score"), seconds=float(row["seconds"]), propose_seconds=float(row["propose_seconds"]),
+        stable=bool(row["stable"]), effect=opt("effect"), success=None if success is None else bool(success),
+        tracking_m=opt("tracking_m"), status=row["status"], told=opt("told"), error=row.get("error") or None,
+    )
 
 
 def search_bounds(cfg: DictConfig, task) -> np.ndarray:

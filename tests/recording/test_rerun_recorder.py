@@ -85,13 +85,18 @@ def test_a_failed_run_keeps_its_recording_and_says_why(tmp_path, monkeypatch):
         return original(self, rollout)
 
     monkeypatch.setattr(KeypointObjective, "__call__", fails_on_the_third_trial)
-    with pytest.raises(RuntimeError, match="camera unplugged"):
-        run(compose_config([*TINY, "trials=5"]), output_dir=tmp_path)
+    # A failed trial is recorded; with no failure tolerated, it also ends the run.
+    with pytest.raises(RuntimeError, match="1 consecutive trials failed.*trial 3: objective KeypointObjective: RuntimeError: camera unplugged"):
+        run(compose_config([*TINY, "trials=5", "max_consecutive_failures=0"]), output_dir=tmp_path)
     status = json.loads((tmp_path / "run.json").read_text())
-    assert status["status"] == "failed" and status["error"] == "RuntimeError: camera unplugged"
-    assert "fails_on_the_third_trial" in status["traceback"]
-    assert [r["trial"] for r in read_trials(tmp_path / "trials.csv")] == [1, 2]
-    assert read_recording(tmp_path / "recording.rrd").trials == [1, 2]
+    assert status["status"] == "failed" and "camera unplugged" in status["error"]
+    assert "TooManyFailures" in status["traceback"]
+    rows = read_trials(tmp_path / "trials.csv")
+    assert [(r["trial"], r["status"]) for r in rows] == [(1, "ok"), (2, "ok"), (3, "error")]
+    assert "camera unplugged" in rows[2]["error"]
+    recording = read_recording(tmp_path / "recording.rrd")
+    assert recording.trials == [1, 2, 3] and sorted(set(recording.trial_rows["/log"])) == [1, 2, 3]
+    assert "FAILED (error)" in recording.texts["/log"] and "camera unplugged" in recording.texts["/log"]
     assert not (tmp_path / "summary.json").exists()
 
 

@@ -254,6 +254,11 @@ class Optimizer(abc.ABC):
             return None
         return np.stack(self._F, axis=0)
 
+    def observation(self, i: int) -> tuple[np.ndarray, float, np.ndarray | None]:
+        """The ``i``-th observation told: x (d,) in problem units, y, and its features (m,) or None."""
+        f = self._F[i]
+        return self._X[i].copy(), float(self._Y[i]), None if f is None else f.copy()
+
     @property
     def n_observed(self) -> int:
         """Number of observations told so far."""

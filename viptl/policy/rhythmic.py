@@ -39,6 +39,7 @@ Typical use with an optimiser that proposes flat parameter vectors::
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -330,7 +331,10 @@ class RhythmicSkill:
             arrays["box_low"], arrays["box_high"] = self.box_low, self.box_high
         for key, value in self.dmp.to_dict().items():
             arrays[_DMP_PREFIX + key] = np.asarray(value)
-        np.savez(path, **arrays)
+        tmp = path.with_name(f".{path.name}.tmp")  # renamed into place: a kill never leaves half a file
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
         return path
 
     @classmethod

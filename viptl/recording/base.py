@@ -1,6 +1,7 @@
 """The recorder interface the experiment calls, and the recorder that records nothing.
 
-The experiment calls :meth:`Recorder.start` once (the demo, the hidden exemplary trajectory for
+A recorder is built with the run folder, whether the run is resumed (a recording then adds to
+what the earlier processes recorded) and the run's id. The experiment calls :meth:`Recorder.start` once per segment (the demo, the hidden exemplary trajectory for
 display, the periodicity estimate, the play data summary), :meth:`Recorder.trial` after every
 trial and :meth:`Recorder.close` at the end, also when the run fails, so that what was recorded
 up to the failure stays readable.
@@ -58,19 +59,25 @@ class Recorder(abc.ABC):
         """Record the run's inputs, before the first trial."""
 
     @abc.abstractmethod
-    def trial(self, record: TrialRecord, waypoints: np.ndarray, rollout: Rollout, robot_keypoints: np.ndarray | None) -> None:
-        """Record one finished trial.
+    def trial(self, record: TrialRecord, waypoints: np.ndarray, rollout: Rollout | None, robot_keypoints: np.ndarray | None) -> None:
+        """Record one finished trial (a failed one too: ``record.status``, ``record.error``).
 
         Args:
             record: the trial's row of ``trials.csv`` (objective, score, best so far, times).
             waypoints: (L, 3) the single-period waypoints the optimizer proposed, metres.
-            rollout: what the backend observed (executed end-effector path, frames).
+            rollout: what the backend observed (executed end-effector path, frames); None when
+                the trial raised before there was one, or for a trial executed before a resume
+                whose row is in ``trials.csv`` but not in the earlier recording segments.
             robot_keypoints: (F_R, K, 2) keypoints of ``rollout.frames`` in [0, 1], or None.
         """
 
     @abc.abstractmethod
     def close(self) -> None:
         """Flush and close the recording (safe to call twice)."""
+
+    def recorded_trials(self) -> set[int]:
+        """The trials the earlier segments of this recording hold (a resumed run logs the others again)."""
+        return set()
 
     def __enter__(self) -> "Recorder":
         return self
@@ -82,13 +89,13 @@ class Recorder(abc.ABC):
 class NullRecorder(Recorder):
     """``logger=none``: records nothing."""
 
-    def __init__(self, folder: str | Path | None = None) -> None:
+    def __init__(self, folder: str | Path | None = None, resumed: bool = False, recording_id: str | None = None) -> None:
         self.path = None
 
     def start(self, run: RunStart) -> None:
         pass
 
-    def trial(self, record: TrialRecord, waypoints: np.ndarray, rollout: Rollout, robot_keypoints: np.ndarray | None) -> None:
+    def trial(self, record: TrialRecord, waypoints: np.ndarray, rollout: Rollout | None, robot_keypoints: np.ndarray | None) -> None:
         pass
 
     def close(self) -> None:

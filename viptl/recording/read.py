@@ -1,14 +1,16 @@
 """Read a viptl Rerun recording back without the viewer: which entities, which trials, which values.
 
-    python -m viptl.recording.read outputs/runs/<run>/recording.rrd
+    python -m viptl.recording.read outputs/runs/<run>/recording.rrd     (or the run folder)
 
 prints the entities with their row counts and the scores per trial. Works on the recording of a
-run that failed or is still running (no footer yet).
+run that failed, was killed or is still running (no footer yet), and reads a resumed run's
+segments (``recording.2.rrd``, ...) together with the first.
 """
 
 from __future__ import annotations
 
 import sys
+import warnings
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,13 +44,60 @@ class RecordingContents:
         return sorted(self.scalars.get("/scalars/score", {}))
 
 
-def read_recording(path: str | Path) -> RecordingContents:
-    """Load ``path`` (a ``.rrd``) with the Rerun SDK and index it (see :class:`RecordingContents`)."""
+def segments(path: str | Path) -> list[Path]:
+    """A recording's files in order: ``recording.rrd``, then the segments resumes added (``recording.2.rrd``, ...).
+
+    ``path`` is the first segment's name (it need not exist when the run was first killed before
+    it recorded anything) or the run folder itself.
+    """
+    from viptl.recording.rerun_recorder import existing_segments
+
     path = Path(path)
-    if not path.is_file():
+    if path.is_dir():
+        path = path / "recording.rrd"
+    found = [p for _, p in existing_segments(path)]
+    if not found:
         raise FileNotFoundError(f"No recording at {path}: a run with logger=rerun writes <run dir>/recording.rrd.")
+    return found
+
+
+def read_recording(path: str | Path) -> RecordingContents:
+    """Load a recording (a ``.rrd`` or a run folder) and its resume segments, and index them (see :class:`RecordingContents`).
+
+    A segment that ends in a cut-off chunk (the run was killed while writing it) is read up to it.
+    """
     out = RecordingContents()
-    for chunk in RrdReader(path).stream().to_chunks():
+    for segment in segments(path):
+        _read_segment(segment, out)
+    return out
+
+
+def read_segment(path: str | Path) -> RecordingContents:
+    """Index one ``.rrd`` file only (one segment of a recording)."""
+    out = RecordingContents()
+    _read_segment(Path(path), out)
+    return out
+
+
+def _chunks(path: Path):
+    """The chunks of one ``.rrd``; stops at a chunk cut off by a kill."""
+    try:
+        with warnings.catch_warnings():  # a run still writing (or killed) has no footer yet: read it whole
+            warnings.filterwarnings("ignore", message="RRD file has no footer")
+            stream = iter(RrdReader(path).stream().to_chunks())
+    except Exception:  # noqa: BLE001 - cut off before its first chunk
+        return
+    while True:
+        try:
+            yield next(stream)
+        except StopIteration:
+            return
+        except Exception:  # noqa: BLE001 - a truncated file: keep what was read
+            return
+
+
+def _read_segment(path: Path, out: RecordingContents) -> None:
+    for chunk in _chunks(path):
         entity = str(chunk.entity_path)
         if entity.startswith("/__"):
             continue
@@ -67,7 +116,6 @@ def read_recording(path: str | Path) -> RecordingContents:
         for text_col in ("TextDocument:text", "TextLog:text"):
             if text_col in names:
                 out.texts[entity] = str(batch.column(text_col).to_pylist()[-1][0])
-    return out
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -23,7 +23,12 @@ Entity paths (metres in ``world/``, pixels of the logged image in ``video/``)::
     scalars/effect  scalars/tracking_m
     log  run  periodicity  play/robot  play/human
 
-A failed run's recording holds every trial up to the failure.
+A failed run's recording holds every trial up to the failure. A failed trial (``status`` in
+``trials.csv`` other than ok) logs its waypoints, the scalars it has and a warning with its error.
+A resumed run writes a new segment, ``recording.2.rrd``, ``recording.3.rrd``, ... with the same
+recording id, so ``rerun recording*.rrd`` shows one recording; a segment starts with the run's
+static data again, then logs the scalars and waypoints of the trials that ``trials.csv`` has
+but the earlier segments lack (written just before a kill), then the new trials.
 """
 
 from __future__ import annotations
@@ -106,11 +111,14 @@ class RerunRecorder(Recorder):
 
     Args:
         folder: the run folder.
-        file: the recording's file name.
+        file: the recording's file name (segment 1); segment n > 1 is ``<stem>.<n>.rrd``.
         image_size: side in pixels of the logged frames (downscaled from the camera's).
         jpeg_quality: JPEG quality of the logged frames, 1-100.
         frames: record the time-aligned demo/robot frame pairs (False: paths and scalars only).
         max_play_points: at most this many robot play end-effector positions are drawn.
+        resumed: whether the run is resumed (given by the experiment): then the recording goes to
+            a new segment after the last one in ``folder`` (``recording.rrd`` if there is none).
+        recording_id: the run's id (``run.json``), shared by its segments (given by the experiment).
     """
 
     def __init__(
@@ -121,6 +129,8 @@ class RerunRecorder(Recorder):
         jpeg_quality: int = 85,
         frames: bool = True,
         max_play_points: int = 3000,
+        resumed: bool = False,
+        recording_id: str | None = None,
     ) -> None:
         if image_size < 8:
             raise ValueError(f"logger.image_size must be >= 8 pixels, got {image_size}.")
@@ -128,10 +138,12 @@ class RerunRecorder(Recorder):
             raise ValueError(f"logger.jpeg_quality must be in 1..100, got {jpeg_quality}.")
         if not file.endswith(".rrd"):
             raise ValueError(f"logger.file must end in .rrd (Rerun's format), got '{file}'.")
-        self.path = Path(folder) / file
+        self._first = Path(folder) / file
+        self._earlier = existing_segments(self._first) if resumed else []
+        self.path = segment_path(self._first, 1 + max((n for n, _ in self._earlier), default=0))
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.image_size, self.jpeg_quality, self.frames, self.max_play_points = int(image_size), int(jpeg_quality), bool(frames), int(max_play_points)
-        self._stream: rr.RecordingStream | None = rr.RecordingStream(APPLICATION_ID)
+        self._stream: rr.RecordingStream | None = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
         self._stream.save(self.path, default_blueprint=blueprint())
         self._run: RunStart | None = None
         self._demo_idx: np.ndarray | None = None
@@ -158,28 +170,24 @@ class RerunRecorder(Recorder):
             self._log("world/play", rr.Points3D(run.play_ee_positions[::step], colors=[PLAY], radii=0.001), static=True)
         self._demo_idx = progress_indices(len(run.demo), run.n_samples)
 
-    def trial(self, record: TrialRecord, waypoints: np.ndarray, rollout: Rollout, robot_keypoints: np.ndarray | None) -> None:
+    def trial(self, record: TrialRecord, waypoints: np.ndarray, rollout: Rollout | None, robot_keypoints: np.ndarray | None) -> None:
         if self._run is None:
             raise RuntimeError("RerunRecorder.trial() before start().")
         n_samples, k = self._run.n_samples, record.trial
         self._stream.set_time(TRIAL, sequence=k)
         self._stream.set_time(FRAME, sequence=(k - 1) * n_samples)
-        self._log("world/executed", rr.LineStrips3D([rollout.ee_positions], colors=[EXECUTED], radii=0.002, labels=[f"trial {k}"]))
-        self._log("world/waypoints", rr.Points3D(np.asarray(waypoints).reshape(-1, 3), colors=[WAYPOINT], radii=0.006,
-                                                 labels=[f"w{i + 1}" for i in range(np.asarray(waypoints).reshape(-1, 3).shape[0])]))
-        if record.best_trial == k:
-            self._log("world/best", rr.LineStrips3D([rollout.ee_positions], colors=[BEST], radii=0.0025, labels=[f"best: trial {k}"]))
+        points = np.asarray(waypoints).reshape(-1, 3)
+        if rollout is not None:
+            self._log("world/executed", rr.LineStrips3D([rollout.ee_positions], colors=[EXECUTED], radii=0.002, labels=[f"trial {k}"]))
+            if record.best_trial == k:
+                self._log("world/best", rr.LineStrips3D([rollout.ee_positions], colors=[BEST], radii=0.0025, labels=[f"best: trial {k}"]))
+        self._log("world/waypoints", rr.Points3D(points, colors=[WAYPOINT], radii=0.006, labels=[f"w{i + 1}" for i in range(len(points))]))
         for name in ("objective", "score", "best_score", "best_objective", "seconds", "effect", "tracking_m"):
             value = getattr(record, name)
-            if value is not None:  # no score without an exemplary trajectory; no effect without object state
+            if value is not None and np.isfinite(value):  # no score without tau_E, no effect without object state
                 self._log(f"scalars/{name}", rr.Scalars(float(value)))
-        level = "INFO" if rollout.stable else "WARN"
-        self._log("log", rr.TextLog(
-            f"trial {k}: objective {record.objective:.4f}, score {_fmt(record.score)}, effect {_fmt(record.effect)}"
-            f"{'' if record.success is None else (' (success)' if record.success else ' (no success)')}; "
-            f"best score {_fmt(record.best_score)} (trial {record.best_trial})"
-            + ("" if rollout.stable else "; simulator unstable"), level=level))
-        if self.frames and len(rollout.frames):
+        self._log("log", rr.TextLog(_trial_line(record, rollout), level="INFO" if record.ok and (rollout is None or rollout.stable) else "WARN"))
+        if self.frames and rollout is not None and len(rollout.frames):
             self._trial_frames(k, rollout, robot_keypoints)
         self._stream.reset_time()
 
@@ -195,6 +203,14 @@ class RerunRecorder(Recorder):
                     k_ids = np.arange(keypoints.shape[1])
                     self._log(f"video/{name}/keypoints", rr.Points2D(keypoints[idx[i]] * size, colors=keypoint_colours(len(k_ids)),
                                                                      radii=1.5, keypoint_ids=k_ids))
+
+    def recorded_trials(self) -> set[int]:
+        from viptl.recording.read import read_segment
+
+        recorded: set[int] = set()
+        for _, path in self._earlier:
+            recorded.update(read_segment(path).trial_rows.get("/log", []))
+        return recorded
 
     def close(self) -> None:
         if self._stream is not None:
@@ -260,5 +276,36 @@ def record_replay(
     return path
 
 
+def segment_path(first: Path, segment: int) -> Path:
+    """The file of recording segment ``segment`` (1: ``first`` itself, n: ``<stem>.<n>.rrd``)."""
+    return first if segment == 1 else first.with_name(f"{first.stem}.{segment}{first.suffix}")
+
+
+def existing_segments(first: Path) -> list[tuple[int, Path]]:
+    """The segments of the recording ``first`` (its segment 1) that exist, as (number, path) in order."""
+    found = [(1, first)] if first.is_file() else []
+    for candidate in first.parent.glob(f"{first.stem}.*{first.suffix}"):
+        number = candidate.name[len(first.stem) + 1 : -len(first.suffix)]
+        if number.isdigit() and int(number) > 1:
+            found.append((int(number), candidate))
+    return sorted(found)
+
+
+def _trial_line(record: TrialRecord, rollout: Rollout | None) -> str:
+    """The text log line of a trial."""
+    k = record.trial
+    if not record.ok:
+        told = "not told to the optimizer" if record.told is None else f"told {record.told:.4f}"
+        return f"trial {k} FAILED ({record.status}): {record.error}; {told}; best score {_fmt(record.best_score)} (trial {record.best_trial})"
+    line = (
+        f"trial {k}: objective {record.objective:.4f}, score {_fmt(record.score)}, effect {_fmt(record.effect)}"
+        f"{'' if record.success is None else (' (success)' if record.success else ' (no success)')}; "
+        f"best score {_fmt(record.best_score)} (trial {record.best_trial})"
+    )
+    if rollout is None:
+        return line + "; execution recorded before a resume (its frames are not in this segment)"
+    return line + ("" if rollout.stable else "; simulator unstable")
+
+
 def _fmt(value: float | None) -> str:
-    return "n/a" if value is None else f"{value:.3f}"
+    return "n/a" if value is None or not np.isfinite(value) else f"{value:.3f}"
