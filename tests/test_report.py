@@ -254,3 +254,18 @@ def test_success_rate_of_the_kept_execution_and_absent_scores(tmp_path):
     rows = {r["optimizer"]: r for r in csv.DictReader(open(written["csv"]))}
     assert rows["bo"]["final_mean"] == "" and rows["bo"]["success_runs"] == "1"
     assert (rows["viptl"]["success_runs"], rows["viptl"]["success_known"]) == ("2", "3")
+
+
+def test_interrupted_runs_and_failed_trials_are_named_with_what_to_do(tmp_path):
+    make_run(tmp_path / "stopped", seed=1, best=[0.5] * 3, status="interrupted", error="KeyboardInterrupt: received SIGTERM")
+    folder = make_run(tmp_path / "ok", seed=2, trials=3, best=[0.5] * 3)
+    run = RunFolder.reopen(folder, n_params=3)
+    rows = (folder / "trials.csv").read_text().splitlines()
+    (folder / "trials.csv").write_text("\n".join(rows[:-1]) + "\n")  # the last trial again, as a failure
+    run.append(TrialRecord(trial=3, params=np.zeros(3), objective=None, score=None, distance=None, best_trial=2,
+                           best_objective=-1.0, best_score=0.5, seconds=1.0, propose_seconds=0.01, stable=False,
+                           status="error", told=-1.0, error="ConnectionError: arm not responding"))
+    summary = summarise(find_runs(tmp_path), root=tmp_path)
+    (stopped,) = summary.excluded
+    assert stopped.status == "interrupted" and stopped.error == f"KeyboardInterrupt: received SIGTERM; continue it with resume={tmp_path / 'stopped'}"
+    assert summary.warnings == ["wiping/viptl/keypoint: ok has 1 failed trial(s) of 3 (see the status and error columns of its trials.csv)"]

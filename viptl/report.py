@@ -34,11 +34,13 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from viptl.config import option_name
+from viptl.run_folder import read_trials
 
 GROUPS = ("task", "optimizer", "objective")
 LINE_STYLES = ("-", "--", "-.", ":")
 CHECKPOINTS = (10, 25, 50)  # trials at which the table reports the best-so-far score
-IGNORED_KEYS = re.compile(r"^(seed|paths(\..*)?)$")  # config keys allowed to differ within a group
+# config keys allowed to differ within a group: they change no trial (viptl.resume.RESUMABLE_KEYS but trials)
+IGNORED_KEYS = re.compile(r"^(seed|paths(\..*)?|resume|workers|max_consecutive_failures)$")
 RUN_FOLDER_HELP = "a run folder is one holding trials.csv, next to run.json, summary.json and config.yaml"
 
 
@@ -50,7 +52,8 @@ class ReportError(Exception):
 class RunResult:
     """One run folder as read back.
 
-    ``status`` is ``complete``, ``failed`` or ``incomplete``. ``best_so_far`` (n_trials,) is the
+    ``status`` is ``complete``, ``failed``, ``interrupted`` or ``incomplete`` (killed, or still
+    running). ``failed_trials`` counts the trials whose status is not ok. ``best_so_far`` (n_trials,) is the
     ``best_score`` column (0..1; NaN where the run has no score) and ``seconds`` (n_trials,) the
     wall seconds of each trial. ``kept_success`` (n_trials,) is 1/0 when the execution kept after
     each trial achieved the task's effect, NaN where unknown (older runs).
@@ -70,6 +73,7 @@ class RunResult:
     error: str | None = None
     config: dict[str, Any] = field(default_factory=dict)
     kept_success: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    failed_trials: int = 0
 
     @property
     def scored(self) -> bool:
@@ -139,7 +143,7 @@ def read_run(folder: Path) -> RunResult:
     summary = _read_json(folder / "summary.json")
     tree = _read_config(folder / "config.yaml")
     config = flatten(tree)
-    best, seconds, kept_success = _read_trials(folder / "trials.csv")
+    best, seconds, kept_success, failed_trials = _read_trials(folder / "trials.csv")
     names = {g: meta.get(g) or _option_name(g, tree.get(g), summary.get(g)) for g in GROUPS}
     planned = _first(meta.get("trials"), config.get("trials"), summary.get("trials"))
     seed = _first(meta.get("seed"), config.get("seed"), summary.get("seed"))
@@ -147,12 +151,16 @@ def read_run(folder: Path) -> RunResult:
     error = meta.get("error")
     if status == "complete" and (not len(best) or (planned is not None and len(best) < int(planned))):
         status, error = "incomplete", f"marked complete but trials.csv has {len(best)} of {planned} rows"
+    elif status == "interrupted":
+        error = f"{error or 'interrupted'}; continue it with resume={folder}"
     elif status not in ("complete", "failed"):
-        status, error = "incomplete", _gone(meta) or error
+        gone = _gone(meta)
+        status, error = "incomplete", (f"{gone}; continue it with resume={folder}" if gone and "gone" in gone else gone or error)
     return RunResult(
         path=folder, seed=None if seed is None else int(seed), status=status,
         trials_planned=None if planned is None else int(planned), trials_done=len(best),
-        best_so_far=best, seconds=seconds, error=error, config=config, kept_success=kept_success, **names,
+        best_so_far=best, seconds=seconds, error=error, config=config, kept_success=kept_success,
+        failed_trials=failed_trials, **names,
     )
 
 
@@ -195,32 +203,24 @@ def _read_config(path: Path) -> dict:
         return {}
 
 
-def _read_trials(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(best_score, seconds, kept execution's success) per trial.
+def _read_trials(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """(best_score, seconds, kept execution's success) per trial, and the number of failed trials.
 
-    An empty score cell (no exemplary trajectory) or a missing success column (older runs) reads
-    as NaN; reading stops at the first row that does not parse (a cut-off last line).
+    An empty score cell (no exemplary trajectory, or no successful trial yet) or a missing
+    success column (older runs) reads as NaN; a cut-off last line is not read
+    (:func:`viptl.run_folder.read_trials`).
     """
-    best, seconds, success, kept = [], [], [], []
-    with open(path, newline="") as f:
-        for row in csv.DictReader(f):
-            try:
-                seconds.append(float(row["seconds"]))
-                best.append(_optional(row["best_score"]))
-                success.append(_optional(row.get("success", "")))
-                kept_trial = int(row["best_trial"])
-            except (KeyError, TypeError, ValueError):
-                seconds, best, success = seconds[: len(kept)], best[: len(kept)], success[: len(kept)]
-                break
-            kept.append(success[kept_trial - 1] if 1 <= kept_trial <= len(success) else float("nan"))
-    return np.asarray(best, dtype=float), np.asarray(seconds, dtype=float), np.asarray(kept, dtype=float)
-
-
-def _optional(cell: str | None) -> float:
-    """A number cell; empty means "does not exist" (NaN). None (a short row) is an error."""
-    if cell is None:
-        raise ValueError("short row")
-    return float("nan") if cell == "" else float(cell)
+    rows = read_trials(path)
+    success = [r.get("success", float("nan")) for r in rows]
+    kept = []
+    nan = float("nan")
+    for r in rows:
+        k = r.get("best_trial", nan)
+        kept.append(success[int(k) - 1] if np.isfinite(k) and 1 <= k <= len(success) else float("nan"))
+    best = [r.get("best_score", nan) for r in rows]
+    seconds = [r.get("seconds", nan) for r in rows]
+    failed = sum(r["status"] != "ok" for r in rows)
+    return np.asarray(best, dtype=float), np.asarray(seconds, dtype=float), np.asarray(kept, dtype=float), failed
 
 
 def _first(*values):
@@ -275,6 +275,9 @@ def _group_warnings(key: tuple[str, str, str], runs: list[RunResult], root: Path
     name = "/".join(key)
     out = []
     seeds = [r.seed for r in runs]
+    for r in runs:
+        if r.failed_trials:
+            out.append(f"{name}: {_relative(r.path, root)} has {r.failed_trials} failed trial(s) of {r.trials_done} (see the status and error columns of its trials.csv)")
     for seed in sorted({s for s in seeds if seeds.count(s) > 1}, key=str):
         paths = ", ".join(_relative(r.path, root) for r in runs if r.seed == seed)
         out.append(f"{name}: seed {seed} appears {seeds.count(seed)} times ({paths}); all are averaged")
