@@ -210,3 +210,29 @@ def test_a_run_killed_anywhere_resumes_to_the_run_that_was_never_killed(tmp_path
     assert result.status == "complete" and result.trials_done == trials
     assert read_recording(folder).trials == list(range(1, trials + 1))
     assert sorted(set(read_recording(folder).trial_rows["/log"])) == list(range(1, trials + 1))
+
+
+def test_a_sweep_is_resumed_by_rerunning_it_into_its_folder_with_resume_true(tmp_path):
+    sweep = tmp_path / "multirun"
+    common = [sys.executable, "run.py", "-m", *tiny("random"), "seed=0,1", "trials=3", "threads=1", "logger=none",
+              f"paths.cache_dir={tmp_path / 'cache'}", f"hydra.sweep.dir={sweep}"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    subprocess.run(common, cwd=ROOT, env=env, check=True, capture_output=True)
+    done, cut = sorted(p.parent for p in sweep.glob("*/run.json"))
+    finished = {p: _rows(p) for p in (done, cut)}
+    # Job 1 was pre-empted after its first trial: the kill left a half row.
+    lines = (cut / "trials.csv").read_bytes().splitlines(keepends=True)
+    (cut / "trials.csv").write_bytes(b"".join(lines[:2]) + lines[2][:20])
+    meta = json.loads((cut / "run.json").read_text())
+    (cut / "run.json").write_text(json.dumps({**meta, "status": "running"}))
+    (cut / "summary.json").unlink()
+    untouched = (done / "trials.csv").read_bytes()
+
+    result = subprocess.run([*common, "resume=true"], cwd=ROOT, env=env, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "is complete (3 of 3 trials); nothing to run" in result.stdout + result.stderr
+    assert (done / "trials.csv").read_bytes() == untouched
+    assert _rows(cut) == finished[cut] and json.loads((cut / "run.json").read_text())["status"] == "complete"
+    # resume=<one folder> in a sweep is refused: it names one run.
+    refused = subprocess.run([*common, f"resume={cut}"], cwd=ROOT, env=env, capture_output=True, text=True)
+    assert refused.returncode != 0 and "resume=<run folder> names one run, but this is a sweep" in refused.stdout + refused.stderr
