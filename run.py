@@ -6,6 +6,7 @@ import hydra
 from omegaconf import DictConfig
 
 from viptl.config import register_configs
+from viptl.resume import check_command_line
 
 register_configs()
 
@@ -24,4 +25,6 @@ def main(cfg: DictConfig) -> float:
 
 
 if __name__ == "__main__":
+    if (problem := check_command_line(sys.argv[1:])) is not None:  # before Hydra creates any folder
+        sys.exit(f"error: {problem}")
     main()

@@ -30,5 +30,7 @@ hydra:
   sweep:
     dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}_${hydra:runtime.choices.task}_${hydra:runtime.choices.optimizer}_seed${seed}
+  # Hydra's record of the command (.hydra/): a resume adds its own beside the original (.hydra/resumed_<time>/)
+  output_subdir: ${viptl_hydra_subdir:${resume}}
   job:
     chdir: false

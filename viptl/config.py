@@ -194,9 +194,10 @@ def register_configs() -> None:
     """Store the schemas in Hydra's ConfigStore (idempotent)."""
     from omegaconf import OmegaConf
 
-    from viptl.resume import hydra_run_dir
+    from viptl.resume import hydra_output_subdir, hydra_run_dir
 
     OmegaConf.register_new_resolver("viptl_run_dir", hydra_run_dir, replace=True)
+    OmegaConf.register_new_resolver("viptl_hydra_subdir", hydra_output_subdir, replace=True)
     cs = ConfigStore.instance()
     cs.store(name="experiment_schema", node=ExperimentConfig)
     for group, options in SCHEMAS.items():

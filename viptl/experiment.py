@@ -59,6 +59,10 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float | None:
     """
     if cfg.trials < 1:
         raise ValueError(f"trials must be >= 1, got {cfg.trials}.")
+    if cfg.seed < 0:
+        raise ValueError(f"seed must be an integer >= 0 (it seeds numpy, torch and the optimizer), got {cfg.seed}.")
+    if cfg.workers is not None and cfg.workers < 1:
+        raise ValueError(f"workers must be >= 1 (processes generating play data) or null for one per core, got {cfg.workers}.")
     failure_limit = failures.FailureCount(cfg.max_consecutive_failures)
     request = resume_request(cfg.resume)
     hydra = _hydra()
@@ -130,16 +134,16 @@ def _previous_run(cfg: DictConfig, folder: Path, request) -> dict | None:
         return None
     record = read_run_record(folder)
     rows = read_trials(folder / "trials.csv") if (folder / "trials.csv").is_file() else []
+    if not rows:  # it stopped before its first trial: nothing to continue, nothing to lose
+        log.warning("%s holds a run (%s) that finished no trial; starting this one afresh there", folder, record.get("status", "unknown status"))
+        return None
     if request is None:
         raise FileExistsError(
             f"{folder} already holds a run ({record.get('status', 'unknown status')}, {len(rows)} trial(s) in trials.csv). "
             f"Continue it with resume={folder} (or resume=true), or give this run another folder (hydra.run.dir=...)."
         )
     if not (folder / "config.yaml").is_file():
-        if rows:
-            raise ValueError(f"resume: {folder} has trials but no config.yaml, so its config cannot be checked; start a new run.")
-        log.info("resume: the run in %s never got past its start; starting it afresh", folder)
-        return None
+        raise ValueError(f"resume: {folder} has trials but no config.yaml, so its config cannot be checked; start a new run.")
     current = OmegaConf.to_container(cfg, resolve=True)
     differences = config_differences(saved_config(folder), current)
     if differences:

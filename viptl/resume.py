@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import os
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +30,7 @@ from omegaconf import OmegaConf
 
 from viptl.optimizers.base import Optimizer
 from viptl.report import flatten
-from viptl.run_folder import holds_run, read_features
+from viptl.run_folder import holds_run, read_features, read_trials
 
 log = logging.getLogger(__name__)
 
@@ -90,6 +91,59 @@ def hydra_run_dir(resume: Any, default: str) -> str:
     """
     request = resume_request(resume)
     return str(check_run_folder(request)) if isinstance(request, Path) else default
+
+
+def hydra_output_subdir(resume: Any) -> str:
+    """Hydra's ``hydra.output_subdir`` (resolver ``viptl_hydra_subdir``): ``.hydra``, or a new folder in it for a resume.
+
+    A resume writes Hydra's record of its own command beside the original one instead of over it.
+    """
+    if resume_request(resume) is None:
+        return ".hydra"
+    return f".hydra/resumed_{datetime.now().strftime('%Y-%m-%d_%H-%M-%S_%f')}"
+
+
+def check_command_line(argv: list[str]) -> str | None:
+    """What is wrong with the run folders a ``run.py`` command line names, before Hydra touches the disk; None if nothing.
+
+    ``resume=<folder>`` must be a run folder; ``hydra.run.dir`` / ``hydra.sweep.dir`` must be
+    folders that can be created and written, and ``hydra.run.dir`` may name a folder holding a
+    run with trials only together with ``resume=``.
+    """
+    resuming = any(a.startswith("resume=") and resume_request(a.partition("=")[2]) is not None for a in argv if _parses(a))
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        if not sep:
+            continue
+        if key == "resume":
+            try:
+                request = resume_request(value)
+                if isinstance(request, Path):
+                    check_run_folder(request)
+            except ValueError as err:
+                return str(err)
+        elif key in ("hydra.run.dir", "hydra.sweep.dir") and "${" not in value:
+            folder = Path(value).expanduser()
+            if key == "hydra.run.dir" and not resuming and (folder / "trials.csv").is_file() and read_trials(folder / "trials.csv"):
+                return (
+                    f"{folder} already holds a run with {len(read_trials(folder / 'trials.csv'))} trial(s). Continue it with "
+                    f"resume={folder} (or add resume=true), or give this run another folder."
+                )
+            try:
+                Path(value).expanduser().mkdir(parents=True, exist_ok=True)
+                if not os.access(Path(value).expanduser(), os.W_OK | os.X_OK):
+                    raise PermissionError(f"no permission to write in {value}")
+            except OSError as err:
+                return f"{key}={value}: the run folder cannot be created or written ({err}). Choose a folder you can write."
+    return None
+
+
+def _parses(arg: str) -> bool:
+    try:
+        resume_request(arg.partition("=")[2])
+    except ValueError:
+        return False
+    return True
 
 
 def config_differences(saved: dict, current: dict, allowed: tuple[str, ...] = RESUMABLE_KEYS) -> list[str]:

@@ -34,13 +34,27 @@ def read_video(path: str | os.PathLike, image_size: int, min_frames: int = MIN_F
         ValueError: OpenCV cannot decode it, or it has fewer than ``min_frames`` frames.
     """
     path = Path(path).expanduser()
+    if path.is_dir():
+        raise IsADirectoryError(f"Demo video '{path}' is a folder; pass demo.path=<a .mp4/.avi file>.")
     if not path.is_file():
         raise FileNotFoundError(f"Demo video '{path}' does not exist; pass demo.path=<an existing .mp4/.avi file>.")
+    if path.stat().st_size == 0:
+        raise ValueError(f"Demo video '{path}' is empty (0 bytes): the copy or the recording did not finish.")
     capture = cv2.VideoCapture(str(path))
     try:
         if not capture.isOpened():
-            raise ValueError(f"'{path}' could not be opened as a video by OpenCV (unsupported or corrupt file).")
+            raise ValueError(
+                f"'{path}' could not be opened as a video by OpenCV: the file is corrupt, cut short (a copy that did "
+                "not finish), or in a format OpenCV cannot decode. Re-export it as H.264/MPEG-4 .mp4."
+            )
         fps = float(capture.get(cv2.CAP_PROP_FPS) or 0.0)
+        width, height = capture.get(cv2.CAP_PROP_FRAME_WIDTH), capture.get(cv2.CAP_PROP_FRAME_HEIGHT)
+        if width and height and max(width, height) / min(width, height) > 4 / 3 + 1e-6:
+            log.warning(
+                "'%s' is %dx%d: frames are centre-cropped to a square, so %.0f%% of each frame (at the %s) is not seen; "
+                "frame the motion in the centre", path, width, height, 100 * (1 - min(width, height) / max(width, height)),
+                "sides" if width > height else "top and bottom",
+            )
         frames = []
         while True:
             ok, bgr = capture.read()

@@ -117,7 +117,8 @@ class RerunRecorder(Recorder):
         frames: record the time-aligned demo/robot frame pairs (False: paths and scalars only).
         max_play_points: at most this many robot play end-effector positions are drawn.
         resumed: whether the run is resumed (given by the experiment): then the recording goes to
-            a new segment after the last one in ``folder`` (``recording.rrd`` if there is none).
+            a new segment after the last one in ``folder`` (``recording.rrd`` if there is none);
+            otherwise it replaces any recording there (a run that finished no trial), segments included.
         recording_id: the run's id (``run.json``), shared by its segments (given by the experiment).
     """
 
@@ -140,6 +141,10 @@ class RerunRecorder(Recorder):
             raise ValueError(f"logger.file must end in .rrd (Rerun's format), got '{file}'.")
         self._first = Path(folder) / file
         self._earlier = existing_segments(self._first) if resumed else []
+        if not resumed:  # a new run's recording replaces an earlier one in the folder, segments included
+            for n, path in existing_segments(self._first):
+                if n > 1:
+                    path.unlink()
         self.path = segment_path(self._first, 1 + max((n for n, _ in self._earlier), default=0))
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.image_size, self.jpeg_quality, self.frames, self.max_play_points = int(image_size), int(jpeg_quality), bool(frames), int(max_play_points)
