@@ -94,8 +94,8 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float | None:
         bounds = search_bounds(cfg, task)
         onset = bool(cfg.policy.search_onset)
         if previous is None:
-            OmegaConf.save(cfg, output_dir / "config.yaml", resolve=True)
             folder = RunFolder(output_dir, n_params=bounds.shape[1], onset=onset)
+            folder.write_config(cfg)
         else:
             folder = RunFolder.reopen(output_dir, n_params=bounds.shape[1], onset=onset)
             if folder.dropped_lines:
@@ -103,7 +103,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float | None:
             if previous["trials_changed"]:
                 saved = OmegaConf.load(output_dir / "config.yaml")
                 saved.trials = int(cfg.trials)
-                OmegaConf.save(saved, output_dir / "config.yaml")
+                folder.write_config(saved)
             folder.summary_path.unlink(missing_ok=True)  # rewritten when the run completes
         identity = run_identity(cfg)
         rows = [] if previous is None else read_trials(folder.trials_path)

@@ -162,7 +162,8 @@ class RunFolder:
         return folder
 
     def write_config(self, cfg: DictConfig) -> None:
-        OmegaConf.save(cfg, self.root / "config.yaml", resolve=True)
+        """Write ``config.yaml`` (resolved) atomically."""
+        _write_atomically(self.root / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
 
     def append(self, record: TrialRecord, features: np.ndarray | None = None) -> None:
         """Append ``record`` to ``trials.csv`` (after its ``features`` to ``features.jsonl``), each in one write."""
