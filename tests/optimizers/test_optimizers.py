@@ -13,6 +13,7 @@ from botorch.exceptions.errors import ModelFittingError
 import viptl.optimizers.bo as bo_module
 from tests.optimizers.helpers import assert_deterministic_by_seed, run_optimizer as _run
 from viptl.optimizers import BayesianOptimizer, Optimizer, RandomSearch
+from viptl.optimizers.turbo import TuRBO
 
 D = 6
 BOUNDS = np.array([[-2.0] * D, [3.0] * D])
@@ -128,6 +129,7 @@ def test_random_search_is_seeded_and_uniform():
         ({"local_scale": 0.0}, "local_scale"),
         ({"local_top_k": 0}, "local_top_k"),
         ({"refit_every": 0}, "refit_every"),
+        ({"fit_maxiter": 0}, "fit_maxiter"),
         ({"initial_points": np.zeros((2, D + 1))}, "initial_points"),
         ({"initial_points": np.full((1, D), 5.0)}, "inside bounds"),
         ({"initial_points": np.zeros((4, D)), "n_initial": 3}, "n_initial=3"),
@@ -255,6 +257,31 @@ def test_refit_every_reuses_hyperparameters(monkeypatch):
     ls = opt.model.covar_module.base_kernel.lengthscale
     assert torch.allclose(ls, torch.full_like(ls, 0.5))  # reused, not re-initialised
     assert opt.n_fits == 2
+
+
+@pytest.mark.parametrize("cls", [BayesianOptimizer, TuRBO])
+def test_fit_maxiter_caps_the_lbfgs_iterations_of_every_fit(cls, monkeypatch):
+    """The cap reaches scipy's L-BFGS-B; without it the fit runs to convergence (more iterations)."""
+    from botorch.optim import core
+
+    iterations = []
+    real_minimize = core.minimize_with_timeout
+
+    def counting(*args, **kwargs):
+        result = real_minimize(*args, **kwargs)
+        iterations.append(((kwargs.get("options") or {}).get("maxiter"), result.nit))
+        return result
+
+    monkeypatch.setattr(core, "minimize_with_timeout", counting)
+    for cap in (None, 3):
+        iterations.clear()
+        opt = cls(bounds=BOUNDS, seed=0, n_initial=4, fit_maxiter=cap, **({"n_pool_random": 64, "n_pool_local": 64} if cls is BayesianOptimizer else {}))
+        _run(opt, _sphere, 7)
+        assert iterations, "no L-BFGS-B fit ran"
+        if cap is None:
+            assert all(maxiter is None or maxiter > 3 for maxiter, _ in iterations) and max(nit for _, nit in iterations) > 3
+        else:
+            assert all(maxiter == 3 and nit <= 3 for maxiter, nit in iterations)
 
 
 def test_fit_failure_is_logged_and_bo_keeps_going(monkeypatch, caplog):

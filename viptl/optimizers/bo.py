@@ -38,7 +38,7 @@ from gpytorch.kernels import RBFKernel, ScaleKernel
 from gpytorch.mlls import ExactMarginalLogLikelihood
 from gpytorch.priors import LogNormalPrior
 
-from viptl.checks import integer, real
+from viptl.checks import integer, optional_integer, real
 from viptl.optimizers.base import Optimizer, validate_points
 
 __all__ = ["BayesianOptimizer", "fit_hyperparameters", "make_covar_module", "make_gp"]
@@ -90,7 +90,8 @@ def make_gp(train_X: torch.Tensor, train_Y: torch.Tensor) -> SingleTaskGP:
 
 
 def fit_hyperparameters(
-    model: SingleTaskGP, seed: int, n_observed: int, warm_state: dict[str, torch.Tensor] | None, what: str
+    model: SingleTaskGP, seed: int, n_observed: int, warm_state: dict[str, torch.Tensor] | None, what: str,
+    maxiter: int | None = None,
 ) -> dict[str, torch.Tensor] | None:
     """Maximises the exact marginal likelihood of ``model`` in place, deterministically.
 
@@ -100,6 +101,7 @@ def fit_hyperparameters(
     resample hyper-parameters from the global torch RNG. If fitting raises
     (``ModelFittingError``, or a ``RuntimeError``/``ValueError`` such as ``NotPSDError``), a
     warning naming ``what`` was fitted is logged and the model keeps its starting values.
+    ``maxiter`` caps the L-BFGS-B iterations (None: until scipy's convergence test).
 
     Returns:
         The fitted hyper-parameters (outcome transform excluded), for the next warm start; None
@@ -112,7 +114,10 @@ def fit_hyperparameters(
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(fit_seed)
         try:
-            fit_gpytorch_mll(mll)
+            if maxiter is None:
+                fit_gpytorch_mll(mll)
+            else:
+                fit_gpytorch_mll(mll, optimizer_kwargs={"options": {"maxiter": maxiter}})
         except (ModelFittingError, RuntimeError, ValueError) as err:
             logger.warning(
                 "GP hyper-parameter fit failed with %s (%s: %s); continuing with unfitted hyper-parameters",
@@ -178,6 +183,12 @@ class BayesianOptimizer(Optimizer):
         refit_every: Refit GP hyper-parameters once at least this many new
             observations arrived since the last successful fit, ``>= 1``;
             in between, the last fitted hyper-parameters are reused.
+        fit_maxiter: Cap on the L-BFGS-B iterations of each hyper-parameter
+            fit, ``>= 1``; ``None`` (default, what every figure in the README
+            used) fits until scipy's convergence test. The fit is 90-96 % of
+            an ask: 100 makes an ask at 50 observations in 21-D about 5x
+            faster (``benchmarks/bo_proposal.py``), with slightly looser fits
+            and therefore other proposals.
 
     Raises:
         ValueError: On invalid arguments (see above).
@@ -196,9 +207,11 @@ class BayesianOptimizer(Optimizer):
         anchors: np.ndarray | None = None,
         initial_points: np.ndarray | None = None,
         refit_every: int = 1,
+        fit_maxiter: int | None = None,
     ) -> None:
         super().__init__(bounds=bounds, seed=seed)
         self.n_initial = integer("n_initial", n_initial, 1)
+        self.fit_maxiter = optional_integer("fit_maxiter", fit_maxiter, 1)
         self.beta = real("beta", beta, 0.0, strict=False)
         self.n_pool_random = integer("n_pool_random", n_pool_random, 0)
         self.n_pool_local = integer("n_pool_local", n_pool_local, 0)
@@ -306,7 +319,9 @@ class BayesianOptimizer(Optimizer):
         needs_fit = self._hyper_state is None or self.n_observed - self._n_at_last_fit >= self.refit_every
         if needs_fit:
             self.n_fits += 1
-            state = fit_hyperparameters(model, self.seed, self.n_observed, self._hyper_state, f"n={self.n_observed} observations")
+            state = fit_hyperparameters(
+                model, self.seed, self.n_observed, self._hyper_state, f"n={self.n_observed} observations", maxiter=self.fit_maxiter,
+            )
             if state is None:
                 self.n_fit_failures += 1
             else:

@@ -292,6 +292,9 @@ class TuRBO(Optimizer):
             successful fit, ``>= 1``; in between (and warm-starting a refit),
             the last fitted hyper-parameters of the same restart are reused.
             Each restart starts from unfitted hyper-parameters.
+        fit_maxiter: Cap on the L-BFGS-B iterations of each hyper-parameter
+            fit, ``>= 1``; ``None`` (default) fits to convergence (see
+            :class:`~viptl.optimizers.bo.BayesianOptimizer`).
 
     Raises:
         ValueError: On invalid arguments; the message names the argument and value.
@@ -309,9 +312,11 @@ class TuRBO(Optimizer):
         failure_tolerance: int | None = None,
         n_candidates: int | None = None,
         refit_every: int = 1,
+        fit_maxiter: int | None = None,
     ) -> None:
         super().__init__(bounds=bounds, seed=seed)
         self.n_initial = integer("n_initial", n_initial, 1)
+        self.fit_maxiter = optional_integer("fit_maxiter", fit_maxiter, 1)
         failure_tolerance = optional_integer("failure_tolerance", failure_tolerance, 1)
         n_candidates = optional_integer("n_candidates", n_candidates, 1)
         self.n_candidates = default_n_candidates(self.dim) if n_candidates is None else n_candidates
@@ -480,7 +485,8 @@ class TuRBO(Optimizer):
         if needs_fit:
             self.n_fits += 1
             state = fit_hyperparameters(
-                model, self.seed, self.n_observed, self._hyper_state, f"n={n} observations in restart {self.n_restarts}"
+                model, self.seed, self.n_observed, self._hyper_state, f"n={n} observations in restart {self.n_restarts}",
+                maxiter=self.fit_maxiter,
             )
             if state is None:
                 self.n_fit_failures += 1

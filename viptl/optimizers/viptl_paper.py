@@ -46,7 +46,7 @@ class ViPTLPaperOptimizer(BayesianOptimizer):
         n_warm: initial trials taken from the best candidates (<= ``n_initial``).
         n_pool_candidates: Gaussian samples around the candidates in every later pool.
         candidate_scale: their std, as a fraction of each bound's width (> 0).
-        n_initial, beta, n_pool_random, n_pool_local, local_scale, local_top_k, refit_every,
+        n_initial, beta, n_pool_random, n_pool_local, local_scale, local_top_k, refit_every, fit_maxiter,
         anchors: as for :class:`BayesianOptimizer` (``n_initial`` counts the warm trials).
         candidate_suffix: (e,) values given to every candidate for the parameters after the
             waypoints (the policy's onset when it is searched; given by the experiment).
@@ -74,6 +74,7 @@ class ViPTLPaperOptimizer(BayesianOptimizer):
         local_scale: float = 0.1,
         local_top_k: int = 5,
         refit_every: int = 1,
+        fit_maxiter: int | None = None,
         anchors: np.ndarray | None = None,
         candidate_suffix: np.ndarray | None = None,
     ) -> None:
@@ -87,7 +88,7 @@ class ViPTLPaperOptimizer(BayesianOptimizer):
         super().__init__(
             bounds=bounds, seed=seed, n_initial=n_initial, beta=beta, n_pool_random=n_pool_random,
             n_pool_local=n_pool_local, local_scale=local_scale, local_top_k=local_top_k, anchors=anchors,
-            initial_points=flat[: self.n_warm] if self.n_warm else None, refit_every=refit_every,
+            initial_points=flat[: self.n_warm] if self.n_warm else None, refit_every=refit_every, fit_maxiter=fit_maxiter,
         )
         self._candidates_unit = torch.as_tensor(self.to_unit(flat), dtype=DTYPE)
 
