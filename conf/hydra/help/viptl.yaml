@@ -17,8 +17,12 @@ footer: |
     python run.py -m experiment=paper_sim hydra/launcher=slurm hydra.launcher.partition=<p>
     python run.py logger=none                      (no Rerun recording)
 
+  An interrupted run (Ctrl-C, SIGTERM, a kill) or one to extend:
+    python run.py resume=<run dir> [trials=80]     (continues from the next trial, exactly as if never stopped)
+    python run.py -m <the sweep> hydra.sweep.dir=<multirun dir> resume=true   (every unfinished job of a sweep)
+
   After a run:
-    rerun <run dir>/recording.rrd                  (every trial in the Rerun viewer)
+    rerun <run dir>/recording*.rrd                 (every trial in the Rerun viewer; a resume adds a segment)
     python -m viptl.report <outputs or multirun dir>   (figures and tables over all runs below it)
     python -m viptl.replay <run dir> periods=6 amplitude=1.5 speed=0.5
 
