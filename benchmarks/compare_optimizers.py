@@ -68,7 +68,8 @@ def read_run(folder: Path) -> dict | None:
     if not (folder / "summary.json").exists():
         return None
     rows = read_trials(folder / "trials.csv")
-    kept = rows[int(rows[-1]["best_trial"]) - 1]
+    best = rows[-1]["best_trial"]
+    kept = rows[int(best) - 1] if np.isfinite(best) else {}  # NaN: every trial failed
     return {
         "best_score": np.array([r["best_score"] for r in rows]),
         "seconds": np.array([r["seconds"] for r in rows]),

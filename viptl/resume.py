@@ -18,6 +18,7 @@ deviation.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 from dataclasses import dataclass
@@ -86,8 +87,9 @@ def check_run_folder(path: Path) -> Path:
 def hydra_run_dir(resume: Any, default: str) -> str:
     """Hydra's ``hydra.run.dir`` (resolver ``viptl_run_dir``): the folder ``resume`` names, else ``default``.
 
-    Checked here, before Hydra creates or writes anything, so that ``resume=<not a run>`` leaves
-    the disk as it was.
+    Checked here too, before Hydra creates or writes anything, so that ``resume=<not a run>``
+    leaves the disk as it was even when it does not come from the command line (which
+    ``run.py`` checks first, with :func:`check_command_line`).
     """
     request = resume_request(resume)
     return str(check_run_folder(request)) if isinstance(request, Path) else default
@@ -110,7 +112,11 @@ def check_command_line(argv: list[str]) -> str | None:
     folders that can be created and written, and ``hydra.run.dir`` may name a folder holding a
     run with trials only together with ``resume=``.
     """
-    resuming = any(a.startswith("resume=") and resume_request(a.partition("=")[2]) is not None for a in argv if _parses(a))
+    resuming = False
+    for arg in argv:
+        if arg.startswith("resume="):
+            with contextlib.suppress(ValueError):  # an unparsable value is reported below
+                resuming = resume_request(arg.partition("=")[2]) is not None
     for arg in argv:
         key, sep, value = arg.partition("=")
         if not sep:
@@ -124,9 +130,10 @@ def check_command_line(argv: list[str]) -> str | None:
                 return str(err)
         elif key in ("hydra.run.dir", "hydra.sweep.dir") and "${" not in value:
             folder = Path(value).expanduser()
-            if key == "hydra.run.dir" and not resuming and (folder / "trials.csv").is_file() and read_trials(folder / "trials.csv"):
+            rows = read_trials(folder / "trials.csv") if key == "hydra.run.dir" and (folder / "trials.csv").is_file() else []
+            if rows and not resuming:
                 return (
-                    f"{folder} already holds a run with {len(read_trials(folder / 'trials.csv'))} trial(s). Continue it with "
+                    f"{folder} already holds a run with {len(rows)} trial(s). Continue it with "
                     f"resume={folder} (or add resume=true), or give this run another folder."
                 )
             try:
@@ -136,14 +143,6 @@ def check_command_line(argv: list[str]) -> str | None:
             except OSError as err:
                 return f"{key}={value}: the run folder cannot be created or written ({err}). Choose a folder you can write."
     return None
-
-
-def _parses(arg: str) -> bool:
-    try:
-        resume_request(arg.partition("=")[2])
-    except ValueError:
-        return False
-    return True
 
 
 def config_differences(saved: dict, current: dict, allowed: tuple[str, ...] = RESUMABLE_KEYS) -> list[str]:
