@@ -169,7 +169,7 @@ def _n_rows(folder: Path) -> int:
 
 def test_a_run_killed_anywhere_resumes_to_the_run_that_was_never_killed(tmp_path):
     """SIGKILL during the cache build, at each write of a trial and at random times; Ctrl-C and SIGTERM too."""
-    trials, rng = 12, random.Random(15)
+    trials, rng = 16, random.Random(15)  # enough that the last interrupt still finds trials to run
     cache, folder = tmp_path / "cache", tmp_path / "killed"
     # Kills while building each artefact in turn (the demo, the two play data sets, the keypoint
     # model), from an empty cache: an artefact is counted once it is in place.
@@ -179,7 +179,7 @@ def test_a_run_killed_anywhere_resumes_to_the_run_that_was_never_killed(tmp_path
     # Kills at random times: while starting or replaying the optimizer (after 0 new rows), or in a trial.
     plan += [dict(after_rows=None if k == 0 else -1, delay_s=rng.uniform(0.0, 0.4)) for k in (0, 1, 1, 1, 1)]
     # Ctrl-C and SIGTERM (a pre-empted job) stop it cleanly.
-    plan += [dict(after_rows=-1, delay_s=rng.uniform(0.0, 0.3), stop_signal=s) for s in (signal.SIGINT, signal.SIGTERM)]
+    plan += [dict(after_rows=-1, delay_s=rng.uniform(0.0, 0.2), stop_signal=s) for s in (signal.SIGINT, signal.SIGTERM)]
     killed = 0
     for step in plan:
         if step.get("after_rows") == -1:  # the next trial of this process
