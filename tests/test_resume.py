@@ -144,7 +144,10 @@ def _launch(folder: Path, cache: Path, trials: int, failpoint: str | None = None
            f"hydra.run.dir={folder}", "resume=true"]
     env = {k: v for k, v in os.environ.items() if k != "VIPTL_FAILPOINTS"}
     env.update(MUJOCO_GL=env.get("MUJOCO_GL", "egl"), OMP_NUM_THREADS="1", **({"VIPTL_FAILPOINTS": failpoint} if failpoint else {}))
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # Ctrl-C reaches the run as it would in a terminal, even when these tests run in the background
+    # (where the shell makes children ignore SIGINT, and Python then never raises KeyboardInterrupt).
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     if after_rows is not None:
         deadline = time.monotonic() + 300
         while proc.poll() is None and time.monotonic() < deadline:
