@@ -38,6 +38,17 @@ _reported_stale: set[Path] = set()
 _verified: dict[Path, tuple[int, int]] = {}  # path -> (mtime_ns, size) checked against its sidecar in this process
 
 
+def _sidecar_tmp(side: Path) -> Path:
+    return side.with_name(f".{side.name}.{os.getpid()}.tmp")
+
+
+def _write_sidecar(side: Path, sidecar: dict) -> None:
+    """Write a sidecar atomically (a temporary file renamed into place)."""
+    tmp = _sidecar_tmp(side)
+    tmp.write_text(json.dumps(sidecar, indent=2, sort_keys=True, default=str))
+    os.replace(tmp, side)
+
+
 class CacheDiskFull(OSError):
     """The disk of the cache folder filled up while an artefact was written."""
 
@@ -114,10 +125,7 @@ class ArtifactCache:
                         "kind": kind, "cache_version": CACHE_VERSION, "key": target.stem, "spec": spec,
                         "sha256": file_digest(tmp), "bytes": tmp.stat().st_size,
                     }
-                    side = target.with_suffix(".json")
-                    side_tmp = side.with_name(f".{side.name}.{os.getpid()}.tmp")
-                    side_tmp.write_text(json.dumps(sidecar, indent=2, sort_keys=True, default=str))
-                    os.replace(side_tmp, side)
+                    _write_sidecar(target.with_suffix(".json"), sidecar)
                     os.replace(tmp, target)
                 except OSError as err:
                     if err.errno in (errno.ENOSPC, errno.EDQUOT) and not isinstance(err, CacheDiskFull):
@@ -130,7 +138,7 @@ class ArtifactCache:
                     raise
                 finally:
                     tmp.unlink(missing_ok=True)
-                    target.with_name(f".{target.with_suffix('.json').name}.{os.getpid()}.tmp").unlink(missing_ok=True)
+                    _sidecar_tmp(target.with_suffix(".json")).unlink(missing_ok=True)
                 stat = target.stat()
                 _verified[target] = (stat.st_mtime_ns, stat.st_size)
                 log.info("cache: wrote %s %s", kind, target)
@@ -156,9 +164,7 @@ class ArtifactCache:
             return False
         if "sha256" not in sidecar:
             sidecar.update(sha256=file_digest(target), bytes=stat.st_size)
-            tmp = side.with_name(f".{side.name}.{os.getpid()}.tmp")
-            tmp.write_text(json.dumps(sidecar, indent=2, sort_keys=True, default=str))
-            os.replace(tmp, side)
+            _write_sidecar(side, sidecar)
         elif sidecar.get("bytes") != stat.st_size or file_digest(target) != sidecar["sha256"]:
             log.warning(
                 "cache: %s is damaged (%d bytes, its sidecar records %s and another checksum: cut short or changed); "

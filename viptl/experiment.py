@@ -82,7 +82,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float | None:
     with RunLock(output_dir):
         previous = _previous_run(cfg, output_dir, request)
         if previous is not None and previous["done"]:
-            log.info("resume: %s is complete (%d of %d trials); nothing to run", output_dir, previous["rows"], cfg.trials)
+            log.info("resume: %s is complete (%d of %d trials); nothing to run", output_dir, len(previous["rows"]), cfg.trials)
             return previous["best_score"]
         threads = torch_threads(cfg)
         if threads is not None:
@@ -106,7 +106,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float | None:
                 folder.write_config(saved)
             folder.summary_path.unlink(missing_ok=True)  # rewritten when the run completes
         identity = run_identity(cfg)
-        rows = [] if previous is None else read_trials(folder.trials_path)
+        rows = [] if previous is None else previous["rows"]
         status = RunStatus(folder, identity, resumed_at=None if previous is None else len(rows) + 1)
         try:
             with _sigterm_as_interrupt():
@@ -144,8 +144,8 @@ def _previous_run(cfg: DictConfig, folder: Path, request) -> dict | None:
         )
     if not (folder / "config.yaml").is_file():
         raise ValueError(f"resume: {folder} has trials but no config.yaml, so its config cannot be checked; start a new run.")
-    current = OmegaConf.to_container(cfg, resolve=True)
-    differences = config_differences(saved_config(folder), current)
+    saved = saved_config(folder)
+    differences = config_differences(saved, OmegaConf.to_container(cfg, resolve=True))
     if differences:
         raise ValueError(
             f"resume: the config differs from the run's in {folder / 'config.yaml'} in {len(differences)} key(s):\n  "
@@ -154,11 +154,13 @@ def _previous_run(cfg: DictConfig, folder: Path, request) -> dict | None:
         )
     if len(rows) > cfg.trials:
         raise ValueError(f"resume: {folder} already has {len(rows)} trials, more than trials={cfg.trials}; ask for at least {len(rows)}.")
-    done = record.get("status") == "complete" and len(rows) == cfg.trials
-    ok = [r for r in rows if r.get("status", "ok") == "ok"]
-    best = max(ok, key=lambda r: (r["objective"], -r["trial"]), default=None)
-    best_score = None if best is None or not np.isfinite(best["score"]) else float(best["score"])
-    return {"done": done, "rows": len(rows), "best_score": best_score, "trials_changed": saved_config(folder).get("trials") != cfg.trials}
+    best = _best_of(rows)
+    return {
+        "done": record.get("status") == "complete" and len(rows) == cfg.trials,
+        "rows": rows,
+        "best_score": None if best is None else best[1],
+        "trials_changed": saved.get("trials") != cfg.trials,
+    }
 
 
 @contextlib.contextmanager

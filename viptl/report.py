@@ -155,13 +155,16 @@ def read_run(folder: Path) -> RunResult:
         error = f"{error or 'interrupted'}; continue it with resume={folder}"
     elif status not in ("complete", "failed"):
         gone = _gone(meta)
-        status, error = "incomplete", (f"{gone}; continue it with resume={folder}" if gone and "gone" in gone else gone or error)
+        status, error = "incomplete", (f"{gone}; continue it with resume={folder}" if gone and gone != STILL_RUNNING else gone or error)
     return RunResult(
         path=folder, seed=None if seed is None else int(seed), status=status,
         trials_planned=None if planned is None else int(planned), trials_done=len(best),
         best_so_far=best, seconds=seconds, error=error, config=config, kept_success=kept_success,
         failed_trials=failed_trials, **names,
     )
+
+
+STILL_RUNNING = "still running"
 
 
 def _gone(meta: dict) -> str | None:
@@ -175,7 +178,7 @@ def _gone(meta: dict) -> str | None:
         return f"marked running, but its process {pid} on {host} is gone (killed?)"
     except PermissionError:
         pass  # alive, another user's
-    return "still running"
+    return STILL_RUNNING
 
 
 def flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
