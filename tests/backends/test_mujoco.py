@@ -98,3 +98,36 @@ def test_full_default_episode_of_fast_random_motion_is_stable():
     assert rollout.stable, rollout.sim_warnings
     assert np.all(np.isfinite(cloth))
     assert np.all(np.isfinite(rollout.ee_positions))
+
+
+def test_stepping_an_episode_records_what_execute_records(task, backend):
+    """A closed loop that sends execute's own reference, step by step, gets the same rollout, bit for bit."""
+    from viptl.backends.base import control_reference
+
+    trajectory = task.exemplary_trajectory(0.01)
+    expected = backend.execute(trajectory)
+    reference = control_reference(trajectory, backend.control_dt)
+    first = backend.begin_episode(reference[0])
+    assert first.time == 0.0 and first.frame is not None and first.frame.shape == (48, 48, 3)
+    observations = [backend.step(target) for target in reference[1:]]
+    rollout = backend.end_episode()
+    for name in ("ee_positions", "frames", "agent_masks", "frame_times", "reference", "final_object_state"):
+        np.testing.assert_array_equal(getattr(rollout, name), getattr(expected, name), err_msg=name)
+    # A frame every 1 / fps = 0.1 s = 10 control steps, and the observed positions are the recorded ones.
+    with_frame = [i + 1 for i, o in enumerate(observations) if o.frame is not None]
+    assert with_frame[:3] == [10, 20, 30]
+    np.testing.assert_array_equal(np.stack([o.ee_position for o in observations]), rollout.ee_positions[1:])
+    np.testing.assert_allclose([o.time for o in observations[:2]], [0.01, 0.02])
+
+
+def test_episode_calls_out_of_order_or_with_bad_targets_are_refused(task, backend):
+    with pytest.raises(RuntimeError, match="begin_episode"):
+        backend.step(task.home)
+    with pytest.raises(RuntimeError, match="begin_episode"):
+        backend.end_episode()
+    backend.begin_episode(task.home)
+    with pytest.raises(ValueError, match="finite"):
+        backend.step(np.array([np.nan, 0.0, 0.5]))
+    with pytest.raises(ValueError, match="finite"):
+        backend.step(np.zeros(2))
+    backend.end_episode()

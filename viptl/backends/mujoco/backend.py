@@ -3,19 +3,33 @@
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
 
-from viptl.backends.base import Backend
+from viptl.backends.base import Backend, Observation
 from viptl.backends.mujoco.physics import Physics
 from viptl.backends.mujoco.scene import build_scene_xml
 from viptl.tasks.base import Task
-from viptl.types import Rollout, Trajectory
+from viptl.types import Rollout
 
 log = logging.getLogger(__name__)
 
 _GEOM = int(mujoco.mjtObj.mjOBJ_GEOM)  # a plain int: comparing an array with the enum is ~1000x slower
+
+
+@dataclass
+class _Episode:
+    """What an episode in progress has recorded (one entry per control step; frames when taken)."""
+
+    initial_state: np.ndarray
+    targets: list[np.ndarray]
+    step: int = 0
+    positions: list[np.ndarray] = field(default_factory=list)
+    frames: list[np.ndarray] = field(default_factory=list)
+    masks: list[np.ndarray] = field(default_factory=list)
+    frame_times: list[float] = field(default_factory=list)
 
 
 class MujocoBackend(Backend):
@@ -23,9 +37,10 @@ class MujocoBackend(Backend):
 
     Like the real arm under Cartesian velocity control, the end effector receives one velocity
     command per control step, ``v = (p_ref(t + dt) - p) / dt`` clipped to ``max_speed``, and
-    is kept inside the task's workspace box. Each episode starts at the task's home position,
-    moves to the trajectory's first point (same velocity bound), settles, and then tracks the
-    trajectory; the recording (positions, frames) starts there, at t = 0.
+    is kept inside the task's workspace box. An episode (:meth:`begin_episode`) starts at the
+    task's home position, moves to its start (same velocity bound) and settles; the recording
+    (positions, frames) starts there, at t = 0, and every :meth:`step` adds one control period
+    (see :mod:`viptl.backends.base`; :meth:`execute` tracks a whole trajectory this way).
 
     Args:
         task: the task whose scene is simulated.
@@ -80,6 +95,7 @@ class MujocoBackend(Backend):
         self._render_radius = self._flex_render_radius(spec.flex_render_radius)
         self._agent_geoms = self.physics.agent_geom_ids()
         self._rgb: mujoco.Renderer | None = None
+        self._episode: _Episode | None = None
 
     # ---------------------------------------------------------------------------- rendering
     def _renderer(self) -> mujoco.Renderer:
@@ -158,49 +174,66 @@ class MujocoBackend(Backend):
         self.physics.ee_position = self.task.home
         mujoco.mj_forward(self.physics.model, self.physics.data)
 
-    def execute(self, trajectory: Trajectory) -> Rollout:
-        positions = np.asarray(trajectory.positions, dtype=float)
-        if positions.ndim != 2 or positions.shape[1] != 3 or len(positions) < 2:
-            raise ValueError(f"A trajectory needs positions of shape (T>=2, 3), got {positions.shape}.")
-        if not np.all(np.isfinite(positions)):
-            raise ValueError("The trajectory contains NaN or infinite positions.")
+    # ------------------------------------------------------------------------------ episodes
+    def begin_episode(self, start: np.ndarray) -> Observation:
+        start = self._target(start, "begin_episode: start")
         self.reset()
         initial_state = np.array(self.task.object_state(self.physics), dtype=float, copy=True)
-        self._move_to(positions[0])
+        self._move_to(start)
+        self._episode = _Episode(initial_state=initial_state, targets=[start])
+        return self._observe()
 
-        n_control = int(np.floor(trajectory.duration / self.control_dt + 1e-9)) + 1
-        t_control = np.arange(n_control) * self.control_dt
-        reference = np.stack(
-            [np.interp(t_control, trajectory.times, positions[:, k]) for k in range(3)], axis=1
-        )
-        frame_times = np.arange(0.0, trajectory.duration + 1e-9, 1.0 / self.fps)
-        frame_steps = set(np.round(frame_times / self.control_dt).astype(int).tolist())
-        executed = np.empty((n_control, 3))
-        frames, masks = [], []
-        for k in range(n_control):
-            executed[k] = self.physics.ee_position
-            if self.render and k in frame_steps:
-                rgb, mask = self.render_frame()
-                frames.append(rgb)
-                masks.append(mask)
-            if k + 1 < n_control:
-                self._command(reference[k + 1])
+    def step(self, target: np.ndarray) -> Observation:
+        if self._episode is None:
+            raise RuntimeError("step() before begin_episode(): an episode starts at a position.")
+        target = self._target(target, "step: target")
+        self._command(target)
+        self._episode.targets.append(target)
+        self._episode.step += 1
+        return self._observe()
 
+    def end_episode(self) -> Rollout:
+        episode = self._episode
+        if episode is None:
+            raise RuntimeError("end_episode() without an episode: call begin_episode() first.")
+        self._episode = None
         warnings = self.physics.instability_warnings()
         if warnings:
             log.warning("MuJoCo reported instability during the episode: %s", warnings)
         size = self.image_size
         return Rollout(
-            ee_positions=executed,
+            ee_positions=np.array(episode.positions),
             dt=self.control_dt,
-            frames=np.stack(frames) if frames else np.zeros((0, size, size, 3), np.uint8),
-            agent_masks=np.stack(masks) if masks else np.zeros((0, size, size), bool),
-            frame_times=frame_times if self.render else np.zeros(0),
+            frames=np.stack(episode.frames) if episode.frames else np.zeros((0, size, size, 3), np.uint8),
+            agent_masks=np.stack(episode.masks) if episode.masks else np.zeros((0, size, size), bool),
+            frame_times=np.array(episode.frame_times, dtype=float),
             sim_warnings=warnings,
-            reference=reference,
-            initial_object_state=initial_state,
+            reference=np.array(episode.targets),
+            initial_object_state=episode.initial_state,
             final_object_state=np.array(self.task.object_state(self.physics), dtype=float, copy=True),
         )
+
+    def _target(self, target: np.ndarray, what: str) -> np.ndarray:
+        target = np.array(target, dtype=float).reshape(-1)
+        if target.shape != (3,) or not np.all(np.isfinite(target)):
+            raise ValueError(f"{what} must be a finite (3,) position in metres, got {target}.")
+        return target
+
+    def _observe(self) -> Observation:
+        """Record the current step's position (and frame, when one is due) into the episode."""
+        episode = self._episode
+        position = self.physics.ee_position.copy()
+        episode.positions.append(position)
+        time = episode.step * self.control_dt
+        frame = mask = None
+        # Frame j is taken at the control step nearest to j / fps.
+        frame_time = len(episode.frame_times) * (1.0 / self.fps)
+        if self.render and episode.step == int(np.round(frame_time / self.control_dt)):
+            frame, mask = self.render_frame()
+            episode.frames.append(frame)
+            episode.masks.append(mask)
+            episode.frame_times.append(frame_time)
+        return Observation(time=time, ee_position=position, frame=frame, agent_mask=mask)
 
     def close(self) -> None:
         if self._rgb is not None:
