@@ -1,6 +1,7 @@
 """ViPTL against its baselines: best-so-far hidden score after 10, 25 and 50 trials, success, tracking.
 
-    python benchmarks/compare_optimizers.py                       # 3 tasks x 5 optimizers x seeds 0-2 (+ demo seeds 1, 2), 50 trials
+    python benchmarks/compare_optimizers.py                       # 3 tasks x 8 methods x seeds 0-2 (+ demo seeds 1, 2), 50 trials
+    python benchmarks/compare_optimizers.py --optimizers direct direct_2x mbil --demo-seeds   # the paper's other baselines
     python benchmarks/compare_optimizers.py objective=trajectory --out outputs/benchmarks/compare_oracle
     python benchmarks/compare_optimizers.py --tasks wiping --seeds 0 --trials 20
     python benchmarks/compare_optimizers.py --report-only         # re-print the table from finished runs
@@ -22,6 +23,12 @@ of the kept executions (mm: executed vs planned position), and the median second
 Targets, for every task: viptl >= 0.85 at trial 50 and >= 0.7 at trial 10 over its 5 runs
 (3 seeds + 2 demo seeds), the effect in >= 4 of 5, ahead of bo, turbo and random by >= 0.1 at
 trial 50; kept skills tracked within 10 mm. With ``objective=trajectory``: viptl >= 0.9 at 50.
+
+The methods are the options of ``conf/optimizer/``: the searches (viptl, viptl_paper, bo, turbo,
+random) and the paper's other baselines, Direct Imitation on the play data (direct) and on twice
+as much (direct_2x: ``optimizer.data_scale=2``), which execute one predicted skill at every trial,
+and MBIL (mbil), a closed-loop controller whose trials have no planned skill (its tracking column
+is the distance between the executed and the commanded positions).
 """
 
 from __future__ import annotations
@@ -115,7 +122,8 @@ def table(out: Path, jobs: list[tuple[str, str, int, int]], trials: int) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--tasks", nargs="+", default=["wiping", "rope", "stirring"])
-    parser.add_argument("--optimizers", nargs="+", default=["viptl", "viptl_paper", "bo", "turbo", "random"])
+    parser.add_argument("--optimizers", nargs="+", default=["viptl", "viptl_paper", "bo", "turbo", "random", "direct", "direct_2x", "mbil"],
+                        help="optimizer options (conf/optimizer/): the search methods and the paper's baselines")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--demo-seeds", nargs="*", type=int, default=[1, 2], help="extra demos (demo.seed), at optimizer seed 0")
     parser.add_argument("--demo-seed-optimizers", nargs="*", default=["viptl", "viptl_paper"],

@@ -25,7 +25,12 @@ def test_every_group_has_options_and_a_schema():
 
     for group in GROUPS:
         assert _options(group), group
-        assert set(_options(group)) == set(SCHEMAS[group]), f"{group}: YAML options and schemas differ"
+        # An option is its schema's YAML, or a variant that starts from another option (direct_2x: direct).
+        variants = {o for o in _options(group) if o not in SCHEMAS[group]}
+        for variant in variants:
+            defaults = OmegaConf.load(CONF / group / f"{variant}.yaml").defaults
+            assert any(d in SCHEMAS[group] for d in defaults), f"{group}={variant} has no schema and extends no option"
+        assert set(_options(group)) - variants == set(SCHEMAS[group]), f"{group}: YAML options and schemas differ"
 
 
 def _random_demo():
@@ -69,9 +74,28 @@ def _option_overrides(group: str, option: str, tmp_path) -> list[str]:
         return [f"periodicity.weights_path={tmp_path / 'repnet.pt'}", "periodicity.num_frames=16"]
     if (group, option) == ("periodicity", "fixed"):
         return ["periodicity.n_periods=3"]
+    if (group, option) == ("objective", "twentybn"):
+        from tests.objectives.test_twentybn import save_tiny_model
+
+        return [f"objective.model_dir={save_tiny_model(tmp_path / 'videomae')}"]
     if (group, option) == ("optimizer", "viptl"):
         return ["optimizer.imagined.d_seg_fraction=3", "optimizer.imagined.n_imagined=200"]
     return []
+
+
+def _build_method(cfg, task):
+    """The optimizer group's method, given the run-time arguments it names (as the experiment does)."""
+    import inspect
+
+    from viptl.policy.rhythmic import MotionLimits
+
+    factory = instantiate(cfg.optimizer)
+    runtime = {
+        "bounds": lambda: task.parameter_bounds, "seed": lambda: 0, "warm_start": lambda: _warm_start(task),
+        "keypoints": _untrained_detector, "duration_s": lambda: task.n_periods * task.period_s,
+        "limits": lambda: MotionLimits(0.5, task.workspace.low, task.workspace.high),
+    }
+    return factory(**{k: make() for k, make in runtime.items() if k in inspect.signature(factory).parameters})
 
 
 @pytest.mark.parametrize("group,option", [(g, o) for g in GROUPS for o in _options(g)])
@@ -86,10 +110,7 @@ def test_every_option_composes_and_builds(group, option, tmp_path):
         "backend": lambda: instantiate(cfg.backend)(task=task),
         "policy": lambda: instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=task.n_periods, period_s=task.period_s),
         "objective": lambda: instantiate(cfg.objective)(task=task, demo=_random_demo(), keypoints=_untrained_detector()),
-        "optimizer": lambda: instantiate(cfg.optimizer)(
-            bounds=task.parameter_bounds, seed=0,
-            **({"warm_start": _warm_start(task)} if "warm_start" in inspect.signature(instantiate(cfg.optimizer)).parameters else {}),
-        ),
+        "optimizer": lambda: _build_method(cfg, task),
         "demo": lambda: instantiate(cfg.demo),
         "play": lambda: instantiate(cfg.play),
         "perception": lambda: instantiate(cfg.perception),
@@ -158,12 +179,12 @@ def _recipe(*overrides: str):
 
 
 def test_paper_sim_is_every_task_and_optimizer_over_three_seeds_in_parallel():
-    """experiment=paper_sim: 3 tasks x 5 optimizers x 3 seeds, 50 trials, keypoint objective, joblib."""
+    """experiment=paper_sim: 3 tasks x 8 methods x 3 seeds, 50 trials, keypoint objective, joblib."""
     cfg = _recipe("experiment=paper_sim")
     params = {k: str(v).split(",") for k, v in cfg.hydra.sweeper.params.items()}
     assert set(params["task"]) == set(_options("task")) and set(params["optimizer"]) == set(_options("optimizer"))
     assert params["seed"] == ["0", "1", "2"]
-    assert len(params["task"]) * len(params["optimizer"]) * len(params["seed"]) == 45
+    assert len(params["task"]) * len(params["optimizer"]) * len(params["seed"]) == 72
     assert cfg.trials == 50 and cfg.threads is None and cfg.objective._target_.endswith("KeypointObjective")
     assert cfg.hydra.launcher._target_.endswith("JoblibLauncher")
     # The command line still chooses another launcher.

@@ -269,3 +269,18 @@ def test_interrupted_runs_and_failed_trials_are_named_with_what_to_do(tmp_path):
     (stopped,) = summary.excluded
     assert stopped.status == "interrupted" and stopped.error == f"KeyboardInterrupt: received SIGTERM; continue it with resume={tmp_path / 'stopped'}"
     assert summary.warnings == ["wiping/viptl/keypoint: ok has 1 failed trial(s) of 3 (see the status and error columns of its trials.csv)"]
+
+
+def test_a_method_on_twice_the_play_is_its_own_group_however_it_was_chosen(tmp_path):
+    """optimizer=direct optimizer.data_scale=2 and optimizer=direct_2x are one group, direct_2x; direct stays apart."""
+    targets = {"direct": "viptl.optimizers.direct.DirectImitation", "direct_2x": "viptl.optimizers.direct.DirectImitation"}
+    make_run(tmp_path / "d1", optimizer="direct", best=[0.2] * 12, targets=targets)
+    for name, option in (("d2_override", "direct"), ("d2_option", "direct_2x")):
+        folder = make_run(tmp_path / name, optimizer=option, seed=int(name == "d2_option"), best=[0.6] * 12, targets=targets)
+        cfg = OmegaConf.load(folder / "config.yaml")
+        cfg.optimizer.data_scale = 2
+        OmegaConf.save(cfg, folder / "config.yaml")
+    groups = {g.optimizer: g for g in summarise(find_runs(tmp_path)).groups}
+    assert set(groups) == {"direct", "direct_2x"}
+    assert len(groups["direct_2x"].runs) == 2 and groups["direct"].final[0] == pytest.approx(0.2)
+    assert groups["direct_2x"].final[0] == pytest.approx(0.6)

@@ -165,15 +165,26 @@ class Artifacts:
             "format": DEMO_FORMAT,
         }
 
-    def play_spec(self, embodiment: str) -> dict[str, Any]:
-        """What the play data of ``embodiment`` depends on."""
+    def _play_settings(self, seed: int | None) -> dict[str, Any]:
+        play = _settings(self._play)
+        if seed is not None:
+            play["seed"] = int(seed)
+        return play
+
+    def play_spec(self, embodiment: str, seed: int | None = None) -> dict[str, Any]:
+        """What the play data of ``embodiment`` depends on (``seed``: the play generator's seed instead of the config's)."""
         return {
             "scene": self.scene,
             "play_region": _box(self.task.play_region),
             "backend": self._backend_settings(),
-            "play": _settings(self._play),
+            "play": self._play_settings(seed),
             "embodiment": embodiment,
         }
+
+    @property
+    def play_seed(self) -> int:
+        """The play generator's seed in the config (``play.seed``)."""
+        return int(self._play.get("seed", 0))
 
     def keypoint_model_spec(self) -> dict[str, Any]:
         """What the keypoint model depends on: the keys of the play it trains on and its settings."""
@@ -181,11 +192,11 @@ class Artifacts:
         embodiments = list(perception.get("embodiments", ["human", "robot"]))
         return {"play": {e: cache_key("play", self.play_spec(e)) for e in embodiments}, "perception": perception}
 
-    def play_keypoints_spec(self, embodiment: str = "robot") -> dict[str, Any]:
-        """What the keypoints of ``embodiment``'s play depend on: the model and that play."""
+    def play_keypoints_spec(self, embodiment: str = "robot", seed: int | None = None) -> dict[str, Any]:
+        """What the keypoints of ``embodiment``'s play (of play seed ``seed``) depend on: the model and that play."""
         return {
             "model": cache_key("keypoints", self.keypoint_model_spec()),
-            "play": cache_key("play", self.play_spec(embodiment)),
+            "play": cache_key("play", self.play_spec(embodiment, seed)),
         }
 
     def keys(self) -> dict[str, str]:
@@ -219,11 +230,15 @@ class Artifacts:
         build = lambda tmp: source.load(self.task, self.backend_factory(), self.image_size).save(tmp)  # noqa: E731
         return Demo.load(self.cache.get_or_create("demo", self.demo_spec(), build))
 
-    def play(self, embodiment: str) -> PlayData:
-        """Play data of ``embodiment`` ("robot" or "human"), generated once and cached."""
-        generator = instantiate(OmegaConf.create(self._play))
+    def play(self, embodiment: str, seed: int | None = None) -> PlayData:
+        """Play data of ``embodiment`` ("robot" or "human"), generated once and cached.
+
+        ``seed`` replaces the config's ``play.seed``: another stretch of play of the same kind
+        (baselines that train on more play data than the keypoint model, e.g. ``optimizer.data_scale=2``).
+        """
+        generator = instantiate(OmegaConf.create(self._play_settings(seed)))
         build = lambda tmp: generator.generate(self.task, self.backend_factory(), embodiment).save(tmp)  # noqa: E731
-        return PlayData.load(self.cache.get_or_create("play", self.play_spec(embodiment), build))
+        return PlayData.load(self.cache.get_or_create("play", self.play_spec(embodiment, seed), build))
 
     def plays(self, embodiments: Sequence[str]) -> list[PlayData]:
         """The play data of each of ``embodiments``; the missing ones are generated in parallel processes.
@@ -288,18 +303,19 @@ class Artifacts:
                 raise RuntimeError(f"The keypoint model just trained at {path} {problem}: a bug in training or saving.")
         return detector
 
-    def play_keypoints(self, detector: KeypointDetector, embodiment: str = "robot") -> np.ndarray:
+    def play_keypoints(self, detector: KeypointDetector, embodiment: str = "robot", seed: int | None = None) -> np.ndarray:
         """(F, K, 2) keypoints in [0, 1] of every frame of ``embodiment``'s play, computed once and cached.
 
-        ``detector`` must be this chain's :meth:`keypoint_model` (the key is that model's).
+        ``detector`` must be this chain's :meth:`keypoint_model` (the key is that model's);
+        ``seed`` as for :meth:`play` (the model stays the one trained on the config's play).
         """
 
         def build(tmp):
-            keypoints = detector(self.play(embodiment).video.frames)
+            keypoints = detector(self.play(embodiment, seed).video.frames)
             with open(tmp, "wb") as f:
                 np.save(f, keypoints.astype(np.float32))
 
-        path = self.cache.get_or_create("play_keypoints", self.play_keypoints_spec(embodiment), build, suffix=".npy")
+        path = self.cache.get_or_create("play_keypoints", self.play_keypoints_spec(embodiment, seed), build, suffix=".npy")
         return np.load(path)
 
 

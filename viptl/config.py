@@ -24,11 +24,14 @@ from hydra_zen import BuildsFn
 from omegaconf import MISSING
 
 from viptl.backends.mujoco import MujocoBackend
+from viptl.controllers.mbil import MBILController
 from viptl.data.demo import DemoSource
 from viptl.data.play import RandomPlay
 from viptl.objectives.keypoint import KeypointObjective
 from viptl.objectives.trajectory import TrajectoryObjective
+from viptl.objectives.twentybn import VideoClassifierObjective
 from viptl.optimizers.bo import BayesianOptimizer
+from viptl.optimizers.direct import DirectImitation
 from viptl.optimizers.imagined import ImaginedTrajectories
 from viptl.optimizers.random_search import RandomSearch
 from viptl.optimizers.seeded_turbo import SeededTuRBO
@@ -102,7 +105,10 @@ def _schema(
 
 
 # Given at run time by the experiment, never by the config.
-_OPTIMIZER_RUNTIME = ("bounds", "seed", "warm_start", "objective_form", "candidate_suffix", "anchors", "initial_points")
+_OPTIMIZER_RUNTIME = (
+    "bounds", "seed", "warm_start", "objective_form", "candidate_suffix", "anchors", "initial_points", "keypoints", "duration_s",
+    "limits", "demo_keypoints",
+)
 _OBJECTIVE_RUNTIME = ("task", "demo", "keypoints", "n_rep")
 _RECORDER_RUNTIME = ("folder", "resumed", "recording_id")
 
@@ -126,6 +132,7 @@ SCHEMAS: dict[str, dict[str, type]] = {
     "objective": {
         "keypoint": _schema(KeypointObjective, partial=True, runtime=_OBJECTIVE_RUNTIME),
         "trajectory": _schema(TrajectoryObjective, partial=True, runtime=_OBJECTIVE_RUNTIME),
+        "twentybn": _schema(VideoClassifierObjective, partial=True, runtime=_OBJECTIVE_RUNTIME),
     },
     "optimizer": {
         "viptl": _schema(
@@ -135,6 +142,8 @@ SCHEMAS: dict[str, dict[str, type]] = {
         "bo": _schema(BayesianOptimizer, partial=True, runtime=_OPTIMIZER_RUNTIME),
         "turbo": _schema(TuRBO, partial=True, runtime=_OPTIMIZER_RUNTIME),
         "random": _schema(RandomSearch, partial=True, runtime=_OPTIMIZER_RUNTIME),
+        "direct": _schema(DirectImitation, partial=True, runtime=_OPTIMIZER_RUNTIME),
+        "mbil": _schema(MBILController, partial=True, runtime=_OPTIMIZER_RUNTIME),
     },
     "demo": {"human": _schema(DemoSource, convert="all")},
     "play": {"random": _schema(RandomPlay, convert="all")},

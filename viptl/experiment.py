@@ -1,12 +1,16 @@
 """Assemble the components a config names and run the trial loop.
 
 ``run(cfg)`` is what ``run.py`` calls: it builds the task, backend, policy, objective and
-optimizer by Hydra instantiation, runs ``cfg.trials`` trials (ask -> fit rDMP -> execute ->
-objective -> tell), scores every trial against the hidden exemplary trajectory, writes the run
+method (``optimizer=``) by Hydra instantiation, runs ``cfg.trials`` trials, scores every trial against the hidden exemplary trajectory, writes the run
 folder as it goes, and returns the score of the best trial by objective value (what the run
 reports, as the paper evaluates the best execution). A failed trial is recorded and the run
 goes on (:mod:`viptl.failures`); an interrupted run is continued with ``resume=``
 (:mod:`viptl.resume`).
+
+A trial of a policy search (an :class:`~viptl.optimizers.base.Optimizer`) is ask -> fit rDMP ->
+execute open loop -> objective -> tell; a trial of a closed-loop controller
+(:class:`~viptl.controllers.base.ClosedLoopController`, e.g. MBIL) is the controller driving the
+backend step by step -> objective -> update. Both are recorded the same way.
 """
 
 from __future__ import annotations
@@ -22,12 +26,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from hydra.utils import instantiate
+from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from viptl import failures
 from viptl.artifacts import Artifacts, KeypointModelSource
 from viptl.config import option_name
+from viptl.controllers.base import ClosedLoopController, save_episode_data
 from viptl.data.play import play_summary
 from viptl.data.video import write_video
 from viptl.faults import failpoint
@@ -36,7 +41,7 @@ from viptl.data.demo import Demo
 from viptl.periodicity.estimator import PeriodEstimate, single_period_clip
 from viptl.policy.rhythmic import MotionLimits
 from viptl.recording.base import Recorder, RunStart
-from viptl.resume import check_run_folder, config_differences, replay, resume_request, saved_config
+from viptl.resume import check_run_folder, config_differences, replay, replay_controller, resume_request, saved_config
 from viptl.run_folder import RunFolder, RunLock, RunStatus, TrialRecord, holds_run, param_names, read_run_record, read_trials
 from viptl.types import Video
 from viptl.warm_start import WarmStartSource
@@ -64,6 +69,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float | None:
     if cfg.workers is not None and cfg.workers < 1:
         raise ValueError(f"workers must be >= 1 (processes generating play data) or null for one per core, got {cfg.workers}.")
     failure_limit = failures.FailureCount(cfg.max_consecutive_failures)
+    get_class(cfg.objective._target_).check_config(cfg.objective)  # e.g. missing classifier weights: before any folder
     request = resume_request(cfg.resume)
     hydra = _hydra()
     if isinstance(request, Path):
@@ -92,12 +98,13 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float | None:
 
         task = instantiate(cfg.task)
         bounds = search_bounds(cfg, task)
-        onset = bool(cfg.policy.search_onset)
+        # A closed-loop controller searches no parameters: its rows have none.
+        n_params, onset = (0, False) if is_closed_loop(cfg) else (bounds.shape[1], bool(cfg.policy.search_onset))
         if previous is None:
-            folder = RunFolder(output_dir, n_params=bounds.shape[1], onset=onset)
+            folder = RunFolder(output_dir, n_params=n_params, onset=onset)
             folder.write_config(cfg)
         else:
-            folder = RunFolder.reopen(output_dir, n_params=bounds.shape[1], onset=onset)
+            folder = RunFolder.reopen(output_dir, n_params=n_params, onset=onset)
             if folder.dropped_lines:
                 log.warning("resume: dropped %d half-written line(s) at the end of %s", folder.dropped_lines, folder.trials_path)
             if previous["trials_changed"]:
@@ -207,32 +214,40 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict, threads: int 
     # The keypoint model is trained (or loaded) only if the objective or the optimizer asks for it.
     keypoints = KeypointModelSource(artifacts)
     objective = instantiate(cfg.objective)(task=task, demo=demo, keypoints=keypoints, n_rep=n_rep)
-    optimizer_factory = instantiate(cfg.optimizer)
-    extra = {}
-    if "warm_start" in inspect.signature(optimizer_factory).parameters:
-        extra["warm_start"] = WarmStartSource(artifacts, demo, periods, keypoints)
-    accepts = inspect.signature(optimizer_factory).parameters
-    if "objective_form" in accepts:
-        extra["objective_form"] = objective.form
-    if "candidate_suffix" in accepts:  # imagined candidates are waypoints: the onset starts at the policy's
-        extra["candidate_suffix"] = policy.extra_defaults
-    optimizer = optimizer_factory(bounds=bounds, seed=cfg.seed, **extra)
+    factory = instantiate(cfg.optimizer)
+    accepts = inspect.signature(factory).parameters
+    # What the experiment can give a method at run time; each takes the arguments it names.
+    runtime = {
+        "bounds": lambda: bounds,
+        "seed": lambda: cfg.seed,
+        "warm_start": lambda: WarmStartSource(artifacts, demo, periods, keypoints),
+        "objective_form": lambda: objective.form,
+        "candidate_suffix": lambda: policy.extra_defaults,  # imagined candidates are waypoints: the onset starts at the policy's
+        "keypoints": lambda: keypoints,
+        "duration_s": lambda: n_rep * task.period_s,  # a closed-loop episode lasts as long as a policy's execution
+        "limits": lambda: limits,
+    }
+    optimizer = factory(**{name: make() for name, make in runtime.items() if name in accepts})
+    controller = optimizer if isinstance(optimizer, ClosedLoopController) else None
     optimizer.save_artifacts(folder.root)
     log.info(
         "task=%s (L=%d, %d periods of %.2f s, %d parameters) backend=%s objective=%s optimizer=%s seed=%d trials=%d",
-        task.name, task.n_waypoints, n_rep, task.period_s, bounds.shape[1], cfg.backend._target_.rsplit(".", 1)[-1],
+        task.name, task.n_waypoints, n_rep, task.period_s, 0 if controller is not None else bounds.shape[1], cfg.backend._target_.rsplit(".", 1)[-1],
         type(objective).__name__, type(optimizer).__name__, cfg.seed, cfg.trials,
     )
     evaluate = Evaluator.for_demo(task, demo, policy.dt)
     if not evaluate.available:
         log.info("the demo (%s) has no exemplary trajectory: executions are not scored (score cells stay empty)", demo.source)
-    columns = param_names(bounds.shape[1], bool(cfg.policy.search_onset))
+    columns = [] if controller is not None else param_names(bounds.shape[1], bool(cfg.policy.search_onset))
     best = None  # (objective, score, trial, effect) of the best successful trial
     if previous_rows:
         started = time.perf_counter()
-        replayed = replay(optimizer, previous_rows, columns, folder.features_path)
+        if controller is not None:
+            replayed = replay_controller(controller, previous_rows, folder.root)
+        else:
+            replayed = replay(optimizer, previous_rows, columns, folder.features_path)
         best = _best_of(previous_rows)
-        if best is not None:  # rewritten from its row: the kill may have come between the two
+        if best is not None and controller is None:  # rewritten from its row: the kill may have come between the two
             policy.skill_from_params(np.array([previous_rows[best[2] - 1][c] for c in columns])).save(folder.best_policy_path)
         log.info(
             "resume: replayed %d trials into %s in %.1f s (%s); continuing at trial %d of %d",
@@ -244,22 +259,32 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict, threads: int 
     started = time.perf_counter()
     with backend, recorder:
         if recorder.path is not None:
-            used_play = keypoints.path is not None or "warm_start" in extra
+            used_play = keypoints.path is not None or "warm_start" in accepts
             recorder.start(run_start(artifacts, identity, task, demo, objective, n_rep, evaluate.exemplary, periodicity, used_play))
             log.info("recording to %s (open with: rerun %s)", recorder.path, recorder.path)
             _record_missing_trials(recorder, previous_rows, columns, task.n_waypoints)
         for trial in range(len(previous_rows) + 1, cfg.trials + 1):
             t0 = time.perf_counter()
-            x = optimizer.ask()
-            propose_s = time.perf_counter() - t0
-            skill = policy.skill_from_params(x)
-            outcome = failures.execute(backend, objective, skill.trajectory())
+            if controller is None:  # policy search: propose a skill, execute its trajectory open loop
+                x = optimizer.ask()
+                propose_s = time.perf_counter() - t0
+                skill = policy.skill_from_params(x)
+                outcome = failures.execute(backend, objective, skill.trajectory())
+            else:  # closed loop: the controller drives the backend step by step
+                x, propose_s, skill = np.zeros(0), 0.0, None
+                outcome, episode_data = failures.run_episode(controller, backend, objective, trial)
             rollout = outcome.rollout
             score = _guarded(lambda: evaluate(rollout.ee_positions)) if rollout is not None else None
             effect = _guarded(lambda: task_effect(task, rollout)) if rollout is not None else None
-            told, features = (outcome.value, objective.last_features) if outcome.ok else (failures.penalty(optimizer) or (None, None))
-            if told is not None:
-                optimizer.tell(x, told, features=features)
+            if controller is None:
+                told, features = (outcome.value, objective.last_features) if outcome.ok else (failures.penalty(optimizer) or (None, None))
+                if told is not None:
+                    optimizer.tell(x, told, features=features)
+            else:  # it learns from what it observed (saved first, so a resume replays the same updates)
+                told, features = (outcome.value if outcome.ok else None), None
+                if episode_data is not None:
+                    save_episode_data(folder.root, trial, episode_data)
+                    controller.update(episode_data, trial)
             if outcome.ok and (best is None or outcome.value > best[0]):
                 best = (outcome.value, None if score is None else score.score, trial, effect)
             failpoint("trial")
@@ -273,14 +298,17 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict, threads: int 
                 told=told, error=outcome.error,
             )
             folder.append(record, features=features if told is not None else None)
-            if outcome.ok and best[2] == trial:
+            if outcome.ok and best[2] == trial and skill is not None:
                 skill.save(folder.best_policy_path)
-            recorder.trial(record, skill.waypoints, rollout, objective.last_keypoints if outcome.ok else None)
+            recorder.trial(record, None if skill is None else skill.waypoints, rollout, objective.last_keypoints if outcome.ok else None)
             if outcome.ok:
                 log.info(
-                    "trial %d/%d  objective=%.4f score=%s effect=%s (scale %.2f)  best score=%s (trial %d)  %.1f s",
-                    trial, cfg.trials, outcome.value, _fmt(record.score), _fmt(effect), skill.scale, _fmt(best[1]), best[2], record.seconds,
+                    "trial %d/%d  objective=%.4f score=%s effect=%s%s  best score=%s (trial %d)  %.1f s",
+                    trial, cfg.trials, outcome.value, _fmt(record.score), _fmt(effect),
+                    "" if skill is None else f" (scale {skill.scale:.2f})", _fmt(best[1]), best[2], record.seconds,
                 )
+            elif controller is not None:
+                log.warning("trial %d/%d FAILED (%s): %s", trial, cfg.trials, outcome.status, outcome.error)
             else:
                 log.warning("trial %d/%d FAILED (%s): %s; told the optimizer %s", trial, cfg.trials, outcome.status, outcome.error,
                             "nothing (no trial told yet)" if told is None else f"the worst value so far, {told:.4f}")
@@ -351,7 +379,8 @@ def _record_missing_trials(recorder: Recorder, rows: list[dict], columns: list[s
     recorded = recorder.recorded_trials()
     for row in rows:
         if row["trial"] not in recorded:
-            recorder.trial(_record_of(row, columns), np.array([row[c] for c in columns[: 3 * n_waypoints]]).reshape(-1, 3), None, None)
+            waypoints = np.array([row[c] for c in columns[: 3 * n_waypoints]]).reshape(-1, 3) if columns else None
+            recorder.trial(_record_of(row, columns), waypoints, None, None)
 
 
 def _record_of(row: dict, columns: list[str]) -> TrialRecord:
@@ -366,6 +395,11 @@ def _record_of(row: dict, columns: list[str]) -> TrialRecord:
         stable=bool(row["stable"]), effect=opt("effect"), success=None if success is None else bool(success),
         tracking_m=opt("tracking_m"), status=row["status"], told=opt("told"), error=row.get("error") or None,
     )
+
+
+def is_closed_loop(cfg: DictConfig) -> bool:
+    """Whether ``optimizer=`` names a closed-loop controller (:mod:`viptl.controllers`) rather than a policy search."""
+    return issubclass(get_class(cfg.optimizer._target_), ClosedLoopController)
 
 
 def search_bounds(cfg: DictConfig, task) -> np.ndarray:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from viptl.backends.base import Backend
+from viptl.controllers.base import ClosedLoopController
 from viptl.objectives.base import Objective
 from viptl.optimizers.base import Optimizer
 from viptl.types import Rollout, Trajectory
@@ -54,6 +55,26 @@ def execute(backend: Backend, objective: Objective, trajectory: Trajectory) -> O
         rollout = backend.execute(trajectory)
     except Exception as err:  # noqa: BLE001 - any backend failure is a recorded trial
         return Outcome(None, None, "error", f"backend {type(backend).__name__}: {type(err).__name__}: {err}")
+    return evaluate(rollout, objective)
+
+
+def run_episode(controller: ClosedLoopController, backend: Backend, objective: Objective, trial: int) -> tuple[Outcome, dict | None]:
+    """Let ``controller`` run trial ``trial`` on ``backend`` and evaluate ``objective``, as :func:`execute` does.
+
+    Returns the outcome and the episode's data for the controller's update: None when the
+    controller raised or the simulation diverged (a diverged episode's observations are not the
+    result of the motion, so nothing is learnt from them).
+    """
+    try:
+        episode = controller.run_episode(backend, trial)
+    except Exception as err:  # noqa: BLE001 - a controller or backend failure is a recorded trial
+        return Outcome(None, None, "error", f"controller {type(controller).__name__}: {type(err).__name__}: {err}"), None
+    outcome = evaluate(episode.rollout, objective)
+    return outcome, (None if outcome.status == "diverged" else episode.data)
+
+
+def evaluate(rollout: Rollout, objective: Objective) -> Outcome:
+    """The outcome of an executed ``rollout``: diverged, the objective's failure, or its value."""
     diverged = sorted(DIVERGENCE_WARNINGS & set(rollout.sim_warnings))
     if diverged:
         detail = ", ".join(f"{k} x{rollout.sim_warnings[k]}" for k in diverged)

@@ -5,7 +5,8 @@
 
 Every folder below ``<dir>`` that holds a ``trials.csv`` is a run (see :mod:`viptl.run_folder`).
 Complete runs are grouped by (task, optimizer, objective) -- the Hydra option names, from
-``run.json`` or, for older runs, the option whose class ``config.yaml``'s ``_target_`` names --
+``run.json`` or, for older runs, the option whose class ``config.yaml``'s ``_target_`` names
+(a method trained on n > 1 times the play data is ``<option>_<n>x``, see :func:`method_label`) --
 and their seeds averaged. The score is the best-so-far score: the
 hidden evaluation score (0..1) of the best trial by objective so far (``best_score``). Runs on a
 demo read from a file have no score (empty cells): their groups show "absent", never 0. The
@@ -145,6 +146,7 @@ def read_run(folder: Path) -> RunResult:
     config = flatten(tree)
     best, seconds, kept_success, failed_trials = _read_trials(folder / "trials.csv")
     names = {g: meta.get(g) or _option_name(g, tree.get(g), summary.get(g)) for g in GROUPS}
+    names["optimizer"] = method_label(names["optimizer"], config)
     planned = _first(meta.get("trials"), config.get("trials"), summary.get("trials"))
     seed = _first(meta.get("seed"), config.get("seed"), summary.get("seed"))
     status = meta.get("status") or ("complete" if summary else "incomplete")
@@ -228,6 +230,17 @@ def _read_trials(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
 
 def _first(*values):
     return next((v for v in values if v is not None), None)
+
+
+def method_label(option: str, config: dict[str, Any]) -> str:
+    """The optimizer option's name, with ``_<n>x`` when the method trains on n > 1 stretches of play
+    (``optimizer.data_scale``), so ``optimizer=direct optimizer.data_scale=2`` and ``optimizer=direct_2x``
+    are one group, "direct_2x", and never averaged with ``direct``."""
+    scale = config.get("optimizer.data_scale")
+    if scale is None or scale == 1:
+        return option
+    suffix = f"_{int(scale) if float(scale).is_integer() else scale}x"
+    return option if option.endswith(suffix) else option + suffix
 
 
 def _option_name(group: str, node: Any, summary_name: str | None) -> str:

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 from omegaconf import OmegaConf
 
+from viptl.controllers.base import ClosedLoopController, load_episode_data
 from viptl.optimizers.base import Optimizer
 from viptl.report import flatten
 from viptl.run_folder import holds_run, read_features, read_trials
@@ -215,3 +216,17 @@ def replay(optimizer: Optimizer, rows: list[dict], param_columns: list[str], fea
         )
     return result
 
+
+
+def replay_controller(controller: ClosedLoopController, rows: list[dict], folder: Path) -> Replay:
+    """Update ``controller`` with the episode data of the recorded trials ``rows``, in order, as when they ran.
+
+    A trial without saved data (it failed before recording any) is skipped, as it was then.
+    """
+    updates = 0
+    for row in rows:
+        data = load_episode_data(folder, int(row["trial"]))
+        if data is not None:
+            controller.update(data, int(row["trial"]))
+            updates += 1
+    return Replay(trials=len(rows), told=updates, max_deviation=0.0)

@@ -1,14 +1,20 @@
-"""What the imagined warm start reads from a run: robot play, its keypoints and the demo's period.
+"""What methods that learn from play read from a run: robot play, its keypoints, the demo's keypoints and period.
+
+The imagined warm start (``optimizer=viptl``, ``viptl_paper``), Direct Imitation
+(``optimizer=direct``) and MBIL (``optimizer=mbil``) all read their inputs through a
+:class:`WarmStartSource`.
 
 The period reaches the optimizer in robot-play frames (``WarmStartData.period_frames``), which
 sets the imagined trajectories' time scale (``optimizer.imagined.segment_steps=null``).
 
 Kept out of the optimiser so that :mod:`viptl.optimizers` never touches the data or the cache:
-the experiment hands the ``viptl`` optimizer a :class:`WarmStartSource`, which loads the inputs
-when the optimizer asks for them (other optimizers never do, so they cost nothing).
+the experiment hands a method that asks for ``warm_start`` a :class:`WarmStartSource`, which loads
+the inputs when the method calls it (other methods never do, so they cost nothing).
 """
 
 from __future__ import annotations
+
+import numpy as np
 
 from viptl.artifacts import Artifacts, KeypointModelSource
 from viptl.data.demo import Demo
@@ -29,19 +35,44 @@ class WarmStartSource:
     def __init__(self, artifacts: Artifacts, demo: Demo, periods: PeriodEstimate, keypoints: KeypointModelSource) -> None:
         self._artifacts, self._demo, self._periods, self._keypoints = artifacts, demo, periods, keypoints
 
-    def __call__(self) -> WarmStartData:
+    def __call__(self, play_sets: int = 1) -> WarmStartData:
+        """The warm start's inputs; ``play_sets`` > 1 adds as many more stretches of robot play.
+
+        Set k >= 1 is the config's play generated with ``play.seed + k`` (cached like the first);
+        its keypoints come from the same keypoint model, trained on the config's play only.
+        Episodes stay apart (set k's episode ids follow set k - 1's).
+        """
+        if int(play_sets) != play_sets or play_sets < 1:
+            raise ValueError(f"play_sets must be an integer >= 1 (how many stretches of robot play), got {play_sets!r}.")
         detector = self._keypoints.get()
-        play = self._artifacts.play("robot")
-        if play.ee_positions is None:
-            raise ValueError("The robot play data has no end-effector positions; it cannot be stitched into trajectories.")
+        positions, episodes, keypoints = [], [], []
+        base = self._artifacts.play_seed
+        for k in range(int(play_sets)):
+            seed = None if k == 0 else base + k
+            play = self._artifacts.play("robot", seed)
+            if play.ee_positions is None:
+                raise ValueError("The robot play data has no end-effector positions; it cannot be stitched into trajectories.")
+            offset = 0 if not episodes else int(episodes[-1].max()) + 1
+            positions.append(play.ee_positions)
+            episodes.append(play.episode + offset)
+            keypoints.append(self._artifacts.play_keypoints(detector, "robot", seed))
         clip = self._demo.video.frames[single_period_clip(len(self._demo.video), self._periods)]
         return WarmStartData(
-            ee_positions=play.ee_positions,
-            episode=play.episode,
-            play_keypoints=self._artifacts.play_keypoints(detector, "robot"),
+            ee_positions=np.concatenate(positions),
+            episode=np.concatenate(episodes),
+            play_keypoints=np.concatenate(keypoints),
             clip_keypoints=detector(clip),
             period_frames=play_period_frames(self._periods, self._demo.video.fps, play.video.fps),
         )
+
+    def demo_keypoints(self) -> np.ndarray:
+        """(F_H, K, 2) keypoints in [0, 1] of every frame of the whole demo (all its periods)."""
+        return self._keypoints.get()(self._demo.video.frames)
+
+    @property
+    def demo_fps(self) -> float:
+        """The demo video's frame rate, frames/s."""
+        return float(self._demo.video.fps)
 
 
 def play_period_frames(periods: PeriodEstimate, demo_fps: float, play_fps: float) -> float:

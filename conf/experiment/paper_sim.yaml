@@ -1,8 +1,8 @@
 # @package _global_
 # The paper's simulation study: every task x the method (viptl, and the paper's own search
-# viptl_paper) and its optimizer baselines x seeds 0-2, 50 trials each, keypoint objective (45
-# runs). Jobs run in parallel processes, one per core, each with a share of the cores' torch
-# threads (about 75 minutes on 2 cores); on a cluster:
+# viptl_paper), its optimizer baselines and the paper's other baselines (Direct Imitation on 1x and
+# 2x the play, MBIL) x seeds 0-2, 50 trials each, keypoint objective (72 runs). Jobs run in
+# parallel processes, one per core, each with a share of the cores' torch threads; on a cluster:
 #   python run.py -m experiment=paper_sim
 #   python run.py -m experiment=paper_sim hydra/launcher=slurm hydra.launcher.partition=<partition>
 #   python -m viptl.report outputs/multirun/<date>_<time>
@@ -16,5 +16,5 @@ hydra:
   sweeper:
     params:
       task: wiping,rope,stirring
-      optimizer: viptl,viptl_paper,bo,turbo,random
+      optimizer: viptl,viptl_paper,bo,turbo,random,direct,direct_2x,mbil
       seed: 0,1,2

@@ -58,6 +58,11 @@ class Objective(abc.ABC):
     form: CompositeForm | None = None
     last_features: np.ndarray | None = None
 
+    @staticmethod
+    def check_config(section) -> None:
+        """Raise a clear error if the objective's config section (``cfg.objective``) cannot work,
+        cheaply, before the run builds anything (e.g. model weights that are not there). Nothing by default."""
+
     @abc.abstractmethod
     def __call__(self, rollout: Rollout) -> float:
         """The objective value of one execution."""

@@ -59,12 +59,13 @@ class Recorder(abc.ABC):
         """Record the run's inputs, before the first trial."""
 
     @abc.abstractmethod
-    def trial(self, record: TrialRecord, waypoints: np.ndarray, rollout: Rollout | None, robot_keypoints: np.ndarray | None) -> None:
+    def trial(self, record: TrialRecord, waypoints: np.ndarray | None, rollout: Rollout | None, robot_keypoints: np.ndarray | None) -> None:
         """Record one finished trial (a failed one too: ``record.status``, ``record.error``).
 
         Args:
             record: the trial's row of ``trials.csv`` (objective, score, best so far, times).
-            waypoints: (L, 3) the single-period waypoints the optimizer proposed, metres.
+            waypoints: (L, 3) the single-period waypoints the optimizer proposed, metres; None for a
+                closed-loop controller's trial (it proposes none).
             rollout: what the backend observed (executed end-effector path, frames); None when
                 the trial raised before there was one, or for a trial executed before a resume
                 whose row is in ``trials.csv`` but not in the earlier recording segments.
@@ -95,7 +96,7 @@ class NullRecorder(Recorder):
     def start(self, run: RunStart) -> None:
         pass
 
-    def trial(self, record: TrialRecord, waypoints: np.ndarray, rollout: Rollout | None, robot_keypoints: np.ndarray | None) -> None:
+    def trial(self, record: TrialRecord, waypoints: np.ndarray | None, rollout: Rollout | None, robot_keypoints: np.ndarray | None) -> None:
         pass
 
     def close(self) -> None:

@@ -175,18 +175,19 @@ class RerunRecorder(Recorder):
             self._log("world/play", rr.Points3D(run.play_ee_positions[::step], colors=[PLAY], radii=0.001), static=True)
         self._demo_idx = progress_indices(len(run.demo), run.n_samples)
 
-    def trial(self, record: TrialRecord, waypoints: np.ndarray, rollout: Rollout | None, robot_keypoints: np.ndarray | None) -> None:
+    def trial(self, record: TrialRecord, waypoints: np.ndarray | None, rollout: Rollout | None, robot_keypoints: np.ndarray | None) -> None:
         if self._run is None:
             raise RuntimeError("RerunRecorder.trial() before start().")
         n_samples, k = self._run.n_samples, record.trial
         self._stream.set_time(TRIAL, sequence=k)
         self._stream.set_time(FRAME, sequence=(k - 1) * n_samples)
-        points = np.asarray(waypoints).reshape(-1, 3)
+        points = None if waypoints is None else np.asarray(waypoints).reshape(-1, 3)
         if rollout is not None:
             self._log("world/executed", rr.LineStrips3D([rollout.ee_positions], colors=[EXECUTED], radii=0.002, labels=[f"trial {k}"]))
             if record.best_trial == k:
                 self._log("world/best", rr.LineStrips3D([rollout.ee_positions], colors=[BEST], radii=0.0025, labels=[f"best: trial {k}"]))
-        self._log("world/waypoints", rr.Points3D(points, colors=[WAYPOINT], radii=0.006, labels=[f"w{i + 1}" for i in range(len(points))]))
+        if waypoints is not None:  # a closed-loop controller's trial has none
+            self._log("world/waypoints", rr.Points3D(points, colors=[WAYPOINT], radii=0.006, labels=[f"w{i + 1}" for i in range(len(points))]))
         for name in ("objective", "score", "best_score", "best_objective", "seconds", "effect", "tracking_m"):
             value = getattr(record, name)
             if value is not None and np.isfinite(value):  # no score without tau_E, no effect without object state

@@ -1,0 +1,11 @@
+# Direct Imitation (a baseline): a network trained on robot play maps a frame's keypoints to the
+# end effector's position; applied to the demo's single-period clip it predicts the L waypoints,
+# which are executed at every trial (a fixed network, as in the paper: no search, flat curves).
+# optimizer.data_scale=2 trains it on twice the robot play (the paper's "2x").
+# See viptl/optimizers/direct.py.
+defaults:
+  - /schema/optimizer/direct@_here_
+  - _self_
+
+# Keys and defaults: the arguments of viptl.optimizers.direct.DirectImitation (documented in its docstring);
+# `python run.py optimizer=direct --cfg job` prints them. Set here only what this option changes.

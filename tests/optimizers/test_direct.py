@@ -1,0 +1,149 @@
+"""Direct Imitation: the keypoint -> position network and the waypoints it predicts from the demo's clip."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from tests.optimizers.helpers import HIGH, LOW
+from viptl.objectives.keypoint import progress_indices
+from viptl.optimizers.direct import DirectImitation, waypoints_from_prediction
+from viptl.optimizers.imagined import WarmStartData
+from viptl.optimizers.keypoint_regressor import KeypointRegressor
+
+
+def camera(ee: np.ndarray) -> np.ndarray:
+    """(N, 3) metres -> (N, 3, 2) keypoints: a smooth, invertible, non-linear 'view' of the end effector (z included)."""
+    u = (ee - LOW) / (HIGH - LOW)  # [0, 1]^3
+    return np.stack([
+        np.stack([u[:, 0], u[:, 1]], axis=1),
+        np.stack([0.5 * u[:, 0] + 0.4 * u[:, 2] ** 2, u[:, 1]], axis=1),
+        np.stack([np.sin(1.2 * u[:, 0]) * 0.8, 0.3 + 0.6 * u[:, 2]], axis=1),
+    ], axis=1)
+
+
+def play(n_frames: int = 3000, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Uniform positions in the box (as random play covers it), their keypoints and episode ids."""
+    rng = np.random.default_rng(seed)
+    ee = rng.uniform(LOW, HIGH, (n_frames, 3))
+    return ee, camera(ee), np.arange(n_frames) // 300
+
+
+def test_the_network_fits_a_synthetic_keypoint_to_position_map():
+    ee, kp, _ = play()
+    test_ee, test_kp, _ = play(500, seed=1)
+    untrained = KeypointRegressor(3, seed=0)
+    untrained.fit(kp, ee, steps=1)
+    before = untrained.rmse(test_kp, test_ee)
+    regressor = KeypointRegressor(3, seed=0)
+    regressor.fit(kp, ee, steps=3000)
+    after = regressor.rmse(test_kp, test_ee)
+    spread = float(np.sqrt(np.sum(np.var(test_ee, axis=0))))  # predicting the mean scores this
+    assert after < 0.004, after  # 4 mm on positions it never saw, in a 40 x 40 x 10 cm box
+    assert after < 0.05 * spread and after < 0.1 * before
+
+
+def test_fits_are_reproducible_by_seed_and_leave_the_global_rng_alone():
+    ee, kp, _ = play(600)
+    state = torch.get_rng_state()
+    a = KeypointRegressor(3, seed=4)
+    a.fit(kp, ee, steps=50)
+    torch.manual_seed(77)
+    b = KeypointRegressor(3, seed=4)
+    b.fit(kp, ee, steps=50)
+    c = KeypointRegressor(3, seed=5)
+    c.fit(kp, ee, steps=50)
+    np.testing.assert_array_equal(a.predict(kp[:20]), b.predict(kp[:20]))
+    assert not np.allclose(a.predict(kp[:20]), c.predict(kp[:20]))
+    torch.set_rng_state(state)
+
+
+def test_bad_training_data_are_refused():
+    regressor = KeypointRegressor(3)
+    with pytest.raises(RuntimeError, match="before fit"):
+        regressor.predict(np.zeros((2, 3, 2)))
+    with pytest.raises(ValueError, match=r"\(N, 3, 2\)"):
+        regressor.fit(np.zeros((5, 2, 2)), np.zeros((5, 3)), 1)
+    with pytest.raises(ValueError, match="Positions"):
+        regressor.fit(np.zeros((5, 3, 2)), np.full((5, 3), np.nan), 1)
+    with pytest.raises(ValueError, match="finite"):
+        regressor.fit(np.full((5, 3, 2), np.inf), np.zeros((5, 3)), 1)
+
+
+def _clip_motion(n: int = 40) -> np.ndarray:
+    """(n, 3) one period of a demonstrated loop, inside the box."""
+    phase = np.linspace(0, 2 * np.pi, n)
+    centre = (LOW + HIGH) / 2
+    return centre + np.stack([0.12 * np.cos(phase), 0.08 * np.sin(phase), 0.03 * np.sin(2 * phase)], axis=1)
+
+
+def _data(n_frames=3000) -> tuple[WarmStartData, np.ndarray]:
+    ee, kp, episode = play(n_frames)
+    motion = _clip_motion()
+    return WarmStartData(ee_positions=ee, episode=episode, play_keypoints=kp, clip_keypoints=camera(motion)), motion
+
+
+def _bounds(n_waypoints=7, extra=0):
+    low = np.concatenate([np.tile(LOW, n_waypoints), np.zeros(extra)])
+    high = np.concatenate([np.tile(HIGH, n_waypoints), np.ones(extra)])
+    return np.stack([low, high])
+
+
+def test_the_predicted_waypoints_are_the_demonstrated_positions_at_the_waypoint_phases():
+    data, motion = _data()
+    direct = DirectImitation(_bounds(7, extra=1), seed=0, warm_start=data, candidate_suffix=np.array([0.25]))
+    x = direct.ask()
+    assert x.shape == (22,) and x[-1] == 0.25  # the policy's own parameter keeps the policy's default
+    expected = motion[progress_indices(len(motion), 7)]  # v_1 .. v_L at progress (i - 1) / (L - 1) of the clip
+    error = np.linalg.norm(x[:21].reshape(7, 3) - expected, axis=1)
+    assert error.max() < 0.01, error
+    report = direct.describe()
+    assert report["validation_frames"] == 300 and report["train_frames"] == 2700  # the last of 10 episodes held out
+    assert report["validation_rmse_m"] < 0.006
+
+
+def test_it_does_not_search_the_same_point_is_asked_every_trial():
+    data, _ = _data(600)
+    direct = DirectImitation(_bounds(), seed=3, warm_start=data, steps=100)
+    first = direct.ask()
+    for value in (-1.0, 5.0, -3.0):
+        direct.tell(first, value)
+        np.testing.assert_array_equal(direct.ask(), first)
+    again = DirectImitation(_bounds(), seed=3, warm_start=data, steps=100).ask()
+    other = DirectImitation(_bounds(), seed=4, warm_start=data, steps=100).ask()
+    np.testing.assert_array_equal(again, first)
+    assert not np.array_equal(other, first)
+
+
+def test_predictions_outside_the_box_are_clipped_to_the_waypoint_bounds():
+    data, _ = _data(600)
+    tight = _bounds()
+    tight[1, 0::3] = LOW[0] + 0.01  # x may hardly move
+    x = DirectImitation(tight, seed=0, warm_start=data, steps=200).ask()
+    assert np.all(x >= tight[0]) and np.all(x <= tight[1])
+
+
+def test_data_scale_asks_the_source_for_that_many_stretches_of_play():
+    data, _ = _data(600)
+    asked = []
+
+    def source(play_sets=1):
+        asked.append(play_sets)
+        return data
+
+    DirectImitation(_bounds(), seed=0, warm_start=source, data_scale=2, steps=10).ask()
+    assert asked == [2]
+    with pytest.raises(ValueError, match="data_scale"):
+        DirectImitation(_bounds(), seed=0, warm_start=source, data_scale=0)
+    with pytest.raises(ValueError, match="play source"):
+        DirectImitation(_bounds(), seed=0, warm_start=data, data_scale=2).ask()
+    with pytest.raises(ValueError, match="robot play"):
+        DirectImitation(_bounds(), seed=0)
+
+
+def test_waypoints_from_prediction_takes_the_progress_fractions():
+    track = np.arange(30, dtype=float)[:, None].repeat(3, axis=1)
+    np.testing.assert_array_equal(waypoints_from_prediction(track, 4)[:, 0], [0, 10, 19, 29])
+    with pytest.raises(ValueError, match=r"\(P >= 1, 3\)"):
+        waypoints_from_prediction(np.zeros((3, 2)), 4)
