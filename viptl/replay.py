@@ -63,6 +63,11 @@ def replay(run_dir: str | Path, periods: int | None = None, amplitude: float = 1
     from omegaconf import OmegaConf
 
     run_dir = Path(run_dir)
+    if (run_dir / "config.yaml").is_file() and (run_dir / "episodes").is_dir() and not (run_dir / "best_policy.npz").exists():
+        raise ValueError(
+            f"{run_dir} is a closed-loop controller's run (optimizer=mbil): it learned no skill to replay, only its "
+            "executions (recording.rrd, trials.csv; episodes/ holds what it observed). Replay works on policy-search runs."
+        )
     for name in ("config.yaml", "best_policy.npz"):
         if not (run_dir / name).is_file():
             raise FileNotFoundError(
