@@ -74,6 +74,8 @@ def _option_overrides(group: str, option: str, tmp_path) -> list[str]:
         return [f"periodicity.weights_path={tmp_path / 'repnet.pt'}", "periodicity.num_frames=16"]
     if (group, option) == ("periodicity", "fixed"):
         return ["periodicity.n_periods=3"]
+    if (group, option) == ("backend", "kinova"):
+        return ["backend.arm=sim"]  # the dry run: the real arm needs kortex_api and a robot
     if (group, option) == ("objective", "twentybn"):
         from tests.objectives.test_twentybn import save_tiny_model
 

@@ -23,6 +23,7 @@ from hydra.core.config_store import ConfigStore
 from hydra_zen import BuildsFn
 from omegaconf import MISSING
 
+from viptl.backends.kinova import KinovaBackend
 from viptl.backends.mujoco import MujocoBackend
 from viptl.controllers.mbil import MBILController
 from viptl.data.demo import DemoSource
@@ -127,7 +128,10 @@ SCHEMAS: dict[str, dict[str, type]] = {
         "rope": _schema(RopeTask, convert="all"),
         "stirring": _schema(StirringTask, convert="all"),
     },
-    "backend": {"mujoco": _schema(MujocoBackend, partial=True, runtime=("task",))},
+    "backend": {
+        "mujoco": _schema(MujocoBackend, partial=True, runtime=("task",)),
+        "kinova": _schema(KinovaBackend, partial=True, runtime=("task", "_arm")),
+    },
     "policy": {"rdmp": _schema(RhythmicPolicy, partial=True, runtime=("n_waypoints", "n_periods", "period_s", "limits"))},
     "objective": {
         "keypoint": _schema(KeypointObjective, partial=True, runtime=_OBJECTIVE_RUNTIME),

@@ -69,7 +69,8 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float | None:
     if cfg.workers is not None and cfg.workers < 1:
         raise ValueError(f"workers must be >= 1 (processes generating play data) or null for one per core, got {cfg.workers}.")
     failure_limit = failures.FailureCount(cfg.max_consecutive_failures)
-    get_class(cfg.objective._target_).check_config(cfg.objective)  # e.g. missing classifier weights: before any folder
+    for group in ("objective", "backend"):  # e.g. missing classifier weights or robot driver: before any folder
+        get_class(cfg[group]._target_).check_config(cfg[group])
     request = resume_request(cfg.resume)
     hydra = _hydra()
     if isinstance(request, Path):
@@ -208,7 +209,8 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict, threads: int 
     )
     n_rep = periods.n_periods
     backend = instantiate(cfg.backend)(task=task)
-    limits = MotionLimits(backend.max_speed, task.workspace.low, task.workspace.high)
+    low, high = backend.box if backend.box is not None else (task.workspace.low, task.workspace.high)
+    limits = MotionLimits(backend.max_speed, low, high)
     policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits)
     bounds = policy.parameter_bounds(task.parameter_bounds)
     # The keypoint model is trained (or loaded) only if the objective or the optimizer asks for it.

@@ -65,6 +65,14 @@ class Backend(abc.ABC):
     fps: float
     max_speed: float
     control_dt: float
+    box: tuple[np.ndarray, np.ndarray] | None = None
+    """(low, high) (3,) metres the backend keeps the tool in when narrower than the task's workspace (a
+    real robot's calibrated safety box); None: the task's workspace. Plans are made to respect it."""
+
+    @staticmethod
+    def check_config(section) -> None:
+        """Raise a clear error if the backend's config section cannot work (e.g. a missing driver), cheaply,
+        before the run builds anything. Nothing by default."""
 
     @abc.abstractmethod
     def begin_episode(self, start: np.ndarray) -> Observation:
