@@ -38,7 +38,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from hydra.utils import instantiate
+from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from viptl.cache import ArtifactCache, cache_key
@@ -168,6 +168,8 @@ class Artifacts:
     def _play_settings(self, seed: int | None) -> dict[str, Any]:
         play = _settings(self._play)
         if seed is not None:
+            if "seed" not in play:
+                raise ValueError(f"More play data (data_scale > 1) needs a play generator with a seed; {play.get('_target_')} has none.")
             play["seed"] = int(seed)
         return play
 
@@ -179,7 +181,14 @@ class Artifacts:
             "backend": self._backend_settings(),
             "play": self._play_settings(seed),
             "embodiment": embodiment,
+            **self._play_fingerprint(embodiment),
         }
+
+    def _play_fingerprint(self, embodiment: str) -> dict[str, Any]:
+        """What identifies recorded play besides its settings (the file's checksum), if the source says."""
+        fingerprint = getattr(get_class(self._play["_target_"]), "fingerprint", None) if "_target_" in self._play else None
+        value = None if fingerprint is None else fingerprint(self._play, embodiment)
+        return {} if value is None else {"recording_sha256": value}
 
     @property
     def play_seed(self) -> int:

@@ -28,6 +28,7 @@ from viptl.backends.mujoco import MujocoBackend
 from viptl.controllers.mbil import MBILController
 from viptl.data.demo import DemoSource
 from viptl.data.play import RandomPlay
+from viptl.data.recorded_play import RecordedPlay
 from viptl.objectives.keypoint import KeypointObjective
 from viptl.objectives.trajectory import TrajectoryObjective
 from viptl.objectives.twentybn import VideoClassifierObjective
@@ -150,7 +151,7 @@ SCHEMAS: dict[str, dict[str, type]] = {
         "mbil": _schema(MBILController, partial=True, runtime=_OPTIMIZER_RUNTIME),
     },
     "demo": {"human": _schema(DemoSource, convert="all")},
-    "play": {"random": _schema(RandomPlay, convert="all")},
+    "play": {"random": _schema(RandomPlay, convert="all"), "recorded": _schema(RecordedPlay, convert="all")},
     "perception": {"transporter": _schema(TransporterTraining, convert="all")},
     "periodicity": {
         "selfsim": _schema(SelfSimilarityPeriodEstimator),

@@ -69,8 +69,10 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float | None:
     if cfg.workers is not None and cfg.workers < 1:
         raise ValueError(f"workers must be >= 1 (processes generating play data) or null for one per core, got {cfg.workers}.")
     failure_limit = failures.FailureCount(cfg.max_consecutive_failures)
-    for group in ("objective", "backend"):  # e.g. missing classifier weights or robot driver: before any folder
-        get_class(cfg[group]._target_).check_config(cfg[group])
+    for group in ("objective", "backend", "play"):  # e.g. missing weights, driver or recordings: before any folder
+        check = getattr(get_class(cfg[group]._target_), "check_config", None)
+        if check is not None:
+            check(cfg[group])
     request = resume_request(cfg.resume)
     hydra = _hydra()
     if isinstance(request, Path):

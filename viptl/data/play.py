@@ -30,7 +30,8 @@ class PlayData:
     """Play video of one embodiment.
 
     Attributes:
-        video: frames and agent masks at ``video.fps``.
+        video: frames and agent masks at ``video.fps`` (no masks: a real human recording, whose
+            hand masks ``perception.human_masks`` finds).
         embodiment: "robot" or "human".
         episode: (F,) episode index of every frame (the scene was reset between episodes).
         ee_positions: (F, 3) end-effector positions in metres at every frame (robot only; None
@@ -43,16 +44,16 @@ class PlayData:
     ee_positions: np.ndarray | None = None
 
     def save(self, path: str | Path) -> None:
-        """Write to a compressed ``.npz`` (masks bit-packed)."""
+        """Write to a compressed ``.npz`` (masks bit-packed; none for a real recording without masks)."""
         masks = self.video.agent_masks
         arrays = {
             "frames": self.video.frames,
-            "masks": np.packbits(masks, axis=-1),
-            "mask_width": np.array(masks.shape[-1]),
             "fps": np.array(self.video.fps),
             "embodiment": np.array(self.embodiment),
             "episode": self.episode,
         }
+        if masks is not None:
+            arrays.update(masks=np.packbits(masks, axis=-1), mask_width=np.array(masks.shape[-1]))
         if self.ee_positions is not None:
             arrays["ee_positions"] = self.ee_positions
         with open(path, "wb") as f:
@@ -61,7 +62,8 @@ class PlayData:
     @classmethod
     def load(cls, path: str | Path) -> "PlayData":
         with np.load(path, allow_pickle=False) as data:
-            masks = np.unpackbits(data["masks"], axis=-1, count=int(data["mask_width"])).astype(bool)
+            masks = (np.unpackbits(data["masks"], axis=-1, count=int(data["mask_width"])).astype(bool)
+                     if "masks" in data.files else None)
             video = Video(frames=data["frames"], fps=float(data["fps"]), agent_masks=masks)
             ee = data["ee_positions"] if "ee_positions" in data.files else None
             return cls(video=video, embodiment=str(data["embodiment"]), episode=data["episode"], ee_positions=ee)
