@@ -80,6 +80,9 @@ class FakeKortex:
             def Stop(self):
                 record("Stop")
 
+            def SetServoingMode(self, mode):
+                record("SetServoingMode", mode.servoing_mode)
+
         class BaseCyclicClient:
             def __init__(self, router):
                 record("BaseCyclicClient")
@@ -115,6 +118,8 @@ class FakeKortex:
                 CARTESIAN_REFERENCE_FRAME_MIXED=1,
                 CARTESIAN_REFERENCE_FRAME_TOOL=2,
                 CARTESIAN_REFERENCE_FRAME_BASE=3,
+                ServoingModeInformation=lambda: SimpleNamespace(servoing_mode=None),
+                SINGLE_LEVEL_SERVOING=2,  # Kortex's ServoingMode: SINGLE_LEVEL_SERVOING = 2, LOW_LEVEL_SERVOING = 3
             ),
             BaseClient=BaseClient,
             BaseCyclicClient=BaseCyclicClient,
@@ -132,6 +137,7 @@ CONNECT_CALLS = [
     ("CreateSession",),
     ("BaseClient",),
     ("BaseCyclicClient",),
+    ("SetServoingMode", 2),
 ]
 CLOSE_CALLS = [("Stop",), ("CloseSession", 1000), ("disconnect",)]
 

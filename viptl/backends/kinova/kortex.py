@@ -231,6 +231,11 @@ class KortexArm(Arm):
             step = "creating the Base clients"
             base = k.BaseClient(router)
             self._cyclic = k.BaseCyclicClient(router)
+            # Twist commands need single-level servoing (as Kinova's examples set before moving).
+            step = "setting single-level servoing"
+            mode = k.Base_pb2.ServoingModeInformation()
+            mode.servoing_mode = k.Base_pb2.SINGLE_LEVEL_SERVOING
+            base.SetServoingMode(mode)
             self._base = base
         except Exception as e:
             self._release()
