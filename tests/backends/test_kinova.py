@@ -161,3 +161,20 @@ def test_the_real_arm_needs_kortex_api_and_says_how_to_install_it(monkeypatch):
     with pytest.raises(ImportError, match="kortex_api"):
         KinovaBackend.check_config({"arm": "kortex"})
     KinovaBackend.check_config({"arm": "sim"})  # the dry run needs no driver
+
+
+def test_with_a_real_camera_the_agent_mask_is_what_stands_above_the_table():
+    from viptl.backends.kinova.camera import CameraFrame
+
+    class Camera:  # what RealSenseCamera.read() gives: the arm (a 0.6 m deep square) above a 0.8 m table
+        def read(self):
+            depth = np.full((16, 16), 0.8, np.float32)
+            depth[4:10, 4:10] = 0.6
+            return CameraFrame(rgb=np.zeros((16, 16, 3), np.uint8), depth=depth, stamp=0.0)
+
+    task = WipingTask()
+    b = KinovaBackend(task, arm="sim", render=True, image_size=16, table_depth=0.8, _arm=KinematicArm(start=task.home, noise_m=0.0))
+    b._camera = Camera()
+    rollout = b.execute(Trajectory(positions=np.tile(task.home, (101, 1)), dt=0.01))
+    assert rollout.frames.shape == (11, 16, 16, 3) and rollout.agent_masks.shape == (11, 16, 16)  # 10 fps over 1 s
+    assert rollout.agent_masks[0, 6, 6] and not rollout.agent_masks[0, 0, 15]
