@@ -1,8 +1,8 @@
 """Assemble the components a config names and run the trial loop.
 
 ``run(cfg)`` is what ``run.py`` calls: it builds the task, backend, policy, objective and
-method (``optimizer=``) by Hydra instantiation, runs ``cfg.trials`` trials, scores every trial against the hidden exemplary trajectory, writes the run
-folder as it goes, and returns the score of the best trial by objective value (what the run
+method (``optimizer=``) by Hydra instantiation, runs ``cfg.trials`` trials, scores every trial
+against the hidden exemplary trajectory, writes the run folder as it goes, and returns the score of the best trial by objective value (what the run
 reports, as the paper evaluates the best execution). A failed trial is recorded and the run
 goes on (:mod:`viptl.failures`); an interrupted run is continued with ``resume=``
 (:mod:`viptl.resume`).
@@ -236,7 +236,8 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict, threads: int 
     optimizer.save_artifacts(folder.root)
     log.info(
         "task=%s (L=%d, %d periods of %.2f s, %d parameters) backend=%s objective=%s optimizer=%s seed=%d trials=%d",
-        task.name, task.n_waypoints, n_rep, task.period_s, 0 if controller is not None else bounds.shape[1], cfg.backend._target_.rsplit(".", 1)[-1],
+        task.name, task.n_waypoints, n_rep, task.period_s, 0 if controller is not None else bounds.shape[1],
+        cfg.backend._target_.rsplit(".", 1)[-1],
         type(objective).__name__, type(optimizer).__name__, cfg.seed, cfg.trials,
     )
     evaluate = Evaluator.for_demo(task, demo, policy.dt)
