@@ -163,7 +163,7 @@ def test_the_real_arm_needs_kortex_api_and_says_how_to_install_it(monkeypatch):
     KinovaBackend.check_config({"arm": "sim"})  # the dry run needs no driver
 
 
-def test_with_a_real_camera_the_agent_mask_is_what_stands_above_the_table():
+def test_with_a_real_camera_the_agent_mask_is_what_stands_above_the_table(tmp_path):
     from viptl.backends.kinova.camera import CameraFrame
 
     class Camera:  # what RealSenseCamera.read() gives: the arm (a 0.6 m deep square) above a 0.8 m table
@@ -172,9 +172,23 @@ def test_with_a_real_camera_the_agent_mask_is_what_stands_above_the_table():
             depth[4:10, 4:10] = 0.6
             return CameraFrame(rgb=np.zeros((16, 16, 3), np.uint8), depth=depth, stamp=0.0)
 
+        def project(self, point, extrinsics):  # the tool seen at column 5, row 5
+            self.projected = (point, extrinsics)
+            return (5.0, 5.0)
+
     task = WipingTask()
     b = KinovaBackend(task, arm="sim", render=True, image_size=16, table_depth=0.8, _arm=KinematicArm(start=task.home, noise_m=0.0))
     b._camera = Camera()
     rollout = b.execute(Trajectory(positions=np.tile(task.home, (101, 1)), dt=0.01))
     assert rollout.frames.shape == (11, 16, 16, 3) and rollout.agent_masks.shape == (11, 16, 16)  # 10 fps over 1 s
     assert rollout.agent_masks[0, 6, 6] and not rollout.agent_masks[0, 0, 15]
+    # With the hand-eye calibration, only what is near the tool's projection is the robot.
+    np.save(tmp_path / "extrinsics.npy", np.eye(4))
+    b = KinovaBackend(task, arm="sim", render=True, image_size=16, table_depth=0.8, camera_extrinsics=str(tmp_path / "extrinsics.npy"),
+                      robot_mask_radius_px=2.0, _arm=KinematicArm(start=task.home, noise_m=0.0))
+    b._camera = Camera()
+    mask = b.execute(Trajectory(positions=np.tile(task.home, (11, 1)), dt=0.01)).agent_masks[0]
+    assert mask[5, 5] and not mask[9, 9]  # (9, 9) is on the 'arm' but 5.7 px from the tool
+    np.testing.assert_allclose(b._camera.projected[0], task.home, atol=1e-9)
+    with pytest.raises(ValueError, match="go together"):
+        KinovaBackend(task, arm="sim", camera_extrinsics=str(tmp_path / "extrinsics.npy"), _arm=KinematicArm())

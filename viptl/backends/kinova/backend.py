@@ -135,6 +135,10 @@ class KinovaBackend(Backend):
             down) or the path of a ``.npy`` depth image from the calibration (``python -m viptl.record
             table``); needed with ``arm=kortex`` and rendering.
         robot_mask_height_m: what stands higher than this above the table is masked as the robot, m.
+        camera_extrinsics: path of a ``.npy`` 4 x 4 transform from the base frame to the camera
+            frame (hand-eye calibration); with ``robot_mask_radius_px``, the robot mask is kept only
+            within that radius of the tool's projection (the known arm pose); None: depth alone.
+        robot_mask_radius_px: the radius of that disc, pixels of the square frame.
         sim_latency_s: ``arm=sim``: delay from a twist to its effect, s.
         sim_noise_m: ``arm=sim``: feedback noise per axis, m.
     """
@@ -165,6 +169,8 @@ class KinovaBackend(Backend):
         camera_serial: str | None = None,
         table_depth: float | str | None = None,
         robot_mask_height_m: float = 0.03,
+        camera_extrinsics: str | None = None,
+        robot_mask_radius_px: float | None = None,
         sim_latency_s: float = 0.02,
         sim_noise_m: float = 0.0005,
         _arm: Arm | None = None,
@@ -196,6 +202,13 @@ class KinovaBackend(Backend):
         self.feedback_timeout_s = self.control_dt if feedback_timeout_s is None else float(feedback_timeout_s)
         self.max_lateness_s = 0.5 * self.control_dt if max_lateness_s is None else float(max_lateness_s)
         self._table_depth, self._robot_mask_height_m = table_depth, float(robot_mask_height_m)
+        if (camera_extrinsics is None) != (robot_mask_radius_px is None):
+            raise ValueError("backend.camera_extrinsics and backend.robot_mask_radius_px go together (the disc around the "
+                             "tool's projection needs both), or leave both null.")
+        self._extrinsics = None if camera_extrinsics is None else np.load(camera_extrinsics)
+        if self._extrinsics is not None and self._extrinsics.shape != (4, 4):
+            raise ValueError(f"backend.camera_extrinsics must hold a 4 x 4 transform, got {self._extrinsics.shape}.")
+        self._mask_radius_px = robot_mask_radius_px
         self._camera = None
         if _arm is not None:
             self.arm = _arm
@@ -240,7 +253,10 @@ class KinovaBackend(Backend):
         from viptl.backends.kinova.camera import robot_mask
 
         shot = self._camera.read()
-        return shot.rgb, robot_mask(shot.depth, self._table_depth, self._robot_mask_height_m)
+        near = {}
+        if self._extrinsics is not None and self._episode is not None:  # only near the tool where the arm is known
+            near = dict(tool_pixel=self._camera.project(self._episode.pose.position, self._extrinsics), radius_px=self._mask_radius_px)
+        return shot.rgb, robot_mask(shot.depth, self._table_depth, self._robot_mask_height_m, **near)
 
     def _read(self, previous: ToolPose | None) -> ToolPose:
         """The feedback; stops the arm and raises when it has not advanced (stalled) or is too old."""
