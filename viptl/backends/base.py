@@ -13,7 +13,7 @@ are recorded the same way, and a real robot implements the three calls once for 
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -35,6 +35,64 @@ class Observation:
     ee_position: np.ndarray
     frame: np.ndarray | None = None
     agent_mask: np.ndarray | None = None
+
+
+@dataclass
+class EpisodeLog:
+    """What an episode in progress has recorded, one entry per control step (the backends' shared bookkeeping).
+
+    Frame j is due at the control step nearest to ``j / fps`` seconds (:meth:`frame_due`).
+
+    Attributes:
+        control_dt: the control period, s.
+        fps: camera frames per second.
+        targets: the start, then each step's commanded target (3,) m (the rollout's ``reference``).
+        initial_state: ``task.effect``'s object state when the episode began (None if unobserved).
+        step: control steps taken since t = 0.
+    """
+
+    control_dt: float
+    fps: float
+    targets: list[np.ndarray]
+    initial_state: np.ndarray | None = None
+    step: int = 0
+    positions: list[np.ndarray] = field(default_factory=list)
+    frames: list[np.ndarray] = field(default_factory=list)
+    masks: list[np.ndarray] = field(default_factory=list)
+    frame_times: list[float] = field(default_factory=list)
+
+    def frame_due(self) -> float | None:
+        """The time (s) of the frame due at this step, or None when none is."""
+        frame_time = len(self.frame_times) * (1.0 / self.fps)
+        return frame_time if self.step == int(np.round(frame_time / self.control_dt)) else None
+
+    def record(self, position: np.ndarray, frame: tuple[np.ndarray, np.ndarray] | None = None,
+               frame_time: float | None = None) -> Observation:
+        """Add this step's position (and its (rgb, mask) frame taken at ``frame_time``); its observation."""
+        position = np.array(position, dtype=float)
+        self.positions.append(position)
+        rgb = mask = None
+        if frame is not None:
+            rgb, mask = frame
+            self.frames.append(rgb)
+            self.masks.append(mask)
+            self.frame_times.append(frame_time)
+        return Observation(time=self.step * self.control_dt, ee_position=position, frame=rgb, agent_mask=mask)
+
+    def rollout(self, image_size: int, sim_warnings: dict[str, int], final_state: np.ndarray | None) -> Rollout:
+        """The finished episode as a :class:`~viptl.types.Rollout` (frames (F, S, S, 3); none: (0, S, S, 3))."""
+        size = image_size
+        return Rollout(
+            ee_positions=np.array(self.positions),
+            dt=self.control_dt,
+            frames=np.stack(self.frames) if self.frames else np.zeros((0, size, size, 3), np.uint8),
+            agent_masks=np.stack(self.masks) if self.masks else np.zeros((0, size, size), bool),
+            frame_times=np.array(self.frame_times, dtype=float),
+            sim_warnings=sim_warnings,
+            reference=np.array(self.targets),
+            initial_object_state=self.initial_state,
+            final_object_state=final_state,
+        )
 
 
 def control_reference(trajectory: Trajectory, control_dt: float) -> np.ndarray:

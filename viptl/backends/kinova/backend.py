@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from viptl.backends.base import Backend, Observation, control_reference
+from viptl.backends.base import Backend, EpisodeLog, Observation, control_reference
 from viptl.backends.kinova.arm import Arm, ToolPose
 from viptl.backends.kinova.safety import SafetyLimits, UnsafeTrajectory
 from viptl.types import Rollout, Trajectory
@@ -58,17 +58,13 @@ class WatchdogError(RuntimeError):
 
 @dataclass
 class _Episode:
+    """The control loop's state in an episode, beside what it records (``log``)."""
+
+    log: EpisodeLog
     t0: float
     pose: ToolPose
     previous_target: np.ndarray
     command: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    step: int = 0
-    positions: list[np.ndarray] = field(default_factory=list)
-    targets: list[np.ndarray] = field(default_factory=list)
-    frames: list[np.ndarray] = field(default_factory=list)
-    masks: list[np.ndarray] = field(default_factory=list)
-    frame_times: list[float] = field(default_factory=list)
-    initial_state: np.ndarray | None = None
 
 
 class _BackgroundWatchdog:
@@ -271,16 +267,9 @@ class KinovaBackend(Backend):
         return pose
 
     def _observe(self, episode: _Episode) -> Observation:
-        position = episode.pose.position.copy()
-        episode.positions.append(position)
-        frame = mask = None
-        frame_time = len(episode.frame_times) * (1.0 / self.fps)
-        if self.render and episode.step == int(np.round(frame_time / self.control_dt)):
-            frame, mask = self._frame()
-            episode.frames.append(frame)
-            episode.masks.append(mask)
-            episode.frame_times.append(frame_time)
-        return Observation(time=episode.step * self.control_dt, ee_position=position, frame=frame, agent_mask=mask)
+        frame_time = episode.log.frame_due() if self.render else None
+        frame = self._frame() if frame_time is not None else None
+        return episode.log.record(episode.pose.position, frame, frame_time)
 
     # ---------------------------------------------------------------------------- motion
     def _period(self, velocity: np.ndarray, previous: np.ndarray, pose: ToolPose, deadline: float, limits: SafetyLimits) -> tuple[np.ndarray, ToolPose]:
@@ -328,7 +317,8 @@ class KinovaBackend(Backend):
         except BaseException:
             self.arm.stop()
             raise
-        self._episode = _Episode(t0=self.arm.now(), pose=pose, previous_target=start, targets=[start], initial_state=initial)
+        record = EpisodeLog(self.control_dt, self.fps, targets=[start], initial_state=initial)
+        self._episode = _Episode(log=record, t0=self.arm.now(), pose=pose, previous_target=start)
         return self._observe(self._episode)
 
     def step(self, target: np.ndarray) -> Observation:
@@ -342,15 +332,15 @@ class KinovaBackend(Backend):
         target = np.clip(target, self.limits.low, self.limits.high)
         try:
             wanted = (target - episode.previous_target) / self.control_dt + self.feedback_gain * (episode.previous_target - episode.pose.position)
-            deadline = episode.t0 + (episode.step + 1) * self.control_dt
+            deadline = episode.t0 + (episode.log.step + 1) * self.control_dt
             episode.command, episode.pose = self._period(wanted, episode.command, episode.pose, deadline, self.limits)
         except BaseException:
             self.arm.stop()
             self._episode = None
             raise
         episode.previous_target = target
-        episode.targets.append(target)
-        episode.step += 1
+        episode.log.targets.append(target)
+        episode.log.step += 1
         return self._observe(episode)
 
     def end_episode(self) -> Rollout:
@@ -362,19 +352,8 @@ class KinovaBackend(Backend):
         if self._watchdog is not None:
             self._watchdog.kick(active=False)
         warnings = self.arm.instability_warnings() if hasattr(self.arm, "instability_warnings") else {}
-        size = self.image_size
         final = self.arm.object_state() if hasattr(self.arm, "object_state") else None
-        return Rollout(
-            ee_positions=np.array(episode.positions),
-            dt=self.control_dt,
-            frames=np.stack(episode.frames) if episode.frames else np.zeros((0, size, size, 3), np.uint8),
-            agent_masks=np.stack(episode.masks) if episode.masks else np.zeros((0, size, size), bool),
-            frame_times=np.array(episode.frame_times, dtype=float),
-            sim_warnings=warnings,
-            reference=np.array(episode.targets),
-            initial_object_state=episode.initial_state,
-            final_object_state=final,
-        )
+        return episode.log.rollout(self.image_size, warnings, final)
 
     def execute(self, trajectory: Trajectory) -> Rollout:
         """Refuse a reference that leaves the box (before any motion), then track it period by period."""

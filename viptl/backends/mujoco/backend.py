@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
 
-from viptl.backends.base import Backend, Observation
+from viptl.backends.base import Backend, EpisodeLog, Observation
 from viptl.backends.mujoco.physics import Physics
 from viptl.backends.mujoco.scene import build_scene_xml
 from viptl.tasks.base import Task
@@ -17,19 +16,6 @@ from viptl.types import Rollout
 log = logging.getLogger(__name__)
 
 _GEOM = int(mujoco.mjtObj.mjOBJ_GEOM)  # a plain int: comparing an array with the enum is ~1000x slower
-
-
-@dataclass
-class _Episode:
-    """What an episode in progress has recorded (one entry per control step; frames when taken)."""
-
-    initial_state: np.ndarray
-    targets: list[np.ndarray]
-    step: int = 0
-    positions: list[np.ndarray] = field(default_factory=list)
-    frames: list[np.ndarray] = field(default_factory=list)
-    masks: list[np.ndarray] = field(default_factory=list)
-    frame_times: list[float] = field(default_factory=list)
 
 
 class MujocoBackend(Backend):
@@ -95,7 +81,7 @@ class MujocoBackend(Backend):
         self._render_radius = self._flex_render_radius(spec.flex_render_radius)
         self._agent_geoms = self.physics.agent_geom_ids()
         self._rgb: mujoco.Renderer | None = None
-        self._episode: _Episode | None = None
+        self._episode: EpisodeLog | None = None
 
     # ---------------------------------------------------------------------------- rendering
     def _renderer(self) -> mujoco.Renderer:
@@ -180,7 +166,7 @@ class MujocoBackend(Backend):
         self.reset()
         initial_state = np.array(self.task.object_state(self.physics), dtype=float, copy=True)
         self._move_to(start)
-        self._episode = _Episode(initial_state=initial_state, targets=[start])
+        self._episode = EpisodeLog(self.control_dt, self.fps, targets=[start], initial_state=initial_state)
         return self._observe()
 
     def step(self, target: np.ndarray) -> Observation:
@@ -200,18 +186,8 @@ class MujocoBackend(Backend):
         warnings = self.physics.instability_warnings()
         if warnings:
             log.warning("MuJoCo reported instability during the episode: %s", warnings)
-        size = self.image_size
-        return Rollout(
-            ee_positions=np.array(episode.positions),
-            dt=self.control_dt,
-            frames=np.stack(episode.frames) if episode.frames else np.zeros((0, size, size, 3), np.uint8),
-            agent_masks=np.stack(episode.masks) if episode.masks else np.zeros((0, size, size), bool),
-            frame_times=np.array(episode.frame_times, dtype=float),
-            sim_warnings=warnings,
-            reference=np.array(episode.targets),
-            initial_object_state=episode.initial_state,
-            final_object_state=np.array(self.task.object_state(self.physics), dtype=float, copy=True),
-        )
+        final = np.array(self.task.object_state(self.physics), dtype=float, copy=True)
+        return episode.rollout(self.image_size, warnings, final)
 
     def _target(self, target: np.ndarray, what: str) -> np.ndarray:
         target = np.array(target, dtype=float).reshape(-1)
@@ -222,18 +198,9 @@ class MujocoBackend(Backend):
     def _observe(self) -> Observation:
         """Record the current step's position (and frame, when one is due) into the episode."""
         episode = self._episode
-        position = self.physics.ee_position.copy()
-        episode.positions.append(position)
-        time = episode.step * self.control_dt
-        frame = mask = None
-        # Frame j is taken at the control step nearest to j / fps.
-        frame_time = len(episode.frame_times) * (1.0 / self.fps)
-        if self.render and episode.step == int(np.round(frame_time / self.control_dt)):
-            frame, mask = self.render_frame()
-            episode.frames.append(frame)
-            episode.masks.append(mask)
-            episode.frame_times.append(frame_time)
-        return Observation(time=time, ee_position=position, frame=frame, agent_mask=mask)
+        frame_time = episode.frame_due() if self.render else None
+        frame = self.render_frame() if frame_time is not None else None
+        return episode.record(self.physics.ee_position.copy(), frame, frame_time)
 
     def close(self) -> None:
         if self._rgb is not None:
