@@ -43,3 +43,14 @@ def test_run_py_with_the_real_arm_and_no_driver_stops_at_start_up_with_the_insta
     output = result.stdout + result.stderr
     assert result.returncode != 0 and "kortex_api" in output and "--no-deps" in output
     assert not (tmp_path / "run" / "trials.csv").exists() and not (tmp_path / "cache").exists()
+
+
+def test_the_real_arm_refuses_to_generate_play_or_a_demo():
+    from viptl.backends.kinova import KinovaBackend
+
+    cfg = compose_config(["backend=kinova"])
+    with pytest.raises(ValueError, match="play=recorded"):
+        KinovaBackend.check_inputs(cfg)
+    with pytest.raises(ValueError, match="demo.path"):
+        KinovaBackend.check_inputs(compose_config(["backend=kinova", "play=recorded", "play.robot=r.npz", "play.human=h.npz"]))
+    KinovaBackend.check_inputs(compose_config(["backend=kinova", "backend.arm=sim"]))  # the dry run generates them

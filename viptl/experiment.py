@@ -73,6 +73,9 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float | None:
         check = getattr(get_class(cfg[group]._target_), "check_config", None)
         if check is not None:
             check(cfg[group])
+    inputs = getattr(get_class(cfg.backend._target_), "check_inputs", None)  # a real robot needs recorded data
+    if inputs is not None:
+        inputs(cfg)
     request = resume_request(cfg.resume)
     hydra = _hydra()
     if isinstance(request, Path):

@@ -230,6 +230,21 @@ class KinovaBackend(Backend):
 
             check_kortex_available()
 
+    @staticmethod
+    def check_inputs(cfg) -> None:
+        """On the real arm, the run's demo and play must be recordings: refuse a config that would
+        generate them (by driving the arm for ten minutes of play, or a simulated hand that is not there)."""
+        if cfg.backend.get("arm", "kortex") != "kortex":
+            return
+        if not str(cfg.play.get("_target_", "")).endswith("RecordedPlay"):
+            raise ValueError(
+                "backend=kinova with the real arm learns from recorded play: record it with `python -m viptl.record play "
+                "--agent robot|human ...` and set play=recorded play.robot=<file> play.human=<file> (README: Real robot)."
+            )
+        if not cfg.demo.get("path"):
+            raise ValueError("backend=kinova with the real arm needs a recorded demo: `python -m viptl.record demo --out demo.mp4 "
+                             "backend=kinova`, then demo.path=demo.mp4.")
+
     def _open_camera(self, serial: str | None):
         from viptl.backends.kinova.camera import RealSenseCamera
 
@@ -309,6 +324,9 @@ class KinovaBackend(Backend):
         if start.shape != (3,) or not np.all(np.isfinite(start)):
             raise ValueError(f"begin_episode: start must be a finite (3,) position in metres, got {start}.")
         self.limits.check_trajectory(start[None], self.control_dt)
+        if self._watchdog is not None and self._watchdog.tripped:  # a new episode starts from rest, the arm stopped
+            log.warning("watchdog: the previous episode was stopped by the watchdog; starting a new one")
+            self._watchdog.tripped = False
         try:
             if hasattr(self.arm, "reset"):
                 self.arm.reset()
