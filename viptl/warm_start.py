@@ -69,11 +69,6 @@ class WarmStartSource:
         """(F_H, K, 2) keypoints in [0, 1] of every frame of the whole demo (all its periods)."""
         return self._keypoints.get()(self._demo.video.frames)
 
-    @property
-    def demo_fps(self) -> float:
-        """The demo video's frame rate, frames/s."""
-        return float(self._demo.video.fps)
-
 
 def play_period_frames(periods: PeriodEstimate, demo_fps: float, play_fps: float) -> float:
     """P, the demo's estimated period in robot-play frames: period (s) x play fps (frames/s).
