@@ -127,6 +127,7 @@ class Artifacts:
         self._play = _settings(play)
         self._perception = _settings(perception)
         self._scene: dict[str, Any] | None = None
+        self._fingerprints: dict[str, dict[str, Any]] = {}
 
     @classmethod
     def from_config(cls, cfg: DictConfig, task: Task, play_workers: int | None = None) -> "Artifacts":
@@ -185,10 +186,15 @@ class Artifacts:
         }
 
     def _play_fingerprint(self, embodiment: str) -> dict[str, Any]:
-        """What identifies recorded play besides its settings (the file's checksum), if the source says."""
-        fingerprint = getattr(get_class(self._play["_target_"]), "fingerprint", None) if "_target_" in self._play else None
-        value = None if fingerprint is None else fingerprint(self._play, embodiment)
-        return {} if value is None else {"recording_sha256": value}
+        """What identifies recorded play besides its settings (the file's checksum), if the source says.
+
+        Computed once per embodiment: every key of the chain asks for it, and a recording is large.
+        """
+        if embodiment not in self._fingerprints:
+            fingerprint = getattr(get_class(self._play["_target_"]), "fingerprint", None) if "_target_" in self._play else None
+            value = None if fingerprint is None else fingerprint(self._play, embodiment)
+            self._fingerprints[embodiment] = {} if value is None else {"recording_sha256": value}
+        return self._fingerprints[embodiment]
 
     @property
     def play_seed(self) -> int:

@@ -27,6 +27,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from viptl.mlp import seeded_mlp
+
 FORMAT_VERSION = 1  # of the file KeypointDynamics.save writes
 _STD_FLOOR = 1e-6  # a feature whose standard deviation is below this is only centred (its scale is 1)
 _EVAL_CHUNK = 65536  # rows per forward pass when evaluating a whole data set
@@ -182,7 +184,7 @@ class KeypointDynamics:
         self.n_inputs = 2 * self.n_keypoints + 6
         self.n_outputs = 2 * self.n_keypoints
         self.generator = torch.Generator().manual_seed(self.seed)
-        self.net = self._build()
+        self.net = seeded_mlp([self.n_inputs, *([self.hidden] * self.layers), self.n_outputs], self.generator)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=self.learning_rate, weight_decay=self.weight_decay)
         # Standardisation (float32 tensors), set by the first fit: x_std = (x - in_mean) / in_std,
         # change = out_mean + out_std * net(x_std).
@@ -192,21 +194,6 @@ class KeypointDynamics:
         self.out_std: torch.Tensor | None = None
         self._fold_key: tuple | None = None  # what _folded's cache was built from
         self._fold: tuple = ()
-
-    def _build(self) -> nn.Sequential:
-        """The MLP, initialised as torch's Linear default (U(-1/sqrt(fan_in), 1/sqrt(fan_in))) from self.generator."""
-        sizes = [self.n_inputs, *([self.hidden] * self.layers), self.n_outputs]
-        modules: list[nn.Module] = []
-        for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
-            linear = nn.Linear(a, b, device="meta").to_empty(device="cpu")  # no init from the global generator
-            bound = 1.0 / math.sqrt(a)
-            with torch.no_grad():
-                linear.weight.uniform_(-bound, bound, generator=self.generator)
-                linear.bias.uniform_(-bound, bound, generator=self.generator)
-            modules.append(linear)
-            if i < len(sizes) - 2:
-                modules.append(nn.ReLU())
-        return nn.Sequential(*modules)
 
     # ---------------------------------------------------------------- data to tensors
 

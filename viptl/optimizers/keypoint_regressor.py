@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from torch import nn
+
+from viptl.mlp import seeded_mlp
 
 __all__ = ["KeypointRegressor"]
 
@@ -44,18 +45,7 @@ class KeypointRegressor:
         self.batch_size = int(batch_size)
         self.weight_decay = float(weight_decay)
         self._generator = torch.Generator().manual_seed(int(seed))
-        sizes = [2 * self.n_keypoints] + [int(hidden)] * int(layers)
-        modules: list[nn.Module] = []
-        for a, b in zip(sizes[:-1], sizes[1:]):
-            modules += [nn.Linear(a, b), nn.ReLU()]
-        modules.append(nn.Linear(sizes[-1], 3))
-        self.net = nn.Sequential(*modules)
-        with torch.no_grad():  # initial weights from our generator, not torch's global one
-            for module in self.net:
-                if isinstance(module, nn.Linear):
-                    bound = 1.0 / np.sqrt(module.in_features)
-                    module.weight.uniform_(-bound, bound, generator=self._generator)
-                    module.bias.uniform_(-bound, bound, generator=self._generator)
+        self.net = seeded_mlp([2 * self.n_keypoints, *([int(hidden)] * int(layers)), 3], self._generator)
         self._stats: tuple[torch.Tensor, ...] | None = None
 
     def _inputs(self, keypoints: np.ndarray) -> torch.Tensor:
