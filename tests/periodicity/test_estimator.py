@@ -176,6 +176,39 @@ def test_lead_in_and_tail_are_not_counted_and_the_representative_period_is_insid
     assert SelfSimilarityPeriodEstimator(trim_ratio=0).estimate_frames(frames).n_periods > cycles
 
 
+@pytest.mark.parametrize("period,start_phase", [(19.2, 0.35), (16.7, 0.1)])
+def test_the_single_period_clip_starts_at_the_demos_phase(period, start_phase):
+    """A circle whose radius grows over the first cycle (stirring's onset), begun ``start_phase`` of a
+    period into the cycle: the clip is a later, steady cycle, and its first frame is at the demo's
+    first frame's phase (a skill built from it starts where the demonstrator started)."""
+    n = int(4.2 * period)
+    t = np.arange(n)
+    cycles = start_phase + t / period  # the true phase, in cycles
+    radius = 16.0 * np.minimum(1.0, 0.3 + 0.7 * t / period)
+    xs, ys = 32 + radius * np.cos(2 * np.pi * cycles), 32 + radius * np.sin(2 * np.pi * cycles)
+    frames = _blob_video(xs, ys, seed=6)
+    est = SelfSimilarityPeriodEstimator().estimate_frames(frames)
+    assert est.n_periods == 4 and est.first_frame == 0
+    offset = est.start_frame / period  # whole cycles after frame 0, to within a frame
+    assert round(offset) >= 1 and abs(offset - round(offset)) * period <= 1.0
+    assert single_period_clip(n, est).start == est.start_frame
+    # The rule before: the most representative period at any frame; it need not keep the phase.
+    anywhere = SelfSimilarityPeriodEstimator(clip_phase="any").estimate_frames(frames)
+    assert anywhere.period_frames == est.period_frames and anywhere.n_periods == est.n_periods
+    with pytest.raises(ValueError, match="clip_phase must be one of"):
+        SelfSimilarityPeriodEstimator(clip_phase="first")
+
+
+def test_the_clip_keeps_the_demos_phase_when_the_period_drifts():
+    """The period slows from 16 to 22 frames: whole cycles are counted by local periods, not by one global period."""
+    n = 150
+    inst = np.linspace(16.0, 22.0, n)
+    phase = 0.2 + np.concatenate([[0.0], np.cumsum(1.0 / inst)[:-1]])  # cycles at each frame
+    est = SelfSimilarityPeriodEstimator().estimate_frames(_circling(2 * np.pi * phase))
+    error = (phase[est.start_frame] - phase[0]) % 1.0
+    assert min(error, 1.0 - error) <= 0.08  # within 1.5 frames of a whole cycle
+
+
 def test_still_videos_are_refused():
     estimator = SelfSimilarityPeriodEstimator()
     with pytest.raises(ValueError, match="still video"):

@@ -29,8 +29,11 @@ A periodic video returns to similar frames every period. The estimator:
    is left out); less than half a period at either end is kept as a partial cycle;
 6. **counts cycles** as the annotators of real data sets do: the integral of 1 / P(t) over the
    repeating part, rounded down past ``partial_tolerance``. The period reported is the median
-   P(t) there, and the single-period clip starts where one period matches its neighbours best
-   (the most representative period, not necessarily the first).
+   P(t) there, and the single-period clip is the period that matches its neighbours best (the
+   most representative period, not necessarily the first). With ``clip_phase="demo"`` (default)
+   it is chosen among the counted cycles, whole numbers of local periods after the first repeating
+   frame, so it begins at the phase the demo begins at: a skill built from the clip starts where
+   the demonstrator started, which is what the keypoint objective compares it with.
 
 Refusals (``ValueError`` with the reason): too short a video, a still video, no repetition (no
 prominent peak, or self-similarity under ``min_confidence``), fewer than ``min_periods`` cycles.
@@ -235,7 +238,14 @@ class SelfSimilarityPeriodEstimator:
         local_span: length, in global periods, of the windows that estimate the local period.
         trim_ratio: frames whose match with the period before or after is under this fraction of
             the clip's median match are outside the repeating part (0: count the whole video).
+        clip_phase: where the single-period clip may start. ``"demo"``: at a counted cycle's first
+            frame (a whole number of local periods after the repeating part's first frame), so the
+            clip has the demo's starting phase. ``"any"``: at any frame (the most representative
+            period whatever its phase; the rule before 2026-12-17, which cut stirring's demo 0.35
+            of a period off its starting phase).
     """
+
+    CLIP_PHASES = ("demo", "any")
 
     def __init__(
         self,
@@ -252,6 +262,7 @@ class SelfSimilarityPeriodEstimator:
         period_drift: float = 1.6,
         local_span: float = 2.5,
         trim_ratio: float = 0.5,
+        clip_phase: str = "demo",
     ) -> None:
         if min_period_frames < 2:
             raise ValueError(f"periodicity.min_period_frames must be >= 2, got {min_period_frames}.")
@@ -269,6 +280,11 @@ class SelfSimilarityPeriodEstimator:
             raise ValueError(f"periodicity.local_span must be >= 2 periods, got {local_span}.")
         if not 0.0 <= trim_ratio < 1.0:
             raise ValueError(f"periodicity.trim_ratio must be in [0, 1), got {trim_ratio}.")
+        if clip_phase not in self.CLIP_PHASES:
+            raise ValueError(
+                f"periodicity.clip_phase must be one of {list(self.CLIP_PHASES)} (demo: the clip starts at the demo's "
+                f"phase; any: at any frame), got {clip_phase!r}."
+            )
         self.min_period_frames = int(min_period_frames)
         self.min_periods = int(min_periods)
         self.peak_tolerance = float(peak_tolerance)
@@ -282,6 +298,7 @@ class SelfSimilarityPeriodEstimator:
         self.period_drift = float(period_drift)
         self.local_span = float(local_span)
         self.trim_ratio = float(trim_ratio)
+        self.clip_phase = str(clip_phase)
 
     # ------------------------------------------------------------------------------ entry points
     def estimate_frames(self, frames: np.ndarray) -> PeriodEstimate:
@@ -420,7 +437,8 @@ class SelfSimilarityPeriodEstimator:
             raise ValueError(
                 f"The demo shows {exact:.1f} periods of {period:.1f} frames; at least {self.min_periods} are needed."
             )
-        start = self._representative_start(corr, period, first, stop)
+        allowed = _cycle_starts(local, first, stop) if self.clip_phase == "demo" else None
+        start = self._representative_start(corr, period, first, stop, allowed)
         return PeriodEstimate(
             period_frames=period, n_periods=count, periods_exact=exact, confidence=float(confidence),
             start_frame=start, first_frame=int(first), stop_frame=int(stop),
@@ -506,12 +524,21 @@ class SelfSimilarityPeriodEstimator:
         return first, stop
 
     @staticmethod
-    def _representative_start(corr: _WindowedCorrelation, period: float, first: int, stop: int) -> int:
-        """First frame of the period in [first, stop) most similar to the periods before and after it."""
+    def _representative_start(
+        corr: _WindowedCorrelation, period: float, first: int, stop: int, allowed: np.ndarray | None = None
+    ) -> int:
+        """First frame of the period in [first, stop) most similar to the periods before and after it.
+
+        ``allowed``: the frames it may start at (None: any frame).
+        """
         lag = int(round(period))
         starts = np.arange(first, stop - lag + 1)
-        if len(starts) <= 1 or lag < 1:
+        if allowed is not None:
+            starts = starts[np.isin(starts, allowed)]
+        if len(starts) == 0 or lag < 1:
             return int(first)
+        if len(starts) == 1:
+            return int(starts[0])
         n = corr.n
         score = np.zeros(len(starts))
         count = np.zeros(len(starts))
@@ -525,6 +552,17 @@ class SelfSimilarityPeriodEstimator:
             count[behind] += 1
         score = np.where(count > 0, score / np.maximum(count, 1), -np.inf)
         return int(starts[int(np.argmax(score))])
+
+
+def _cycle_starts(local: np.ndarray, first: int, stop: int) -> np.ndarray:
+    """Frames at which the counted cycles begin: nearest to 0, 1, 2, ... local periods after ``first``.
+
+    ``local``: (F,) local period per frame; the phase after frame ``first + j`` is the sum of 1 / P(t)
+    over the j frames before it, as the cycles are counted.
+    """
+    phase = np.concatenate([[0.0], np.cumsum(1.0 / local[first:stop])])
+    whole = np.arange(int(np.floor(phase[-1])) + 1)
+    return first + np.abs(phase[None, :] - whole[:, None]).argmin(axis=1)
 
 
 def single_period_clip(n_frames: int, estimate: PeriodEstimate, start: int | None = None) -> slice:
