@@ -125,7 +125,7 @@ def test_seeded_turbo_argument_validation(kwargs, match):
 # ----------------------------------------------------------------------------- the viptl options
 def _viptl(seed: int) -> ViPTLOptimizer:
     return ViPTLOptimizer(WAYPOINT_BOUNDS, seed=seed, warm_start=random_walk_play(), imagined=SMALL_IMAGINED, n_warm=4,
-                          n_candidates=128, n_pool_candidates=32)
+                          n_candidates=128, n_pool_candidates=32, regressor_steps=200)
 
 
 def _paper(seed: int) -> ViPTLPaperOptimizer:
@@ -136,7 +136,12 @@ def _paper(seed: int) -> ViPTLPaperOptimizer:
 @pytest.mark.parametrize("make", [_viptl, _paper], ids=["viptl", "viptl_paper"])
 def test_viptl_options_are_deterministic_by_seed(make):
     opt = assert_deterministic_by_seed(make, _bowl, 9)
-    np.testing.assert_allclose(opt.X[:4], opt.candidates.waypoints[:4].reshape(4, -1))
+    imagined = opt.candidates.waypoints.reshape(len(opt.candidates.waypoints), -1)
+    if isinstance(opt, ViPTLOptimizer):  # the regressed skill first, then the best imagined candidates
+        np.testing.assert_allclose(opt.X[0], opt.seeds[0])
+        np.testing.assert_allclose(opt.X[1:4], imagined[:3])
+    else:
+        np.testing.assert_allclose(opt.X[:4], imagined[:4])
 
 
 def test_viptl_records_its_warm_start_and_region(tmp_path):
@@ -147,7 +152,35 @@ def test_viptl_records_its_warm_start_and_region(tmp_path):
     assert summary["restarts"] == 0 and summary["restart_seeds"] == [opt.restart_order()[0]]
     (path,) = opt.save_artifacts(tmp_path)
     with np.load(path) as saved:
-        assert int(saved["segment_steps"]) == 5 and int(saved["n_warm"]) == 4
+        assert int(saved["segment_steps"]) == 5 and int(saved["n_warm"]) == 3  # the regressed skill, then 3 candidates
+
+
+def test_the_first_warm_trial_is_the_regressed_skill(tmp_path):
+    """The play's keypoints are a linear function of the end effector's x, y: the network fitted to
+    them maps V_H*'s keypoints back to the positions the clip was recorded at, and the first trial
+    runs those at the waypoint phases; the imagined candidates follow in rank order."""
+    from viptl.objectives.keypoint import progress_indices
+
+    data = random_walk_play()
+    opt = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=4,
+                         n_candidates=128, regressor_steps=1500)
+    frame = int(np.flatnonzero((data.play_keypoints == data.clip_keypoints[0]).all(axis=(1, 2)))[0])
+    clip_positions = data.ee_positions[frame + np.arange(len(data.clip_keypoints))]
+    expected = clip_positions[progress_indices(len(clip_positions), 5)]
+    first = opt.ask().reshape(5, 3)
+    assert np.abs(first[:, :2] - expected[:, :2]).max() < 0.01  # metres; z is not seen by these keypoints
+    opt.tell(first.reshape(-1), -1.0)
+    np.testing.assert_allclose(opt.ask(), opt.candidates.waypoints[0].reshape(-1))
+    summary = opt.describe()
+    assert summary["regressed_seed"]["train_frames"] > 0 and summary["n_warm"] == 4
+    (path,) = opt.save_artifacts(tmp_path)
+    with np.load(path) as saved:
+        assert int(saved["n_warm"]) == 3  # imagined candidates among the warm trials
+    without = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=4,
+                             n_candidates=128, regressed_seed=False)
+    np.testing.assert_allclose(without.ask(), opt.candidates.waypoints[0].reshape(-1))
+    with pytest.raises(ValueError, match="regressed_seed=true needs the robot play"):
+        ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=opt.candidates, n_warm=4)
 
 
 def test_viptl_needs_its_warm_start():
@@ -183,7 +216,7 @@ def test_viptl_beats_random_search_and_its_warm_start_on_a_seeded_problem():
     best, random_best = [], []
     for seed in BENCH_SEEDS:
         f, candidates, bounds = seeded_problem(seed)
-        opt = ViPTLOptimizer(bounds, seed=seed, warm_start=candidates, n_candidates=1000, refit_every=10)
+        opt = ViPTLOptimizer(bounds, seed=seed, warm_start=candidates, n_candidates=1000, refit_every=10, regressed_seed=False)
         run_optimizer(opt, f, BENCH_TRIALS)
         rs = RandomSearch(bounds, seed=seed)
         run_optimizer(rs, f, BENCH_TRIALS)

@@ -6,7 +6,12 @@ ranked list of candidate waypoint vectors. :class:`ViPTLOptimizer` searches arou
 :class:`~viptl.optimizers.seeded_turbo.SeededTuRBO` (TuRBO-1's trust region, seeded by the
 candidates):
 
-1. Trials 1 .. ``n_warm``: the ``n_warm`` best candidates, in rank order.
+1. Trials 1 .. ``n_warm``: with ``regressed_seed`` (default), first the skill Direct Imitation
+   would execute (:class:`~viptl.optimizers.direct.DirectImitation`: a network from a frame's
+   keypoints to the end effector's position, trained on the same robot play, applied to V_H*),
+   then the ``n_warm - 1`` best imagined candidates, in rank order (without it: the ``n_warm``
+   best candidates). Both read only the play and the demo; the first trust region is centred on
+   whichever of them scored best.
 2. Then a trust region: a box in the unit cube of the search bounds, of side ``length`` scaled
    per coordinate by the model's ARD lengthscales (geometric mean 1), centred on the best
    observation of the current restart; the first one has side ``length_init`` around the best
@@ -57,6 +62,7 @@ import numpy as np
 
 from viptl.objectives.base import CompositeForm
 from viptl.checks import integer
+from viptl.optimizers.direct import DirectImitation
 from viptl.optimizers.imagined import ImaginedCandidates, ImaginedTrajectories, WarmStartData, candidate_points
 from viptl.optimizers.seeded_turbo import SeededTuRBO
 
@@ -84,6 +90,9 @@ class ViPTLOptimizer(SeededTuRBO):
             waypoints (the policy's onset when it is searched; given by the experiment).
         model: "composite" (a GP on the objective's features) or "scalar" (a GP on its value).
         acquisition: "mean" (composite: the composed mean's maximiser), "thompson" or "ucb".
+        regressed_seed: make the first warm trial the keypoint -> position network's skill (needs
+            the play data: ``warm_start`` must not be ready candidates).
+        regressor_steps: the network's Adam steps (as ``optimizer=direct``'s ``steps``).
         **search: the trust region's settings, as for :class:`SeededTuRBO` (``length_init``,
             ``length_min``, ``length_max``, ``success_tolerance``, ``failure_tolerance``,
             ``n_candidates``, ``beta``, ``refit_every``).
@@ -108,21 +117,38 @@ class ViPTLOptimizer(SeededTuRBO):
         candidate_suffix: np.ndarray | None = None,
         model: str = "composite",
         acquisition: str = "mean",
+        regressed_seed: bool = True,
+        regressor_steps: int = 3000,
         **search: Any,
     ) -> None:
         imagined = imagined or ImaginedTrajectories()
         if integer("n_warm", n_warm, 1) > imagined.n_top:
             raise ValueError(f"n_warm ({n_warm}) cannot exceed the imagined candidates' n_top ({imagined.n_top}).")
+        if callable(warm_start):
+            warm_start = warm_start()
+        self.regressed: dict | None = None
         self.candidates, seeds = candidate_points(bounds, warm_start, imagined, seed, self.option, candidate_suffix)
+        if regressed_seed:
+            if not isinstance(warm_start, WarmStartData):
+                raise ValueError(
+                    f"optimizer.regressed_seed=true needs the robot play (WarmStartData), not "
+                    f"{type(warm_start).__name__}; set optimizer.regressed_seed=false to start from ready candidates."
+                )
+            direct = DirectImitation(bounds, seed, warm_start=warm_start, candidate_suffix=candidate_suffix, steps=regressor_steps)
+            seeds = np.concatenate([direct.predict_point()[None], seeds])
+            self.regressed = direct.describe()
         super().__init__(
             bounds=bounds, seed=seed, seeds=seeds, n_warm=n_warm, n_seed_samples=n_pool_candidates,
             seed_scale=candidate_scale, objective_form=objective_form, model=model, acquisition=acquisition, **search,
         )
 
     def save_artifacts(self, folder: Path) -> list[Path]:
-        """``imagined_candidates.npz`` (see :meth:`ImaginedCandidates.save`)."""
-        return [self.candidates.save(Path(folder) / "imagined_candidates.npz", self.n_warm)]
+        """``imagined_candidates.npz`` (see :meth:`ImaginedCandidates.save`; its ``n_warm`` counts the
+        imagined candidates the warm trials ran, one fewer than ``n_warm`` with the regressed seed)."""
+        n_imagined = self.n_warm - (self.regressed is not None)
+        return [self.candidates.save(Path(folder) / "imagined_candidates.npz", n_imagined)]
 
     def describe(self) -> dict:
         """The warm start's figures (T_s used included) and the trust region's state, for the run's summary."""
-        return {"warm_start": self.candidates.summary(), "n_warm": self.n_warm, **super().describe()}
+        regressed = {} if self.regressed is None else {"regressed_seed": self.regressed}
+        return {"warm_start": self.candidates.summary(), **regressed, "n_warm": self.n_warm, **super().describe()}
