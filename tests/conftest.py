@@ -40,12 +40,15 @@ TINY_VIPTL = [
     "optimizer.imagined.n_top=5",
     "optimizer.imagined.d_seg_fraction=10",
 ]
-TINY = [*TINY_BASE, *TINY_VIPTL]
+# viptl's own: a short regression for its first warm trial, a second time scale that 2 s of play holds.
+TINY_VIPTL_ONLY = ["optimizer.regressor_steps=50", "optimizer.extra_segment_steps=[4]"]
+TINY = [*TINY_BASE, *TINY_VIPTL, *TINY_VIPTL_ONLY]
 
 
 def tiny(optimizer: str = "viptl") -> list[str]:
     """TINY with ``optimizer`` chosen (the imagined warm start's tiny settings for viptl and viptl_paper)."""
-    return [*TINY_BASE, f"optimizer={optimizer}", *(TINY_VIPTL if optimizer in ("viptl", "viptl_paper") else [])]
+    own = TINY_VIPTL_ONLY if optimizer == "viptl" else []
+    return [*TINY_BASE, f"optimizer={optimizer}", *(TINY_VIPTL if optimizer in ("viptl", "viptl_paper") else []), *own]
 
 
 def compose_config(overrides: list[str] | tuple[str, ...] = (), cache_dir: str | Path | None = None):

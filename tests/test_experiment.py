@@ -42,14 +42,17 @@ def test_tiny_run_writes_the_run_folder(tmp_path):
     periodicity = json.loads((tmp_path / "periodicity.json").read_text())
     assert periodicity["estimator"] == "SelfSimilarityPeriodEstimator" and periodicity["n_periods"] == 2
     assert summary["periodicity"] == periodicity and (tmp_path / "demo_period.mp4").stat().st_size > 0
-    # The viptl optimizer's first trials were its imagined candidates.
-    assert summary["optimizer"] == "ViPTLOptimizer" and summary["optimizer_state"]["warm_start"]["candidates"] == 5
+    # The viptl optimizer's first trial was the regressed skill, the second its best imagined candidate.
+    state = summary["optimizer_state"]
+    assert summary["optimizer"] == "ViPTLOptimizer" and state["warm_start"]["candidates"] == 5
+    assert state["regressed_seed"]["train_frames"] > 0 and state["warm_trials_per_scale"] == [1, 0]
     with np.load(tmp_path / "imagined_candidates.npz") as saved:
         waypoints, distances = saved["waypoints"], saved["distances"]
     assert waypoints.shape == (5, 7, 3) and np.all(np.diff(distances) >= 0)
-    for k in range(2):  # optimizer.n_warm=2: trials 1 and 2 are the two best candidates
-        executed = np.array([[rows[k][f"w{i + 1}_{a}"] for a in "xyz"] for i in range(7)])
-        np.testing.assert_allclose(executed, waypoints[k], rtol=1e-5, atol=1e-6)
+    assert (tmp_path / "imagined_candidates_ts4.npz").is_file()
+    executed = [np.array([[rows[k][f"w{i + 1}_{a}"] for a in "xyz"] for i in range(7)]) for k in range(2)]
+    np.testing.assert_allclose(executed[1], waypoints[0], rtol=1e-5, atol=1e-6)  # optimizer.n_warm=2
+    assert not np.allclose(executed[0], waypoints[0])
 
     # The saved best policy reproduces the best trial's waypoints.
     skill = RhythmicSkill.load(tmp_path / "best_policy.npz")

@@ -138,8 +138,8 @@ def test_viptl_options_are_deterministic_by_seed(make):
     opt = assert_deterministic_by_seed(make, _bowl, 9)
     imagined = opt.candidates.waypoints.reshape(len(opt.candidates.waypoints), -1)
     if isinstance(opt, ViPTLOptimizer):  # the regressed skill first, then the best imagined candidates
-        np.testing.assert_allclose(opt.X[0], opt.seeds[0])
-        np.testing.assert_allclose(opt.X[1:4], imagined[:3])
+        np.testing.assert_allclose(opt.X[:4], opt.seeds[:4])
+        np.testing.assert_allclose(opt.X[1], imagined[0])
     else:
         np.testing.assert_allclose(opt.X[:4], imagined[:4])
 
@@ -150,9 +150,12 @@ def test_viptl_records_its_warm_start_and_region(tmp_path):
     summary = opt.describe()
     assert summary["warm_start"]["segment_steps"] == 5 and summary["n_warm"] == 4
     assert summary["restarts"] == 0 and summary["restart_seeds"] == [opt.restart_order()[0]]
-    (path,) = opt.save_artifacts(tmp_path)
+    assert summary["warm_trials_per_scale"] == [2, 1]  # the regressed skill, then T_s = 5, 10, 5
+    path, extra = opt.save_artifacts(tmp_path)
     with np.load(path) as saved:
-        assert int(saved["segment_steps"]) == 5 and int(saved["n_warm"]) == 3  # the regressed skill, then 3 candidates
+        assert int(saved["segment_steps"]) == 5 and int(saved["n_warm"]) == 2
+    with np.load(extra) as saved:
+        assert int(saved["segment_steps"]) == 10 and int(saved["n_warm"]) == 1
 
 
 def test_the_first_warm_trial_is_the_regressed_skill(tmp_path):
@@ -163,7 +166,7 @@ def test_the_first_warm_trial_is_the_regressed_skill(tmp_path):
 
     data = random_walk_play()
     opt = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=4,
-                         n_candidates=128, regressor_steps=1500)
+                         n_candidates=128, regressor_steps=1500, extra_segment_steps=[])
     frame = int(np.flatnonzero((data.play_keypoints == data.clip_keypoints[0]).all(axis=(1, 2)))[0])
     clip_positions = data.ee_positions[frame + np.arange(len(data.clip_keypoints))]
     expected = clip_positions[progress_indices(len(clip_positions), 5)]
@@ -181,6 +184,34 @@ def test_the_first_warm_trial_is_the_regressed_skill(tmp_path):
     np.testing.assert_allclose(without.ask(), opt.candidates.waypoints[0].reshape(-1))
     with pytest.raises(ValueError, match="regressed_seed=true needs the robot play"):
         ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=opt.candidates, n_warm=4)
+
+
+def test_warm_trials_alternate_between_time_scales(tmp_path):
+    """With extra_segment_steps, the candidates of each T_s are made as a run at that T_s alone would
+    make them, and the warm trials take the best of each in turn."""
+    data = random_walk_play()
+    opt = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=5, n_candidates=128,
+                         regressed_seed=False, extra_segment_steps=[8, 5])  # T_s = 5 is the first scale's: not repeated
+    (extra,) = opt.extra_candidates
+    alone = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, n_warm=5, n_candidates=128, regressed_seed=False,
+                           extra_segment_steps=[], imagined=ImaginedTrajectories(n_segments=4, segment_steps=8,
+                                                                                   n_imagined=200, n_top=12))
+    assert extra.segment_steps == 8
+    np.testing.assert_allclose(extra.waypoints, alone.candidates.waypoints)
+    first, second = (c.waypoints.reshape(len(c.waypoints), -1) for c in (opt.candidates, extra))
+    asked = [opt.ask() for _ in range(5)]
+    for x in asked:
+        opt.tell(x, -float(np.sum(x**2)))
+    np.testing.assert_allclose(np.stack(asked), np.stack([first[0], second[0], first[1], second[1], first[2]]))
+    assert opt.warm_trials_per_scale() == [3, 2] and opt.describe()["warm_start_extra"][0]["segment_steps"] == 8
+    paths = opt.save_artifacts(tmp_path)
+    assert [p.name for p in paths] == ["imagined_candidates.npz", "imagined_candidates_ts8.npz"]
+    with np.load(paths[1]) as saved:
+        assert int(saved["n_warm"]) == 2 and int(saved["segment_steps"]) == 8
+    with pytest.raises(ValueError, match="extra_segment_steps needs the robot play"):
+        ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=opt.candidates, n_warm=4, regressed_seed=False)
+    with pytest.raises(ValueError, match="extra_segment_steps"):
+        ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=4, extra_segment_steps=[1])
 
 
 def test_viptl_needs_its_warm_start():
@@ -216,7 +247,8 @@ def test_viptl_beats_random_search_and_its_warm_start_on_a_seeded_problem():
     best, random_best = [], []
     for seed in BENCH_SEEDS:
         f, candidates, bounds = seeded_problem(seed)
-        opt = ViPTLOptimizer(bounds, seed=seed, warm_start=candidates, n_candidates=1000, refit_every=10, regressed_seed=False)
+        opt = ViPTLOptimizer(bounds, seed=seed, warm_start=candidates, n_candidates=1000, refit_every=10, regressed_seed=False,
+                             extra_segment_steps=[])
         run_optimizer(opt, f, BENCH_TRIALS)
         rs = RandomSearch(bounds, seed=seed)
         run_optimizer(rs, f, BENCH_TRIALS)

@@ -54,7 +54,8 @@ The paper's search (GP-UCB over pools,
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import copy
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -67,6 +68,13 @@ from viptl.optimizers.imagined import ImaginedCandidates, ImaginedTrajectories, 
 from viptl.optimizers.seeded_turbo import SeededTuRBO
 
 __all__ = ["ViPTLOptimizer"]
+
+
+def _with_steps(imagined: ImaginedTrajectories, steps: int) -> ImaginedTrajectories:
+    """A copy of ``imagined`` at a fixed T_s of ``steps`` play frames."""
+    other = copy.copy(imagined)
+    other.segment_steps = int(steps)
+    return other
 
 
 class ViPTLOptimizer(SeededTuRBO):
@@ -93,6 +101,9 @@ class ViPTLOptimizer(SeededTuRBO):
         regressed_seed: make the first warm trial the keypoint -> position network's skill (needs
             the play data: ``warm_start`` must not be ready candidates).
         regressor_steps: the network's Adam steps (as ``optimizer=direct``'s ``steps``).
+        extra_segment_steps: further T_s values (play frames per segment; 10 is the paper's, which
+            squeezes 9 s of play into one period) whose imagined candidates alternate with those at
+            ``imagined.segment_steps`` in the warm trials and the restarts ([]: one time scale).
         **search: the trust region's settings, as for :class:`SeededTuRBO` (``length_init``,
             ``length_min``, ``length_max``, ``success_tolerance``, ``failure_tolerance``,
             ``n_candidates``, ``beta``, ``refit_every``).
@@ -119,6 +130,7 @@ class ViPTLOptimizer(SeededTuRBO):
         acquisition: str = "mean",
         regressed_seed: bool = True,
         regressor_steps: int = 3000,
+        extra_segment_steps: Sequence[int] = (10,),
         **search: Any,
     ) -> None:
         imagined = imagined or ImaginedTrajectories()
@@ -128,27 +140,59 @@ class ViPTLOptimizer(SeededTuRBO):
             warm_start = warm_start()
         self.regressed: dict | None = None
         self.candidates, seeds = candidate_points(bounds, warm_start, imagined, seed, self.option, candidate_suffix)
-        if regressed_seed:
-            if not isinstance(warm_start, WarmStartData):
+        needs_play = {"regressed_seed=true": regressed_seed, "extra_segment_steps": len(extra_segment_steps) > 0}
+        for name, wanted in needs_play.items():
+            if wanted and not isinstance(warm_start, WarmStartData):
+                key = "regressed_seed=false" if name.startswith("regressed") else "extra_segment_steps=[]"
                 raise ValueError(
-                    f"optimizer.regressed_seed=true needs the robot play (WarmStartData), not "
-                    f"{type(warm_start).__name__}; set optimizer.regressed_seed=false to start from ready candidates."
+                    f"optimizer.{name} needs the robot play (WarmStartData), not {type(warm_start).__name__}; "
+                    f"set optimizer.{key} to start from ready candidates."
                 )
+        # Further time scales: their candidates alternate with the first scale's, best first.
+        self.extra_candidates: list[ImaginedCandidates] = []
+        ranked = [seeds]
+        for steps in extra_segment_steps:
+            steps = integer("extra_segment_steps", steps, 2)
+            if steps in [c.segment_steps for c in (self.candidates, *self.extra_candidates)]:
+                continue
+            candidates, points = candidate_points(
+                bounds, warm_start, _with_steps(imagined, steps),
+                seed, self.option, candidate_suffix,
+            )
+            self.extra_candidates.append(candidates)
+            ranked.append(points)
+        self._scale_of_seed = np.concatenate([np.full(len(r), i) for i, r in enumerate(ranked)])
+        order = np.argsort(np.concatenate([np.arange(len(r)) for r in ranked]), kind="stable")
+        seeds, self._scale_of_seed = np.concatenate(ranked)[order], self._scale_of_seed[order]
+        if regressed_seed:
             direct = DirectImitation(bounds, seed, warm_start=warm_start, candidate_suffix=candidate_suffix, steps=regressor_steps)
             seeds = np.concatenate([direct.predict_point()[None], seeds])
+            self._scale_of_seed = np.concatenate([[-1], self._scale_of_seed])
             self.regressed = direct.describe()
         super().__init__(
             bounds=bounds, seed=seed, seeds=seeds, n_warm=n_warm, n_seed_samples=n_pool_candidates,
             seed_scale=candidate_scale, objective_form=objective_form, model=model, acquisition=acquisition, **search,
         )
 
+    def warm_trials_per_scale(self) -> list[int]:
+        """How many of the ``n_warm`` warm trials each time scale's candidates ran (first scale first)."""
+        warm = self._scale_of_seed[: self.n_warm]
+        return [int((warm == i).sum()) for i in range(1 + len(self.extra_candidates))]
+
     def save_artifacts(self, folder: Path) -> list[Path]:
-        """``imagined_candidates.npz`` (see :meth:`ImaginedCandidates.save`; its ``n_warm`` counts the
-        imagined candidates the warm trials ran, one fewer than ``n_warm`` with the regressed seed)."""
-        n_imagined = self.n_warm - (self.regressed is not None)
-        return [self.candidates.save(Path(folder) / "imagined_candidates.npz", n_imagined)]
+        """``imagined_candidates.npz``, and ``imagined_candidates_ts<T_s>.npz`` per further time scale (see
+        :meth:`ImaginedCandidates.save`; ``n_warm`` there counts the warm trials that ran its candidates)."""
+        counts = self.warm_trials_per_scale()
+        paths = [self.candidates.save(Path(folder) / "imagined_candidates.npz", counts[0])]
+        for candidates, count in zip(self.extra_candidates, counts[1:]):
+            paths.append(candidates.save(Path(folder) / f"imagined_candidates_ts{candidates.segment_steps}.npz", count))
+        return paths
 
     def describe(self) -> dict:
         """The warm start's figures (T_s used included) and the trust region's state, for the run's summary."""
         regressed = {} if self.regressed is None else {"regressed_seed": self.regressed}
-        return {"warm_start": self.candidates.summary(), **regressed, "n_warm": self.n_warm, **super().describe()}
+        extra = {"warm_start_extra": [c.summary() for c in self.extra_candidates]} if self.extra_candidates else {}
+        return {
+            "warm_start": self.candidates.summary(), **extra, **regressed, "n_warm": self.n_warm,
+            "warm_trials_per_scale": self.warm_trials_per_scale(), **super().describe(),
+        }
