@@ -150,12 +150,10 @@ def test_viptl_records_its_warm_start_and_region(tmp_path):
     summary = opt.describe()
     assert summary["warm_start"]["segment_steps"] == 5 and summary["n_warm"] == 4
     assert summary["restarts"] == 0 and summary["restart_seeds"] == [opt.restart_order()[0]]
-    assert summary["warm_trials_per_scale"] == [2, 1]  # the regressed skill, then T_s = 5, 10, 5
-    path, extra = opt.save_artifacts(tmp_path)
+    assert summary["warm_trials_per_scale"] == [3]  # the regressed skill, then 3 candidates
+    (path,) = opt.save_artifacts(tmp_path)
     with np.load(path) as saved:
-        assert int(saved["segment_steps"]) == 5 and int(saved["n_warm"]) == 2
-    with np.load(extra) as saved:
-        assert int(saved["segment_steps"]) == 10 and int(saved["n_warm"]) == 1
+        assert int(saved["segment_steps"]) == 5 and int(saved["n_warm"]) == 3
 
 
 def test_the_first_warm_trial_is_the_regressed_skill(tmp_path):
@@ -209,7 +207,7 @@ def test_warm_trials_alternate_between_time_scales(tmp_path):
     with np.load(paths[1]) as saved:
         assert int(saved["n_warm"]) == 2 and int(saved["segment_steps"]) == 8
     with pytest.raises(ValueError, match="extra_segment_steps needs the robot play"):
-        ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=opt.candidates, n_warm=4, regressed_seed=False)
+        ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=opt.candidates, n_warm=4, regressed_seed=False, extra_segment_steps=[10])
     with pytest.raises(ValueError, match="extra_segment_steps"):
         ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=4, extra_segment_steps=[1])
 

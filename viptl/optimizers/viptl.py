@@ -103,7 +103,9 @@ class ViPTLOptimizer(SeededTuRBO):
         regressor_steps: the network's Adam steps (as ``optimizer=direct``'s ``steps``).
         extra_segment_steps: further T_s values (play frames per segment; 10 is the paper's, which
             squeezes 9 s of play into one period) whose imagined candidates alternate with those at
-            ``imagined.segment_steps`` in the warm trials and the restarts ([]: one time scale).
+            ``imagined.segment_steps`` in the warm trials and the restarts (default []: one time
+            scale). Measured with [10] (keypoint objective, 5 runs per task, score at 50): wiping
+            0.891 against 0.871, stirring 0.674 against 0.671, the rope 0.085 against 0.139.
         **search: the trust region's settings, as for :class:`SeededTuRBO` (``length_init``,
             ``length_min``, ``length_max``, ``success_tolerance``, ``failure_tolerance``,
             ``n_candidates``, ``beta``, ``refit_every``).
@@ -130,7 +132,7 @@ class ViPTLOptimizer(SeededTuRBO):
         acquisition: str = "mean",
         regressed_seed: bool = True,
         regressor_steps: int = 3000,
-        extra_segment_steps: Sequence[int] = (10,),
+        extra_segment_steps: Sequence[int] = (),
         **search: Any,
     ) -> None:
         imagined = imagined or ImaginedTrajectories()
