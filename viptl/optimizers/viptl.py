@@ -38,15 +38,15 @@ min(100 d, 5000) points (the starts of the mean's optimisation are the best of t
 ``n_pool_candidates`` = 0 points, ``candidate_scale`` = 0.05 (unit cube).
 
 Measured with ``benchmarks/compare_optimizers.py`` (50 trials; 5 runs per task: seeds 0-2 and
-demo seeds 1, 2; ``policy.workspace=clip``; best score by objective at trial 50, mean +- std):
+demo seeds 1, 2; ``policy.workspace=clip``; best score by objective at trial 50, mean +- std;
+``benchmarks/results/``):
 
-- oracle objective: wiping 0.970 +- 0.015, rope 0.900 +- 0.032, stirring 0.873 +- 0.023. The
-  previous default (a scalar GP with Thompson sampling, with ``workspace=scale``) reached 0.756 on
-  wiping and 0.491 on stirring.
-- keypoint objective: wiping 0.745 +- 0.139, rope 0.119 +- 0.111, stirring 0.480 +- 0.016 (bo:
-  0.558, 0.132, 0.033). On the rope and stirring the kept executions reach a keypoint distance as
-  low as the demonstrator's own motion's (seed 0: -0.0061 vs -0.0061, -0.032 vs -0.043): there
-  the objective, not the search, is the limit.
+- keypoint objective, 2026-12-17: wiping 0.871 +- 0.036, rope 0.139 +- 0.074, stirring 0.671 +-
+  0.022 (bo: 0.558, 0.068, 0.168). Without the regressed first trial and with the clip at any
+  phase: 0.745, 0.158, 0.650.
+- oracle objective, before the regressed first trial: wiping 0.970 +- 0.015, rope 0.903 +- 0.041,
+  stirring 0.868 +- 0.027. The previous default (a scalar GP with Thompson sampling, with
+  ``workspace=scale``) reached 0.756 on wiping and 0.491 on stirring.
 
 The paper's search (GP-UCB over pools,
 ``beta`` = 0.1) is ``optimizer=viptl_paper`` (:mod:`viptl.optimizers.viptl_paper`).
