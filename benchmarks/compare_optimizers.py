@@ -19,8 +19,11 @@ The figure of a run after k trials is the hidden score of the execution it would
 best trial by objective among the first k (``best_score`` in ``trials.csv``), against its demo's
 exemplary trajectory. The table gives its mean +- std over the runs, the share of runs whose
 kept execution (after the last trial) achieved the task's effect, the largest tracking error
-of the kept executions (mm: executed vs planned position), and the median seconds per trial.
-Targets, for every task: viptl >= 0.85 at trial 50 and >= 0.7 at trial 10 over its 5 runs
+of the kept executions (mm: executed vs planned position), the median seconds per trial, and
+"objective ~ score": the median over runs of Spearman's rank correlation between the objective and
+the hidden score over the trials each run made (near 1: the objective ranked what the method
+tried as the score does, so the search limits it; low: the objective does; "-" where every trial
+scored alike, e.g. Direct Imitation's). Targets, for every task: viptl >= 0.85 at trial 50 and >= 0.7 at trial 10 over its 5 runs
 (3 seeds + 2 demo seeds), the effect in >= 4 of 5, ahead of bo, turbo and random by >= 0.1 at
 trial 50; kept skills tracked within 10 mm. With ``objective=trajectory``: viptl >= 0.9 at 50.
 
@@ -42,6 +45,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import spearmanr
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from viptl.run_folder import read_trials  # noqa: E402
@@ -71,7 +75,8 @@ def launch(out: Path, task: str, optimizer: str, seed: int, demo_seed: int, tria
 
 
 def read_run(folder: Path) -> dict | None:
-    """A finished run: best-so-far scores, seconds per trial, the kept execution's success and tracking (m); else None."""
+    """A finished run: best-so-far scores, seconds per trial, the kept execution's success and tracking (m),
+    and how well its objective ranked the trials it ran (``rank_corr``); else None."""
     if not (folder / "summary.json").exists():
         return None
     rows = read_trials(folder / "trials.csv")
@@ -82,7 +87,19 @@ def read_run(folder: Path) -> dict | None:
         "seconds": np.array([r["seconds"] for r in rows]),
         "success": kept.get("success", float("nan")),
         "tracking_m": kept.get("tracking_m", float("nan")),
+        "rank_corr": rank_correlation([r["objective"] for r in rows], [r["score"] for r in rows]),
     }
+
+
+def rank_correlation(objective, score) -> float:
+    """Spearman's rank correlation of the trials' objective and hidden score (NaN where either is constant
+    or missing): 1 means the objective ranked the motions the method tried as the score does."""
+    objective, score = np.asarray(objective, dtype=float), np.asarray(score, dtype=float)
+    ok = np.isfinite(objective) & np.isfinite(score)
+    objective, score = objective[ok], score[ok]
+    if len(objective) < 3 or np.ptp(objective) == 0 or np.ptp(score) == 0:
+        return float("nan")
+    return float(spearmanr(objective, score)[0])
 
 
 def plan(tasks, optimizers, seeds, demo_seeds, demo_seed_optimizers) -> list[tuple[str, str, int, int]]:
@@ -94,15 +111,16 @@ def plan(tasks, optimizers, seeds, demo_seeds, demo_seed_optimizers) -> list[tup
 
 def table(out: Path, jobs: list[tuple[str, str, int, int]], trials: int) -> str:
     checkpoints = [k for k in CHECKPOINTS if k <= trials] or [trials]
-    head = "| task | optimizer | runs | " + " | ".join(f"score @{k}" for k in checkpoints) + " | success | max tracking mm | s/trial |"
-    lines = [head, "|" + "---|" * (6 + len(checkpoints))]
+    head = ("| task | optimizer | runs | " + " | ".join(f"score @{k}" for k in checkpoints)
+            + " | success | max tracking mm | s/trial | objective ~ score |")
+    lines = [head, "|" + "---|" * (7 + len(checkpoints))]
     groups: dict[tuple[str, str], list[tuple[int, int]]] = {}
     for task, optimizer, seed, demo_seed in jobs:
         groups.setdefault((task, optimizer), []).append((seed, demo_seed))
     for (task, optimizer), members in groups.items():
         runs = [r for s, d in members if (r := read_run(run_dir(out, task, optimizer, s, d))) is not None]
         if not runs:
-            lines.append(f"| {task} | {optimizer} | 0 of {len(members)} | " + " | ".join("-" for _ in checkpoints) + " | - | - | - |")
+            lines.append(f"| {task} | {optimizer} | 0 of {len(members)} | " + " | ".join("-" for _ in checkpoints) + " | - | - | - | - |")
             continue
         cells = []
         for k in checkpoints:
@@ -111,10 +129,12 @@ def table(out: Path, jobs: list[tuple[str, str, int, int]], trials: int) -> str:
         success = [r["success"] for r in runs if np.isfinite(r["success"])]
         tracking = [r["tracking_m"] for r in runs if np.isfinite(r["tracking_m"])]
         seconds = np.median(np.concatenate([r["seconds"] for r in runs]))
+        corr = [r["rank_corr"] for r in runs if np.isfinite(r["rank_corr"])]
+        corr_cell = f"{np.median(corr):.2f}" if corr else "-"
         lines.append(
             f"| {task} | {optimizer} | {len(runs)} of {len(members)} | " + " | ".join(cells)
-            + f" | {int(sum(success))}/{len(success)} | {1000 * max(tracking):.1f} | {seconds:.1f} |"
-            if tracking else f"| {task} | {optimizer} | {len(runs)} of {len(members)} | " + " | ".join(cells) + f" | - | - | {seconds:.1f} |"
+            + f" | {int(sum(success))}/{len(success)} | {1000 * max(tracking):.1f} | {seconds:.1f} | {corr_cell} |"
+            if tracking else f"| {task} | {optimizer} | {len(runs)} of {len(members)} | " + " | ".join(cells) + f" | - | - | {seconds:.1f} | {corr_cell} |"
         )
     return "\n".join(lines)
 
