@@ -28,7 +28,7 @@ class WarmStartSource:
     Args:
         artifacts: the run's artefact chain (robot play and its keypoints).
         demo: the human demonstration.
-        periods: the demo's period estimate; V_H* is its first period.
+        periods: the demo's period estimate; V_H* is its single-period clip (:func:`single_period_clip`).
         keypoints: the run's keypoint model source.
     """
 

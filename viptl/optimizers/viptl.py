@@ -142,13 +142,12 @@ class ViPTLOptimizer(SeededTuRBO):
             warm_start = warm_start()
         self.regressed: dict | None = None
         self.candidates, seeds = candidate_points(bounds, warm_start, imagined, seed, self.option, candidate_suffix)
-        needs_play = {"regressed_seed=true": regressed_seed, "extra_segment_steps": len(extra_segment_steps) > 0}
-        for name, wanted in needs_play.items():
+        for wanted, setting, off in ((regressed_seed, "regressed_seed=true", "regressed_seed=false"),
+                                     (len(extra_segment_steps) > 0, "extra_segment_steps", "extra_segment_steps=[]")):
             if wanted and not isinstance(warm_start, WarmStartData):
-                key = "regressed_seed=false" if name.startswith("regressed") else "extra_segment_steps=[]"
                 raise ValueError(
-                    f"optimizer.{name} needs the robot play (WarmStartData), not {type(warm_start).__name__}; "
-                    f"set optimizer.{key} to start from ready candidates."
+                    f"optimizer.{setting} needs the robot play (WarmStartData), not {type(warm_start).__name__}; "
+                    f"set optimizer.{off} to start from ready candidates."
                 )
         # Further time scales: their candidates alternate with the first scale's, best first.
         self.extra_candidates: list[ImaginedCandidates] = []
@@ -157,10 +156,7 @@ class ViPTLOptimizer(SeededTuRBO):
             steps = integer("extra_segment_steps", steps, 2)
             if steps in [c.segment_steps for c in (self.candidates, *self.extra_candidates)]:
                 continue
-            candidates, points = candidate_points(
-                bounds, warm_start, _with_steps(imagined, steps),
-                seed, self.option, candidate_suffix,
-            )
+            candidates, points = candidate_points(bounds, warm_start, _with_steps(imagined, steps), seed, self.option, candidate_suffix)
             self.extra_candidates.append(candidates)
             ranked.append(points)
         self._scale_of_seed = np.concatenate([np.full(len(r), i) for i, r in enumerate(ranked)])
