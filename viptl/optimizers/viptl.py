@@ -44,8 +44,8 @@ demo seeds 1, 2; ``policy.workspace=clip``; best score by objective at trial 50,
 - keypoint objective, 2026-12-17: wiping 0.871 +- 0.036, rope 0.139 +- 0.074, stirring 0.671 +-
   0.022 (bo: 0.558, 0.068, 0.168). Without the regressed first trial and with the clip at any
   phase: 0.745, 0.158, 0.650.
-- oracle objective, before the regressed first trial: wiping 0.970 +- 0.015, rope 0.903 +- 0.041,
-  stirring 0.868 +- 0.027. The previous default (a scalar GP with Thompson sampling, with
+- oracle objective, 2026-12-17: wiping 0.988 +- 0.014, rope 0.935 +- 0.011, stirring 0.875 +-
+  0.020 (before the regressed first trial: 0.970, 0.903, 0.868). The previous default (a scalar GP with Thompson sampling, with
   ``workspace=scale``) reached 0.756 on wiping and 0.491 on stirring.
 
 The paper's search (GP-UCB over pools,
