@@ -440,6 +440,13 @@ def test_a_searched_onset_is_the_last_parameter(tmp_path: Path) -> None:
     eased = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, limits=limits, onset=1.0).fit(_fast_waypoints())
     y = eased.trajectory().positions
     assert 0 < eased.scale < 1 and (np.linalg.norm(np.diff(y, axis=0), axis=1) / 0.01).max() <= 0.45 * 1.001
+    # An onset shorter than a sample (0.003 periods = 3 ms at dt = 10 ms) jumps from the centre to the
+    # cycle between two samples, where the analytic velocity is 0: the sampled positions are bounded too
+    # (a searched onset found this: a stirring skill planned such a jump and was tracked to 38 mm).
+    for waypoints in (WAYPOINTS, _fast_waypoints()):
+        abrupt = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, limits=limits, onset=0.003).fit(waypoints)
+        y = abrupt.trajectory().positions
+        assert (np.linalg.norm(np.diff(y, axis=0), axis=1) / 0.01).max() <= 0.45 * 1.001
     for kwargs, message in (({"onset": -0.1}, "policy.onset"), ({"onset_max": 0.0}, "policy.onset_max")):
         with pytest.raises(ValueError, match=message):
             RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, **kwargs)

@@ -571,6 +571,10 @@ class RhythmicPolicy:
             skill.scale = feasible_scale(dmp.goal, full.y - dmp.goal, full.dy, bound)
             return skill
         peak = float(np.linalg.norm(full.dy, axis=1).max())
+        if skill.onset > 0.0:
+            # An ease-in shorter than a few samples is a jump between two samples that the analytic
+            # velocity at the samples does not show: bound the sampled positions' own speed too.
+            peak = max(peak, float((np.linalg.norm(np.diff(full.y, axis=0), axis=1) / skill.dt).max(initial=0.0)))
         skill.scale = min(1.0, self.speed_margin * self.limits.max_speed / peak) if peak > 0 else 1.0
         skill.box_low, skill.box_high = self.limits.low.copy(), self.limits.high.copy()
         return skill
