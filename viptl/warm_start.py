@@ -56,13 +56,17 @@ class WarmStartSource:
             positions.append(play.ee_positions)
             episodes.append(play.episode + offset)
             keypoints.append(self._artifacts.play_keypoints(detector, "robot", seed))
-        clip = self._demo.video.frames[single_period_clip(len(self._demo.video), self._periods)]
+        frames = self._demo.video.frames
+        cut = single_period_clip(len(frames), self._periods)
+        first = single_period_clip(len(frames), self._periods, start=self._periods.first_frame)
+        clip = frames[cut]
         return WarmStartData(
             ee_positions=np.concatenate(positions),
             episode=np.concatenate(episodes),
             play_keypoints=np.concatenate(keypoints),
             clip_keypoints=detector(clip),
             period_frames=play_period_frames(self._periods, self._demo.video.fps, play.video.fps),
+            first_cycle_keypoints=detector(frames[first]) if first != cut else None,
         )
 
     def demo_keypoints(self) -> np.ndarray:

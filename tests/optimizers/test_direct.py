@@ -103,6 +103,29 @@ def test_the_predicted_waypoints_are_the_demonstrated_positions_at_the_waypoint_
     assert report["validation_rmse_m"] < 0.006
 
 
+def test_aligned_to_the_first_cycle_the_skill_starts_where_the_demonstrator_started():
+    """V_H* is a later cycle of a motion that drifts 3 cm along x per period (wiping's kind): with
+    align_first_cycle the waypoints move back by the drift between the first cycle and the clip,
+    a mean over whole cycles (the oscillation cancels); without it they stay on the clip."""
+    ee, kp, episode = play()
+    motion = _clip_motion()
+    drift = np.array([0.06, 0.0, 0.0])  # two periods of 3 cm
+    first = motion - drift
+    data = WarmStartData(ee_positions=ee, episode=episode, play_keypoints=kp, clip_keypoints=camera(motion),
+                         first_cycle_keypoints=camera(first))
+    plain = DirectImitation(_bounds(), seed=0, warm_start=data).ask().reshape(7, 3)
+    aligned_direct = DirectImitation(_bounds(), seed=0, warm_start=data, align_first_cycle=True)
+    aligned = aligned_direct.ask().reshape(7, 3)
+    expected = first[progress_indices(len(first), 7)]
+    assert np.linalg.norm(aligned - expected, axis=1).max() < 0.015
+    assert np.linalg.norm(plain - expected, axis=1).min() > 0.045  # the clip's place, two drifts ahead
+    np.testing.assert_allclose(aligned_direct.describe()["first_cycle_offset_m"], -drift, atol=0.01)
+    # Without a first cycle apart from the clip (V_H* is the first cycle) nothing moves.
+    same = WarmStartData(ee_positions=ee, episode=episode, play_keypoints=kp, clip_keypoints=camera(motion))
+    np.testing.assert_array_equal(DirectImitation(_bounds(), seed=0, warm_start=same, align_first_cycle=True).ask(),
+                                  DirectImitation(_bounds(), seed=0, warm_start=same).ask())
+
+
 def test_it_does_not_search_the_same_point_is_asked_every_trial():
     data, _ = _data(600)
     direct = DirectImitation(_bounds(), seed=3, warm_start=data, steps=100)

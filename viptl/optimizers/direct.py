@@ -64,6 +64,10 @@ class DirectImitation(Optimizer):
         batch_size: frames per minibatch.
         weight_decay: Adam's L2 penalty.
         validation_fraction: fraction of the play's episodes held out to measure the error (0: none).
+        align_first_cycle: translate the waypoints by the mean predicted position over the demo's
+            first counted cycle minus that over V_H*, so that the skill starts where the
+            demonstrator's first period was even when V_H* is a later cycle of a motion that
+            drifts every period (wiping). The mean over whole cycles cancels the oscillation.
     """
 
     def __init__(
@@ -80,6 +84,7 @@ class DirectImitation(Optimizer):
         batch_size: int = 256,
         weight_decay: float = 0.0,
         validation_fraction: float = 0.1,
+        align_first_cycle: bool = False,
     ) -> None:
         super().__init__(bounds=bounds, seed=seed)
         if warm_start is None:
@@ -101,6 +106,7 @@ class DirectImitation(Optimizer):
                             batch_size=int(batch_size), weight_decay=float(weight_decay))
         self.steps = int(steps)
         self.validation_fraction = float(validation_fraction)
+        self.align_first_cycle = bool(align_first_cycle)
         self._point: np.ndarray | None = None
         self._report: dict = {}
 
@@ -125,7 +131,11 @@ class DirectImitation(Optimizer):
         val_rmse = regressor.rmse(data.play_keypoints[held_out], data.ee_positions[held_out]) if n_val else None
         predicted = regressor.predict(data.clip_keypoints)
         lo, hi = self.bounds[:, : 3 * self.n_waypoints].reshape(2, self.n_waypoints, 3)
-        waypoints = np.clip(waypoints_from_prediction(predicted, self.n_waypoints), lo, hi)
+        waypoints = waypoints_from_prediction(predicted, self.n_waypoints)
+        offset = np.zeros(3)
+        if self.align_first_cycle and data.first_cycle_keypoints is not None:
+            offset = regressor.predict(data.first_cycle_keypoints).mean(axis=0) - predicted.mean(axis=0)
+        waypoints = np.clip(waypoints + offset, lo, hi)
         self._point = np.concatenate([waypoints.reshape(-1), self.suffix])
         self._report = {
             "data_scale": self.data_scale,
@@ -135,6 +145,7 @@ class DirectImitation(Optimizer):
             "validation_frames": int(held_out.sum()),
             "validation_rmse_m": val_rmse,
             "clip_frames": int(len(data.clip_keypoints)),
+            "first_cycle_offset_m": offset.tolist(),
             "seconds": time.perf_counter() - started,
         }
         log.info(

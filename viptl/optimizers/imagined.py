@@ -71,6 +71,9 @@ class WarmStartData:
             times the play's frame rate; sub-frame precision), which sets T_s when
             ``segment_steps`` is derived. ``None``: the clip's length ``len(clip_keypoints)``,
             i.e. the clip is taken to be at the play's frame rate.
+        first_cycle_keypoints: (P, K, 2) keypoints of the demo's first counted cycle (as many
+            frames as the clip, from the repeating part's first frame), or None. V_H* may be a
+            later cycle; on a task whose motion drifts every period the two are apart.
     """
 
     ee_positions: np.ndarray
@@ -78,6 +81,7 @@ class WarmStartData:
     play_keypoints: np.ndarray
     clip_keypoints: np.ndarray
     period_frames: float | None = None
+    first_cycle_keypoints: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         f = len(self.ee_positions)
@@ -92,6 +96,11 @@ class WarmStartData:
             raise ValueError(
                 f"Keypoints must be (F, K, 2) with the same K for play and clip, got {self.play_keypoints.shape} "
                 f"and {self.clip_keypoints.shape}."
+            )
+        if self.first_cycle_keypoints is not None and self.first_cycle_keypoints.shape[1:] != self.clip_keypoints.shape[1:]:
+            raise ValueError(
+                f"first_cycle_keypoints must be (P, K, 2) like the clip's {self.clip_keypoints.shape}, got "
+                f"{self.first_cycle_keypoints.shape}."
             )
         if self.period_frames is not None and not (math.isfinite(self.period_frames) and self.period_frames > 0):
             raise ValueError(

@@ -101,6 +101,10 @@ class ViPTLOptimizer(SeededTuRBO):
         regressed_seed: make the first warm trial the keypoint -> position network's skill (needs
             the play data: ``warm_start`` must not be ready candidates).
         regressor_steps: the network's Adam steps (as ``optimizer=direct``'s ``steps``).
+        regressed_align: place the regressed skill at the demo's first cycle (``optimizer=direct``'s
+            ``align_first_cycle``; first trials only, measured: wiping demo seed 1 0.21 -> 0.79,
+            stirring 0.25 / 0.26 / 0.42 -> 0.18 / 0.18 / 0.34, the rope 0.32 / 0.12 / 0.37 ->
+            0.23 / 0.28 / 0.28; not swept over 50 trials yet, so off).
         extra_segment_steps: further T_s values (play frames per segment; 10 is the paper's, which
             squeezes 9 s of play into one period) whose imagined candidates alternate with those at
             ``imagined.segment_steps`` in the warm trials and the restarts (default []: one time
@@ -132,6 +136,7 @@ class ViPTLOptimizer(SeededTuRBO):
         acquisition: str = "mean",
         regressed_seed: bool = True,
         regressor_steps: int = 3000,
+        regressed_align: bool = False,
         extra_segment_steps: Sequence[int] = (),
         **search: Any,
     ) -> None:
@@ -163,7 +168,8 @@ class ViPTLOptimizer(SeededTuRBO):
         order = np.argsort(np.concatenate([np.arange(len(r)) for r in ranked]), kind="stable")
         seeds, self._scale_of_seed = np.concatenate(ranked)[order], self._scale_of_seed[order]
         if regressed_seed:
-            direct = DirectImitation(bounds, seed, warm_start=warm_start, candidate_suffix=candidate_suffix, steps=regressor_steps)
+            direct = DirectImitation(bounds, seed, warm_start=warm_start, candidate_suffix=candidate_suffix, steps=regressor_steps,
+                                     align_first_cycle=regressed_align)
             seeds = np.concatenate([direct.predict_point()[None], seeds])
             self._scale_of_seed = np.concatenate([[-1], self._scale_of_seed])
             self.regressed = direct.describe()
