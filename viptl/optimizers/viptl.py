@@ -8,7 +8,8 @@ candidates):
 
 1. Trials 1 .. ``n_warm``: with ``regressed_seed`` (default), first the skill Direct Imitation
    would execute (:class:`~viptl.optimizers.direct.DirectImitation`: a network from a frame's
-   keypoints to the end effector's position, trained on the same robot play, applied to V_H*),
+   keypoints to the end effector's position, trained on the same robot play, applied to V_H*;
+   with ``regressed_align``, default, moved to where the demo's first cycle was),
    then the ``n_warm - 1`` best imagined candidates, in rank order (without it: the ``n_warm``
    best candidates). Both read only the play and the demo; the first trust region is centred on
    whichever of them scored best.
@@ -41,11 +42,11 @@ Measured with ``benchmarks/compare_optimizers.py`` (50 trials; 5 runs per task: 
 demo seeds 1, 2; ``policy.workspace=clip``; best score by objective at trial 50, mean +- std;
 ``benchmarks/results/``):
 
-- keypoint objective, 2026-12-17: wiping 0.871 +- 0.036, rope 0.139 +- 0.074, stirring 0.671 +-
-  0.022 (bo: 0.558, 0.068, 0.168). Without the regressed first trial and with the clip at any
+- keypoint objective, 2026-12-17: wiping 0.869 +- 0.036, rope 0.329 +- 0.129, stirring 0.658 +-
+  0.072 (bo: 0.558, 0.068, 0.168). Without the regressed first trial and with the clip at any
   phase: 0.745, 0.158, 0.650.
-- oracle objective, 2026-12-17: wiping 0.988 +- 0.014, rope 0.935 +- 0.011, stirring 0.875 +-
-  0.020 (before the regressed first trial: 0.970, 0.903, 0.868). The previous default (a scalar GP with Thompson sampling, with
+- oracle objective, 2026-12-17, before ``regressed_align``: wiping 0.988 +- 0.014, rope 0.935 +-
+  0.011, stirring 0.875 +- 0.020 (before the regressed first trial: 0.970, 0.903, 0.868). The previous default (a scalar GP with Thompson sampling, with
   ``workspace=scale``) reached 0.756 on wiping and 0.491 on stirring.
 
 The paper's search (GP-UCB over pools,
@@ -102,9 +103,9 @@ class ViPTLOptimizer(SeededTuRBO):
             the play data: ``warm_start`` must not be ready candidates).
         regressor_steps: the network's Adam steps (as ``optimizer=direct``'s ``steps``).
         regressed_align: place the regressed skill at the demo's first cycle (``optimizer=direct``'s
-            ``align_first_cycle``; first trials only, measured: wiping demo seed 1 0.21 -> 0.79,
-            stirring 0.25 / 0.26 / 0.42 -> 0.18 / 0.18 / 0.34, the rope 0.32 / 0.12 / 0.37 ->
-            0.23 / 0.28 / 0.28; not swept over 50 trials yet, so off).
+            ``align_first_cycle``) when V_H* is a later one. Measured (keypoint objective, 5 runs
+            per task, trials 10 / 50): wiping 0.696 / 0.871 -> 0.797 / 0.869, the rope 0.025 /
+            0.139 -> 0.236 / 0.329, stirring 0.274 / 0.671 -> 0.197 / 0.658.
         extra_segment_steps: further T_s values (play frames per segment; 10 is the paper's, which
             squeezes 9 s of play into one period) whose imagined candidates alternate with those at
             ``imagined.segment_steps`` in the warm trials and the restarts (default []: one time
@@ -136,7 +137,7 @@ class ViPTLOptimizer(SeededTuRBO):
         acquisition: str = "mean",
         regressed_seed: bool = True,
         regressor_steps: int = 3000,
-        regressed_align: bool = False,
+        regressed_align: bool = True,
         extra_segment_steps: Sequence[int] = (),
         **search: Any,
     ) -> None:
