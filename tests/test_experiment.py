@@ -13,6 +13,7 @@ from omegaconf import OmegaConf
 
 from tests.conftest import ROOT, TINY, TINY_BASE, compose_config, tiny
 from viptl.experiment import run
+from viptl.policy.onset import OnsetEstimate, onset_from_ratio
 from viptl.policy.rhythmic import MotionLimits, RhythmicSkill
 from viptl.run_folder import read_trials
 
@@ -190,6 +191,38 @@ def test_the_composite_model_and_a_searched_onset_run_end_to_end(objective, tmp_
     assert skill.onset == pytest.approx(best["onset"], abs=1e-5)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["optimizer_state"]["restarts"] >= 0
+
+
+def test_the_onset_read_from_the_demo_drives_the_policy(tmp_path, one_torch_thread):
+    """policy.onset_from_demo: onset.json records the demo's cycles and the onset every trial's skill used."""
+    cfg = compose_config([*tiny("bo"), "trials=2", "policy.onset_from_demo=true", "policy.onset=0.4"])
+    run(cfg, output_dir=tmp_path)
+    record = json.loads((tmp_path / "onset.json").read_text())
+    excursions = record["cycle_excursions"]
+    assert len(record["cycle_starts"]) == len(excursions) == 2  # the tiny demo's two periods
+    if record["onset_periods"] is None:  # the later cycle did not move: policy.onset is kept
+        assert record["onset_used_periods"] == 0.4
+    else:
+        assert record["first_cycle_ratio"] == pytest.approx(excursions[0] / excursions[1])
+        assert record["onset_used_periods"] == record["onset_periods"] == pytest.approx(
+            onset_from_ratio(excursions[0] / excursions[1], 1.0))
+    skill = RhythmicSkill.load(tmp_path / "best_policy.npz")
+    assert skill.onset == pytest.approx(record["onset_used_periods"])
+    without = tmp_path / "without"
+    run(compose_config([*tiny("bo"), "trials=1"]), output_dir=without)
+    assert not (without / "onset.json").exists() and RhythmicSkill.load(without / "best_policy.npz").onset == 0.0
+
+
+@pytest.mark.parametrize("estimated, used", [(0.3, 0.3), (None, 0.4)])
+def test_the_policy_uses_the_demo_onset_or_keeps_its_own(estimated, used, tmp_path, monkeypatch, one_torch_thread):
+    """Whatever the demo's tracks give (the tiny keypoint model barely moves), the run uses it; None keeps policy.onset."""
+    import viptl.experiment as experiment
+
+    monkeypatch.setattr(experiment, "estimate_onset", lambda tracks, periods, onset_max: OnsetEstimate(
+        onset=estimated, ratio=None, excursions=[0.1], cycle_starts=[0]))
+    run(compose_config([*tiny("bo"), "trials=2", "policy.onset_from_demo=true", "policy.onset=0.4"]), output_dir=tmp_path)
+    assert json.loads((tmp_path / "onset.json").read_text())["onset_used_periods"] == used
+    assert RhythmicSkill.load(tmp_path / "best_policy.npz").onset == pytest.approx(used)
 
 
 def test_the_objectives_are_their_composite_forms(tmp_path):

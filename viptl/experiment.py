@@ -39,6 +39,7 @@ from viptl.faults import failpoint
 from viptl.metrics import Evaluator
 from viptl.data.demo import Demo
 from viptl.periodicity.estimator import PeriodEstimate, single_period_clip
+from viptl.policy.onset import estimate_onset
 from viptl.policy.rhythmic import MotionLimits
 from viptl.recording.base import Recorder, RunStart
 from viptl.resume import check_run_folder, config_differences, replay, replay_controller, resume_request, saved_config
@@ -216,10 +217,13 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict, threads: int 
     backend = instantiate(cfg.backend)(task=task)
     low, high = backend.box if backend.box is not None else (task.workspace.low, task.workspace.high)
     limits = MotionLimits(backend.max_speed, low, high)
-    policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits)
-    bounds = policy.parameter_bounds(task.parameter_bounds)
-    # The keypoint model is trained (or loaded) only if the objective or the optimizer asks for it.
+    # The keypoint model is trained (or loaded) only if the objective, the optimizer or the policy's
+    # onset_from_demo asks for it.
     keypoints = KeypointModelSource(artifacts)
+    policy_factory = instantiate(cfg.policy)
+    onset = demo_onset(policy_factory, demo, periods, keypoints, folder)
+    policy = policy_factory(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits, **onset)
+    bounds = policy.parameter_bounds(task.parameter_bounds)
     objective = instantiate(cfg.objective)(task=task, demo=demo, keypoints=keypoints, n_rep=n_rep)
     factory = instantiate(cfg.optimizer)
     accepts = inspect.signature(factory).parameters
@@ -491,6 +495,29 @@ def run_start(artifacts: Artifacts, identity, task, demo, objective, n_rep, exem
         info=identity, demo=demo.video, demo_keypoints=objective.demo_keypoints, n_samples=n_samples,
         exemplary=exemplary, waypoint_bounds=task.parameter_bounds, periodicity=periodicity, play=play, play_ee_positions=play_ee,
     )
+
+
+def demo_onset(policy_factory, demo: Demo, periods: PeriodEstimate, keypoints: KeypointModelSource,
+               folder: RunFolder) -> dict:
+    """The policy's onset read from the demo when ``policy.onset_from_demo`` (else nothing): ``{"onset": periods}``.
+
+    Reads the demo's keypoint tracks (:func:`viptl.policy.onset.estimate_onset`), writes
+    ``onset.json`` and logs the estimate. A demo with too few cycles to tell keeps ``policy.onset``.
+    """
+    arguments = getattr(policy_factory, "keywords", {})
+    if not arguments.get("onset_from_demo", False):
+        return {}
+    configured = float(arguments.get("onset", 0.0))
+    estimate = estimate_onset(keypoints.get()(demo.video.frames), periods, float(arguments.get("onset_max", 1.0)))
+    onset = configured if estimate.onset is None else estimate.onset
+    folder.write_json("onset.json", {**estimate.record(), "onset_used_periods": onset})
+    if estimate.onset is None:
+        log.warning("policy.onset_from_demo: the demo has too few moving cycles (%d) to read an onset from; "
+                    "policy.onset=%g is used", len(estimate.cycle_starts), configured)
+    else:
+        log.info("policy onset from the demo: %.3f periods (first cycle's keypoint excursion %.2f of the later cycles')",
+                 onset, estimate.ratio if estimate.ratio is not None else float("nan"))
+    return {"onset": onset}
 
 
 def periodicity_record(periods: PeriodEstimate, demo: Demo, estimator: str) -> dict:

@@ -420,7 +420,11 @@ class RhythmicPolicy:
             candidate starts the search with.
         search_onset: make the onset a search parameter: the last entry of the parameter
             vector (:attr:`n_params` = 3 L + 1), bounded by ``[0, onset_max]``.
-        onset_max: the largest searched onset, periods (> 0).
+        onset_max: the largest searched onset, periods (> 0); with ``onset_from_demo`` also the
+            largest onset the demo can give.
+        onset_from_demo: the experiment replaces ``onset`` by the demonstrator's onset read from
+            the demo's keypoint tracks (:func:`viptl.policy.onset.estimate_onset`; the run folder's
+            ``onset.json``), or keeps ``onset`` when the demo has too few cycles to tell.
 
     Raises:
         ValueError: on invalid arguments.
@@ -444,6 +448,7 @@ class RhythmicPolicy:
         onset: float = 0.0,
         search_onset: bool = False,
         onset_max: float = 1.0,
+        onset_from_demo: bool = False,
     ) -> None:
         self.n_waypoints = integer("n_waypoints", n_waypoints)
         if self.n_waypoints < 3:
@@ -479,6 +484,7 @@ class RhythmicPolicy:
         self.onset = float(onset)
         self.search_onset = bool(search_onset)
         self.onset_max = float(onset_max)
+        self.onset_from_demo = bool(onset_from_demo)
         if self.samples_per_period < max(2 * self.n_basis, 8):
             raise ValueError(
                 f"samples_per_period must be >= {max(2 * self.n_basis, 8)} (2 * n_basis), "
