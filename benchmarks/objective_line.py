@@ -1,0 +1,91 @@
+"""Is the objective or the search the limit? The objective along the segment from a run's kept skill to tau_E's.
+
+    python benchmarks/objective_line.py outputs/benchmarks/compare_optimizers/rope/viptl_seed0
+    python benchmarks/objective_line.py RUN [RUN ...] --steps 10 paths.cache_dir=/work/bench/cache
+
+For each run folder this rebuilds the run's demo, objective and policy from its ``config.yaml``
+(dotlist overrides after the runs change them, e.g. the cache folder), and executes the skills
+whose waypoints lie on the straight segment from the run's kept skill (``best_policy.npz``,
+alpha = 0) to the ceiling's (alpha = 1: one steady period of the demo's exemplary trajectory
+tau_E, as ``benchmarks/ceiling.py`` fits it), with the kept skill's onset. Each is scored twice:
+the run's objective (what the method sees) and the hidden score (evaluation only: no method
+reads tau_E). Printed per run: both at every alpha, Spearman's rank correlation of the two along
+the segment, and the objective's gain from the kept skill to the ceiling's.
+
+Reading it: if the objective improves toward alpha = 1 as the score does, a better skill lies
+downhill from the kept one and the search stopped short of it; if the ceiling's objective is no
+better than the kept skill's (or a barrier lies between them), the objective cannot tell the
+demonstrator's motion from the kept one and no search on it will find the former.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import viptl  # noqa: E402,F401  (sets MUJOCO_GL before mujoco is imported)
+import numpy as np  # noqa: E402
+from hydra.utils import instantiate  # noqa: E402
+from omegaconf import OmegaConf  # noqa: E402
+from scipy.stats import spearmanr  # noqa: E402
+
+from ceiling import steady_waypoints  # noqa: E402
+from viptl.artifacts import Artifacts, KeypointModelSource  # noqa: E402
+from viptl.metrics import Evaluator  # noqa: E402
+from viptl.policy.rhythmic import MotionLimits, RhythmicSkill  # noqa: E402
+
+
+def line(run: Path, overrides: list[str], steps: int) -> list[tuple[float, float, float]]:
+    """(alpha, objective, score) at ``steps + 1`` points from the kept skill (0) to the ceiling's (1)."""
+    for name in ("config.yaml", "best_policy.npz"):
+        if not (run / name).is_file():
+            raise SystemExit(f"{run / name} does not exist: give the folder of a finished run.")
+    cfg = OmegaConf.merge(OmegaConf.load(run / "config.yaml"), OmegaConf.from_dotlist(overrides))
+    task = instantiate(cfg.task)
+    artifacts = Artifacts.from_config(cfg, task)
+    demo = artifacts.demo()
+    evaluate = Evaluator.for_demo(task, demo, cfg.policy.dt)
+    if not evaluate.available:
+        raise SystemExit(f"{run}: the demo has no exemplary trajectory (a file demo); there is no ceiling to go to.")
+    n_rep = instantiate(cfg.periodicity).estimate_frames(demo.video.frames).n_periods
+    objective = instantiate(cfg.objective)(task=task, demo=demo, keypoints=KeypointModelSource(artifacts), n_rep=n_rep)
+    kept = RhythmicSkill.load(run / "best_policy.npz")
+    ceiling = steady_waypoints(task, demo)
+    points = []
+    with instantiate(cfg.backend)(task=task) as backend:
+        limits = MotionLimits(backend.max_speed, task.workspace.low, task.workspace.high)
+        policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits)
+        for alpha in np.linspace(0.0, 1.0, steps + 1):
+            waypoints = (1.0 - alpha) * kept.waypoints + alpha * ceiling
+            rollout = backend.execute(policy.fit(waypoints, onset=kept.onset).trajectory())
+            points.append((float(alpha), float(objective(rollout)), evaluate(rollout.ee_positions).score))
+    return points
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("items", nargs="+", metavar="RUN | KEY=VALUE",
+                        help="run folders (config.yaml, best_policy.npz), and dotlist overrides of their configs, e.g. paths.cache_dir=DIR")
+    parser.add_argument("--steps", type=int, default=10, help="segments between the kept skill and the ceiling's")
+    args = parser.parse_args(argv)
+    overrides = [item for item in args.items if "=" in item]
+    runs = [Path(item) for item in args.items if "=" not in item]
+    if args.steps < 2:
+        raise SystemExit(f"--steps must be >= 2 (points between the kept skill and the ceiling's), got {args.steps}.")
+    print("| run | " + " | ".join(f"a={a:g}" for a in np.linspace(0, 1, args.steps + 1)) + " | objective ~ score | objective gain |")
+    print("|---" * (args.steps + 4) + "|")
+    for run in runs:
+        points = line(run, overrides, args.steps)
+        alpha, value, score = (np.array(c) for c in zip(*points))
+        cells = " | ".join(f"{v:+.4f} ({s:.2f})" for v, s in zip(value, score))
+        rho = spearmanr(value, score)[0] if np.ptp(value) > 0 and np.ptp(score) > 0 else float("nan")
+        print(f"| {run} | {cells} | {rho:.2f} | {value[-1] - value[0]:+.4f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
