@@ -103,10 +103,15 @@ def test_a_given_period_count_drives_the_policy(tmp_path):
     assert json.loads((tmp_path / "run" / "periodicity.json").read_text())["n_periods"] == 3
 
 
-def test_trajectory_objective_trains_no_keypoint_model(tmp_path):
-    cfg = compose_config([*tiny("random"), "trials=1", "objective=trajectory"], cache_dir=tmp_path / "cache")
+def test_trajectory_objective_trains_no_keypoint_model_unless_the_policy_reads_the_onset(tmp_path):
+    cfg = compose_config([*tiny("random"), "trials=1", "objective=trajectory", "policy.onset_from_demo=false"],
+                         cache_dir=tmp_path / "cache")
     run(cfg, output_dir=tmp_path / "run")
     assert not (tmp_path / "cache" / "keypoints").exists()
+    # The default policy reads its onset from the demo's keypoint tracks: the model is trained for it.
+    run(compose_config([*tiny("random"), "trials=1", "objective=trajectory"], cache_dir=tmp_path / "cache"),
+        output_dir=tmp_path / "default")
+    assert (tmp_path / "cache" / "keypoints").exists() and (tmp_path / "default" / "onset.json").is_file()
 
 
 def test_same_seed_same_trials(tmp_path):
@@ -178,7 +183,7 @@ def test_the_rope_turbo_sweep_of_the_issue_runs_as_written(tmp_path):
 def test_the_composite_model_and_a_searched_onset_run_end_to_end(objective, tmp_path, one_torch_thread):
     """model=composite models the objective's features; the searched onset is the last parameter."""
     cfg = compose_config([*tiny("viptl"), f"objective={objective}", "trials=4", "optimizer.model=composite",
-                          "policy.search_onset=true", "policy.onset=0.25"])
+                          "policy.search_onset=true", "policy.onset=0.25", "policy.onset_from_demo=false"])
     run(cfg, output_dir=tmp_path)
     rows = read_trials(tmp_path / "trials.csv")
     header = (tmp_path / "trials.csv").read_text().splitlines()[0].split(",")
@@ -194,8 +199,8 @@ def test_the_composite_model_and_a_searched_onset_run_end_to_end(objective, tmp_
 
 
 def test_the_onset_read_from_the_demo_drives_the_policy(tmp_path, one_torch_thread):
-    """policy.onset_from_demo: onset.json records the demo's cycles and the onset every trial's skill used."""
-    cfg = compose_config([*tiny("bo"), "trials=2", "policy.onset_from_demo=true", "policy.onset=0.4"])
+    """policy.onset_from_demo (default): onset.json records the demo's cycles and the onset every trial's skill used."""
+    cfg = compose_config([*tiny("bo"), "trials=2", "policy.onset=0.4"])
     run(cfg, output_dir=tmp_path)
     record = json.loads((tmp_path / "onset.json").read_text())
     excursions = record["cycle_excursions"]
@@ -209,7 +214,7 @@ def test_the_onset_read_from_the_demo_drives_the_policy(tmp_path, one_torch_thre
     skill = RhythmicSkill.load(tmp_path / "best_policy.npz")
     assert skill.onset == pytest.approx(record["onset_used_periods"])
     without = tmp_path / "without"
-    run(compose_config([*tiny("bo"), "trials=1"]), output_dir=without)
+    run(compose_config([*tiny("bo"), "trials=1", "policy.onset_from_demo=false"]), output_dir=without)
     assert not (without / "onset.json").exists() and RhythmicSkill.load(without / "best_policy.npz").onset == 0.0
 
 
