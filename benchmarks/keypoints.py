@@ -52,6 +52,7 @@ from scipy.stats import spearmanr  # noqa: E402
 
 from viptl.artifacts import Artifacts  # noqa: E402
 from viptl.config import register_configs  # noqa: E402
+from viptl.experiment import make_objective  # noqa: E402
 from viptl.metrics import Evaluator  # noqa: E402
 from viptl.policy.rhythmic import MotionLimits  # noqa: E402
 from viptl.objectives.keypoint import KeypointObjective, progress_indices  # noqa: E402
@@ -113,8 +114,9 @@ def measure(task_name: str, n_policies: int, overrides: list[str], out_dir: Path
     report_path = artifacts.training_report_path
     training = json.loads(report_path.read_text()) if report_path.exists() else {}
     demo = artifacts.demo()
-    n_rep = instantiate(cfg.periodicity).estimate_frames(demo.video.frames).n_periods
-    objective = instantiate(cfg.objective)(task=task, demo=demo, keypoints=detector, n_rep=n_rep)
+    periods = instantiate(cfg.periodicity).estimate_frames(demo.video.frames)
+    n_rep = periods.n_periods
+    objective = make_objective(cfg, task, demo, detector, periods)
     if not isinstance(objective, KeypointObjective):
         raise SystemExit(f"This benchmark measures the keypoint objective; got objective={cfg.objective._target_}.")
     out: dict = {"train_s": training.get("seconds", float("nan")), "final_loss": training.get("final_loss", float("nan")),

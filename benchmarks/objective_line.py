@@ -36,6 +36,7 @@ from scipy.stats import spearmanr  # noqa: E402
 
 from ceiling import steady_waypoints  # noqa: E402
 from viptl.artifacts import Artifacts, KeypointModelSource  # noqa: E402
+from viptl.experiment import make_objective  # noqa: E402
 from viptl.metrics import Evaluator  # noqa: E402
 from viptl.policy.rhythmic import MotionLimits, RhythmicSkill  # noqa: E402
 
@@ -52,8 +53,9 @@ def line(run: Path, overrides: list[str], steps: int) -> list[tuple[float, float
     evaluate = Evaluator.for_demo(task, demo, cfg.policy.dt)
     if not evaluate.available:
         raise SystemExit(f"{run}: the demo has no exemplary trajectory (a file demo); there is no ceiling to go to.")
-    n_rep = instantiate(cfg.periodicity).estimate_frames(demo.video.frames).n_periods
-    objective = instantiate(cfg.objective)(task=task, demo=demo, keypoints=KeypointModelSource(artifacts), n_rep=n_rep)
+    periods = instantiate(cfg.periodicity).estimate_frames(demo.video.frames)
+    n_rep = periods.n_periods
+    objective = make_objective(cfg, task, demo, KeypointModelSource(artifacts), periods)
     kept = RhythmicSkill.load(run / "best_policy.npz")
     ceiling = steady_waypoints(task, demo)
     points = []

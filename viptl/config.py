@@ -135,7 +135,7 @@ SCHEMAS: dict[str, dict[str, type]] = {
     },
     "policy": {"rdmp": _schema(RhythmicPolicy, partial=True, runtime=("n_waypoints", "n_periods", "period_s", "limits"))},
     "objective": {
-        "keypoint": _schema(KeypointObjective, partial=True, runtime=_OBJECTIVE_RUNTIME),
+        "keypoint": _schema(KeypointObjective, partial=True, runtime=(*_OBJECTIVE_RUNTIME, "period_frames")),
         "trajectory": _schema(TrajectoryObjective, partial=True, runtime=_OBJECTIVE_RUNTIME),
         "twentybn": _schema(VideoClassifierObjective, partial=True, runtime=_OBJECTIVE_RUNTIME),
     },

@@ -224,7 +224,7 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict, threads: int 
     onset = demo_onset(policy_factory, demo, periods, keypoints, folder)
     policy = policy_factory(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits, **onset)
     bounds = policy.parameter_bounds(task.parameter_bounds)
-    objective = instantiate(cfg.objective)(task=task, demo=demo, keypoints=keypoints, n_rep=n_rep)
+    objective = make_objective(cfg, task, demo, keypoints, periods)
     factory = instantiate(cfg.optimizer)
     accepts = inspect.signature(factory).parameters
     # What the experiment can give a method at run time; each takes the arguments it names.
@@ -494,7 +494,19 @@ def run_start(artifacts: Artifacts, identity, task, demo, objective, n_rep, exem
     return RunStart(
         info=identity, demo=demo.video, demo_keypoints=objective.demo_keypoints, n_samples=n_samples,
         exemplary=exemplary, waypoint_bounds=task.parameter_bounds, periodicity=periodicity, play=play, play_ee_positions=play_ee,
+        demo_sample_frames=getattr(objective, "demo_sample_frames", None), robot_sample_times=getattr(objective, "robot_sample_times", None),
     )
+
+
+def make_objective(cfg: DictConfig, task, demo: Demo, keypoints, periods: PeriodEstimate):
+    """The run's objective: ``cfg.objective`` given the task, the demo, the keypoint model and the demo's periods.
+
+    Every objective gets n_rep; one that aligns by phase (``objective=keypoint``) also the demo's
+    period in frames.
+    """
+    factory = instantiate(cfg.objective)
+    extra = {"period_frames": periods.period_frames} if "period_frames" in inspect.signature(factory).parameters else {}
+    return factory(task=task, demo=demo, keypoints=keypoints, n_rep=periods.n_periods, **extra)
 
 
 def demo_onset(policy_factory, demo: Demo, periods: PeriodEstimate, keypoints: KeypointModelSource,

@@ -9,6 +9,7 @@ Files:
                       written just before the trial's row; a resume tells them again
     best_policy.npz   the best trial's waypoints and fitted rDMP, rewritten whenever it improves
     periodicity.json  the demo's estimated periods (n_rep, period length, confidence)
+    onset.json        (policy.onset_from_demo) the onset read from the demo's keypoint tracks
     demo.mp4          the demonstration; demo_period.mp4 its single-period clip V_H*
     imagined_candidates.npz  (optimizer=viptl) the warm start's candidates, best first
     summary.json      the final figures, written at the end

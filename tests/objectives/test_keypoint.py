@@ -189,13 +189,15 @@ def test_value_is_zero_for_the_demo_and_negative_otherwise(task):
     assert objective.n_samples == 12
     assert objective.detector is detector
     assert detector.calls == [16]  # the demo's keypoints, once
-    assert objective(_rollout(_dot_frames(DEMO_X, DEMO_Y))) == 0.0
+    assert objective(_rollout(_dot_frames(DEMO_X, DEMO_Y))) == pytest.approx(0.0, abs=1e-12)
     # The same motion shifted by 2 px right and 1 px down on a 20 px image: -(2 + 1) / 20.
     assert objective(_rollout(_dot_frames(DEMO_X + 2, DEMO_Y + 1))) == pytest.approx(-0.15, abs=1e-12)
     # The same motion in 31 frames (twice the frame rate, nearly): close to 0, far closer than a shift.
     fine_x = np.rint(2 + np.arange(31) / 2).astype(int)
     fine_y = np.rint(5 + np.arange(31) / 4).astype(int)
-    assert -0.05 < objective(_rollout(_dot_frames(fine_x, fine_y))) < 0.0
+    fine = _rollout(_dot_frames(fine_x, fine_y))
+    fine.frame_times[:] = np.arange(31) * 0.1
+    assert -0.05 < objective(fine) < 0.0
     assert detector.calls == [16, 16, 16, 31]
 
 
@@ -237,3 +239,64 @@ def test_accepts_a_model_source(task):
     assert source.gets == 1 and objective.detector is detector
     assert objective(_rollout(_dot_frames(DEMO_X + 2, DEMO_Y + 1))) == pytest.approx(-0.15, abs=1e-12)
     assert source.gets == 1  # loaded once, not per execution
+
+
+class PhaseDetector:
+    """Keypoints read off a frame's id (pixel [0, 0]: red + 256 green): one keypoint circling at the frame's phase."""
+
+    def __init__(self, phases: dict[int, float]):
+        self.phases = phases
+
+    def __call__(self, frames: np.ndarray) -> np.ndarray:
+        phase = np.array([self.phases[int(f[0, 0, 0]) + 256 * int(f[0, 0, 1])] for f in frames])
+        angle = 2 * np.pi * phase
+        return np.stack([0.5 + 0.3 * np.cos(angle), 0.5 + 0.3 * np.sin(angle)], axis=-1)[:, None, :]
+
+
+def _circling(n_frames: int, phase_per_frame: float, first_id: int):
+    frames = np.zeros((n_frames, 2, 2, 3), np.uint8)
+    ids = first_id + np.arange(n_frames)
+    frames[:, 0, 0, 0], frames[:, 0, 0, 1] = ids % 256, ids // 256
+    return frames, {first_id + j: j * phase_per_frame for j in range(n_frames)}
+
+
+def test_period_alignment_matches_a_demo_whose_last_frame_falls_short_of_its_last_period():
+    """3 periods of 0.96 s at 50 fps: the demo's frames stop at 2.86 s of 2.88; the robot's (1 s periods) hold the end."""
+    task = WipingTask(n_periods=3, period_s=1.0)
+    demo_frames, demo_phases = _circling(144, 1 / 48, 0)  # frames 0 ... 143 = 2.86 s, 48 frames a period
+    robot_frames, robot_phases = _circling(151, 1 / 50, 1000)  # 0 ... 3.0 s at 50 fps
+    detector = PhaseDetector({**demo_phases, **robot_phases})
+    demo = Demo(video=Video(frames=demo_frames, fps=50.0), source="generated", true_periods=3, speed=1.0)
+    rollout = _rollout(robot_frames)
+    rollout.frame_times[:] = np.arange(151) / 50
+    by_period = KeypointObjective(task, demo, detector, period_frames=48.0, alignment="period")
+    by_progress = KeypointObjective(task, demo, detector, alignment="progress")
+    # The same motion: by phase only linear interpolation between frames separates them.
+    assert by_period(rollout) == pytest.approx(0.0, abs=1e-3)
+    # By frame fraction the demo's last frame (2.979 periods) meets the robot's 3.0: a lag growing to 0.021 of
+    # a period, on top of each video's nearest-frame rounding. The circle's points at the compared phases:
+    fraction = np.arange(30) / 29
+    demo_phase, robot_phase = np.rint(fraction * 143) / 48, np.rint(fraction * 150) / 50
+    point = lambda phase: 0.3 * np.stack([np.cos(2 * np.pi * phase), np.sin(2 * np.pi * phase)], axis=-1)
+    expected = np.abs(point(robot_phase) - point(demo_phase)).sum(axis=-1).mean()
+    assert -by_progress(rollout) == pytest.approx(expected, rel=1e-6)
+    assert expected > 10 * -by_period(rollout)
+    assert by_period.phases[-1] == pytest.approx(143 / 48) and by_period.robot_sample_times[-1] == pytest.approx(143 / 48)
+
+
+def test_an_execution_shorter_than_the_demo_is_compared_as_it_ended_and_bad_times_are_refused():
+    task = WipingTask(n_periods=2, period_s=1.0)
+    demo_frames, demo_phases = _circling(21, 0.1, 0)  # 2 periods of 10 frames
+    robot_frames, robot_phases = _circling(11, 0.1, 1000)  # only the first period
+    objective = KeypointObjective(task, Demo(video=Video(frames=demo_frames, fps=10.0), source="generated"),
+                                  PhaseDetector({**demo_phases, **robot_phases}), period_frames=10.0, alignment="period")
+    rollout = _rollout(robot_frames)
+    rollout.frame_times[:] = np.arange(11) / 10
+    samples = objective.robot_samples(objective.detector(robot_frames), rollout.frame_times)
+    np.testing.assert_allclose(samples[-1], objective.detector(robot_frames[-1:])[0])  # clamped to the last frame
+    assert objective(rollout) < 0
+    rollout.frame_times[:] = 0.0
+    with pytest.raises(ValueError, match="frame_times must be"):
+        objective(rollout)
+    with pytest.raises(ValueError, match="alignment must be 'period' or 'progress'"):
+        KeypointObjective(task, Demo(video=Video(frames=demo_frames, fps=10.0), source="generated"), objective.detector, alignment="phase")

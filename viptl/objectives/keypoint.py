@@ -2,9 +2,23 @@
 
 D(V_H, V_R) = mean over N_s time-aligned frames and over the K keypoints of the L1 distance
 |dx| + |dy| between keypoint coordinates normalised to [0, 1] (fractions of the image width and
-height). Frames are aligned by fraction of progress: N_s frames at equal fractions of each
-video, first frame to last. N_s = ``samples_per_period`` * n_rep (10 n_rep in the paper). The
-optimiser maximises -D, so the best value is 0 (identical keypoint tracks).
+height). N_s = ``samples_per_period`` * n_rep (10 n_rep in the paper). The optimiser maximises
+-D, so the best value is 0 (identical keypoint tracks).
+
+How the two videos are aligned (``alignment``):
+
+- ``"period"``: by phase. The N_s samples are at equal phases phi in [0, Phi] periods
+  from each video's first frame: demo frame ``phi * P_H`` (P_H: the demo's estimated period in
+  frames, ``period_frames``) and robot time ``phi * task.period_s`` (the rollout's frame times),
+  keypoints interpolated linearly between the two nearest frames. Phi = min(n_rep, (F_H - 1) /
+  P_H): as many periods as the demo video shows. A video of whole periods sampled at its frame
+  rate ends up to one frame before its last period does (a 7.68 s demo at 10 fps has its last
+  frame at 7.6 s: 98.9 % of the way), while the robot's video holds the end; aligning the two by
+  frame fraction then asks the robot to lag the demonstrator by up to 1.1 % of the motion, 0.044
+  of a period at the end of four (measured on stirring: the kept skills lagged tau_E by 0.036 of a
+  period, and the motion that imitates the demo exactly ranked below them).
+- ``"progress"`` (default, the paper's): at equal fractions of progress through each video, first frame
+  to last (nearest frames).
 """
 
 from __future__ import annotations
@@ -40,6 +54,16 @@ def keypoint_distance(keypoints_a: np.ndarray, keypoints_b: np.ndarray, n_sample
     return float(np.abs(sa - sb).sum(axis=-1).mean())
 
 
+def interpolate_frames(keypoints: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """Keypoints (F, K, 2) at fractional frame ``positions`` (S,), linear between neighbours, clamped to [0, F - 1]."""
+    keypoints = np.asarray(keypoints, dtype=float)
+    positions = np.clip(np.asarray(positions, dtype=float), 0.0, len(keypoints) - 1)
+    low = np.floor(positions).astype(int)
+    high = np.minimum(low + 1, len(keypoints) - 1)
+    weight = (positions - low)[:, None, None]
+    return (1.0 - weight) * keypoints[low] + weight * keypoints[high]
+
+
 class KeypointObjective(Objective):
     """Value = -D(demo, execution) on the keypoints of a trained model (the method's objective).
 
@@ -50,21 +74,37 @@ class KeypointObjective(Objective):
         samples_per_period: N_s / n_rep.
         n_rep: periods in the demo (the periodicity estimate, passed by the experiment); None
             uses ``task.n_periods``.
+        period_frames: the demo's estimated period, demo frames (passed by the experiment); None
+            takes the demo video as n_rep whole periods, (F_H - 1) / n_rep frames each.
+        alignment: "progress" (default, the paper's) or "period"; see the module docstring.
     """
 
-    def __init__(self, task: Task, demo: Demo, keypoints, samples_per_period: int = 10, n_rep: int | None = None) -> None:
+    def __init__(self, task: Task, demo: Demo, keypoints, samples_per_period: int = 10, n_rep: int | None = None,
+                 period_frames: float | None = None, alignment: str = "progress") -> None:
         if samples_per_period < 1:
             raise ValueError(f"objective.samples_per_period must be >= 1, got {samples_per_period}.")
         if n_rep is not None and n_rep < 1:
             raise ValueError(f"n_rep must be >= 1 (periods in the demo) or None, got {n_rep}.")
         if demo is None or keypoints is None:
             raise ValueError("The keypoint objective needs the demo video and a keypoint model.")
+        if alignment not in ("period", "progress"):
+            raise ValueError(f"objective.alignment must be 'period' or 'progress', got {alignment!r}.")
+        if period_frames is not None and not (np.isfinite(period_frames) and period_frames > 0):
+            raise ValueError(f"period_frames must be a positive number of demo frames, got {period_frames}.")
         self.task = task
+        self.alignment = alignment
         self.n_rep = int(task.n_periods if n_rep is None else n_rep)
         self.n_samples = max(2, samples_per_period * self.n_rep)
         self.detector: KeypointDetector = keypoints.get() if hasattr(keypoints, "get") else keypoints
         self.demo_keypoints = self.detector(demo.video.frames)  # (F_H, K, 2)
-        demo_samples = self.demo_keypoints[progress_indices(len(self.demo_keypoints), self.n_samples)]
+        last = len(self.demo_keypoints) - 1
+        self.period_frames = float(last / self.n_rep if period_frames is None else period_frames)
+        # Phases (periods from the first frame) of the samples, for alignment="period".
+        self.phases = np.linspace(0.0, min(float(self.n_rep), last / self.period_frames), self.n_samples)
+        if alignment == "period":
+            demo_samples = interpolate_frames(self.demo_keypoints, self.phases * self.period_frames)
+        else:
+            demo_samples = self.demo_keypoints[progress_indices(len(self.demo_keypoints), self.n_samples)]
         # D = sum |robot - demo| / (N_s K) over the sampled coordinates: the features are the robot's.
         self.form = CompositeForm(target=demo_samples.reshape(-1), offset=0.0, weight=1.0 / (self.n_samples * demo_samples.shape[1]))
 
@@ -73,5 +113,31 @@ class KeypointObjective(Objective):
             raise ValueError("The keypoint objective needs the execution's frames: set backend.render=true.")
         robot = self.detector(rollout.frames)
         self.last_keypoints = robot
-        self.last_features = np.asarray(robot, dtype=float)[progress_indices(len(robot), self.n_samples)].reshape(-1)
-        return -keypoint_distance(self.demo_keypoints, robot, self.n_samples)
+        samples = self.robot_samples(robot, rollout.frame_times)
+        self.last_features = samples.reshape(-1)
+        return -float(np.abs(samples.reshape(-1) - self.form.target).reshape(self.n_samples, -1, 2).sum(axis=-1).mean())
+
+    @property
+    def demo_sample_frames(self) -> np.ndarray:
+        """(N_s,) the demo frames the samples are taken at (fractional with alignment="period")."""
+        if self.alignment == "period":
+            return self.phases * self.period_frames
+        return progress_indices(len(self.demo_keypoints), self.n_samples).astype(float)
+
+    @property
+    def robot_sample_times(self) -> np.ndarray | None:
+        """(N_s,) seconds into the execution of the robot's samples (alignment="period"), or None (by progress)."""
+        return self.phases * self.task.period_s if self.alignment == "period" else None
+
+    def robot_samples(self, keypoints: np.ndarray, frame_times: np.ndarray) -> np.ndarray:
+        """(N_s, K, 2) the robot video's keypoints (F_R, K, 2) at the samples, its frames taken at ``frame_times`` (F_R,) s."""
+        keypoints = np.asarray(keypoints, dtype=float)
+        if self.alignment == "progress":
+            return keypoints[progress_indices(len(keypoints), self.n_samples)]
+        times = np.asarray(frame_times, dtype=float)
+        if times.shape != (len(keypoints),) or (len(times) > 1 and np.any(np.diff(times) <= 0)):
+            raise ValueError(f"The rollout's frame_times must be ({len(keypoints)},) increasing seconds, got shape {times.shape}.")
+        # Fractional frame of each sample's time (its phase x the period the robot runs at), past the
+        # last frame clamped to it: an execution shorter than the demo's periods is compared as it ended.
+        position = np.interp(self.phases * self.task.period_s, times, np.arange(len(times)), right=len(times) - 1)
+        return interpolate_frames(keypoints, position)

@@ -36,6 +36,10 @@ class RunStart:
         play: per embodiment ("robot", "human") a summary dict of the play data the run used
             (:func:`viptl.data.play.play_summary`); empty when the run used none.
         play_ee_positions: (F, 3) robot play end-effector positions in metres, or None.
+        demo_sample_frames: (N_s,) the demo frames (fractional) the objective samples, or None:
+            equal fractions of progress.
+        robot_sample_times: (N_s,) seconds into each execution of the robot's samples, or None:
+            equal fractions of progress.
     """
 
     info: dict
@@ -47,6 +51,8 @@ class RunStart:
     periodicity: dict
     play: dict[str, dict] = field(default_factory=dict)
     play_ee_positions: np.ndarray | None = None
+    demo_sample_frames: np.ndarray | None = None
+    robot_sample_times: np.ndarray | None = None
 
 
 class Recorder(abc.ABC):

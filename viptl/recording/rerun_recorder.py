@@ -173,7 +173,10 @@ class RerunRecorder(Recorder):
         if run.play_ee_positions is not None and len(run.play_ee_positions):
             step = max(1, int(np.ceil(len(run.play_ee_positions) / self.max_play_points)))
             self._log("world/play", rr.Points3D(run.play_ee_positions[::step], colors=[PLAY], radii=0.001), static=True)
-        self._demo_idx = progress_indices(len(run.demo), run.n_samples)
+        if run.demo_sample_frames is None:
+            self._demo_idx = progress_indices(len(run.demo), run.n_samples)
+        else:  # the nearest frames to the objective's samples
+            self._demo_idx = np.clip(np.rint(run.demo_sample_frames).astype(int), 0, len(run.demo) - 1)
 
     def trial(self, record: TrialRecord, waypoints: np.ndarray | None, rollout: Rollout | None, robot_keypoints: np.ndarray | None) -> None:
         if self._run is None:
@@ -199,7 +202,10 @@ class RerunRecorder(Recorder):
 
     def _trial_frames(self, k: int, rollout: Rollout, robot_keypoints: np.ndarray | None) -> None:
         run, size = self._run, self.image_size
-        robot_idx = progress_indices(len(rollout.frames), run.n_samples)
+        if run.robot_sample_times is None:
+            robot_idx = progress_indices(len(rollout.frames), run.n_samples)
+        else:  # the frames nearest in time to the objective's samples
+            robot_idx = np.abs(np.asarray(rollout.frame_times)[None, :] - run.robot_sample_times[:, None]).argmin(axis=1)
         tracks = {"demo": (run.demo.frames, self._demo_idx, run.demo_keypoints), "robot": (rollout.frames, robot_idx, robot_keypoints)}
         for i in range(run.n_samples):
             self._stream.set_time(FRAME, sequence=(k - 1) * run.n_samples + i)
