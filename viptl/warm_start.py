@@ -67,6 +67,7 @@ class WarmStartSource:
             clip_keypoints=detector(clip),
             period_frames=play_period_frames(self._periods, self._demo.video.fps, play.video.fps),
             first_cycle_keypoints=detector(frames[first]) if first != cut else None,
+            closing_keypoints=detector(frames[cut.stop:cut.stop + 1])[0] if cut.stop < len(frames) else None,
         )
 
     def demo_keypoints(self) -> np.ndarray:

@@ -71,11 +71,16 @@ def test_bad_training_data_are_refused():
         regressor.fit(np.full((5, 3, 2), np.inf), np.zeros((5, 3)), 1)
 
 
-def _clip_motion(n: int = 40) -> np.ndarray:
-    """(n, 3) one period of a demonstrated loop, inside the box."""
-    phase = np.linspace(0, 2 * np.pi, n)
+def _loop(phase: np.ndarray) -> np.ndarray:
+    """(n, 3) a demonstrated loop, inside the box, at ``phase`` (n,) periods."""
+    angle = 2 * np.pi * np.asarray(phase, dtype=float)
     centre = (LOW + HIGH) / 2
-    return centre + np.stack([0.12 * np.cos(phase), 0.08 * np.sin(phase), 0.03 * np.sin(2 * phase)], axis=1)
+    return centre + np.stack([0.12 * np.cos(angle), 0.08 * np.sin(angle), 0.03 * np.sin(2 * angle)], axis=1)
+
+
+def _clip_motion(n: int = 40) -> np.ndarray:
+    """(n, 3) one period of the loop, both ends included."""
+    return _loop(np.linspace(0, 1, n))
 
 
 def _data(n_frames=3000) -> tuple[WarmStartData, np.ndarray]:
@@ -95,7 +100,7 @@ def test_the_predicted_waypoints_are_the_demonstrated_positions_at_the_waypoint_
     direct = DirectImitation(_bounds(7, extra=1), seed=0, warm_start=data, candidate_suffix=np.array([0.25]))
     x = direct.ask()
     assert x.shape == (22,) and x[-1] == 0.25  # the policy's own parameter keeps the policy's default
-    expected = motion[progress_indices(len(motion), 7)]  # v_1 .. v_L at progress (i - 1) / (L - 1) of the clip
+    expected = _loop(np.linspace(0, 1, 7))  # v_1 .. v_L at progress (i - 1) / (L - 1) of the clip
     error = np.linalg.norm(x[:21].reshape(7, 3) - expected, axis=1)
     assert error.max() < 0.01, error
     report = direct.describe()
@@ -124,6 +129,30 @@ def test_aligned_to_the_first_cycle_the_skill_starts_where_the_demonstrator_star
     same = WarmStartData(ee_positions=ee, episode=episode, play_keypoints=kp, clip_keypoints=camera(motion))
     np.testing.assert_array_equal(DirectImitation(_bounds(), seed=0, warm_start=same, align_first_cycle=True).ask(),
                                   DirectImitation(_bounds(), seed=0, warm_start=same).ask())
+
+
+def test_the_closing_frame_puts_the_waypoints_at_their_phases_of_the_whole_period():
+    """A clip of P frames holds phases 0, 1/P, ..., (P - 1)/P; the next cycle's first frame closes it at 1.
+
+    With it the waypoints sit at phases (i - 1) / (L - 1) of the period; without it the clip is read as a
+    whole period and v_L lands a frame early (1.9 cm on this 12 cm loop sampled 20 times a period).
+    Between frames the prediction is interpolated.
+    """
+    ee, kp, episode = play()
+    period, loop = 20, _loop
+    clip = loop(np.arange(period) / period)
+    closed = WarmStartData(ee_positions=ee, episode=episode, play_keypoints=kp, clip_keypoints=camera(clip),
+                           closing_keypoints=camera(loop(np.array([1.0])))[0])
+    open_ = WarmStartData(ee_positions=ee, episode=episode, play_keypoints=kp, clip_keypoints=camera(clip))
+    expected = loop(np.linspace(0.0, 1.0, 7))
+    with_closing = DirectImitation(_bounds(), seed=0, warm_start=closed).ask().reshape(7, 3)
+    without = DirectImitation(_bounds(), seed=0, warm_start=open_).ask().reshape(7, 3)
+    assert np.linalg.norm(with_closing - expected, axis=1).max() < 0.008
+    assert np.linalg.norm(without[-1] - expected[-1]) > 0.015
+    assert closed.cycle_keypoints.shape == (period + 1, 3, 2) and open_.cycle_keypoints.shape == (period, 3, 2)
+    with pytest.raises(ValueError, match="closing_keypoints must be"):
+        WarmStartData(ee_positions=ee, episode=episode, play_keypoints=kp, clip_keypoints=camera(clip),
+                      closing_keypoints=camera(clip[:2]))
 
 
 def test_it_does_not_search_the_same_point_is_asked_every_trial():
@@ -167,6 +196,6 @@ def test_data_scale_asks_the_source_for_that_many_stretches_of_play():
 
 def test_waypoints_from_prediction_takes_the_progress_fractions():
     track = np.arange(30, dtype=float)[:, None].repeat(3, axis=1)
-    np.testing.assert_array_equal(waypoints_from_prediction(track, 4)[:, 0], [0, 10, 19, 29])
+    np.testing.assert_allclose(waypoints_from_prediction(track, 4)[:, 0], [0, 29 / 3, 58 / 3, 29])  # between frames
     with pytest.raises(ValueError, match=r"\(P >= 1, 3\)"):
         waypoints_from_prediction(np.zeros((3, 2)), 4)

@@ -240,3 +240,19 @@ def test_viptl_needs_its_warm_start():
         ViPTLPaperOptimizer(BOUNDS, seed=0)
     with pytest.raises(ValueError, match="n_warm"):
         ViPTLPaperOptimizer(BOUNDS, seed=0, warm_start=_play(), n_warm=20, **SMALL)
+
+
+def test_imagined_videos_are_compared_with_the_whole_period_of_the_clip():
+    """One period of play, both ends included, that is the demo's cycle scores 0 against V_H* closed by the next
+    cycle's first frame; against V_H*'s P frames alone (a period less one frame) it does not."""
+    period = 20
+    phase = np.arange(period + 1) / period
+    track = np.stack([0.5 + 0.3 * np.cos(2 * np.pi * phase), 0.5 + 0.3 * np.sin(2 * np.pi * phase)], axis=-1)[:, None]
+    ee = np.zeros((period + 1, 3))
+    common = dict(ee_positions=ee, episode=np.zeros(period + 1, int), play_keypoints=track, clip_keypoints=track[:period])
+    closed = WarmStartData(**common, closing_keypoints=track[period])
+    unclosed = WarmStartData(**common)
+    imagined = ImaginedTrajectories(samples_per_period=6)
+    frames = np.arange(period + 1)[None]  # the imagined video: play frames 0 ... P
+    assert imagined.distances(frames, closed)[0] == pytest.approx(0.0, abs=1e-12)
+    assert imagined.distances(frames, unclosed)[0] > 0.01

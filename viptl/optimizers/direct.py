@@ -2,11 +2,12 @@
 
 A :class:`~viptl.optimizers.keypoint_regressor.KeypointRegressor` is trained on robot play to
 map a frame's keypoints to the end effector's position at that frame. Applied to the keypoints
-of the demo's single-period clip V_H* it predicts where the robot's end effector would be in
-each of the clip's P frames; the predictions at progress fractions ``(i - 1) / (L - 1)``,
-i = 1..L, of the clip become the rDMP's waypoints ``v_1 .. v_L`` (the same convention as the
-imagined candidates, :mod:`viptl.optimizers.imagined`), clipped to the waypoint bounds, and the
-rDMP is fitted to them as for every other method.
+of the demo's single-period clip V_H* and the frame that closes its cycle
+(:attr:`~viptl.optimizers.imagined.WarmStartData.cycle_keypoints`: phase 0 to 1) it predicts
+where the robot's end effector would be in each of those P + 1 frames; the predictions at
+progress fractions ``(i - 1) / (L - 1)``, i = 1..L, of the period become the rDMP's waypoints
+``v_1 .. v_L`` (the same convention as the imagined candidates, :mod:`viptl.optimizers.imagined`),
+clipped to the waypoint bounds, and the rDMP is fitted to them as for every other method.
 
 It does not learn between trials (the paper's variant is a fixed network): every ``ask`` returns
 the same point, so a run executes that one skill ``trials`` times and the report's curves are
@@ -29,7 +30,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from viptl.objectives.keypoint import progress_indices
 from viptl.optimizers.base import Optimizer
 from viptl.optimizers.imagined import WarmStartData
 from viptl.optimizers.keypoint_regressor import KeypointRegressor
@@ -40,11 +40,18 @@ __all__ = ["DirectImitation", "waypoints_from_prediction"]
 
 
 def waypoints_from_prediction(positions: np.ndarray, n_waypoints: int) -> np.ndarray:
-    """(L, 3) waypoints: the predicted positions (P, 3) at progress fractions (i - 1) / (L - 1) of the clip."""
+    """(L, 3) waypoints: the predicted positions (P, 3) at progress fractions (i - 1) / (L - 1) of the frames,
+    first to last, linearly interpolated between the two nearest frames."""
     positions = np.asarray(positions, dtype=float)
     if positions.ndim != 2 or positions.shape[1] != 3 or len(positions) < 1:
         raise ValueError(f"Predicted positions must be (P >= 1, 3), got {positions.shape}.")
-    return positions[progress_indices(len(positions), n_waypoints)]
+    if n_waypoints < 2:
+        raise ValueError(f"n_waypoints must be >= 2, got {n_waypoints}.")
+    at = np.linspace(0.0, len(positions) - 1, n_waypoints)
+    low = np.floor(at).astype(int)
+    high = np.minimum(low + 1, len(positions) - 1)
+    weight = (at - low)[:, None]
+    return (1.0 - weight) * positions[low] + weight * positions[high]
 
 
 class DirectImitation(Optimizer):
@@ -129,12 +136,14 @@ class DirectImitation(Optimizer):
         regressor = KeypointRegressor(data.play_keypoints.shape[1], seed=self.seed, **self.network)
         train_rmse = regressor.fit(data.play_keypoints[~held_out], data.ee_positions[~held_out], self.steps)
         val_rmse = regressor.rmse(data.play_keypoints[held_out], data.ee_positions[held_out]) if n_val else None
-        predicted = regressor.predict(data.clip_keypoints)
+        predicted = regressor.predict(data.cycle_keypoints)  # V_H* and its closing frame: phase 0 to 1
         lo, hi = self.bounds[:, : 3 * self.n_waypoints].reshape(2, self.n_waypoints, 3)
         waypoints = waypoints_from_prediction(predicted, self.n_waypoints)
         offset = np.zeros(3)
         if self.align_first_cycle and data.first_cycle_keypoints is not None:
-            offset = regressor.predict(data.first_cycle_keypoints).mean(axis=0) - predicted.mean(axis=0)
+            # Means over whole cycles (P frames each, the closing frame left out) cancel the oscillation.
+            clip_mean = predicted[: len(data.clip_keypoints)].mean(axis=0)
+            offset = regressor.predict(data.first_cycle_keypoints).mean(axis=0) - clip_mean
         waypoints = np.clip(waypoints + offset, lo, hi)
         self._point = np.concatenate([waypoints.reshape(-1), self.suffix])
         self._report = {
@@ -145,6 +154,7 @@ class DirectImitation(Optimizer):
             "validation_frames": int(held_out.sum()),
             "validation_rmse_m": val_rmse,
             "clip_frames": int(len(data.clip_keypoints)),
+            "closing_frame": data.closing_keypoints is not None,
             "first_cycle_offset_m": offset.tolist(),
             "seconds": time.perf_counter() - started,
         }

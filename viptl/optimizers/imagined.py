@@ -74,6 +74,11 @@ class WarmStartData:
         first_cycle_keypoints: (P, K, 2) keypoints of the demo's first counted cycle (as many
             frames as the clip, from the repeating part's first frame), or None. V_H* may be a
             later cycle; on a task whose motion drifts every period the two are apart.
+        closing_keypoints: (K, 2) keypoints of the frame after V_H* (the next cycle's first), or
+            None when V_H* ends the video. V_H*'s P frames span P - 1 frame intervals, a period less
+            one frame; with the closing frame they span the whole period, from phase 0 to 1, as the
+            waypoints at progress (i - 1) / (L - 1) and the imagined videos (one period of play,
+            both ends included) take it (:attr:`cycle_keypoints`).
     """
 
     ee_positions: np.ndarray
@@ -82,6 +87,7 @@ class WarmStartData:
     clip_keypoints: np.ndarray
     period_frames: float | None = None
     first_cycle_keypoints: np.ndarray | None = None
+    closing_keypoints: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         f = len(self.ee_positions)
@@ -97,6 +103,11 @@ class WarmStartData:
                 f"Keypoints must be (F, K, 2) with the same K for play and clip, got {self.play_keypoints.shape} "
                 f"and {self.clip_keypoints.shape}."
             )
+        if self.closing_keypoints is not None and self.closing_keypoints.shape != self.clip_keypoints.shape[1:]:
+            raise ValueError(
+                f"closing_keypoints must be (K, 2) like one frame of the clip's {self.clip_keypoints.shape}, got "
+                f"{self.closing_keypoints.shape}."
+            )
         if self.first_cycle_keypoints is not None and self.first_cycle_keypoints.shape[1:] != self.clip_keypoints.shape[1:]:
             raise ValueError(
                 f"first_cycle_keypoints must be (P, K, 2) like the clip's {self.clip_keypoints.shape}, got "
@@ -107,6 +118,13 @@ class WarmStartData:
                 f"period_frames (the demo period in robot-play frames) must be a positive number, got "
                 f"{self.period_frames!r}; pass None to use the clip's length."
             )
+
+    @property
+    def cycle_keypoints(self) -> np.ndarray:
+        """(P + 1, K, 2) V_H* and its closing frame: the whole period, phase 0 to 1; (P, K, 2) V_H* when there is none."""
+        if self.closing_keypoints is None:
+            return self.clip_keypoints
+        return np.concatenate([self.clip_keypoints, self.closing_keypoints[None]], axis=0)
 
     @property
     def play_period_frames(self) -> float:
@@ -327,7 +345,8 @@ class ImaginedTrajectories:
         """(M,) keypoint distance D of each imagined video (frames (M, N * T_s)) to V_H*."""
         n = self.samples_per_period
         imagined = data.play_keypoints[frames[:, progress_indices(frames.shape[1], n)]]  # (M, n, K, 2)
-        clip = data.clip_keypoints[progress_indices(len(data.clip_keypoints), n)]  # (n, K, 2)
+        cycle = data.cycle_keypoints  # V_H* from phase 0 to 1, like the imagined video's one period of play
+        clip = cycle[progress_indices(len(cycle), n)]  # (n, K, 2)
         return np.abs(imagined - clip[None]).sum(axis=-1).mean(axis=(1, 2))
 
     def imagine(
