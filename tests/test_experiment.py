@@ -63,12 +63,13 @@ def test_tiny_run_writes_the_run_folder(tmp_path):
     np.testing.assert_allclose(skill.waypoints, expected, rtol=1e-5, atol=1e-6)
 
 
-def test_keypoint_objective_is_minus_the_keypoint_distance_to_the_demo(tmp_path):
+@pytest.mark.parametrize("alignment", ["period", "progress"])
+def test_keypoint_objective_is_minus_the_keypoint_distance_to_the_demo(alignment, tmp_path):
     """The default objective trains (or loads) the keypoint model and logs -D for every trial."""
     from viptl.artifacts import Artifacts
     from viptl.objectives.keypoint import keypoint_distance
 
-    cfg = compose_config([*tiny("random"), "trials=2", "seed=1"], cache_dir=tmp_path / "cache")
+    cfg = compose_config([*tiny("random"), "trials=2", "seed=1", f"objective.alignment={alignment}"], cache_dir=tmp_path / "cache")
     assert cfg.objective._target_.endswith("KeypointObjective")
     run(cfg, output_dir=tmp_path / "run")
     rows = read_trials(tmp_path / "run" / "trials.csv")
@@ -88,9 +89,20 @@ def test_keypoint_objective_is_minus_the_keypoint_distance_to_the_demo(tmp_path)
         # The run's policy respects the backend's speed bound and the workspace (policy.feasible).
         limits = MotionLimits(backend.max_speed, task.workspace.low, task.workspace.high)
         policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits)
-        rollout = backend.execute(policy.fit(policy.waypoints_from_params(x)).trajectory())
+        onset = json.loads((tmp_path / "run" / "onset.json").read_text())["onset_used_periods"]
+        rollout = backend.execute(policy.fit(policy.waypoints_from_params(x), onset=onset).trajectory())
     demo = Artifacts.from_config(cfg, task).demo()
-    expected = -keypoint_distance(detector(demo.video.frames), detector(rollout.frames), 10 * n_rep)
+    demo_kp, robot_kp = detector(demo.video.frames), detector(rollout.frames)
+    if alignment == "progress":
+        expected = -keypoint_distance(demo_kp, robot_kp, 10 * n_rep)
+    else:  # equal phases over the periods the demo video shows, each video read at its own period
+        period_frames = json.loads((tmp_path / "run" / "periodicity.json").read_text())["period_frames"]
+        phases = np.linspace(0, min(n_rep, (len(demo_kp) - 1) / period_frames), 10 * n_rep)
+        def at(track, x, xs):  # (N, K, 2): each coordinate interpolated at x along xs
+            return np.array([[np.interp(x, xs, track[:, k, c]) for c in range(2)] for k in range(track.shape[1])]).transpose(2, 0, 1)
+        demo_samples = at(demo_kp, phases * period_frames, np.arange(len(demo_kp)))
+        robot_samples = at(robot_kp, phases * task.period_s, rollout.frame_times)
+        expected = -np.abs(demo_samples - robot_samples).sum(axis=-1).mean()
     assert rows[0]["objective"] == pytest.approx(expected, abs=1e-4)
 
 
