@@ -42,12 +42,14 @@ Measured with ``benchmarks/compare_optimizers.py`` (50 trials; 5 runs per task: 
 demo seeds 1, 2; ``policy.workspace=clip``; best score by objective at trial 50, mean +- std;
 ``benchmarks/results/``):
 
-- keypoint objective, 2026-12-17: wiping 0.869 +- 0.036, rope 0.329 +- 0.129, stirring 0.658 +-
-  0.072 (bo: 0.558, 0.068, 0.168). Without the regressed first trial and with the clip at any
-  phase: 0.745, 0.158, 0.650.
-- oracle objective, 2026-12-17, before ``regressed_align``: wiping 0.988 +- 0.014, rope 0.935 +-
-  0.011, stirring 0.875 +- 0.020 (before the regressed first trial: 0.970, 0.903, 0.868). The previous default (a scalar GP with Thompson sampling, with
-  ``workspace=scale``) reached 0.756 on wiping and 0.491 on stirring.
+- keypoint objective, 2026-12-17, with the onset read from the demo, V_H* closed by its next frame
+  and the objective aligned by phase: wiping 0.889 +- 0.027, rope 0.232 +- 0.173, stirring 0.873
+  +- 0.028 (at trial 10: 0.818, 0.195, 0.573). Before those three: 0.869, 0.329, 0.658; without
+  the regressed first trial and with the clip at any phase: 0.745, 0.158, 0.650.
+- oracle objective, 2026-12-17, before the closed clip: wiping 0.988 +- 0.013, rope 0.924 +-
+  0.026, stirring 0.970 +- 0.005 with the demo's onset (0.874 without). The previous default (a
+  scalar GP with Thompson sampling, with ``workspace=scale``) reached 0.756 on wiping and 0.491
+  on stirring.
 
 The paper's search (GP-UCB over pools,
 ``beta`` = 0.1) is ``optimizer=viptl_paper`` (:mod:`viptl.optimizers.viptl_paper`).
