@@ -100,8 +100,10 @@ def test_a_failed_run_keeps_its_recording_and_says_why(tmp_path, monkeypatch):
     assert not (tmp_path / "summary.json").exists()
 
 
-def test_keypoints_are_drawn_in_the_pixels_of_the_logged_frame(tmp_path):
-    """Unit check against hand-made keypoints: (x, y) fractions times the logged image side."""
+@pytest.mark.parametrize("by_phase", [False, True])
+def test_keypoints_are_drawn_in_the_pixels_of_the_logged_frame(by_phase, tmp_path):
+    """Unit check against hand-made keypoints: (x, y) fractions times the logged image side, of the frames the
+    objective compares (by progress, or nearest to the samples' demo frames and robot times)."""
     rng = np.random.default_rng(0)
     demo = Video(frames=rng.integers(0, 255, (30, 32, 32, 3), dtype=np.uint8), fps=10.0)
     demo_kp, robot_kp = rng.random((30, 3, 2)), rng.random((25, 3, 2))
@@ -109,6 +111,8 @@ def test_keypoints_are_drawn_in_the_pixels_of_the_logged_frame(tmp_path):
     recorder.start(RunStart(
         info={"task": "wiping", "optimizer": "bo", "objective": "keypoint", "seed": 0}, demo=demo, demo_keypoints=demo_kp,
         n_samples=5, exemplary=rng.random((50, 3)), waypoint_bounds=np.zeros((2, 6)), periodicity={"n_periods": 1},
+        demo_sample_frames=np.array([0.0, 6.4, 12.6, 20.2, 28.9]) if by_phase else None,
+        robot_sample_times=np.array([0.0, 0.52, 1.04, 1.56, 2.4]) if by_phase else None,
     ))
     rollout = Rollout(ee_positions=rng.random((40, 3)), dt=0.01, frames=rng.integers(0, 255, (25, 32, 32, 3), dtype=np.uint8),
                       agent_masks=np.zeros((25, 32, 32), bool), frame_times=np.arange(25) / 10.0)
@@ -124,7 +128,8 @@ def test_keypoints_are_drawn_in_the_pixels_of_the_logged_frame(tmp_path):
             batch = chunk.to_record_batch()
             for frame, pts in zip(batch.column("frame").to_pylist(), batch.column("Points2D:positions").to_pylist()):
                 logged[(str(chunk.entity_path), frame)] = np.array(pts)
-    for i, (d, r) in enumerate(zip(progress_indices(30, 5), progress_indices(25, 5))):
+    demo_frames, robot_frames = ([0, 6, 13, 20, 29], [0, 5, 10, 16, 24]) if by_phase else (progress_indices(30, 5), progress_indices(25, 5))
+    for i, (d, r) in enumerate(zip(demo_frames, robot_frames)):
         np.testing.assert_allclose(logged[("/video/demo/keypoints", i)], demo_kp[d] * 16, rtol=1e-6)
         np.testing.assert_allclose(logged[("/video/robot/keypoints", i)], robot_kp[r] * 16, rtol=1e-6)
 
