@@ -54,14 +54,15 @@ def keypoint_distance(keypoints_a: np.ndarray, keypoints_b: np.ndarray, n_sample
     return float(np.abs(sa - sb).sum(axis=-1).mean())
 
 
-def interpolate_frames(keypoints: np.ndarray, positions: np.ndarray) -> np.ndarray:
-    """Keypoints (F, K, 2) at fractional frame ``positions`` (S,), linear between neighbours, clamped to [0, F - 1]."""
-    keypoints = np.asarray(keypoints, dtype=float)
-    positions = np.clip(np.asarray(positions, dtype=float), 0.0, len(keypoints) - 1)
+def interpolate_frames(track: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """A per-frame track (F, ...) (keypoints (F, K, 2), positions (F, 3)) at fractional frame ``positions`` (S,):
+    (S, ...), linear between neighbours, clamped to [0, F - 1]."""
+    track = np.asarray(track, dtype=float)
+    positions = np.clip(np.asarray(positions, dtype=float), 0.0, len(track) - 1)
     low = np.floor(positions).astype(int)
-    high = np.minimum(low + 1, len(keypoints) - 1)
-    weight = (positions - low)[:, None, None]
-    return (1.0 - weight) * keypoints[low] + weight * keypoints[high]
+    high = np.minimum(low + 1, len(track) - 1)
+    weight = (positions - low).reshape(-1, *([1] * (track.ndim - 1)))
+    return (1.0 - weight) * track[low] + weight * track[high]
 
 
 class KeypointObjective(Objective):

@@ -30,6 +30,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from viptl.objectives.keypoint import interpolate_frames
 from viptl.optimizers.base import Optimizer
 from viptl.optimizers.imagined import WarmStartData
 from viptl.optimizers.keypoint_regressor import KeypointRegressor
@@ -47,11 +48,7 @@ def waypoints_from_prediction(positions: np.ndarray, n_waypoints: int) -> np.nda
         raise ValueError(f"Predicted positions must be (P >= 1, 3), got {positions.shape}.")
     if n_waypoints < 2:
         raise ValueError(f"n_waypoints must be >= 2, got {n_waypoints}.")
-    at = np.linspace(0.0, len(positions) - 1, n_waypoints)
-    low = np.floor(at).astype(int)
-    high = np.minimum(low + 1, len(positions) - 1)
-    weight = (at - low)[:, None]
-    return (1.0 - weight) * positions[low] + weight * positions[high]
+    return interpolate_frames(positions, np.linspace(0.0, len(positions) - 1, n_waypoints))
 
 
 class DirectImitation(Optimizer):
