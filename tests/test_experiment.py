@@ -221,10 +221,13 @@ def test_the_onset_read_from_the_demo_drives_the_policy(tmp_path, one_torch_thre
         assert record["onset_used_periods"] == 0.4
     else:
         assert record["first_cycle_ratio"] == pytest.approx(excursions[0] / excursions[1])
-        assert record["onset_used_periods"] == record["onset_periods"] == pytest.approx(
-            onset_from_ratio(excursions[0] / excursions[1], 1.0))
+        read = onset_from_ratio(excursions[0] / excursions[1], 1.0)
+        frame = 1.0 / json.loads((tmp_path / "periodicity.json").read_text())["period_frames"]
+        # An onset shorter than one demo frame reads 0 (the demo cannot show it).
+        assert record["onset_used_periods"] == record["onset_periods"] == pytest.approx(read if read >= frame else 0.0)
     skill = RhythmicSkill.load(tmp_path / "best_policy.npz")
-    assert skill.onset == pytest.approx(record["onset_used_periods"])
+    used = record["onset_used_periods"]
+    assert skill.onset == used if used == 0 else used <= skill.onset <= 1.2 * used
     without = tmp_path / "without"
     run(compose_config([*tiny("bo"), "trials=1", "policy.onset_from_demo=false"]), output_dir=without)
     assert not (without / "onset.json").exists() and RhythmicSkill.load(without / "best_policy.npz").onset == 0.0
@@ -239,7 +242,8 @@ def test_the_policy_uses_the_demo_onset_or_keeps_its_own(estimated, used, tmp_pa
         onset=estimated, ratio=None, excursions=[0.1], cycle_starts=[0]))
     run(compose_config([*tiny("bo"), "trials=2", "policy.onset_from_demo=true", "policy.onset=0.4"]), output_dir=tmp_path)
     assert json.loads((tmp_path / "onset.json").read_text())["onset_used_periods"] == used
-    assert RhythmicSkill.load(tmp_path / "best_policy.npz").onset == pytest.approx(used)
+    # The skill starts from it; an ease-in too fast for the speed bound is lengthened (viptl.policy.rhythmic).
+    assert used <= RhythmicSkill.load(tmp_path / "best_policy.npz").onset <= 1.2 * used
 
 
 def test_the_objectives_are_their_composite_forms(tmp_path):

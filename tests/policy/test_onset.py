@@ -73,6 +73,25 @@ def test_the_estimate_starts_at_the_repeating_part_and_tolerates_noise():
     assert estimate.onset == pytest.approx(0.7, abs=0.06)
 
 
+def _shrunk(period: int) -> np.ndarray:
+    """Circling tracks (``period`` frames per cycle) whose first cycle is 0.995 of the later ones' size."""
+    tracks = circling_tracks(0.0, period=float(period))
+    first = tracks[:period]
+    tracks[:period] = first.mean(axis=0) + 0.995 * (first - first.mean(axis=0))
+    return tracks
+
+
+def test_an_onset_shorter_than_one_demo_frame_reads_as_zero():
+    # A first cycle 0.5 % smaller than the later ones is an onset of 2 (1 - 0.995) = 0.01 periods: a fifth
+    # of a frame at 20 frames per period, which the demo cannot show, so it reads 0.
+    periods = PeriodEstimate(period_frames=20.0, n_periods=4, periods_exact=4.0, confidence=0.9)
+    estimate = estimate_onset(_shrunk(20), periods)
+    assert estimate.ratio == pytest.approx(0.995, abs=1e-3) and estimate.onset == 0.0
+    # At 400 frames per period the same onset spans four frames and is kept.
+    slow = PeriodEstimate(period_frames=400.0, n_periods=4, periods_exact=4.0, confidence=0.9)
+    assert estimate_onset(_shrunk(400), slow).onset == pytest.approx(0.01, abs=2e-3)
+
+
 def test_a_demo_with_one_cycle_or_still_later_cycles_gives_no_onset():
     one = PeriodEstimate(period_frames=20.0, n_periods=1, periods_exact=1.2, confidence=0.9)
     assert estimate_onset(circling_tracks(0.5, n_periods=1), one).onset is None

@@ -97,7 +97,9 @@ def estimate_onset(keypoints: np.ndarray, periods: PeriodEstimate, onset_max: fl
 
     Returns:
         The estimate; its ``onset`` is None when fewer than two whole cycles fit or the later ones
-        do not move.
+        do not move, and 0 when shorter than one demo frame (``1 / period_frames`` periods): the
+        demo cannot show so short an onset, and the ratio is then within its noise of 1 (wiping's
+        demos read 0.97-1.03; a ratio of 0.99992 once gave 1.5e-4 periods).
     """
     keypoints = np.asarray(keypoints, dtype=float)
     if keypoints.ndim != 3 or keypoints.shape[-1] != 2 or len(keypoints) < 2:
@@ -121,4 +123,7 @@ def estimate_onset(keypoints: np.ndarray, periods: PeriodEstimate, onset_max: fl
     if steady <= 1e-9 * max(1.0, float(np.abs(flat).max())):  # still in the steady cycles (to rounding): nothing to compare with
         return OnsetEstimate(onset=None, ratio=None, excursions=excursions, cycle_starts=starts)
     ratio = excursions[0] / steady
-    return OnsetEstimate(onset=onset_from_ratio(ratio, onset_max), ratio=ratio, excursions=excursions, cycle_starts=starts)
+    onset = onset_from_ratio(ratio, onset_max)
+    if onset < 1.0 / periods.period_frames:
+        onset = 0.0  # shorter than one demo frame: the demo cannot show it (a ratio within noise of 1)
+    return OnsetEstimate(onset=onset, ratio=ratio, excursions=excursions, cycle_starts=starts)

@@ -25,6 +25,8 @@ the box. The rDMP is linear in its forcing amplitude and its goal shift, so scal
 ``scale`` scales the excursion ``y(t) - goal`` and the velocities exactly (one rollout gives the
 factor in closed form); the projection is 1-Lipschitz per coordinate, so it cannot raise a
 speed. The plan is then the motion: a velocity-bounded controller follows it without clipping.
+An onset too short for the bound (an ease-in faster than the cycle itself) is lengthened to the
+shortest the bound allows rather than shrinking the whole motion for it.
 ``workspace="scale"`` instead makes the box part of the one shrinking factor (the earlier rule:
 a motion that pokes out of the box anywhere shrinks as a whole).
 
@@ -38,6 +40,7 @@ Typical use with an optimiser that proposes flat parameter vectors::
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 from dataclasses import dataclass
@@ -130,6 +133,16 @@ class MotionLimits:
             raise ValueError(f"MotionLimits needs a box with low < high on 3 axes, got {low} and {high}.")
         object.__setattr__(self, "low", low)
         object.__setattr__(self, "high", high)
+
+
+def _peak_speed(rollout: RDMPRollout, dt: float, sampled: bool) -> float:
+    """Peak speed of a rollout, m/s: of its analytic velocity, and with ``sampled`` also of its positions'
+    finite differences over ``dt`` (an ease-in shorter than a few samples is a jump between two samples
+    that the velocity at the samples does not show)."""
+    peak = float(np.linalg.norm(rollout.dy, axis=1).max())
+    if sampled:
+        peak = max(peak, float((np.linalg.norm(np.diff(rollout.y, axis=0), axis=1) / dt).max(initial=0.0)))
+    return peak
 
 
 def feasible_scale(centre: np.ndarray, excursion: np.ndarray, velocity: np.ndarray, limits: MotionLimits) -> float:
@@ -424,7 +437,9 @@ class RhythmicPolicy:
             largest onset the demo can give.
         onset_from_demo: the experiment replaces ``onset`` by the demonstrator's onset read from
             the demo's keypoint tracks (:func:`viptl.policy.onset.estimate_onset`; the run folder's
-            ``onset.json``), or keeps ``onset`` when the demo has too few cycles to tell.
+            ``onset.json``), or keeps ``onset`` when the demo has too few cycles to tell. A skill
+            lengthens an onset too short for the speed bound (:meth:`fit`; ``best_policy.npz``
+            holds the one executed).
 
     Raises:
         ValueError: on invalid arguments.
@@ -549,6 +564,8 @@ class RhythmicPolicy:
         Args:
             waypoints: (L, 3) waypoints ``v_1 .. v_L`` in metres, L = ``n_waypoints``.
             onset: periods over which the oscillation grows from rest; None: the policy's ``onset``.
+                With ``limits``, an onset whose ease-in would be the skill's fastest part beyond the
+                speed bound is lengthened to the shortest the bound allows (the skill's ``onset``).
 
         Returns:
             The fitted :class:`RhythmicSkill`.
@@ -576,14 +593,51 @@ class RhythmicPolicy:
             bound = MotionLimits(self.speed_margin * self.limits.max_speed, self.limits.low, self.limits.high)
             skill.scale = feasible_scale(dmp.goal, full.y - dmp.goal, full.dy, bound)
             return skill
-        peak = float(np.linalg.norm(full.dy, axis=1).max())
+        bound = self.speed_margin * self.limits.max_speed
+        peak = _peak_speed(full, skill.dt, skill.onset > 0.0)
         if skill.onset > 0.0:
-            # An ease-in shorter than a few samples is a jump between two samples that the analytic
-            # velocity at the samples does not show: bound the sampled positions' own speed too.
-            peak = max(peak, float((np.linalg.norm(np.diff(full.y, axis=0), axis=1) / skill.dt).max(initial=0.0)))
-        skill.scale = min(1.0, self.speed_margin * self.limits.max_speed / peak) if peak > 0 else 1.0
+            peak = self._lengthen_onset(skill, peak, bound)
+        skill.scale = min(1.0, bound / peak) if peak > 0 else 1.0
         skill.box_low, skill.box_high = self.limits.low.copy(), self.limits.high.copy()
         return skill
+
+    def _lengthen_onset(self, skill: RhythmicSkill, peak: float, bound: float) -> float:
+        """Lengthen ``skill.onset`` (in place) until its ease-in no longer raises the peak speed; return the peak (m/s).
+
+        A short ease-in grows the oscillation faster than the cycle itself moves (its rate peaks at
+        15/8 of the excursion per ease duration): an onset of 1e-4 periods is a jump from the centre
+        to the cycle. Left as it is, the speed bound would shrink the *whole* skill to make that jump
+        feasible (measured: a wiping skill to 4 % of its size). Instead the onset doubles until the
+        eased motion's peak speed is no more than the larger of the steady motion's and the bound, then
+        is bisected (geometrically, six times) between the last too-short onset and that one: the
+        shortest ease-in the arm can follow, within 1.1 %, so the bound scales the skill only for the
+        speed of its cycle.
+        """
+        if peak <= bound:
+            return peak
+        steady = copy.copy(skill)
+        steady.onset = 0.0
+        allowed = max(_peak_speed(steady.rollout(), skill.dt, False), bound)
+
+        def peak_at(onset: float) -> float:
+            skill.onset = onset
+            return _peak_speed(skill.rollout(), skill.dt, True)
+
+        short, onset = skill.onset, skill.onset
+        for _ in range(60):  # grow until feasible ...
+            if peak <= allowed * (1.0 + 1e-6):
+                break
+            short, onset = onset, 2.0 * onset
+            peak = peak_at(onset)
+        for _ in range(6 if onset > short else 0):  # ... then bisect it to within a factor 2 ** (1 / 64)
+            middle = np.sqrt(short * onset)
+            middle_peak = peak_at(middle)
+            if middle_peak <= allowed * (1.0 + 1e-6):
+                onset, peak = middle, middle_peak
+            else:
+                short = middle
+        skill.onset = onset
+        return peak
 
     def trajectory(self, waypoints: np.ndarray) -> Trajectory:
         """Shorthand for ``fit(waypoints).trajectory()``.
