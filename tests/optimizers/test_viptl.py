@@ -125,7 +125,7 @@ def test_seeded_turbo_argument_validation(kwargs, match):
 # ----------------------------------------------------------------------------- the viptl options
 def _viptl(seed: int) -> ViPTLOptimizer:
     return ViPTLOptimizer(WAYPOINT_BOUNDS, seed=seed, warm_start=random_walk_play(), imagined=SMALL_IMAGINED, n_warm=4,
-                          n_candidates=128, n_pool_candidates=32, regressor_steps=200)
+                          n_candidates=128, n_pool_candidates=32, regressor_steps=200, regressed_phases=[])
 
 
 def _paper(seed: int) -> ViPTLPaperOptimizer:
@@ -164,7 +164,7 @@ def test_the_first_warm_trial_is_the_regressed_skill(tmp_path):
 
     data = random_walk_play()
     opt = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=4,
-                         n_candidates=128, regressor_steps=1500, extra_segment_steps=[])
+                         n_candidates=128, regressor_steps=1500, extra_segment_steps=[], regressed_phases=[])
     frame = int(np.flatnonzero((data.play_keypoints == data.clip_keypoints[0]).all(axis=(1, 2)))[0])
     clip_positions = data.ee_positions[frame + np.arange(len(data.clip_keypoints))]
     expected = clip_positions[progress_indices(len(clip_positions), 5)]
@@ -182,6 +182,36 @@ def test_the_first_warm_trial_is_the_regressed_skill(tmp_path):
     np.testing.assert_allclose(without.ask(), opt.candidates.waypoints[0].reshape(-1))
     with pytest.raises(ValueError, match="regressed_seed=true needs the robot play"):
         ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=opt.candidates, n_warm=4)
+
+
+def test_the_regressed_skill_is_tried_at_shifted_phases_next():
+    """regressed_phases: the warm trials after the regressed skill are it moved along its own motion by
+    each shift, in order (checked against the motion's spline sampled at the shifted phases), then the
+    imagined candidates; the list is cut to the warm trials there are."""
+    from viptl.policy.rhythmic import periodic_curve
+
+    data = random_walk_play()
+    opt = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=4,
+                         n_candidates=128, regressor_steps=200, regressed_phases=[0.1, -0.2])
+    asked = [opt.ask() for _ in range(4)]
+    for x in asked:
+        opt.tell(x, -1.0)
+    regressed = asked[0].reshape(5, 3)
+    # The motion through the regressed waypoints, densely: drift-free loop + drift, one sample per 1/400 period.
+    loop, shift = periodic_curve(regressed, 400)
+    def motion(phase):
+        return loop[int(round(phase * 400)) % 400] + phase * shift
+    fractions = np.arange(5) / 4
+    for x, delta in zip(asked[1:3], (0.1, -0.2)):
+        expected = np.clip(np.stack([motion(f + delta) for f in fractions]), WAYPOINT_BOUNDS[0, :3], WAYPOINT_BOUNDS[1, :3])
+        np.testing.assert_allclose(x.reshape(5, 3), expected, atol=1e-9)
+    np.testing.assert_allclose(asked[3], opt.candidates.waypoints[0].reshape(-1))
+    assert opt.describe()["regressed_seed"]["phases"] == [0.1, -0.2]
+    short = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=2,
+                           n_candidates=128, regressor_steps=200, regressed_phases=[0.1, -0.2])
+    assert short.describe()["regressed_seed"]["phases"] == [0.1]
+    with pytest.raises(ValueError, match="regressed_phases"):
+        ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=4, regressed_phases=[0.5])
 
 
 def test_warm_trials_alternate_between_time_scales(tmp_path):

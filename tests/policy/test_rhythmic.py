@@ -466,3 +466,25 @@ def test_a_searched_onset_is_the_last_parameter(tmp_path: Path) -> None:
             RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, **kwargs)
     with pytest.raises(ValueError, match="onset must be"):
         RhythmicSkill(dmp=skill.dmp, waypoints=WAYPOINTS, shift=SHIFT, period_s=1.0, n_periods=3, dt=0.01, onset=-1.0)
+
+
+def test_shift_phase_moves_the_waypoints_along_their_motion():
+    """A drifting ellipse sampled at L phases, shifted by delta, is the ellipse sampled at phases + delta
+    (to the periodic spline's interpolation error); 0 and 1 are exact."""
+    from viptl.policy.rhythmic import shift_phase
+
+    drift = np.array([0.06, -0.01, 0.01])
+
+    def motion(phase):
+        return np.stack([0.1 * np.cos(2 * np.pi * phase), 0.05 * np.sin(2 * np.pi * phase), 0 * phase], 1) + phase[:, None] * drift
+
+    fractions = np.arange(7) / 6
+    waypoints = motion(fractions)
+    np.testing.assert_allclose(shift_phase(waypoints, 0.0), waypoints, atol=1e-12)
+    np.testing.assert_allclose(shift_phase(waypoints, 1.0), waypoints + drift, atol=1e-12)
+    for delta in (0.05, -0.3, 1.25):
+        np.testing.assert_allclose(shift_phase(waypoints, delta), motion(fractions + delta), atol=1e-3)  # 7 knots: < 1 mm
+    with pytest.raises(ValueError, match="delta"):
+        shift_phase(waypoints, float("nan"))
+    with pytest.raises(ValueError, match="waypoints"):
+        shift_phase(waypoints[:2], 0.1)

@@ -9,9 +9,10 @@ candidates):
 1. Trials 1 .. ``n_warm``: with ``regressed_seed`` (default), first the skill Direct Imitation
    would execute (:class:`~viptl.optimizers.direct.DirectImitation`: a network from a frame's
    keypoints to the end effector's position, trained on the same robot play, applied to V_H*;
-   with ``regressed_align``, default, moved to where the demo's first cycle was),
-   then the ``n_warm - 1`` best imagined candidates, in rank order (without it: the ``n_warm``
-   best candidates). Both read only the play and the demo; the first trust region is centred on
+   with ``regressed_align``, default, moved to where the demo's first cycle was), then that
+   skill shifted in phase by each of ``regressed_phases`` (default +-0.025, +-0.05 periods),
+   then the best imagined candidates, in rank order, for the remaining warm trials (without
+   ``regressed_seed``: the ``n_warm`` best candidates). Both read only the play and the demo; the first trust region is centred on
    whichever of them scored best.
 2. Then a trust region: a box in the unit cube of the search bounds, of side ``length`` scaled
    per coordinate by the model's ARD lengthscales (geometric mean 1), centred on the best
@@ -69,8 +70,18 @@ from viptl.checks import integer
 from viptl.optimizers.direct import DirectImitation
 from viptl.optimizers.imagined import ImaginedCandidates, ImaginedTrajectories, WarmStartData, candidate_points
 from viptl.optimizers.seeded_turbo import SeededTuRBO
+from viptl.policy.rhythmic import shift_phase
 
 __all__ = ["ViPTLOptimizer"]
+
+
+def phase_variant(point: np.ndarray, delta: float, bounds: np.ndarray, n_extra: int = 0) -> np.ndarray:
+    """``point`` (3 L + e,) with its waypoints moved ``delta`` periods along their motion
+    (:func:`~viptl.policy.rhythmic.shift_phase`), projected onto ``bounds`` (2, 3 L + e); the ``e =
+    n_extra`` trailing parameters (the onset when searched) are kept."""
+    n_way = len(point) - int(n_extra)
+    waypoints = shift_phase(point[:n_way].reshape(-1, 3), delta).reshape(-1)
+    return np.clip(np.concatenate([waypoints, point[n_way:]]), bounds[0], bounds[1])
 
 
 def _with_steps(imagined: ImaginedTrajectories, steps: int) -> ImaginedTrajectories:
@@ -113,6 +124,12 @@ class ViPTLOptimizer(SeededTuRBO):
             ``imagined.segment_steps`` in the warm trials and the restarts (default []: one time
             scale). Measured with [10] (keypoint objective, 5 runs per task, score at 50): wiping
             0.891 against 0.871, stirring 0.674 against 0.671, the rope 0.085 against 0.139.
+        regressed_phases: with ``regressed_seed``, phase shifts (periods, 0 < |d| < 0.5) of the
+            regressed skill tried as the next warm trials, in order, before the imagined candidates
+            (:func:`phase_variant`): the imitation's likeliest error is its timing (measured on
+            stirring's regressed skills: +0.025 to +0.05 of a period scored 0.06-0.10 higher, and the
+            keypoint objective ranked the shifts as the score did). [] tries none; with fewer than
+            ``1 + len(regressed_phases)`` warm trials, the first ``n_warm - 1`` of them.
         **search: the trust region's settings, as for :class:`SeededTuRBO` (``length_init``,
             ``length_min``, ``length_max``, ``success_tolerance``, ``failure_tolerance``,
             ``n_candidates``, ``beta``, ``refit_every``).
@@ -141,6 +158,7 @@ class ViPTLOptimizer(SeededTuRBO):
         regressor_steps: int = 3000,
         regressed_align: bool = True,
         extra_segment_steps: Sequence[int] = (),
+        regressed_phases: Sequence[float] = (0.025, -0.025, 0.05, -0.05),
         **search: Any,
     ) -> None:
         imagined = imagined or ImaginedTrajectories()
@@ -173,9 +191,16 @@ class ViPTLOptimizer(SeededTuRBO):
         if regressed_seed:
             direct = DirectImitation(bounds, seed, warm_start=warm_start, candidate_suffix=candidate_suffix, steps=regressor_steps,
                                      align_first_cycle=regressed_align)
-            seeds = np.concatenate([direct.predict_point()[None], seeds])
-            self._scale_of_seed = np.concatenate([[-1], self._scale_of_seed])
-            self.regressed = direct.describe()
+            regressed = direct.predict_point()
+            phases = [float(d) for d in regressed_phases]
+            if not all(np.isfinite(d) and 0.0 < abs(d) < 0.5 for d in phases):
+                raise ValueError(f"optimizer.regressed_phases must be phase shifts in periods, 0 < |d| < 0.5, got {phases}.")
+            phases = phases[: max(0, n_warm - 1)]  # as many as the warm trials after the regressed one allow
+            n_extra = 0 if candidate_suffix is None else np.asarray(candidate_suffix).size
+            variants = [phase_variant(regressed, d, bounds, n_extra) for d in phases]
+            seeds = np.concatenate([np.stack([regressed, *variants]), seeds])
+            self._scale_of_seed = np.concatenate([np.full(1 + len(variants), -1), self._scale_of_seed])
+            self.regressed = {**direct.describe(), "phases": phases}
         super().__init__(
             bounds=bounds, seed=seed, seeds=seeds, n_warm=n_warm, n_seed_samples=n_pool_candidates,
             seed_scale=candidate_scale, objective_form=objective_form, model=model, acquisition=acquisition, **search,

@@ -102,6 +102,32 @@ def periodic_curve(waypoints: np.ndarray, n_samples: int) -> tuple[np.ndarray, n
     return spline(phase), shift
 
 
+def shift_phase(waypoints: np.ndarray, delta: float) -> np.ndarray:
+    """The waypoints of the same motion ``delta`` periods later along its cycle: (L, 3) metres.
+
+    The motion is :func:`periodic_curve`'s (the drift-free loop through the waypoints plus the drift
+    ``shift = v_L - v_1`` per period); waypoint i of the result is that motion at phase
+    ``(i - 1) / (L - 1) + delta``: the periodic spline at the shifted phase plus the drift travelled by
+    then. ``delta = 0`` returns the waypoints, ``delta = 1`` the waypoints one period on (``+ shift``);
+    a positive ``delta`` executes the motion ahead of the original by ``delta`` periods.
+
+    Args:
+        waypoints: (L, 3) waypoints ``v_1 .. v_L`` in metres, L >= 3.
+        delta: the phase shift in periods (any real).
+    """
+    waypoints = np.asarray(waypoints, dtype=float)
+    periodic_curve(waypoints, 1)  # validates the waypoints
+    if not np.isfinite(delta):
+        raise ValueError(f"delta must be a finite number of periods, got {delta}")
+    shift = waypoints[-1] - waypoints[0]
+    fraction = np.arange(len(waypoints)) / (len(waypoints) - 1)
+    closed = waypoints - fraction[:, None] * shift[None, :]
+    closed[-1] = closed[0]
+    spline = CubicSpline(2.0 * math.pi * fraction, closed, axis=0, bc_type="periodic")
+    shifted = fraction + float(delta)
+    return spline(2.0 * math.pi * np.mod(shifted, 1.0)) + shifted[:, None] * shift[None, :]
+
+
 def ease_in(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The quintic ease-in ``S(u) = 10 u^3 - 15 u^4 + 6 u^5`` on u clipped to [0, 1], with dS/du and d2S/du2."""
     u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
