@@ -12,8 +12,8 @@ candidates):
    with ``regressed_align``, default, moved to where the demo's first cycle was), then that
    skill shifted in phase by each of ``regressed_phases`` (default +-0.025, +-0.05 periods),
    then the best imagined candidates, in rank order, for the remaining warm trials (without
-   ``regressed_seed``: the ``n_warm`` best candidates). Both read only the play and the demo; the first trust region is centred on
-   whichever of them scored best.
+   ``regressed_seed``: the ``n_warm`` best candidates). All read only the play and the demo;
+   the first trust region is centred on whichever of them scored best.
 2. Then a trust region: a box in the unit cube of the search bounds, of side ``length`` scaled
    per coordinate by the model's ARD lengthscales (geometric mean 1), centred on the best
    observation of the current restart; the first one has side ``length_init`` around the best

@@ -92,14 +92,18 @@ def periodic_curve(waypoints: np.ndarray, n_samples: int) -> tuple[np.ndarray, n
         raise ValueError("waypoints contain NaN or infinite values")
     n_samples = integer("n_samples", n_samples, 1)
 
-    shift = waypoints[-1] - waypoints[0]
-    fraction = np.arange(n_points) / (n_points - 1)
-    closed = waypoints - fraction[:, None] * shift[None, :]
-    closed[-1] = closed[0]  # exact closure; the subtraction above may differ by round-off
-    knots = 2.0 * math.pi * fraction
-    spline = CubicSpline(knots, closed, axis=0, bc_type="periodic")
+    spline, shift = _drift_free_loop(waypoints)
     phase = 2.0 * math.pi * np.arange(n_samples) / n_samples
     return spline(phase), shift
+
+
+def _drift_free_loop(waypoints: np.ndarray) -> tuple[CubicSpline, np.ndarray]:
+    """The periodic cubic spline (of the phase in radians) through the drift-free waypoints, and the drift (3,) m."""
+    shift = waypoints[-1] - waypoints[0]
+    fraction = np.arange(len(waypoints)) / (len(waypoints) - 1)
+    closed = waypoints - fraction[:, None] * shift[None, :]
+    closed[-1] = closed[0]  # exact closure; the subtraction above may differ by round-off
+    return CubicSpline(2.0 * math.pi * fraction, closed, axis=0, bc_type="periodic"), shift
 
 
 def shift_phase(waypoints: np.ndarray, delta: float) -> np.ndarray:
@@ -119,12 +123,8 @@ def shift_phase(waypoints: np.ndarray, delta: float) -> np.ndarray:
     periodic_curve(waypoints, 1)  # validates the waypoints
     if not np.isfinite(delta):
         raise ValueError(f"delta must be a finite number of periods, got {delta}")
-    shift = waypoints[-1] - waypoints[0]
-    fraction = np.arange(len(waypoints)) / (len(waypoints) - 1)
-    closed = waypoints - fraction[:, None] * shift[None, :]
-    closed[-1] = closed[0]
-    spline = CubicSpline(2.0 * math.pi * fraction, closed, axis=0, bc_type="periodic")
-    shifted = fraction + float(delta)
+    spline, shift = _drift_free_loop(waypoints)
+    shifted = np.arange(len(waypoints)) / (len(waypoints) - 1) + float(delta)
     return spline(2.0 * math.pi * np.mod(shifted, 1.0)) + shifted[:, None] * shift[None, :]
 
 
