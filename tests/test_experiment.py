@@ -43,16 +43,23 @@ def test_tiny_run_writes_the_run_folder(tmp_path):
     periodicity = json.loads((tmp_path / "periodicity.json").read_text())
     assert periodicity["estimator"] == "SelfSimilarityPeriodEstimator" and periodicity["n_periods"] == 2
     assert summary["periodicity"] == periodicity and (tmp_path / "demo_period.mp4").stat().st_size > 0
-    # The viptl optimizer's first trial was the regressed skill, the second its best imagined candidate.
+    # The viptl optimizer's first trial was the regressed skill, the second that skill shifted by the
+    # first of optimizer.regressed_phases (the tiny run has two warm trials: no imagined one ran).
     state = summary["optimizer_state"]
     assert summary["optimizer"] == "ViPTLOptimizer" and state["warm_start"]["candidates"] == 5
-    assert state["regressed_seed"]["train_frames"] > 0 and state["warm_trials_per_scale"] == [1, 0]
+    assert state["regressed_seed"]["train_frames"] > 0 and state["warm_trials_per_scale"] == [0, 0]
+    assert state["regressed_seed"]["phases"] == [0.025] and state["n_warm"] == 2
     with np.load(tmp_path / "imagined_candidates.npz") as saved:
         waypoints, distances = saved["waypoints"], saved["distances"]
     assert waypoints.shape == (5, 7, 3) and np.all(np.diff(distances) >= 0)
     assert (tmp_path / "imagined_candidates_ts4.npz").is_file()
     executed = [np.array([[rows[k][f"w{i + 1}_{a}"] for a in "xyz"] for i in range(7)]) for k in range(2)]
-    np.testing.assert_allclose(executed[1], waypoints[0], rtol=1e-5, atol=1e-6)  # optimizer.n_warm=2
+    from hydra.utils import instantiate
+
+    from viptl.policy.rhythmic import shift_phase
+
+    box = instantiate(OmegaConf.load(tmp_path / "config.yaml").task).waypoint_bounds
+    np.testing.assert_allclose(executed[1], box.clip(shift_phase(executed[0], 0.025)), rtol=1e-5, atol=1e-6)
     assert not np.allclose(executed[0], waypoints[0])
 
     # The saved best policy reproduces the best trial's waypoints.
@@ -205,7 +212,8 @@ def test_the_composite_model_and_a_searched_onset_run_end_to_end(objective, tmp_
     assert len({r["onset"] for r in rows}) > 1
     skill = RhythmicSkill.load(tmp_path / "best_policy.npz")
     best = min(rows, key=lambda r: -r["objective"])
-    assert skill.onset == pytest.approx(best["onset"], abs=1e-5)
+    # The searched onset, or longer where its ease-in is too fast for the speed bound (viptl.policy.rhythmic).
+    assert skill.onset >= best["onset"] - 1e-9
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["optimizer_state"]["restarts"] >= 0
 

@@ -447,18 +447,15 @@ def test_a_searched_onset_is_the_last_parameter(tmp_path: Path) -> None:
         abrupt = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, limits=limits, onset=0.003).fit(waypoints)
         y = abrupt.trajectory().positions
         assert (np.linalg.norm(np.diff(y, axis=0), axis=1) / 0.01).max() <= 0.45 * 1.001
-        # ... by lengthening the ease-in, not by shrinking the whole skill for it: the skill keeps the
-        # scale it has without an onset (a demo-read onset of 1.5e-4 periods once shrank a wiping skill
-        # to 4 % of its size), and its ease lasts about as long as the arm needs to reach the cycle.
+        # ... by lengthening the ease-in, not by shrinking the whole skill for it: the skill keeps at
+        # least 0.8 (1 / ONSET_SPEED_ALLOWANCE) of the scale it has without an onset (a demo-read onset
+        # of 1.5e-4 periods once shrank a wiping skill to 4 % of its size).
         steady = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, limits=limits).fit(waypoints)
-        assert abrupt.scale == pytest.approx(steady.scale, rel=1e-6)
+        assert steady.scale / 1.25 * (1 - 1e-6) <= abrupt.scale <= steady.scale * (1 + 1e-9)
         # The shortest such ease (within 1.1 %): 5 % shorter, it too would be lengthened.
         assert abrupt.onset > 0.003
         shorter = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, limits=limits, onset=0.95 * abrupt.onset)
         assert shorter.fit(waypoints).onset > 0.95 * abrupt.onset
-        y_steady = steady.trajectory().positions
-        late = slice(int(1.5 / 0.01), None)  # past the ease, the two follow the same cycle
-        np.testing.assert_allclose(y[late], y_steady[late], atol=1e-6)
     # An onset long enough for the bound is kept as it is.
     assert RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, limits=limits, onset=0.5).fit(WAYPOINTS).onset == 0.5
     for kwargs, message in (({"onset": -0.1}, "policy.onset"), ({"onset_max": 0.0}, "policy.onset_max")):

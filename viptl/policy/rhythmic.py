@@ -161,6 +161,10 @@ class MotionLimits:
         object.__setattr__(self, "high", high)
 
 
+ONSET_SPEED_ALLOWANCE = 1.25
+"""How much an onset's ease-in may raise a skill's peak speed before :meth:`RhythmicPolicy.fit` lengthens it."""
+
+
 def _peak_speed(rollout: RDMPRollout, dt: float, sampled: bool) -> float:
     """Peak speed of a rollout, m/s: of its analytic velocity, and with ``sampled`` also of its positions'
     finite differences over ``dt`` (an ease-in shorter than a few samples is a jump between two samples
@@ -634,16 +638,19 @@ class RhythmicPolicy:
         15/8 of the excursion per ease duration): an onset of 1e-4 periods is a jump from the centre
         to the cycle. Left as it is, the speed bound would shrink the *whole* skill to make that jump
         feasible (measured: a wiping skill to 4 % of its size). Instead the onset doubles until the
-        eased motion's peak speed is no more than the larger of the steady motion's and the bound, then
+        eased motion's peak speed is no more than ``ONSET_SPEED_ALLOWANCE`` (1.25) times the larger of
+        the steady motion's and the bound, then
         is bisected (geometrically, six times) between the last too-short onset and that one: the
-        shortest ease-in the arm can follow, within 1.1 %, so the bound scales the skill only for the
-        speed of its cycle.
+        shortest such ease-in, within 1.1 %, so the bound scales the skill mostly for the speed of its
+        cycle (by at most 0.8 for the ease).
         """
         if peak <= bound:
             return peak
         steady = copy.copy(skill)
         steady.onset = 0.0
-        allowed = max(_peak_speed(steady.rollout(), skill.dt, False), bound)
+        # An ease that raises the peak by up to a quarter is left as it is (the bound then scales the
+        # skill by at most 0.8 for it); lengthening it that far would reshape the motion's first periods.
+        allowed = ONSET_SPEED_ALLOWANCE * max(_peak_speed(steady.rollout(), skill.dt, False), bound)
 
         def peak_at(onset: float) -> float:
             skill.onset = onset
