@@ -167,6 +167,9 @@ class ViPTLOptimizer(SeededTuRBO):
         imagined = imagined or ImaginedTrajectories()
         if integer("n_warm", n_warm, 1) > imagined.n_top:
             raise ValueError(f"n_warm ({n_warm}) cannot exceed the imagined candidates' n_top ({imagined.n_top}).")
+        phases = [float(d) for d in regressed_phases]
+        if not all(np.isfinite(d) and 0.0 < abs(d) < 0.5 for d in phases):  # before the warm start's work
+            raise ValueError(f"optimizer.regressed_phases must be phase shifts in periods, 0 < |d| < 0.5, got {phases}.")
         if callable(warm_start):
             warm_start = warm_start()
         self.regressed: dict | None = None
@@ -195,9 +198,6 @@ class ViPTLOptimizer(SeededTuRBO):
             direct = DirectImitation(bounds, seed, warm_start=warm_start, candidate_suffix=candidate_suffix, steps=regressor_steps,
                                      align_first_cycle=regressed_align)
             regressed = direct.predict_point()
-            phases = [float(d) for d in regressed_phases]
-            if not all(np.isfinite(d) and 0.0 < abs(d) < 0.5 for d in phases):
-                raise ValueError(f"optimizer.regressed_phases must be phase shifts in periods, 0 < |d| < 0.5, got {phases}.")
             phases = phases[: max(0, n_warm - 1)]  # as many as the warm trials after the regressed one allow
             n_extra = 0 if candidate_suffix is None else np.asarray(candidate_suffix).size
             variants = [phase_variant(regressed, d, bounds, n_extra) for d in phases]

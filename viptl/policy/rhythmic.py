@@ -80,25 +80,27 @@ def periodic_curve(waypoints: np.ndarray, n_samples: int) -> tuple[np.ndarray, n
         ValueError: if ``waypoints`` is not (L, 3) with L >= 3, or is not finite, or if
             ``n_samples`` is not a positive integer.
     """
-    waypoints = np.asarray(waypoints, dtype=float)
-    if waypoints.ndim != 2 or waypoints.shape[1] != 3:
-        raise ValueError(f"waypoints must be an (L, 3) array of positions, got shape {waypoints.shape}")
-    n_points = waypoints.shape[0]
-    if n_points < 3:
-        raise ValueError(
-            f"a periodic curve needs at least 3 waypoints (start, one intermediate, end), got {n_points}"
-        )
-    if not np.all(np.isfinite(waypoints)):
-        raise ValueError("waypoints contain NaN or infinite values")
     n_samples = integer("n_samples", n_samples, 1)
-
     spline, shift = _drift_free_loop(waypoints)
     phase = 2.0 * math.pi * np.arange(n_samples) / n_samples
     return spline(phase), shift
 
 
 def _drift_free_loop(waypoints: np.ndarray) -> tuple[CubicSpline, np.ndarray]:
-    """The periodic cubic spline (of the phase in radians) through the drift-free waypoints, and the drift (3,) m."""
+    """The periodic cubic spline (of the phase in radians) through the drift-free waypoints (L, 3), and the drift (3,) m.
+
+    Raises:
+        ValueError: if ``waypoints`` is not (L, 3) with L >= 3, or is not finite.
+    """
+    waypoints = np.asarray(waypoints, dtype=float)
+    if waypoints.ndim != 2 or waypoints.shape[1] != 3:
+        raise ValueError(f"waypoints must be an (L, 3) array of positions, got shape {waypoints.shape}")
+    if len(waypoints) < 3:
+        raise ValueError(
+            f"a periodic curve needs at least 3 waypoints (start, one intermediate, end), got {len(waypoints)}"
+        )
+    if not np.all(np.isfinite(waypoints)):
+        raise ValueError("waypoints contain NaN or infinite values")
     shift = waypoints[-1] - waypoints[0]
     fraction = np.arange(len(waypoints)) / (len(waypoints) - 1)
     closed = waypoints - fraction[:, None] * shift[None, :]
@@ -119,8 +121,6 @@ def shift_phase(waypoints: np.ndarray, delta: float) -> np.ndarray:
         waypoints: (L, 3) waypoints ``v_1 .. v_L`` in metres, L >= 3.
         delta: the phase shift in periods (any real).
     """
-    waypoints = np.asarray(waypoints, dtype=float)
-    periodic_curve(waypoints, 1)  # validates the waypoints
     if not np.isfinite(delta):
         raise ValueError(f"delta must be a finite number of periods, got {delta}")
     spline, shift = _drift_free_loop(waypoints)
