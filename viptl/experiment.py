@@ -231,7 +231,7 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict, threads: int 
     runtime = {
         "bounds": lambda: bounds,
         "seed": lambda: cfg.seed,
-        "warm_start": lambda: WarmStartSource(artifacts, demo, periods, keypoints),
+        "warm_start": lambda: WarmStartSource(artifacts, demo, periods, keypoints, onset=policy.onset),
         "objective_form": lambda: objective.form,
         "candidate_suffix": lambda: policy.extra_defaults,  # imagined candidates are waypoints: the onset starts at the policy's
         "keypoints": lambda: keypoints,

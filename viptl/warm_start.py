@@ -18,7 +18,7 @@ import numpy as np
 
 from viptl.artifacts import Artifacts, KeypointModelSource
 from viptl.data.demo import Demo
-from viptl.optimizers.imagined import WarmStartData
+from viptl.optimizers.imagined import DemoCycles, WarmStartData
 from viptl.periodicity.estimator import PeriodEstimate, single_period_clip
 
 
@@ -30,10 +30,13 @@ class WarmStartSource:
         demo: the human demonstration.
         periods: the demo's period estimate; V_H* is its single-period clip (:func:`single_period_clip`).
         keypoints: the run's keypoint model source.
+        onset: the policy's onset, periods (read from the demo; :class:`DemoCycles`).
     """
 
-    def __init__(self, artifacts: Artifacts, demo: Demo, periods: PeriodEstimate, keypoints: KeypointModelSource) -> None:
+    def __init__(self, artifacts: Artifacts, demo: Demo, periods: PeriodEstimate, keypoints: KeypointModelSource,
+                 onset: float = 0.0) -> None:
         self._artifacts, self._demo, self._periods, self._keypoints = artifacts, demo, periods, keypoints
+        self._onset = float(onset)
 
     def __call__(self, play_sets: int = 1) -> WarmStartData:
         """The warm start's inputs; ``play_sets`` > 1 adds as many more stretches of robot play.
@@ -59,15 +62,17 @@ class WarmStartSource:
         frames = self._demo.video.frames
         cut = single_period_clip(len(frames), self._periods)
         first = single_period_clip(len(frames), self._periods, start=self._periods.first_frame)
-        clip = frames[cut]
+        whole = detector(frames)
+        cycles = DemoCycles(whole, self._periods.period_frames, self._periods.first_frame, self._periods.stop_frame, self._onset)
         return WarmStartData(
             ee_positions=np.concatenate(positions),
             episode=np.concatenate(episodes),
             play_keypoints=np.concatenate(keypoints),
-            clip_keypoints=detector(clip),
+            clip_keypoints=whole[cut],
             period_frames=play_period_frames(self._periods, self._demo.video.fps, play.video.fps),
-            first_cycle_keypoints=detector(frames[first]) if first != cut else None,
-            closing_keypoints=detector(frames[cut.stop:cut.stop + 1])[0] if cut.stop < len(frames) else None,
+            first_cycle_keypoints=whole[first] if first != cut else None,
+            closing_keypoints=whole[cut.stop] if cut.stop < len(frames) else None,
+            demo_cycles=cycles,
         )
 
     def demo_keypoints(self) -> np.ndarray:

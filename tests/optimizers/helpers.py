@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from viptl.optimizers.base import Optimizer
-from viptl.optimizers.imagined import WarmStartData
+from viptl.optimizers.imagined import DemoCycles, WarmStartData
 
 #: The waypoint box of the hand-made play data (metres).
 LOW, HIGH = np.array([-0.2, -0.2, 0.4]), np.array([0.2, 0.2, 0.5])
@@ -17,15 +17,17 @@ LOW, HIGH = np.array([-0.2, -0.2, 0.4]), np.array([0.2, 0.2, 0.5])
 def random_walk_play(n_frames=600, episode_len=100, seed=0, period_frames=None) -> WarmStartData:
     """A random walk in the box; keypoints are a fixed function of the end effector (so they 'see' it).
 
-    The clip is 20 consecutive play frames' keypoints.
+    The clip is 20 consecutive play frames' keypoints; the "demo" (``demo_cycles``) the 30 play frames
+    from the clip's first, read as three periods of 10 frames.
     """
     rng = np.random.default_rng(seed)
     steps = rng.normal(0, 0.01, (n_frames, 3))
     ee = np.clip(np.cumsum(steps, axis=0) * [1, 1, 0.2] + (LOW + HIGH) / 2, LOW, HIGH)
     kp = np.stack([(ee[:, :2] - LOW[:2]) / (HIGH[:2] - LOW[:2]), 1 - (ee[:, :2] - LOW[:2]) / (HIGH[:2] - LOW[:2])], axis=1)
-    clip = kp[rng.integers(0, n_frames - 30) + np.arange(20)]
+    start = rng.integers(0, n_frames - 30)
+    clip = kp[start + np.arange(20)]
     return WarmStartData(ee_positions=ee, episode=np.arange(n_frames) // episode_len, play_keypoints=kp, clip_keypoints=clip,
-                         period_frames=period_frames)
+                         period_frames=period_frames, demo_cycles=DemoCycles(kp[start:start + 30], period_frames=10.0))
 
 
 def run_optimizer(opt: Optimizer, f: Callable[[np.ndarray], float], n: int) -> list[np.ndarray]:

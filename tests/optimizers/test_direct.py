@@ -9,7 +9,7 @@ import torch
 from tests.optimizers.helpers import HIGH, LOW
 from viptl.objectives.keypoint import progress_indices
 from viptl.optimizers.direct import DirectImitation, waypoints_from_prediction
-from viptl.optimizers.imagined import WarmStartData
+from viptl.optimizers.imagined import DemoCycles, WarmStartData
 from viptl.optimizers.keypoint_regressor import KeypointRegressor
 
 
@@ -129,6 +129,74 @@ def test_aligned_to_the_first_cycle_the_skill_starts_where_the_demonstrator_star
     same = WarmStartData(ee_positions=ee, episode=episode, play_keypoints=kp, clip_keypoints=camera(motion))
     np.testing.assert_array_equal(DirectImitation(_bounds(), seed=0, warm_start=same, align_first_cycle=True).ask(),
                                   DirectImitation(_bounds(), seed=0, warm_start=same).ask())
+
+
+def _eased_demo(period: float, n_periods: int, drift: np.ndarray, noise: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(F, 3) hand positions of a demo at ``period`` frames a period: the loop drifting by ``drift`` per
+    period, grown from its centre over the first period by the quintic ease (a demonstrator starting
+    from rest), plus N(0, noise^2) per coordinate and frame; and (F,) every frame's phase."""
+    phase = np.arange(int(np.floor(n_periods * period))) / period
+    u = np.clip(phase, 0.0, 1.0)
+    ease = 10 * u**3 - 15 * u**4 + 6 * u**5
+    centre = (LOW + HIGH) / 2 - 1.5 * drift
+    hand = centre + phase[:, None] * drift + ease[:, None] * (_loop(phase) - (LOW + HIGH) / 2)
+    return hand + np.random.default_rng(seed).normal(0.0, noise, hand.shape), phase
+
+
+def test_fitted_over_every_cycle_the_skill_is_the_demonstrated_motion_at_the_first_cycle():
+    """waypoints_from=cycles: a demo of 4 periods of 19.4 frames (not a whole number), drifting 3 cm per
+    period, eased in from rest over its first, with 3 mm of noise per frame. Fitted with the demo's onset,
+    the waypoints are the motion's (loop + drift) at the first cycle's phases. Fitted as if there were
+    no ease, the first cycle pulls the loop in; the clip's waypoints aligned to the first cycle's mean
+    are pulled off it by the ease (that mean is not the loop's centre) and miss the phases by the
+    clip's whole-frame start."""
+    ee, kp, episode = play()
+    period, drift = 19.4, np.array([0.03, 0.0, 0.0])
+    hand, phase = _eased_demo(period, 4, drift, noise=0.003)
+    start = int(round(2 * period))  # V_H*: the third cycle, from a whole frame
+    clip = slice(start, start + int(round(period)))
+    first = slice(0, int(round(period)))
+
+    def data(onset):
+        return WarmStartData(ee_positions=ee, episode=episode, play_keypoints=kp, clip_keypoints=camera(hand[clip]),
+                             closing_keypoints=camera(hand[clip.stop:clip.stop + 1])[0], first_cycle_keypoints=camera(hand[first]),
+                             demo_cycles=DemoCycles(camera(hand), period_frames=period, onset=onset))
+
+    fitted = DirectImitation(_bounds(), seed=0, warm_start=data(1.0), waypoints_from="cycles")
+    unaware = DirectImitation(_bounds(), seed=0, warm_start=data(0.0), waypoints_from="cycles")
+    clipped = DirectImitation(_bounds(), seed=0, warm_start=data(1.0), align_first_cycle=True)
+    fractions = np.linspace(0.0, 1.0, 7)
+    expected = (LOW + HIGH) / 2 - 1.5 * drift + fractions[:, None] * drift + _loop(fractions) - (LOW + HIGH) / 2
+    error = np.linalg.norm(fitted.ask().reshape(7, 3) - expected, axis=1)
+    assert error.max() < 0.006, error
+    for other in (unaware, clipped):
+        other_error = np.linalg.norm(other.ask().reshape(7, 3) - expected, axis=1)
+        assert other_error.mean() > 2 * error.mean(), (other_error, error)
+    report = fitted.describe()
+    assert report["waypoints_from"] == "cycles" and report["fit_frames"] == len(hand) and report["fit_onset_periods"] == 1.0
+    assert 0.003 < report["fit_rmse_m"] < 0.012  # the noise (sqrt(3) x 3 mm) and the network's error
+    with pytest.raises(ValueError, match="align_first_cycle=false"):
+        DirectImitation(_bounds(), seed=0, warm_start=data(1.0), waypoints_from="cycles", align_first_cycle=True)
+    with pytest.raises(ValueError, match="waypoints_from must be one of"):
+        DirectImitation(_bounds(), seed=0, warm_start=data(1.0), waypoints_from="cycle")
+    bare = WarmStartData(ee_positions=ee, episode=episode, play_keypoints=kp, clip_keypoints=camera(hand[clip]))
+    with pytest.raises(ValueError, match="waypoints_from=clip"):
+        DirectImitation(_bounds(), seed=0, warm_start=bare, waypoints_from="cycles", steps=10).ask()
+
+
+def test_demo_cycles_place_every_frame_by_the_period_estimate():
+    kp = np.zeros((83, 3, 2))
+    cycles = DemoCycles(kp, period_frames=20.0, first_frame=3)
+    np.testing.assert_allclose(cycles.phases()[[0, 3, 23, 82]], [-0.15, 0.0, 1.0, 3.95])
+    np.testing.assert_array_equal(cycles.repeating_frames(), np.arange(3, 83))
+    np.testing.assert_array_equal(DemoCycles(kp, 20.0, 3, stop_frame=60).repeating_frames(), np.arange(3, 60))
+    for bad, match in (({"period_frames": 1.0}, "period_frames"), ({"period_frames": 20.0, "first_frame": 90}, "first_frame"),
+                       ({"period_frames": 20.0, "onset": -0.5}, "onset")):
+        with pytest.raises(ValueError, match=match):
+            DemoCycles(kp, **bad)
+    with pytest.raises(ValueError, match="demo_cycles.keypoints"):
+        WarmStartData(ee_positions=np.zeros((4, 3)), episode=np.zeros(4, int), play_keypoints=np.zeros((4, 3, 2)),
+                      clip_keypoints=np.zeros((2, 3, 2)), demo_cycles=DemoCycles(np.zeros((40, 2, 2)), 10.0))
 
 
 def test_the_closing_frame_puts_the_waypoints_at_their_phases_of_the_whole_period():

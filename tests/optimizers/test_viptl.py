@@ -164,7 +164,8 @@ def test_the_first_warm_trial_is_the_regressed_skill(tmp_path):
 
     data = random_walk_play()
     opt = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=4,
-                         n_candidates=128, regressor_steps=1500, extra_segment_steps=[], regressed_phases=[])
+                         n_candidates=128, regressor_steps=1500, extra_segment_steps=[], regressed_phases=[],
+                         regressed_from="clip")
     frame = int(np.flatnonzero((data.play_keypoints == data.clip_keypoints[0]).all(axis=(1, 2)))[0])
     clip_positions = data.ee_positions[frame + np.arange(len(data.clip_keypoints))]
     expected = clip_positions[progress_indices(len(clip_positions), 5)]

@@ -485,3 +485,44 @@ def test_shift_phase_moves_the_waypoints_along_their_motion():
         shift_phase(waypoints, float("nan"))
     with pytest.raises(ValueError, match="waypoints"):
         shift_phase(waypoints[:2], 0.1)
+
+
+def test_fit_waypoints_recovers_the_motion_it_is_sampled_from():
+    """Observations of a waypoint motion (shift_phase's: loop + drift) at scattered phases over later
+    periods give back its waypoints at phase 0 exactly; with noise the fit averages it (error well under
+    the noise per observation) and reports it as the RMS residual; a dense drifting ellipse is fitted as
+    closely as its waypoints can represent it."""
+    from viptl.policy.rhythmic import fit_waypoints, shift_phase
+
+    rng = np.random.default_rng(3)
+    waypoints = np.array([[0.0, 0.0, 0.4], [0.1, 0.05, 0.42], [0.05, 0.12, 0.41], [-0.06, 0.08, 0.4], [0.03, 0.01, 0.4]])
+    phases = rng.uniform(1.0, 4.0, 60)  # periods 2-4 only: the fit carries the drift back to period 1
+    observed = np.stack([shift_phase(waypoints, p)[0] for p in phases])
+    fitted, rmse = fit_waypoints(observed, phases, 5)
+    np.testing.assert_allclose(fitted, waypoints, atol=1e-9)
+    assert rmse < 1e-9
+    noisy, rmse = fit_waypoints(observed + rng.normal(0.0, 0.003, observed.shape), phases, 5)
+    assert np.abs(noisy - waypoints).mean() < 0.002 and np.abs(noisy - waypoints).max() < 0.005  # 3 mm per observation
+    assert 0.0035 < rmse < 0.0065  # sqrt(3) x 3 mm, less the L dof fitted
+    drift = np.array([0.04, 0.0, 0.0])
+    dense = np.linspace(0.0, 3.0, 300, endpoint=False)
+    ellipse = np.stack([0.1 * np.cos(2 * np.pi * dense), 0.05 * np.sin(2 * np.pi * dense), 0.4 + 0 * dense], 1) + dense[:, None] * drift
+    fitted, rmse = fit_waypoints(ellipse, dense, 7)
+    np.testing.assert_allclose(fitted[-1] - fitted[0], drift, atol=1e-3)
+    assert rmse < 1e-3  # 6 knots a period of a 10 cm ellipse: under a millimetre
+    # Observed as the policy executes it with an onset (the loop grown from its centre by the ease-in):
+    # read with that onset, the same waypoints come back from the first frame on.
+    skill_phases = np.linspace(0.0, 3.0, 240, endpoint=False)
+    policy = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=1.0 / 80, onset=0.8)
+    executed = policy.fit(waypoints).trajectory().positions[: len(skill_phases)]
+    eased, _ = fit_waypoints(executed, skill_phases, 5, onset=0.8)
+    plain, _ = fit_waypoints(executed, skill_phases, 5)
+    assert np.abs(eased - waypoints).max() < 0.2 * np.abs(plain - waypoints).max()
+    with pytest.raises(ValueError, match="onset"):
+        fit_waypoints(observed, phases, 5, onset=-1.0)
+    with pytest.raises(ValueError, match="spread over the whole period"):
+        fit_waypoints(observed[:30], np.mod(phases[:30], 0.3), 5)  # a third of the loop seen
+    with pytest.raises(ValueError, match="phases"):
+        fit_waypoints(observed, phases[:-1], 5)
+    with pytest.raises(ValueError, match="finite"):
+        fit_waypoints(np.full_like(observed, np.nan), phases, 5)

@@ -9,17 +9,19 @@ progress fractions ``(i - 1) / (L - 1)``, i = 1..L, of the period become the rDM
 ``v_1 .. v_L`` (the same convention as the imagined candidates, :mod:`viptl.optimizers.imagined`),
 clipped to the waypoint bounds, and the rDMP is fitted to them as for every other method.
 
-It does not learn between trials (the paper's variant is a fixed network): every ``ask`` returns
-the same point, so a run executes that one skill ``trials`` times and the report's curves are
-flat at its score (the simulator is deterministic: every execution is the same one, and repeating
-it keeps the run folder and the report the same shape as every other method's). Observations are
-stored (``tell``) but never used.
-
-``data_scale`` = n trains on n stretches of robot play of the configured length (the paper's
-"2x" is ``data_scale=2``): the configured play, and play generated with ``play.seed + 1``,
-... (see :class:`viptl.warm_start.WarmStartSource`). The keypoint model stays the one trained on
-the configured play. ``validation_fraction`` of the play's episodes (the last ones) are held out
-of training to measure the network's error on play it has not seen (``describe()``).
+``waypoints_from="cycles"`` reads every cycle of the demo instead of V_H* alone: the network's
+predictions for all the demo's repeating frames, each at its phase from the period estimate, are
+fitted by least squares with the motion the policy executes
+(:func:`~viptl.policy.rhythmic.fit_waypoints`: the periodic spline through the drift-free
+waypoints, a drift per period, and the ease-in over the onset read from the demo,
+:attr:`~viptl.optimizers.imagined.DemoCycles.onset`), so the waypoints are those of the first
+counted cycle. Measured against the clip's waypoints (the 2026-12-20 cache's keypoint models, 5
+runs per task, score of the executed skill): stirring 0.52-0.70 -> 0.90-0.91, wiping 0.75-0.89 ->
+0.89-0.93, the rope 0.12-0.42 -> 0.60-0.62. On the clip, one frame's prediction error at V_H*'s
+ends became a drift of about 1 cm per period (stirring), V_H*'s whole-frame start put it up to
+half a frame (0.03 period) late, ``align_first_cycle`` moved it to the first cycle's mean, which
+lies 1 cm off the motion's centre when that cycle is the ease-in, and the rope's later cycles,
+wound on the spool, are the ones its keypoints see worst; the fit has none of the four.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from viptl.objectives.keypoint import interpolate_frames
 from viptl.optimizers.base import Optimizer
 from viptl.optimizers.imagined import WarmStartData
 from viptl.optimizers.keypoint_regressor import KeypointRegressor
+from viptl.policy.rhythmic import fit_waypoints
 
 log = logging.getLogger(__name__)
 
@@ -72,7 +75,14 @@ class DirectImitation(Optimizer):
             first counted cycle minus that over V_H*, so that the skill starts where the
             demonstrator's first period was even when V_H* is a later cycle of a motion that
             drifts every period (wiping). The mean over whole cycles cancels the oscillation.
+            Only with ``waypoints_from="clip"``.
+        waypoints_from: "clip" (the paper's: the predictions at V_H*'s frames, sampled at the L
+            progress fractions) or "cycles" (the policy's motion fitted by least squares to the
+            predictions over every cycle of the demo, at the first counted one; see the module doc).
     """
+
+    #: The values ``waypoints_from`` takes.
+    SOURCES = ("clip", "cycles")
 
     def __init__(
         self,
@@ -89,6 +99,7 @@ class DirectImitation(Optimizer):
         weight_decay: float = 0.0,
         validation_fraction: float = 0.1,
         align_first_cycle: bool = False,
+        waypoints_from: str = "clip",
     ) -> None:
         super().__init__(bounds=bounds, seed=seed)
         if warm_start is None:
@@ -99,6 +110,13 @@ class DirectImitation(Optimizer):
             raise ValueError(f"optimizer.steps must be >= 1, got {steps}.")
         if not 0.0 <= validation_fraction < 1.0:
             raise ValueError(f"optimizer.validation_fraction must lie in [0, 1), got {validation_fraction}.")
+        if waypoints_from not in self.SOURCES:
+            raise ValueError(f"optimizer.waypoints_from must be one of {list(self.SOURCES)}, got {waypoints_from!r}.")
+        if waypoints_from == "cycles" and align_first_cycle:
+            raise ValueError(
+                "optimizer.align_first_cycle moves the clip's waypoints (waypoints_from=clip); waypoints_from=cycles already "
+                "fits them at the first counted cycle: set optimizer.align_first_cycle=false."
+            )
         self.suffix = np.zeros(0) if candidate_suffix is None else np.asarray(candidate_suffix, dtype=float).reshape(-1)
         n_waypoint = self.dim - len(self.suffix)
         if n_waypoint < 9 or n_waypoint % 3:
@@ -111,6 +129,7 @@ class DirectImitation(Optimizer):
         self.steps = int(steps)
         self.validation_fraction = float(validation_fraction)
         self.align_first_cycle = bool(align_first_cycle)
+        self.waypoints_from = str(waypoints_from)
         self._point: np.ndarray | None = None
         self._report: dict = {}
 
@@ -133,14 +152,24 @@ class DirectImitation(Optimizer):
         regressor = KeypointRegressor(data.play_keypoints.shape[1], seed=self.seed, **self.network)
         train_rmse = regressor.fit(data.play_keypoints[~held_out], data.ee_positions[~held_out], self.steps)
         val_rmse = regressor.rmse(data.play_keypoints[held_out], data.ee_positions[held_out]) if n_val else None
-        predicted = regressor.predict(data.cycle_keypoints)  # V_H* and its closing frame: phase 0 to 1
         lo, hi = self.bounds[:, : 3 * self.n_waypoints].reshape(2, self.n_waypoints, 3)
-        waypoints = waypoints_from_prediction(predicted, self.n_waypoints)
-        offset = np.zeros(3)
-        if self.align_first_cycle and data.first_cycle_keypoints is not None:
-            # Means over whole cycles (P frames each, the closing frame left out) cancel the oscillation.
-            clip_mean = predicted[: len(data.clip_keypoints)].mean(axis=0)
-            offset = regressor.predict(data.first_cycle_keypoints).mean(axis=0) - clip_mean
+        offset, fit = np.zeros(3), {}
+        if self.waypoints_from == "cycles":
+            cycles = data.demo_cycles
+            if cycles is None:
+                raise ValueError("optimizer.waypoints_from=cycles needs the whole demo's keypoints (WarmStartData.demo_cycles); "
+                                 "set optimizer.waypoints_from=clip to read V_H* alone.")
+            frames = cycles.repeating_frames()
+            waypoints, fit_rmse = fit_waypoints(regressor.predict(cycles.keypoints[frames]), cycles.phases()[frames],
+                                                self.n_waypoints, onset=cycles.onset)
+            fit = {"fit_frames": int(len(frames)), "fit_onset_periods": cycles.onset, "fit_rmse_m": fit_rmse}
+        else:
+            predicted = regressor.predict(data.cycle_keypoints)  # V_H* and its closing frame: phase 0 to 1
+            waypoints = waypoints_from_prediction(predicted, self.n_waypoints)
+            if self.align_first_cycle and data.first_cycle_keypoints is not None:
+                # Means over whole cycles (P frames each, the closing frame left out) cancel the oscillation.
+                clip_mean = predicted[: len(data.clip_keypoints)].mean(axis=0)
+                offset = regressor.predict(data.first_cycle_keypoints).mean(axis=0) - clip_mean
         waypoints = np.clip(waypoints + offset, lo, hi)
         self._point = np.concatenate([waypoints.reshape(-1), self.suffix])
         self._report = {
@@ -152,7 +181,9 @@ class DirectImitation(Optimizer):
             "validation_rmse_m": val_rmse,
             "clip_frames": int(len(data.clip_keypoints)),
             "closing_frame": data.closing_keypoints is not None,
+            "waypoints_from": self.waypoints_from,
             "first_cycle_offset_m": offset.tolist(),
+            **fit,
             "seconds": time.perf_counter() - started,
         }
         log.info(

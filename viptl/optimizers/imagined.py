@@ -53,9 +53,51 @@ from viptl.objectives.keypoint import progress_indices
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "ImaginedCandidates", "ImaginedTrajectories", "WarmStartData", "candidate_points", "displacement_scale", "imagine_for_bounds",
+    "DemoCycles", "ImaginedCandidates", "ImaginedTrajectories", "WarmStartData", "candidate_points", "displacement_scale", "imagine_for_bounds",
     "segment_starts",
 ]
+
+
+@dataclass(frozen=True)
+class DemoCycles:
+    """The whole demo's keypoints and where its cycles lie in it, for fits over every period.
+
+    Attributes:
+        keypoints: (F_H, K, 2) keypoints of every demo frame, in [0, 1].
+        period_frames: the estimated period, demo frames (sub-frame precision).
+        first_frame: the repeating part's first frame: phase 0 of the first counted cycle.
+        stop_frame: one past the repeating part's last frame (None: the end of the video).
+        onset: how long the demonstrator's motion grows from rest, periods (the policy's onset read
+            from the demo; 0: none).
+    """
+
+    keypoints: np.ndarray
+    period_frames: float
+    first_frame: int = 0
+    stop_frame: int | None = None
+    onset: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.keypoints.ndim != 3 or self.keypoints.shape[2] != 2:
+            raise ValueError(f"DemoCycles.keypoints must be (F_H, K, 2), got {self.keypoints.shape}.")
+        if not (math.isfinite(self.period_frames) and self.period_frames >= 2):
+            raise ValueError(f"DemoCycles.period_frames must be a number of demo frames >= 2, got {self.period_frames!r}.")
+        stop = len(self.keypoints) if self.stop_frame is None else self.stop_frame
+        if not 0 <= self.first_frame < stop <= len(self.keypoints):
+            raise ValueError(
+                f"DemoCycles needs 0 <= first_frame < stop_frame <= {len(self.keypoints)} frames, got {self.first_frame} "
+                f"and {self.stop_frame}."
+            )
+        if not (math.isfinite(self.onset) and self.onset >= 0):
+            raise ValueError(f"DemoCycles.onset must be a duration in periods >= 0, got {self.onset!r}.")
+
+    def phases(self) -> np.ndarray:
+        """(F_H,) every frame's phase in periods: ``(f - first_frame) / period_frames`` (negative before the repeating part)."""
+        return (np.arange(len(self.keypoints)) - self.first_frame) / self.period_frames
+
+    def repeating_frames(self) -> np.ndarray:
+        """Indices of the frames of the repeating part, ``first_frame .. stop_frame - 1``."""
+        return np.arange(self.first_frame, len(self.keypoints) if self.stop_frame is None else self.stop_frame)
 
 
 @dataclass(frozen=True)
@@ -79,6 +121,8 @@ class WarmStartData:
             one frame; with the closing frame they span the whole period, from phase 0 to 1, as the
             waypoints at progress (i - 1) / (L - 1) and the imagined videos (one period of play,
             both ends included) take it (:attr:`cycle_keypoints`).
+        demo_cycles: the whole demo's keypoints and its period estimate (:class:`DemoCycles`), or
+            None (then only V_H* is known).
     """
 
     ee_positions: np.ndarray
@@ -88,6 +132,7 @@ class WarmStartData:
     period_frames: float | None = None
     first_cycle_keypoints: np.ndarray | None = None
     closing_keypoints: np.ndarray | None = None
+    demo_cycles: DemoCycles | None = None
 
     def __post_init__(self) -> None:
         f = len(self.ee_positions)
@@ -112,6 +157,11 @@ class WarmStartData:
             raise ValueError(
                 f"first_cycle_keypoints must be (P, K, 2) like the clip's {self.clip_keypoints.shape}, got "
                 f"{self.first_cycle_keypoints.shape}."
+            )
+        if self.demo_cycles is not None and self.demo_cycles.keypoints.shape[1:] != self.clip_keypoints.shape[1:]:
+            raise ValueError(
+                f"demo_cycles.keypoints must be (F_H, K, 2) like the clip's {self.clip_keypoints.shape}, got "
+                f"{self.demo_cycles.keypoints.shape}."
             )
         if self.period_frames is not None and not (math.isfinite(self.period_frames) and self.period_frames > 0):
             raise ValueError(

@@ -118,10 +118,15 @@ class ViPTLOptimizer(SeededTuRBO):
         regressed_seed: make the first warm trial the keypoint -> position network's skill (needs
             the play data: ``warm_start`` must not be ready candidates).
         regressor_steps: the network's Adam steps (as ``optimizer=direct``'s ``steps``).
-        regressed_align: place the regressed skill at the demo's first cycle (``optimizer=direct``'s
-            ``align_first_cycle``) when V_H* is a later one. Measured (keypoint objective, 5 runs
-            per task, trials 10 / 50): wiping 0.696 / 0.871 -> 0.797 / 0.869, the rope 0.025 /
-            0.139 -> 0.236 / 0.329, stirring 0.274 / 0.671 -> 0.197 / 0.658.
+        regressed_from: where the regressed skill's waypoints come from (``optimizer=direct``'s
+            ``waypoints_from``): "cycles" (default), a least-squares fit of the waypoints' motion to
+            the network's predictions over every settled cycle of the demo, at its first counted
+            cycle; "clip", the predictions at V_H*'s frames (the earlier default, with
+            ``regressed_align=true``).
+        regressed_align: with ``regressed_from=clip``, place the regressed skill at the demo's first
+            cycle (``optimizer=direct``'s ``align_first_cycle``) when V_H* is a later one. Measured
+            (keypoint objective, 5 runs per task, trials 10 / 50): wiping 0.696 / 0.871 -> 0.797 /
+            0.869, the rope 0.025 / 0.139 -> 0.236 / 0.329, stirring 0.274 / 0.671 -> 0.197 / 0.658.
         extra_segment_steps: further T_s values (play frames per segment; 10 is the paper's, which
             squeezes 9 s of play into one period) whose imagined candidates alternate with those at
             ``imagined.segment_steps`` in the warm trials and the restarts (default []: one time
@@ -159,7 +164,8 @@ class ViPTLOptimizer(SeededTuRBO):
         acquisition: str = "mean",
         regressed_seed: bool = True,
         regressor_steps: int = 3000,
-        regressed_align: bool = True,
+        regressed_from: str = "cycles",
+        regressed_align: bool = False,
         extra_segment_steps: Sequence[int] = (),
         regressed_phases: Sequence[float] = (0.025, -0.025, 0.05, -0.05),
         **search: Any,
@@ -170,6 +176,13 @@ class ViPTLOptimizer(SeededTuRBO):
         phases = [float(d) for d in regressed_phases]
         if not all(np.isfinite(d) and 0.0 < abs(d) < 0.5 for d in phases):  # before the warm start's work
             raise ValueError(f"optimizer.regressed_phases must be phase shifts in periods, 0 < |d| < 0.5, got {phases}.")
+        if regressed_from not in DirectImitation.SOURCES:
+            raise ValueError(f"optimizer.regressed_from must be one of {list(DirectImitation.SOURCES)}, got {regressed_from!r}.")
+        if regressed_align and regressed_from != "clip":
+            raise ValueError(
+                "optimizer.regressed_align moves the clip's waypoints (regressed_from=clip); regressed_from=cycles already fits "
+                "them at the demo's first counted cycle: set optimizer.regressed_align=false, or regressed_from=clip."
+            )
         if callable(warm_start):
             warm_start = warm_start()
         self.regressed: dict | None = None
@@ -196,7 +209,7 @@ class ViPTLOptimizer(SeededTuRBO):
         seeds, self._scale_of_seed = np.concatenate(ranked)[order], self._scale_of_seed[order]
         if regressed_seed:
             direct = DirectImitation(bounds, seed, warm_start=warm_start, candidate_suffix=candidate_suffix, steps=regressor_steps,
-                                     align_first_cycle=regressed_align)
+                                     align_first_cycle=regressed_align, waypoints_from=regressed_from)
             regressed = direct.predict_point()
             phases = phases[: max(0, n_warm - 1)]  # as many as the warm trials after the regressed one allow
             n_extra = 0 if candidate_suffix is None else np.asarray(candidate_suffix).size

@@ -54,7 +54,7 @@ from viptl.checks import integer, positive
 from viptl.policy.rdmp import RDMPRollout, RhythmicDMP, tau_for_period
 from viptl.types import Trajectory
 
-__all__ = ["MotionLimits", "RhythmicPolicy", "RhythmicSkill", "ease_in", "feasible_scale", "periodic_curve"]
+__all__ = ["MotionLimits", "RhythmicPolicy", "RhythmicSkill", "ease_in", "feasible_scale", "fit_waypoints", "periodic_curve", "shift_phase"]
 
 _SKILL_FORMAT_VERSION = 1
 _DMP_PREFIX = "dmp__"
@@ -126,6 +126,72 @@ def shift_phase(waypoints: np.ndarray, delta: float) -> np.ndarray:
     spline, shift = _drift_free_loop(waypoints)
     shifted = np.arange(len(waypoints)) / (len(waypoints) - 1) + float(delta)
     return spline(2.0 * math.pi * np.mod(shifted, 1.0)) + shifted[:, None] * shift[None, :]
+
+
+def fit_waypoints(positions: np.ndarray, phases: np.ndarray, n_waypoints: int, onset: float = 0.0) -> tuple[np.ndarray, float]:
+    """The waypoints whose motion best fits positions observed at known phases, least squares.
+
+    The motion is :func:`shift_phase`'s: the periodic cubic spline through the drift-free waypoints
+    plus the drift ``shift = v_L - v_1`` per period, at phase ``p`` (periods; 0 is ``v_1``'s, 2.5 is
+    half-way through the third period) ``loop(p mod 1) + p * shift``. Periodic cubic-spline
+    interpolation is linear in the values it interpolates, so the position is linear in the L - 1
+    loop values and the drift, and the L unknowns of each coordinate solve one linear least-squares
+    problem over the N observations. Fitting many cycles averages their noise, and the drift
+    carries the fit back (or on) to the period that starts at phase 0 even when no observation lies
+    in it.
+
+    With ``onset`` > 0 the observations are read as the policy executes such a motion (see the
+    module doc): the oscillation about the centre grown by the ease-in over the first ``onset``
+    periods, ``c + p * shift + S(p / onset) * (loop(p mod 1) - c)`` with ``c`` the loop's mean
+    (for phases p >= 0), still linear in the unknowns; so a demo that starts from rest can be fitted
+    from its first frame.
+
+    Args:
+        positions: (N, 3) observed positions, metres.
+        phases: (N,) their phases, periods (any reals; at least one between each two consecutive
+            waypoints' phases, mod 1, and N >= L, so that the fit is determined).
+        n_waypoints: L >= 3.
+        onset: the ease-in's duration, periods (>= 0; 0: none).
+
+    Returns:
+        ``(waypoints, rmse)``: (L, 3) waypoints ``v_1 .. v_L`` in metres (``v_L - v_1`` the fitted
+        drift per period), and the root-mean-square distance (m) of the observations from the fitted
+        motion.
+
+    Raises:
+        ValueError: on shapes that disagree, non-finite values, L < 3, or phases that do not
+            determine the fit (too few, or bunched in part of the period).
+    """
+    n_waypoints = integer("n_waypoints", n_waypoints, 3)
+    positions = np.asarray(positions, dtype=float)
+    phases = np.asarray(phases, dtype=float)
+    if positions.ndim != 2 or positions.shape[1] != 3 or phases.shape != (len(positions),):
+        raise ValueError(f"positions must be (N, 3) metres and phases (N,) periods, got {positions.shape} and {phases.shape}")
+    if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(phases))):
+        raise ValueError("positions and phases must be finite")
+    knots = 2.0 * math.pi * np.arange(n_waypoints) / (n_waypoints - 1)
+    unit = np.vstack([np.eye(n_waypoints - 1), np.eye(n_waypoints - 1)[:1]])  # loop value k at knot k; the last knot closes the loop
+    if not (math.isfinite(onset) and onset >= 0.0):
+        raise ValueError(f"onset must be a duration in periods >= 0, got {onset!r}")
+    spline = CubicSpline(knots, unit, axis=0, bc_type="periodic")
+    basis = spline(2.0 * math.pi * np.mod(phases, 1.0))  # (N, L - 1): the loop at each phase, per loop value
+    if onset > 0.0:
+        grown = ease_in(phases / onset)[0][:, None]
+        mean = spline(2.0 * math.pi * np.arange(512) / 512).mean(axis=0)  # the loop's centre, linear in its values
+        basis = grown * basis + (1.0 - grown) * mean[None, :]
+    design = np.column_stack([basis, phases])
+    seen = np.unique(np.minimum((np.mod(phases, 1.0) * (n_waypoints - 1)).astype(int), n_waypoints - 2))
+    if len(seen) < n_waypoints - 1 or np.linalg.matrix_rank(design) < n_waypoints:
+        raise ValueError(
+            f"{len(phases)} observations at these phases do not determine {n_waypoints} waypoints: give at least "
+            f"{n_waypoints} observations spread over the whole period (one at least between each two waypoints' phases)"
+        )
+    solution, *_ = np.linalg.lstsq(design, positions, rcond=None)
+    loop, drift = solution[:-1], solution[-1]
+    fraction = np.arange(n_waypoints) / (n_waypoints - 1)
+    waypoints = np.vstack([loop, loop[:1]]) + fraction[:, None] * drift[None, :]
+    rmse = float(np.sqrt(np.mean(np.sum((design @ solution - positions) ** 2, axis=1))))
+    return waypoints, rmse
 
 
 def ease_in(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
