@@ -1,7 +1,8 @@
 # ViPTL (default): trust-region BO seeded by imagined trajectories (robot play stitched into
 # single demo periods whose keypoints look like the demo's). The first n_warm trials are Direct
-# Imitation's skill (a keypoint -> position network trained on the same play, applied to the demo's
-# single period; regressed_seed), that skill shifted in phase (regressed_phases) and the best
+# Imitation's skill (a keypoint -> position network trained on the same play, applied to every frame
+# of the demo, and the policy's motion fitted to its predictions over all the demo's cycles;
+# regressed_seed, regressed_from), that skill shifted in phase (regressed_phases) and the best
 # candidates; then, in a box around the best
 # observation (grown on success, shrunk on failure, restarted around the next-best distinct
 # candidate when it collapses), the point whose keypoints a GP over every keypoint coordinate

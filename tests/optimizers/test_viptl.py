@@ -185,6 +185,25 @@ def test_the_first_warm_trial_is_the_regressed_skill(tmp_path):
         ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=opt.candidates, n_warm=4)
 
 
+def test_by_default_the_regressed_skill_is_fitted_over_every_cycle_of_the_demo():
+    """regressed_from=cycles (default): the first trial is Direct Imitation's skill with
+    waypoints_from=cycles (same network seed and steps); the clip's alignment does not apply to it."""
+    from viptl.optimizers.direct import DirectImitation
+
+    data = random_walk_play()
+    opt = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=2,
+                         n_candidates=128, regressor_steps=200, regressed_phases=[])
+    direct = DirectImitation(WAYPOINT_BOUNDS, seed=0, warm_start=data, steps=200, waypoints_from="cycles")
+    np.testing.assert_allclose(opt.ask(), direct.ask())
+    assert opt.describe()["regressed_seed"]["waypoints_from"] == "cycles"
+    clip = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=2,
+                          n_candidates=128, regressor_steps=200, regressed_phases=[], regressed_from="clip")
+    assert not np.allclose(clip.ask(), direct.ask())
+    for kwargs, match in (({"regressed_align": True}, "regressed_align=false"), ({"regressed_from": "frames"}, "regressed_from")):
+        with pytest.raises(ValueError, match=match):
+            ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=2, **kwargs)
+
+
 def test_the_regressed_skill_is_tried_at_shifted_phases_next():
     """regressed_phases: the warm trials after the regressed skill are it moved along its own motion by
     each shift, in order (checked against the motion's spline sampled at the shifted phases), then the

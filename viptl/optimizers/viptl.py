@@ -8,8 +8,9 @@ candidates):
 
 1. Trials 1 .. ``n_warm``: with ``regressed_seed`` (default), first the skill Direct Imitation
    would execute (:class:`~viptl.optimizers.direct.DirectImitation`: a network from a frame's
-   keypoints to the end effector's position, trained on the same robot play, applied to V_H*;
-   with ``regressed_align``, default, moved to where the demo's first cycle was), then that
+   keypoints to the end effector's position, trained on the same robot play, applied to every
+   frame of the demo, and the policy's own motion fitted to its predictions: ``regressed_from``,
+   default "cycles"; "clip" reads V_H* alone, the earlier default), then that
    skill shifted in phase by each of ``regressed_phases`` (default +-0.025, +-0.05 periods),
    then the best imagined candidates, in rank order, for the remaining warm trials (without
    ``regressed_seed``: the ``n_warm`` best candidates). All read only the play and the demo;
