@@ -44,8 +44,11 @@ Measured with ``benchmarks/compare_optimizers.py`` (50 trials; 5 runs per task: 
 demo seeds 1, 2; ``policy.workspace=clip``; best score by objective at trial 50, mean +- std;
 ``benchmarks/results/``):
 
+- keypoint objective, 2026-12-20 (sixth session), the regressed skill fitted over every cycle of
+  the demo (``regressed_from="cycles"``): wiping 0.933 +- 0.005, rope 0.607 +- 0.020 (5/5 wound),
+  stirring 0.884 +- 0.027 (at trial 10: 0.935, 0.600, 0.897).
 - keypoint objective, 2026-12-20 (a fresh machine's cache), with the regressed skill's phase
-  shifts: wiping 0.938 +- 0.006, rope 0.362 +- 0.112 (5/5 wound), stirring 0.882 +- 0.036 (at
+  shifts, from V_H* alone: wiping 0.938 +- 0.006, rope 0.362 +- 0.112 (5/5 wound), stirring 0.882 +- 0.036 (at
   trial 10: 0.833, 0.323, 0.672; without the shifts 0.833, 0.192, 0.628).
 - keypoint objective, 2026-12-17, with the onset read from the demo, V_H* closed by its next frame
   and the objective aligned by phase: wiping 0.889 +- 0.027, rope 0.232 +- 0.173, stirring 0.873
