@@ -22,6 +22,18 @@ ends became a drift of about 1 cm per period (stirring), V_H*'s whole-frame star
 half a frame (0.03 period) late, ``align_first_cycle`` moved it to the first cycle's mean, which
 lies 1 cm off the motion's centre when that cycle is the ease-in, and the rope's later cycles,
 wound on the spool, are the ones its keypoints see worst; the fit has none of the four.
+
+It does not learn between trials (the paper's variant is a fixed network): every ``ask`` returns
+the same point, so a run executes that one skill ``trials`` times and the report's curves are
+flat at its score (the simulator is deterministic: every execution is the same one, and repeating
+it keeps the run folder and the report the same shape as every other method's). Observations are
+stored (``tell``) but never used.
+
+``data_scale`` = n trains on n stretches of robot play of the configured length (the paper's
+"2x" is ``data_scale=2``): the configured play, and play generated with ``play.seed + 1``,
+... (see :class:`viptl.warm_start.WarmStartSource`). The keypoint model stays the one trained on
+the configured play. ``validation_fraction`` of the play's episodes (the last ones) are held out
+of training to measure the network's error on play it has not seen (``describe()``).
 """
 
 from __future__ import annotations

@@ -124,7 +124,7 @@ class ViPTLOptimizer(SeededTuRBO):
         regressor_steps: the network's Adam steps (as ``optimizer=direct``'s ``steps``).
         regressed_from: where the regressed skill's waypoints come from (``optimizer=direct``'s
             ``waypoints_from``): "cycles" (default), a least-squares fit of the waypoints' motion to
-            the network's predictions over every settled cycle of the demo, at its first counted
+            the network's predictions at every repeating frame of the demo, at its first counted
             cycle; "clip", the predictions at V_H*'s frames (the earlier default, with
             ``regressed_align=true``).
         regressed_align: with ``regressed_from=clip``, place the regressed skill at the demo's first

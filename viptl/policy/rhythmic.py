@@ -169,10 +169,10 @@ def fit_waypoints(positions: np.ndarray, phases: np.ndarray, n_waypoints: int, o
         raise ValueError(f"positions must be (N, 3) metres and phases (N,) periods, got {positions.shape} and {phases.shape}")
     if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(phases))):
         raise ValueError("positions and phases must be finite")
-    knots = 2.0 * math.pi * np.arange(n_waypoints) / (n_waypoints - 1)
-    unit = np.vstack([np.eye(n_waypoints - 1), np.eye(n_waypoints - 1)[:1]])  # loop value k at knot k; the last knot closes the loop
     if not (math.isfinite(onset) and onset >= 0.0):
         raise ValueError(f"onset must be a duration in periods >= 0, got {onset!r}")
+    knots = 2.0 * math.pi * np.arange(n_waypoints) / (n_waypoints - 1)
+    unit = np.vstack([np.eye(n_waypoints - 1), np.eye(n_waypoints - 1)[:1]])  # loop value k at knot k; the last knot closes the loop
     spline = CubicSpline(knots, unit, axis=0, bc_type="periodic")
     basis = spline(2.0 * math.pi * np.mod(phases, 1.0))  # (N, L - 1): the loop at each phase, per loop value
     if onset > 0.0:
