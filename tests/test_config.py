@@ -52,16 +52,16 @@ def _untrained_detector():
 
 
 def _warm_start(task):
-    """Random robot play and demo clip, shaped like the run's, for the viptl optimizer."""
+    """Random robot play, demo clip and whole demo (three periods), shaped like the run's, for the viptl optimizer."""
     import numpy as np
 
-    from viptl.optimizers.imagined import WarmStartData
+    from viptl.optimizers.imagined import DemoCycles, WarmStartData
 
     rng = np.random.default_rng(0)
     n = 400
     ee = task.play_region.low + np.cumsum(rng.normal(0, 0.002, (n, 3)), axis=0) % (task.play_region.high - task.play_region.low)
     return WarmStartData(ee_positions=ee, episode=np.repeat(np.arange(4), n // 4), play_keypoints=rng.random((n, 3, 2)),
-                         clip_keypoints=rng.random((20, 3, 2)))
+                         clip_keypoints=rng.random((20, 3, 2)), demo_cycles=DemoCycles(rng.random((60, 3, 2)), period_frames=20.0))
 
 
 def _option_overrides(group: str, option: str, tmp_path) -> list[str]:
