@@ -37,6 +37,7 @@ class WarmStartSource:
                  onset: float = 0.0) -> None:
         self._artifacts, self._demo, self._periods, self._keypoints = artifacts, demo, periods, keypoints
         self._onset = float(onset)
+        self._demo_keypoints: np.ndarray | None = None
 
     def __call__(self, play_sets: int = 1) -> WarmStartData:
         """The warm start's inputs; ``play_sets`` > 1 adds as many more stretches of robot play.
@@ -62,7 +63,7 @@ class WarmStartSource:
         frames = self._demo.video.frames
         cut = single_period_clip(len(frames), self._periods)
         first = single_period_clip(len(frames), self._periods, start=self._periods.first_frame)
-        whole = detector(frames)
+        whole = self.demo_keypoints()
         cycles = DemoCycles(whole, self._periods.period_frames, self._periods.first_frame, self._periods.stop_frame, self._onset)
         return WarmStartData(
             ee_positions=np.concatenate(positions),
@@ -76,8 +77,10 @@ class WarmStartSource:
         )
 
     def demo_keypoints(self) -> np.ndarray:
-        """(F_H, K, 2) keypoints in [0, 1] of every frame of the whole demo (all its periods)."""
-        return self._keypoints.get()(self._demo.video.frames)
+        """(F_H, K, 2) keypoints in [0, 1] of every frame of the whole demo (all its periods; detected once)."""
+        if self._demo_keypoints is None:
+            self._demo_keypoints = self._keypoints.get()(self._demo.video.frames)
+        return self._demo_keypoints
 
 
 def play_period_frames(periods: PeriodEstimate, demo_fps: float, play_fps: float) -> float:
