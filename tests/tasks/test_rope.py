@@ -203,3 +203,37 @@ def test_render_radius_changes_the_look_not_the_physics():
 def test_render_radius_must_be_positive():
     with pytest.raises(ValueError, match="rope_render_radius"):
         RopeTask(rope_render_radius=0.0)
+
+
+def _tip_pixels(rgb: np.ndarray) -> np.ndarray:
+    """The marked end's magenta: red and blue well above green."""
+    rgb = rgb.astype(int)
+    return (rgb[..., 0] > rgb[..., 1] + 60) & (rgb[..., 2] > rgb[..., 1] + 60)
+
+
+def test_marked_tip_changes_the_look_not_the_physics():
+    """The held end drawn magenta shows near the hand, the rest stays green, the rope moves as before."""
+    motion = Trajectory(positions=RopeTask().exemplary_trajectory(0.01).positions[:101], dt=0.01)
+    ropes, tips, greens, masks = {}, {}, {}, {}
+    for tip in (None, 0.2):
+        task = RopeTask(rope_tip_length=tip)
+        with MujocoBackend(task, image_size=64, settle_s=0.1) as b:
+            rollout = b.execute(motion)
+            ropes[tip] = task.rope_vertices(b.physics)
+            tips[tip] = np.mean([_tip_pixels(f).sum() for f in rollout.frames])
+            greens[tip] = np.mean([_rope_pixels(f).sum() for f in rollout.frames])
+            masks[tip] = rollout.agent_masks
+    np.testing.assert_array_equal(ropes[None], ropes[0.2])
+    np.testing.assert_array_equal(masks[None], masks[0.2])  # the band is not the agent
+    assert tips[None] == 0
+    assert tips[0.2] > 10  # pixels of a 64 px frame
+    assert greens[0.2] < greens[None] - 0.5 * tips[0.2]  # drawn over the green, not beside it
+
+
+def test_marked_tip_is_validated():
+    with pytest.raises(ValueError, match="rope_tip_length"):
+        RopeTask(rope_tip_length=0.001)
+    with pytest.raises(ValueError, match="rope_tip_length"):
+        RopeTask(rope_tip_length=1.0)
+    with pytest.raises(ValueError, match="rope_tip_rgba"):
+        RopeTask(rope_tip_length=0.2, rope_tip_rgba=(1.0, 0.0, 2.0, 1.0))

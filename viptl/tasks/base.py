@@ -46,6 +46,23 @@ class Box:
 
 
 @dataclass(frozen=True)
+class FlexBand:
+    """A stretch of a 1-D flex drawn in its own colour: a look, not a part of the physics.
+
+    The vertices ``first`` .. ``last`` (inclusive, in the flex's order) are drawn as a chain of
+    capsules of ``radius`` metres in ``rgba`` over the flex itself; draw it a little thicker
+    than the flex is drawn so that it shows on top. Segmentation sees these capsules as no
+    geom of the agent's, so masks are unchanged where the band covers the flex.
+    """
+
+    flex: str
+    first: int
+    last: int
+    radius: float
+    rgba: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
 class SceneSpec:
     """MJCF fragments a task contributes to a simulated scene.
 
@@ -65,6 +82,8 @@ class SceneSpec:
         flex_render_radius: flex name -> radius in metres the flex is *drawn* with, where it
             differs from its physical radius (a rope thin in physics, visible to a camera). Only
             the rendered frames and masks see it: the physics never does.
+        flex_bands: stretches of flexes drawn in another colour (a rope whose held end is
+            marked), see :class:`FlexBand`. Like ``flex_render_radius``, only the frames see them.
     """
 
     assets: str
@@ -75,6 +94,7 @@ class SceneSpec:
     tool: str = ""
     timestep: float = 0.002
     flex_render_radius: dict[str, float] = field(default_factory=dict)
+    flex_bands: tuple["FlexBand", ...] = ()
 
 
 class Task(abc.ABC):

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from viptl.tasks.base import Box, SceneSpec, Task
+from viptl.tasks.base import Box, FlexBand, SceneSpec, Task
 
 TABLE_TOP_Z = 0.40
 """Height of the table surface in metres (world frame)."""
@@ -120,6 +120,12 @@ class RopeTask(Task):
             pixel wide at the keypoint model's 64 px and its keypoints collapse onto the spool
             (they move 0.007 image sides over the exemplary motion); drawn 25 mm thick, they sit
             on the rope and move 0.34 (``benchmarks/keypoints.py``).
+        rope_tip_length: length of rope at the held end drawn in ``rope_tip_rgba``, m (None: the
+            whole rope in one colour). Only its look, like ``rope_render_radius``. Wound, a
+            one-coloured rope is a coil at the spool whatever circle the hand draws, and its
+            keypoints gather on the coil; the marked end runs from the coil to the hand, so its
+            length and direction are the hand's radius and angle.
+        rope_tip_rgba: colour of the marked end (red, green, blue, alpha in [0, 1]).
         fold_width: width of the rope's initial U-turn, m.
         workspace_low, workspace_high: corners of the box the end effector is kept in, m.
         waypoint_low, waypoint_high: corners of the box each waypoint is searched in, m; it must
@@ -150,6 +156,8 @@ class RopeTask(Task):
         rope_count: int = 31,
         rope_radius: float = 0.005,
         rope_render_radius: float | None = 0.025,
+        rope_tip_length: float | None = None,
+        rope_tip_rgba: tuple[float, float, float, float] = (0.85, 0.1, 0.75, 1.0),
         fold_width: float = 0.05,
         workspace_low: tuple[float, float, float] = (-0.3, -0.25, 0.405),
         workspace_high: tuple[float, float, float] = (0.3, 0.25, 0.6),
@@ -211,6 +219,16 @@ class RopeTask(Task):
         if rope_render_radius is not None and not rope_render_radius > 0:
             raise ValueError(f"rope_render_radius must be positive (metres) or null, got {rope_render_radius}.")
         self.rope_render_radius = None if rope_render_radius is None else float(rope_render_radius)
+        spacing = self.rope_length / (self.rope_count - 1)
+        if rope_tip_length is not None and not spacing <= rope_tip_length <= self.rope_length:
+            raise ValueError(
+                f"rope_tip_length must span at least one rope element ({spacing:.3f} m) and at most the rope "
+                f"({self.rope_length} m), or be null, got {rope_tip_length}."
+            )
+        self.rope_tip_length = None if rope_tip_length is None else float(rope_tip_length)
+        self.rope_tip_rgba = tuple(float(c) for c in rope_tip_rgba)
+        if len(self.rope_tip_rgba) != 4 or not all(0 <= c <= 1 for c in self.rope_tip_rgba):
+            raise ValueError(f"rope_tip_rgba must be 4 values in [0, 1], got {rope_tip_rgba}.")
         self.fold_width = float(fold_width)
         self._layout = self._initial_layout()
         home = self._layout[-1].copy()
@@ -299,6 +317,12 @@ class RopeTask(Task):
     <material name="spool" rgba="0.12 0.22 0.72 1" specular="0.3"/>
     <material name="spool_cap" rgba="0.9 0.9 0.92 1"/>"""
         render_radius = {} if self.rope_render_radius is None else {"rope": self.rope_render_radius}
+        bands = ()
+        if self.rope_tip_length is not None:
+            # Drawn 2 mm thicker than the rope so that it shows over it.
+            n_tip = int(round(self.rope_tip_length / (self.rope_length / (self.rope_count - 1))))
+            drawn = self.rope_radius if self.rope_render_radius is None else self.rope_render_radius
+            bands = (FlexBand("rope", self.rope_count - 1 - n_tip, self.rope_count - 1, drawn + 0.002, self.rope_tip_rgba),)
         return SceneSpec(
             assets=assets,
             world=world,
@@ -306,6 +330,7 @@ class RopeTask(Task):
             camera="top",
             option=_ROPE_OPTION,
             flex_render_radius=render_radius,
+            flex_bands=bands,
         )
 
     # ------------------------------------------------------------------------------ accessors

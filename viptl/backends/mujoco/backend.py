@@ -10,7 +10,7 @@ import numpy as np
 from viptl.backends.base import Backend, EpisodeLog, Observation
 from viptl.backends.mujoco.physics import Physics
 from viptl.backends.mujoco.scene import build_scene_xml
-from viptl.tasks.base import Task
+from viptl.tasks.base import FlexBand, Task
 from viptl.types import Rollout
 
 log = logging.getLogger(__name__)
@@ -79,6 +79,7 @@ class MujocoBackend(Backend):
         self.physics = Physics(build_scene_xml(task, self.timestep, self.image_size, embodiment, spec))
         self._camera = spec.camera
         self._render_radius = self._flex_render_radius(spec.flex_render_radius)
+        self._bands = self._flex_bands(spec.flex_bands)
         self._agent_geoms = self.physics.agent_geom_ids()
         self._rgb: mujoco.Renderer | None = None
         self._episode: EpisodeLog | None = None
@@ -106,18 +107,59 @@ class MujocoBackend(Backend):
             drawn[idx] = radius
         return drawn
 
+    def _flex_bands(self, bands: tuple[FlexBand, ...]) -> list[tuple[int, np.ndarray, float, np.ndarray]]:
+        """Each band as (flex id, indices into ``data.flexvert_xpos``, radius in metres, (4,) float32 rgba)."""
+        model = self.physics.model
+        resolved = []
+        for band in bands:
+            idx = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_FLEX, band.flex)
+            if idx < 0:
+                raise KeyError(f"A flex band names flex '{band.flex}', which the scene does not have.")
+            if model.flex_dim[idx] != 1:
+                raise ValueError(f"Flex bands draw stretches of 1-D flexes; '{band.flex}' is {model.flex_dim[idx]}-D.")
+            count = int(model.flex_vertnum[idx])
+            if not 0 <= band.first < band.last < count:
+                raise ValueError(
+                    f"The band on flex '{band.flex}' spans vertices {band.first}..{band.last}; "
+                    f"it needs 0 <= first < last < {count} (the flex's vertex count)."
+                )
+            if not band.radius > 0:
+                raise ValueError(f"The band on flex '{band.flex}' needs a positive radius (metres), got {band.radius}.")
+            rgba = np.asarray(band.rgba, dtype=np.float32)
+            if rgba.shape != (4,) or np.any(rgba < 0) or np.any(rgba > 1):
+                raise ValueError(f"The band on flex '{band.flex}' needs an rgba of 4 values in [0, 1], got {band.rgba}.")
+            start = int(model.flex_vertadr[idx])
+            resolved.append((idx, np.arange(start + band.first, start + band.last + 1), float(band.radius), rgba))
+        return resolved
+
+    def _draw_bands(self, scene: mujoco.MjvScene) -> None:
+        """Append the bands' capsules to ``scene`` (after ``update_scene``, before ``render``)."""
+        vertices = self.physics.data.flexvert_xpos
+        for flex, indices, radius, rgba in self._bands:
+            points = vertices[indices]
+            for a, b in zip(points[:-1], points[1:]):
+                if scene.ngeom >= scene.maxgeom:
+                    raise RuntimeError(f"The scene holds at most {scene.maxgeom} geoms; a flex band did not fit.")
+                geom = scene.geoms[scene.ngeom]
+                mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3), np.eye(3).ravel(), rgba)
+                mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, radius, a, b)
+                # Segmentation reads the capsule as the flex it is drawn on (segid: its slot).
+                geom.objtype, geom.objid, geom.segid = int(mujoco.mjtObj.mjOBJ_FLEX), flex, scene.ngeom
+                scene.ngeom += 1
+
     def _update_scene(self, renderer: mujoco.Renderer) -> None:
         # The scene's geometry is read from the model here, so a flex drawn thicker than it is
         # simulated only needs its radius swapped for this call; no physics step ever sees it.
         if self._render_radius is None:
             renderer.update_scene(self.physics.data, camera=self._camera)
-            return
-        simulated = self.physics.model.flex_radius.copy()
-        self.physics.model.flex_radius[:] = self._render_radius
-        try:
-            renderer.update_scene(self.physics.data, camera=self._camera)
-        finally:
-            self.physics.model.flex_radius[:] = simulated
+        else:
+            simulated = self.physics.model.flex_radius.copy()
+            self.physics.model.flex_radius[:] = self._render_radius
+            try:
+                renderer.update_scene(self.physics.data, camera=self._camera)
+            finally:
+                self.physics.model.flex_radius[:] = simulated
+        self._draw_bands(renderer.scene)
 
     def render_frame(self) -> tuple[np.ndarray, np.ndarray]:
         """The current camera view: RGB (H, W, 3) uint8 and the agent mask (H, W) bool."""
