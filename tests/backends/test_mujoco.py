@@ -131,3 +131,49 @@ def test_episode_calls_out_of_order_or_with_bad_targets_are_refused(task, backen
     with pytest.raises(ValueError, match="finite"):
         backend.step(np.zeros(2))
     backend.end_episode()
+
+
+@pytest.mark.parametrize(
+    "band, match",
+    [
+        (dict(flex="cord", first=0, last=3), "does not have"),
+        (dict(first=3, last=3), "first < last"),
+        (dict(first=0, last=99), "first < last"),
+        (dict(radius=0.0), "positive radius"),
+        (dict(rgba=(1.0, 0.0, 0.0)), "rgba"),
+    ],
+)
+def test_bad_flex_bands_are_refused(band, match):
+    """A band that names no flex, spans no vertices, or has no size or colour fails at construction."""
+    import dataclasses
+
+    from viptl.tasks.base import FlexBand
+    from viptl.tasks.rope import RopeTask
+
+    class BandedRope(RopeTask):
+        def scene(self):
+            args = dict(flex="rope", first=25, last=30, radius=0.03, rgba=(1.0, 0.0, 1.0, 1.0)) | band
+            return dataclasses.replace(super().scene(), flex_bands=(FlexBand(**args),))
+
+    with pytest.raises((KeyError, ValueError), match=match):
+        MujocoBackend(BandedRope(), image_size=32)
+
+
+def test_a_flex_band_is_segmented_as_its_flex():
+    """The band's pixels read as the flex in the segmentation render, so masks ignore them."""
+    import mujoco
+
+    from viptl.tasks.rope import RopeTask
+
+    with MujocoBackend(RopeTask(rope_tip_length=0.6, rope_render_radius=0.03), image_size=64) as b:
+        b.reset()
+        renderer = b._renderer()
+        b._update_scene(renderer)
+        renderer.enable_segmentation_rendering()
+        try:
+            seg = renderer.render()
+        finally:
+            renderer.disable_segmentation_rendering()
+    flex = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_FLEX)
+    assert flex.sum() > 20
+    assert np.all(seg[flex, 0] == 0)
