@@ -132,8 +132,12 @@ class RopeTask(Task):
             contain the exemplary circles.
         play_low, play_high: corners of the box random play moves in, m: around the spool and
             low, so the held rope is dragged over the table and around the spool.
-        camera_xy: (x, y) the top camera looks straight down on, 0.9 m above the table, m.
-        camera_fovy: the top camera's vertical field of view, degrees.
+        camera_xy: (x, y) on the table the camera looks at, m.
+        camera_fovy: the camera's vertical field of view, degrees.
+        camera_elevation: angle of the camera's line of sight above the table, degrees; 90 looks
+            straight down. Below 90 the camera sits on the far side (+y), opposite the agent,
+            ``camera_distance`` from its target, and the hand's height shows in the frames.
+        camera_distance: distance of the camera from its target, m.
     """
 
     name = "rope"
@@ -167,6 +171,8 @@ class RopeTask(Task):
         play_high: tuple[float, float, float] = (0.09, 0.17, 0.47),
         camera_xy: tuple[float, float] = (-0.03, 0.05),
         camera_fovy: float = 42.0,
+        camera_elevation: float = 90.0,
+        camera_distance: float = 0.9,
     ) -> None:
         lengths = {
             "circle_radius": circle_radius,
@@ -200,6 +206,12 @@ class RopeTask(Task):
             raise ValueError("The exemplary helix would rise above the spool: reduce rise or n_periods.")
         if not 0 < camera_fovy < 180:
             raise ValueError(f"camera_fovy must lie in (0, 180) degrees, got {camera_fovy}.")
+        if not 0 < camera_elevation <= 90 or not camera_distance > 0:
+            raise ValueError(
+                f"Need camera_elevation in (0, 90] degrees and camera_distance > 0 (metres), got {camera_elevation}, {camera_distance}."
+            )
+        self.camera_elevation = float(camera_elevation)
+        self.camera_distance = float(camera_distance)
         self.camera_xy = np.asarray(camera_xy, dtype=float)
         if self.camera_xy.shape != (2,):
             raise ValueError(f"camera_xy must have 2 coordinates, got {camera_xy}.")
@@ -285,12 +297,12 @@ class RopeTask(Task):
         elements = " ".join(f"{i} {i + 1}" for i in range(self.rope_count - 1))
         sx, sy = self.spool_xy
         h = self.spool_height
-        # The camera looks straight down on the spool and the area the rope sweeps (its U-turn
-        # reaches ~0.35 m in +x, its loops ~0.25 m around the spool while it is wound).
+        # The camera looks at the spool and the area the rope sweeps (its U-turn reaches ~0.35 m
+        # in +x, its loops ~0.25 m around the spool while it is wound).
         cam_x, cam_y = self.camera_xy
         world = f"""
     <geom name="table" type="box" size="0.45 0.42 0.02" pos="0 0 {TABLE_TOP_Z - 0.02}" material="table"/>
-    <camera name="top" pos="{cam_x} {cam_y} {TABLE_TOP_Z + 0.9}" xyaxes="1 0 0 0 1 0" fovy="{self.camera_fovy:g}"/>
+    {self._camera_xml()}
     <light name="top_light" pos="{cam_x} {cam_y} {TABLE_TOP_Z + 1.5}" dir="0 0 -1" diffuse="0.8 0.8 0.8" castshadow="false"/>
     <body name="spool" pos="{sx} {sy} {TABLE_TOP_Z}">
       <geom name="spool" type="cylinder" size="{self.spool_radius} {h / 2}" pos="0 0 {h / 2}" material="spool"
@@ -331,6 +343,18 @@ class RopeTask(Task):
             option=_ROPE_OPTION,
             flex_render_radius=render_radius,
             flex_bands=bands,
+        )
+
+    def _camera_xml(self) -> str:
+        """The camera, ``camera_distance`` from its target on the +y side at ``camera_elevation``."""
+        e = np.radians(self.camera_elevation)
+        target = np.array([*self.camera_xy, TABLE_TOP_Z])
+        back = np.array([0.0, np.cos(e), np.sin(e)])  # from the target to the camera
+        pos = target + self.camera_distance * back
+        up = np.cross(back, [1.0, 0.0, 0.0])  # image y; world +y when looking straight down
+        return (
+            f'<camera name="top" pos="{pos[0]:.6f} {pos[1]:.6f} {pos[2]:.6f}" '
+            f'xyaxes="1 0 0 {up[0]:.6f} {up[1]:.6f} {up[2]:.6f}" fovy="{self.camera_fovy:g}"/>'
         )
 
     # ------------------------------------------------------------------------------ accessors
