@@ -45,6 +45,30 @@ class Box:
         return (self.low + self.high) / 2
 
 
+def far_side_camera_xml(target: np.ndarray, elevation_deg: float, distance: float, fovy_deg: float, name: str = "top") -> str:
+    """MJCF of a camera on the +y side of ``target`` (the side opposite the agent) looking at it.
+
+    Args:
+        target: (3,) point the camera looks at, metres.
+        elevation_deg: angle of the line of sight above the table plane, degrees in (0, 90];
+            90 looks straight down.
+        distance: distance of the camera from ``target``, metres.
+        fovy_deg: vertical field of view, degrees.
+        name: the camera's name.
+
+    Image x runs along world +x; image y is the line of sight's back direction crossed with it
+    (world +y when looking straight down).
+    """
+    e = np.radians(elevation_deg)
+    back = np.array([0.0, np.cos(e), np.sin(e)])  # from the target to the camera
+    pos = np.asarray(target, dtype=float) + distance * back
+    up = np.cross(back, [1.0, 0.0, 0.0])
+    return (
+        f'<camera name="{name}" pos="{pos[0]:.6f} {pos[1]:.6f} {pos[2]:.6f}" '
+        f'xyaxes="1 0 0 {up[0]:.6f} {up[1]:.6f} {up[2]:.6f}" fovy="{fovy_deg:g}"/>'
+    )
+
+
 @dataclass(frozen=True)
 class FlexBand:
     """A stretch of a 1-D flex drawn in its own colour: a look, not a part of the physics.

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from viptl.tasks.base import Box, FlexBand, SceneSpec, Task
+from viptl.tasks.base import Box, FlexBand, SceneSpec, Task, far_side_camera_xml
 
 TABLE_TOP_Z = 0.40
 """Height of the table surface in metres (world frame)."""
@@ -347,15 +347,8 @@ class RopeTask(Task):
 
     def _camera_xml(self) -> str:
         """The camera, ``camera_distance`` from its target on the +y side at ``camera_elevation``."""
-        e = np.radians(self.camera_elevation)
         target = np.array([*self.camera_xy, TABLE_TOP_Z])
-        back = np.array([0.0, np.cos(e), np.sin(e)])  # from the target to the camera
-        pos = target + self.camera_distance * back
-        up = np.cross(back, [1.0, 0.0, 0.0])  # image y; world +y when looking straight down
-        return (
-            f'<camera name="top" pos="{pos[0]:.6f} {pos[1]:.6f} {pos[2]:.6f}" '
-            f'xyaxes="1 0 0 {up[0]:.6f} {up[1]:.6f} {up[2]:.6f}" fovy="{self.camera_fovy:g}"/>'
-        )
+        return far_side_camera_xml(target, self.camera_elevation, self.camera_distance, self.camera_fovy)
 
     # ------------------------------------------------------------------------------ accessors
     @staticmethod

@@ -13,7 +13,7 @@ import functools
 
 import numpy as np
 
-from viptl.tasks.base import Box, SceneSpec, Task
+from viptl.tasks.base import Box, SceneSpec, Task, far_side_camera_xml
 
 TABLE_TOP_Z = 0.40
 """Height of the table surface in metres (world frame)."""
@@ -379,16 +379,8 @@ class StirringTask(Task):
 
     def _camera_xml(self) -> str:
         """The camera on the tray's far side (+y), looking at its target at ``camera_elevation``."""
-        e = np.radians(self.camera_elevation)
         target = np.array([*self.camera_target_xy, TABLE_TOP_Z])
-        back = np.array([0.0, np.cos(e), np.sin(e)])  # from the target to the camera
-        pos = target + self.camera_distance * back
-        # Image x along world +x; image y = back x image x (straight down at 90: world +y).
-        up = np.cross(back, [1.0, 0.0, 0.0])
-        return (
-            f'<camera name="top" pos="{pos[0]:.6f} {pos[1]:.6f} {pos[2]:.6f}" '
-            f'xyaxes="1 0 0 {up[0]:.6f} {up[1]:.6f} {up[2]:.6f}" fovy="{self.camera_fovy:g}"/>'
-        )
+        return far_side_camera_xml(target, self.camera_elevation, self.camera_distance, self.camera_fovy)
 
     def _world_xml(self, grain_xy: np.ndarray) -> str:
         r = self.grain_radius
