@@ -245,8 +245,8 @@ def test_camera_elevation_places_the_camera_on_the_far_side():
 
     from viptl.backends.mujoco.scene import build_scene_xml
 
-    for elevation in (90.0, 60.0):
-        task = RopeTask(camera_elevation=elevation, camera_distance=0.9)
+    for elevation, distance in ((90.0, 0.9), (90.0, 0.6), (60.0, 0.9)):
+        task = RopeTask(camera_elevation=elevation, camera_distance=distance)
         model = mujoco.MjModel.from_xml_string(build_scene_xml(task, 0.002, 32, "robot", task.scene()))
         data = mujoco.MjData(model)
         mujoco.mj_forward(model, data)
@@ -254,8 +254,8 @@ def test_camera_elevation_places_the_camera_on_the_far_side():
         pos, axes = data.cam_xpos[cam], data.cam_xmat[cam].reshape(3, 3)
         target = np.array([*task.camera_xy, TABLE_TOP_Z])
         e = np.radians(elevation)
-        np.testing.assert_allclose(pos, target + 0.9 * np.array([0.0, np.cos(e), np.sin(e)]), atol=1e-6)
+        np.testing.assert_allclose(pos, target + distance * np.array([0.0, np.cos(e), np.sin(e)]), atol=1e-6)
         look = -axes[:, 2]  # a MuJoCo camera looks along its -z
-        np.testing.assert_allclose(look, (target - pos) / 0.9, atol=1e-6)
+        np.testing.assert_allclose(look, (target - pos) / distance, atol=1e-6)
     with pytest.raises(ValueError, match="camera_elevation"):
         RopeTask(camera_elevation=0.0)

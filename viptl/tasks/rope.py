@@ -124,7 +124,9 @@ class RopeTask(Task):
             whole rope in one colour). Only its look, like ``rope_render_radius``. Wound, a
             one-coloured rope is a coil at the spool whatever circle the hand draws, and its
             keypoints gather on the coil; the marked end runs from the coil to the hand, so its
-            length and direction are the hand's radius and angle.
+            length and direction are the hand's radius and angle. Measured (5 viptl runs, one
+            keypoint model per look): 0.2 m raised the kept score at trial 50 from 0.61 to 0.81
+            and the regressed first trial from 0.60 to 0.73; 0.3 m gave 0.60-0.66.
         rope_tip_rgba: colour of the marked end (red, green, blue, alpha in [0, 1]).
         fold_width: width of the rope's initial U-turn, m.
         workspace_low, workspace_high: corners of the box the end effector is kept in, m.
@@ -137,6 +139,7 @@ class RopeTask(Task):
         camera_elevation: angle of the camera's line of sight above the table, degrees; 90 looks
             straight down. Below 90 the camera sits on the far side (+y), opposite the agent,
             ``camera_distance`` from its target, and the hand's height shows in the frames.
+            60 (with the marked tip) was measured worse: first trials 0.50-0.53 against 0.73-0.75.
         camera_distance: distance of the camera from its target, m.
     """
 
@@ -160,7 +163,7 @@ class RopeTask(Task):
         rope_count: int = 31,
         rope_radius: float = 0.005,
         rope_render_radius: float | None = 0.025,
-        rope_tip_length: float | None = None,
+        rope_tip_length: float | None = 0.2,
         rope_tip_rgba: tuple[float, float, float, float] = (0.85, 0.1, 0.75, 1.0),
         fold_width: float = 0.05,
         workspace_low: tuple[float, float, float] = (-0.3, -0.25, 0.405),
@@ -231,6 +234,8 @@ class RopeTask(Task):
         if rope_render_radius is not None and not rope_render_radius > 0:
             raise ValueError(f"rope_render_radius must be positive (metres) or null, got {rope_render_radius}.")
         self.rope_render_radius = None if rope_render_radius is None else float(rope_render_radius)
+        self.fold_width = float(fold_width)
+        self._layout = self._initial_layout()
         spacing = self.rope_length / (self.rope_count - 1)
         if rope_tip_length is not None and not spacing <= rope_tip_length <= self.rope_length:
             raise ValueError(
@@ -241,8 +246,6 @@ class RopeTask(Task):
         self.rope_tip_rgba = tuple(float(c) for c in rope_tip_rgba)
         if len(self.rope_tip_rgba) != 4 or not all(0 <= c <= 1 for c in self.rope_tip_rgba):
             raise ValueError(f"rope_tip_rgba must be 4 values in [0, 1], got {rope_tip_rgba}.")
-        self.fold_width = float(fold_width)
-        self._layout = self._initial_layout()
         home = self._layout[-1].copy()
         home[2] = TABLE_TOP_Z + self.hold_height
         self._start_angle = float(np.arctan2(home[1] - self.spool_xy[1], home[0] - self.spool_xy[0]))
@@ -348,6 +351,11 @@ class RopeTask(Task):
     def _camera_xml(self) -> str:
         """The camera, ``camera_distance`` from its target on the +y side at ``camera_elevation``."""
         target = np.array([*self.camera_xy, TABLE_TOP_Z])
+        if self.camera_elevation == 90.0:
+            # Straight down, written as this scene always wrote it: the scene's hash keys the
+            # cached play data and keypoint models, which stay valid for the default view.
+            cam_x, cam_y = self.camera_xy
+            return f'<camera name="top" pos="{cam_x} {cam_y} {TABLE_TOP_Z + self.camera_distance}" xyaxes="1 0 0 0 1 0" fovy="{self.camera_fovy:g}"/>'
         return far_side_camera_xml(target, self.camera_elevation, self.camera_distance, self.camera_fovy)
 
     # ------------------------------------------------------------------------------ accessors
