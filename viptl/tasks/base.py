@@ -75,8 +75,8 @@ class FlexBand:
 
     The vertices ``first`` .. ``last`` (inclusive, in the flex's order) are drawn as a chain of
     capsules of ``radius`` metres in ``rgba`` over the flex itself; draw it a little thicker
-    than the flex is drawn so that it shows on top. Segmentation sees these capsules as no
-    geom of the agent's, so masks are unchanged where the band covers the flex.
+    than the flex is drawn so that it shows on top. Segmentation reads the capsules as the flex
+    itself, so agent masks are unchanged.
     """
 
     flex: str
