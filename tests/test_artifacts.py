@@ -272,3 +272,22 @@ def test_plays_generated_in_parallel_processes_equal_those_made_in_one(tmp_path)
 def test_play_workers_must_be_positive(tmp_path):
     with pytest.raises(ValueError, match="play_workers"):
         Artifacts.from_config(compose_config(BASE, cache_dir=tmp_path), instantiate(compose_config(BASE).task), play_workers=0)
+
+
+def test_scene_fields_added_later_enter_the_hash_only_when_set():
+    """A scene without flex bands hashes as it did before the field existed; bands change the hash."""
+    import dataclasses
+    import hashlib
+
+    from viptl.artifacts import scene_identity
+    from viptl.tasks.rope import RopeTask
+    from viptl.tasks.wiping import WipingTask
+
+    task = WipingTask()
+    spec = dataclasses.asdict(task.scene())
+    del spec["flex_bands"]
+    expected = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()
+    assert scene_identity(task)["scene_sha256"] == expected
+    marked, plain = scene_identity(RopeTask(rope_tip_length=0.2)), scene_identity(RopeTask(rope_tip_length=None))
+    assert marked["scene_sha256"] != plain["scene_sha256"]
+    assert scene_identity(RopeTask(rope_tip_length=0.3))["scene_sha256"] != marked["scene_sha256"]

@@ -63,6 +63,11 @@ def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+_SCENE_FIELDS_HASHED_WHEN_SET = ("flex_bands",)
+"""``SceneSpec`` fields added after caches were first written: they enter a scene's hash only when
+set, so that the play data and keypoint models of scenes that do not use them stay valid."""
+
+
 def scene_identity(task: Task) -> dict[str, Any]:
     """What the simulator is given for ``task``: the scene's hash, the task class, home and workspace.
 
@@ -70,6 +75,9 @@ def scene_identity(task: Task) -> dict[str, Any]:
     their other settings (periods, waypoints, the hidden motion).
     """
     spec = dataclasses.asdict(task.scene())
+    for name in _SCENE_FIELDS_HASHED_WHEN_SET:
+        if not spec[name]:
+            del spec[name]
     return {
         "task": f"{type(task).__module__}.{type(task).__qualname__}",
         "scene_sha256": _sha256(json.dumps(spec, sort_keys=True).encode()),
