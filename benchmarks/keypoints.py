@@ -17,8 +17,8 @@ from the cache, exactly as ``run.py`` would):
 * objective fidelity: the Spearman rank correlation between the objective -D and the hidden
   score (against the demo's tau_E, as every run is scored) over a policy set that spans what an
   optimizer visits: ``--policies`` random policies (waypoints uniform in the task's bounds, as
-  BO's first proposals) and as many perturbations of the exemplar's waypoints (tau_E's first
-  period at the rDMP's waypoint phases) with Gaussian noise of std 2 % ... 20 % of the box
+  BO's first proposals) and as many perturbations of the exemplar's waypoints (the parameters
+  whose rDMP plan comes closest to tau_E, see ``exemplar_waypoints``) with Gaussian noise of std 2 % ... 20 % of the box
   (evenly spread). Policies are fitted and executed as ``run.py`` does (n_rep from the
   periodicity estimate, the backend's speed bound). The clipped score in [0, 1] ties every
   policy worse than standing still at 0, so the correlation is computed with the unclipped
@@ -48,6 +48,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 from hydra.utils import instantiate  # noqa: E402
+from scipy.optimize import minimize  # noqa: E402
 from scipy.stats import spearmanr  # noqa: E402
 
 from viptl.artifacts import Artifacts  # noqa: E402
@@ -81,18 +82,38 @@ def _mean_l1(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.abs(a - b).sum(axis=-1).mean())
 
 
-def exemplar_waypoints(task, demo) -> np.ndarray:
-    """(L, 3) the exemplar's waypoints: tau_E's first period at the phases where the rDMP puts v_1 .. v_L (evaluation only)."""
+def _plan_score(policy, x: np.ndarray, evaluate: Evaluator) -> float:
+    """Unclipped score of the rDMP *plan* of parameters ``x`` (3 L,) against tau_E (no execution)."""
+    return evaluate(policy.fit(policy.waypoints_from_params(x)).trajectory().positions).unclipped
+
+
+def exemplar_waypoints(task, demo, policy, evaluate: Evaluator, max_evaluations: int = 3000) -> np.ndarray:
+    """(3 L,) the exemplar's waypoints: the policy parameters whose rDMP plan comes closest to tau_E.
+
+    tau_E is projected onto what the policy can express (evaluation only): the search starts
+    from tau_E sampled at the rDMP's waypoint phases over the demo's first period and over its
+    second (the first is not representative where the exemplary motion eases in: stirring's
+    circle grows from the tray centre over it, the rope's hand starts at rest), keeps the closer,
+    and refines it by a bounded Powell search on the plan's score, 3,000 plans at most (about a
+    minute). Sampling the first period alone put the centre at scores 0.98 / 0.31 / -0.28
+    (wiping / rope / stirring; the projection: 0.99 / 0.93 / 0.87), so the perturbations around
+    it did not span the region an optimizer reaches on two tasks.
+    """
+    lo, hi = task.parameter_bounds
     period = task.period_s / demo.speed  # one period of the demo, seconds
     t = period * np.arange(task.n_waypoints) / (task.n_waypoints - 1)
-    return task.waypoint_bounds.clip(task.exemplary_motion(demo.speed * t + demo.phase_s))
+    starts = [task.waypoint_bounds.clip(task.exemplary_motion(demo.speed * t + demo.phase_s + k * task.period_s)).ravel()
+              for k in (0, 1)]
+    start = max(starts, key=lambda x: _plan_score(policy, x, evaluate))
+    result = minimize(lambda x: -_plan_score(policy, np.clip(x, lo, hi), evaluate), start, method="Powell",
+                      bounds=list(zip(lo, hi)), options={"maxfev": max_evaluations, "xtol": 1e-4, "ftol": 1e-5})
+    return np.clip(result.x, lo, hi)
 
 
-def policy_set(task, demo, n: int, rng: np.random.Generator) -> np.ndarray:
-    """(2 n, 3 L) parameters: n uniform in the bounds, then n exemplar perturbations, std 2 % ... 20 % of the box."""
+def policy_set(task, centre: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(2 n, 3 L) parameters: n uniform in the bounds, then n perturbations of ``centre`` (3 L,), std 2 % ... 20 % of the box."""
     lo, hi = task.parameter_bounds
     uniform = rng.uniform(lo, hi, size=(n, len(lo)))
-    centre = exemplar_waypoints(task, demo).ravel()
     fractions = np.linspace(0.02, 0.20, n)[:, None]
     perturbed = np.clip(centre + fractions * (hi - lo) * rng.standard_normal((n, len(lo))), lo, hi)
     return np.concatenate([uniform, perturbed])
@@ -155,9 +176,10 @@ def measure(task_name: str, n_policies: int, overrides: list[str], out_dir: Path
 
         # Objective fidelity over random policies and perturbations of the exemplar.
         evaluate = Evaluator.for_demo(task, demo, dt=0.01)
-        lo, hi = task.parameter_bounds
+        centre = exemplar_waypoints(task, demo, policy, evaluate)
+        out["centre_plan_score"] = _plan_score(policy, centre, evaluate)
         values, scores, unclipped = [], [], []
-        for x in policy_set(task, demo, n_policies, np.random.default_rng(12345)):
+        for x in policy_set(task, centre, n_policies, np.random.default_rng(12345)):
             rollout = robot.execute(policy.fit(policy.waypoints_from_params(x)).trajectory())
             values.append(objective(rollout))
             s = evaluate(rollout.ee_positions)
@@ -199,13 +221,13 @@ def main() -> None:
         print(f"{task}: {json.dumps(m)}", flush=True)
     print()
     print("| task | invariance (robot vs human) | same robot, half a period apart | tracking: object moved | "
-          "tracking: agent only | Spearman(-D, score) | (clipped score) | random only | perturbed only | train s | "
-          "infer ms/frame |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "tracking: agent only | Spearman(-D, score) | (clipped score) | random only | perturbed only | "
+          "perturbations' centre (plan score) | train s | infer ms/frame |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for task, m in rows.items():
         print(f"| {task} | {m['invariance']:.4f} | {m['half_period_self']:.4f} | {m['moved_object']:.4f} | "
               f"{m['agent_only']:.4f} | {m['spearman']:.3f} (n={m['policies']}) | {m['spearman_clipped']:.3f} | "
-              f"{m['spearman_random']:.3f} | {m['spearman_perturbed']:.3f} | {m['train_s']:.0f} | {m['infer_ms']:.2f} |")
+              f"{m['spearman_random']:.3f} | {m['spearman_perturbed']:.3f} | {m['centre_plan_score']:.3f} | {m['train_s']:.0f} | {m['infer_ms']:.2f} |")
     print("\nDistances are mean |dx| + |dy| per keypoint in units of the image side. Target: Spearman >= 0.8.")
 
 
