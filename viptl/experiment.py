@@ -106,12 +106,12 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float | None:
         task = instantiate(cfg.task)
         bounds = search_bounds(cfg, task)
         # A closed-loop controller searches no parameters: its rows have none.
-        n_params, onset = (0, False) if is_closed_loop(cfg) else (bounds.shape[1], bool(cfg.policy.search_onset))
+        n_params, extra = (0, ()) if is_closed_loop(cfg) else (bounds.shape[1], searched_extras(cfg, task))
         if previous is None:
-            folder = RunFolder(output_dir, n_params=n_params, onset=onset)
+            folder = RunFolder(output_dir, n_params=n_params, extra=extra)
             folder.write_config(cfg)
         else:
-            folder = RunFolder.reopen(output_dir, n_params=n_params, onset=onset)
+            folder = RunFolder.reopen(output_dir, n_params=n_params, extra=extra)
             if folder.dropped_lines:
                 log.warning("resume: dropped %d half-written line(s) at the end of %s", folder.dropped_lines, folder.trials_path)
             if previous["trials_changed"]:
@@ -250,7 +250,7 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict, threads: int 
     evaluate = Evaluator.for_demo(task, demo, policy.dt)
     if not evaluate.available:
         log.info("the demo (%s) has no exemplary trajectory: executions are not scored (score cells stay empty)", demo.source)
-    columns = [] if controller is not None else param_names(bounds.shape[1], bool(cfg.policy.search_onset))
+    columns = [] if controller is not None else param_names(bounds.shape[1], policy.extra_names)
     best = None  # (objective, score, trial, effect) of the best successful trial
     if previous_rows:
         started = time.perf_counter()
@@ -414,10 +414,19 @@ def is_closed_loop(cfg: DictConfig) -> bool:
     return issubclass(get_class(cfg.optimizer._target_), ClosedLoopController)
 
 
+def _config_policy(cfg: DictConfig, task):
+    """The config's policy at the task's nominal periods (for what does not depend on the demo)."""
+    return instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=task.n_periods, period_s=task.period_s)
+
+
 def search_bounds(cfg: DictConfig, task) -> np.ndarray:
-    """The optimizer's box (2, n_params): the task's waypoint bounds (metres), plus the onset (periods) when the policy searches it."""
-    policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=task.n_periods, period_s=task.period_s)
-    return policy.parameter_bounds(task.parameter_bounds)
+    """The optimizer's box (2, n_params): the task's waypoint bounds (metres), plus the onset and spin-up (periods) the policy searches."""
+    return _config_policy(cfg, task).parameter_bounds(task.parameter_bounds)
+
+
+def searched_extras(cfg: DictConfig, task) -> tuple[str, ...]:
+    """Names of the searched parameters after the waypoints (the policy's ``extra_names``)."""
+    return tuple(_config_policy(cfg, task).extra_names)
 
 
 def task_effect(task, rollout) -> float | None:

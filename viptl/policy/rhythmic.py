@@ -17,6 +17,17 @@ ease-in ``S(u) = 10 u^3 - 15 u^4 + 6 u^5``, ``u = t / (onset * period)`` clipped
 its centre and reaches the limit cycle after ``onset`` periods. With ``search_onset`` the onset
 is the last entry of the parameter vector, searched in ``[0, onset_max]`` like the waypoints.
 
+Spin-up (``spin_up``, in periods; 0 by default): a person may also start the rhythm itself from
+rest, its *pace* growing rather than its size (a hand winding a rope sets off slowly along its
+circle). With ``spin_up > 0`` the skill's time is warped: the motion is at phase time ``w(t)``
+with ``dw/dt = S(t / R)``, ``R = spin_up * period``, so it starts at rest at ``v_1`` and moves
+at the full pace after ``R``, trailing a motion started at full pace by ``R / 2`` from then on
+(``w(t) = R (5/2 u^4 - 3 u^5 + u^6)``, ``u = t / R``, up to R, then ``t - R / 2``; positions,
+velocities and accelerations stay continuous). The trajectory keeps its duration, so it ends
+``spin_up / 2`` periods short of its last cycle. The warp never raises a speed (``dw/dt <= 1``).
+With ``search_spin_up`` the spin-up is a search parameter in ``[0, spin_up_max]``, after the
+onset when both are searched. The hidden exemplary motion is never read for it.
+
 Executable by construction: given the backend's speed bound and the workspace box
 (:class:`MotionLimits`), :meth:`RhythmicPolicy.fit` shrinks the motion about its initial
 centre by the largest factor ``scale`` in (0, 1] that keeps the reference's peak speed below
@@ -279,6 +290,8 @@ class RhythmicSkill:
             feasible as it is (see :class:`RhythmicPolicy`).
         onset: periods (>= 0) over which the oscillation grows from rest (module doc); 0 starts
             on the limit cycle.
+        spin_up: periods (>= 0) over which the pace grows from rest (module doc); 0 starts at
+            full pace.
         box_low, box_high: (3,) corners of the box the positions are projected onto (metres),
             or None (no projection; see ``RhythmicPolicy(workspace="clip")``).
     """
@@ -291,6 +304,7 @@ class RhythmicSkill:
     dt: float
     scale: float = 1.0
     onset: float = 0.0
+    spin_up: float = 0.0
     box_low: np.ndarray | None = None
     box_high: np.ndarray | None = None
 
@@ -315,6 +329,9 @@ class RhythmicSkill:
         self.onset = float(self.onset)
         if not (np.isfinite(self.onset) and self.onset >= 0.0):
             raise ValueError(f"onset must be a finite number of periods >= 0, got {self.onset}")
+        self.spin_up = float(self.spin_up)
+        if not (np.isfinite(self.spin_up) and self.spin_up >= 0.0):
+            raise ValueError(f"spin_up must be a finite number of periods >= 0, got {self.spin_up}")
         if (self.box_low is None) != (self.box_high is None):
             raise ValueError("box_low and box_high must be given together")
         if self.box_low is not None:
@@ -350,7 +367,7 @@ class RhythmicSkill:
         base = self.period_s if period_s is None else positive("period_s", period_s)
         speed = positive("speed", speed)
         tau = tau_for_period(base / speed)
-        return self._project(self._eased(n_periods, base, speed, tau, amplitude))
+        return self._project(self._spun(self._eased(n_periods, base, speed, tau, amplitude), base, speed))
 
     def _project(self, result: RDMPRollout) -> RDMPRollout:
         """Positions projected onto the box (when the skill has one); velocity and acceleration 0 where clipped."""
@@ -384,6 +401,26 @@ class RhythmicSkill:
             dy=centre.dy + a[:, None] * de + da[:, None] * e,
             ddy=centre.ddy + a[:, None] * dde + 2.0 * da[:, None] * de + dda[:, None] * e,
             goal=full.goal,
+        )
+
+    def _spun(self, result: RDMPRollout, base: float, speed: float) -> RDMPRollout:
+        """``result`` time-warped by the spin-up (module doc): y(w(t)), y'(w) w', y''(w) w'^2 + y'(w) w''."""
+        if self.spin_up == 0.0:
+            return result
+        duration = self.spin_up * base / speed  # R, seconds
+        u = np.clip(result.t / duration, 0.0, 1.0)
+        w = np.where(result.t < duration, duration * u**4 * (2.5 - 3.0 * u + u**2), result.t - duration / 2.0)
+        rate, slope, _ = ease_in(u)
+        rate = np.where(result.t < duration, rate, 1.0)
+        accel = slope / duration
+
+        def at(values: np.ndarray) -> np.ndarray:
+            return np.stack([np.interp(w, result.t, values[:, k]) for k in range(values.shape[1])], axis=1)
+
+        dy = at(result.dy)
+        return RDMPRollout(
+            t=result.t, y=at(result.y), dy=dy * rate[:, None],
+            ddy=at(result.ddy) * (rate**2)[:, None] + dy * accel[:, None], goal=at(result.goal),
         )
 
     def trajectory(
@@ -435,6 +472,7 @@ class RhythmicSkill:
             "dt": np.array(self.dt),
             "scale": np.array(self.scale),
             "onset": np.array(self.onset),
+            "spin_up": np.array(self.spin_up),
         }
         if self.box_low is not None:
             arrays["box_low"], arrays["box_high"] = self.box_low, self.box_high
@@ -488,6 +526,7 @@ class RhythmicSkill:
             dt=float(contents["dt"]),
             scale=float(contents["scale"]) if "scale" in contents else 1.0,
             onset=float(contents["onset"]) if "onset" in contents else 0.0,
+            spin_up=float(contents["spin_up"]) if "spin_up" in contents else 0.0,
             box_low=contents.get("box_low"),
             box_high=contents.get("box_high"),
         )
@@ -536,6 +575,12 @@ class RhythmicPolicy:
             ``onset.json``), or keeps ``onset`` when the demo has too few cycles to tell. A skill
             lengthens an onset too short for the speed bound (:meth:`fit`; ``best_policy.npz``
             holds the one executed).
+        spin_up: periods (>= 0) over which the pace grows from rest (module doc); 0 (the paper's
+            policy) starts at full pace. With ``search_spin_up``: the value every imagined
+            candidate starts the search with.
+        search_spin_up: make the spin-up a search parameter: the last entry of the parameter
+            vector (after the onset when that is searched too), bounded by ``[0, spin_up_max]``.
+        spin_up_max: the largest searched spin-up, periods (> 0).
 
     Raises:
         ValueError: on invalid arguments.
@@ -560,6 +605,9 @@ class RhythmicPolicy:
         search_onset: bool = False,
         onset_max: float = 1.0,
         onset_from_demo: bool = False,
+        spin_up: float = 0.0,
+        search_spin_up: bool = False,
+        spin_up_max: float = 1.0,
     ) -> None:
         self.n_waypoints = integer("n_waypoints", n_waypoints)
         if self.n_waypoints < 3:
@@ -589,6 +637,10 @@ class RhythmicPolicy:
             raise ValueError(f"policy.onset must be a number of periods >= 0, got {onset}")
         if not (np.isfinite(onset_max) and onset_max > 0.0):
             raise ValueError(f"policy.onset_max must be a number of periods > 0, got {onset_max}")
+        if not (np.isfinite(spin_up) and spin_up >= 0.0):
+            raise ValueError(f"policy.spin_up must be a number of periods >= 0, got {spin_up}")
+        if not (np.isfinite(spin_up_max) and spin_up_max > 0.0):
+            raise ValueError(f"policy.spin_up_max must be a number of periods > 0, got {spin_up_max}")
         if workspace not in ("clip", "scale"):
             raise ValueError(f"policy.workspace must be 'clip' or 'scale', got {workspace!r}")
         self.workspace = workspace
@@ -596,6 +648,9 @@ class RhythmicPolicy:
         self.search_onset = bool(search_onset)
         self.onset_max = float(onset_max)
         self.onset_from_demo = bool(onset_from_demo)
+        self.spin_up = float(spin_up)
+        self.search_spin_up = bool(search_spin_up)
+        self.spin_up_max = float(spin_up_max)
         if self.samples_per_period < max(2 * self.n_basis, 8):
             raise ValueError(
                 f"samples_per_period must be >= {max(2 * self.n_basis, 8)} (2 * n_basis), "
@@ -604,23 +659,28 @@ class RhythmicPolicy:
 
     @property
     def n_params(self) -> int:
-        """Length of the flat parameter vector: 3 L, plus 1 with ``search_onset``."""
-        return 3 * self.n_waypoints + int(self.search_onset)
+        """Length of the flat parameter vector: 3 L, plus one per searched extra (:attr:`extra_names`)."""
+        return 3 * self.n_waypoints + len(self.extra_names)
+
+    @property
+    def extra_names(self) -> tuple[str, ...]:
+        """Names of the searched parameters after the waypoints, in order: ``onset`` with ``search_onset``, ``spin_up`` with ``search_spin_up``."""
+        return ("onset",) * self.search_onset + ("spin_up",) * self.search_spin_up
 
     def parameter_bounds(self, waypoint_bounds: np.ndarray) -> np.ndarray:
-        """The search box (2, n_params): the task's waypoint bounds (2, 3 L), metres, and ``[0, onset_max]`` periods with ``search_onset``."""
+        """The search box (2, n_params): the task's waypoint bounds (2, 3 L), metres, then ``[0, onset_max]`` and ``[0, spin_up_max]`` periods for the searched extras."""
         waypoint_bounds = np.asarray(waypoint_bounds, dtype=float)
         if waypoint_bounds.shape != (2, 3 * self.n_waypoints):
             raise ValueError(f"expected waypoint bounds of shape (2, {3 * self.n_waypoints}), got {waypoint_bounds.shape}")
-        if not self.search_onset:
-            return waypoint_bounds.copy()
-        return np.concatenate([waypoint_bounds, [[0.0], [self.onset_max]]], axis=1)
+        tops = {"onset": self.onset_max, "spin_up": self.spin_up_max}
+        extra = np.array([[0.0, tops[name]] for name in self.extra_names]).reshape(-1, 2).T
+        return np.concatenate([waypoint_bounds, extra], axis=1)
 
     def skill_from_params(self, x: np.ndarray) -> RhythmicSkill:
-        """Fit the skill a flat parameter vector describes: its waypoints, and its onset with ``search_onset``."""
+        """Fit the skill a flat parameter vector describes: its waypoints, and its searched onset and spin-up."""
         waypoints = self.waypoints_from_params(x)
-        onset = float(np.asarray(x, dtype=float).reshape(-1)[-1]) if self.search_onset else self.onset
-        return self.fit(waypoints, onset=onset)
+        extra = dict(zip(self.extra_names, np.asarray(x, dtype=float).reshape(-1)[3 * self.n_waypoints :]))
+        return self.fit(waypoints, onset=float(extra.get("onset", self.onset)), spin_up=float(extra.get("spin_up", self.spin_up)))
 
     def waypoints_from_params(self, x: np.ndarray) -> np.ndarray:
         """Reshape a flat parameter vector into waypoints.
@@ -645,16 +705,16 @@ class RhythmicPolicy:
 
     @property
     def extra_defaults(self) -> np.ndarray:
-        """(e,) default values of the parameters after the waypoints: ``[onset]`` (periods) with ``search_onset``, else empty."""
-        return np.array([self.onset]) if self.search_onset else np.zeros(0)
+        """(e,) default values of the parameters after the waypoints (:attr:`extra_names`; periods): the fixed ``onset`` and ``spin_up``."""
+        return np.array([{"onset": self.onset, "spin_up": self.spin_up}[name] for name in self.extra_names], dtype=float)
 
     def params_from_waypoints(self, waypoints: np.ndarray, onset: float | None = None) -> np.ndarray:
-        """Inverse of :meth:`waypoints_from_params`: (L, 3) metres -> (n_params,) (the onset, periods, last with ``search_onset``; default the fixed ``onset``)."""
+        """Inverse of :meth:`waypoints_from_params`: (L, 3) metres -> (n_params,) (the searched extras last: ``onset``, default the fixed one, and the fixed ``spin_up``)."""
         flat = self._check_waypoints(waypoints).ravel().copy()
-        extra = self.extra_defaults if onset is None or not self.search_onset else np.array([float(onset)])
-        return np.concatenate([flat, extra])
+        values = {"onset": self.onset if onset is None else float(onset), "spin_up": self.spin_up}
+        return np.concatenate([flat, np.array([values[name] for name in self.extra_names], dtype=float)])
 
-    def fit(self, waypoints: np.ndarray, onset: float | None = None) -> RhythmicSkill:
+    def fit(self, waypoints: np.ndarray, onset: float | None = None, spin_up: float | None = None) -> RhythmicSkill:
         """Fit a skill to one period of waypoints.
 
         Args:
@@ -662,6 +722,7 @@ class RhythmicPolicy:
             onset: periods over which the oscillation grows from rest; None: the policy's ``onset``.
                 With ``limits``, an onset whose ease-in would be the skill's fastest part beyond the
                 speed bound is lengthened to the shortest the bound allows (the skill's ``onset``).
+            spin_up: periods over which the pace grows from rest; None: the policy's ``spin_up``.
 
         Returns:
             The fitted :class:`RhythmicSkill`.
@@ -681,6 +742,7 @@ class RhythmicPolicy:
             n_periods=self.n_periods,
             dt=self.dt,
             onset=self.onset if onset is None else onset,
+            spin_up=self.spin_up if spin_up is None else spin_up,
         )
         if self.limits is None or not self.feasible:
             return skill
@@ -766,5 +828,6 @@ class RhythmicPolicy:
             f"RhythmicPolicy(n_waypoints={self.n_waypoints}, n_periods={self.n_periods}, "
             f"period_s={self.period_s:g}, dt={self.dt:g}, n_basis={self.n_basis}, alpha_z={self.alpha_z:g}, "
             f"alpha_g={self.alpha_g:g}, samples_per_period={self.samples_per_period}, width={self.width:g}, "
-            f"onset={'searched' if self.search_onset else self.onset})"
+            f"onset={'searched' if self.search_onset else self.onset}, "
+            f"spin_up={'searched' if self.search_spin_up else self.spin_up})"
         )
