@@ -19,7 +19,7 @@ from tests.conftest import ROOT, TINY, compose_config, tiny
 from viptl.experiment import run
 from viptl.recording.read import read_recording
 from viptl.report import read_run
-from viptl.run_folder import RunFolder, RunLock, TrialRecord, read_features, read_trials
+from viptl.run_folder import RunFolder, RunLock, TrialRecord, param_names, read_features, read_trials
 
 TIMING = ("seconds", "propose_seconds")
 
@@ -239,3 +239,14 @@ def test_a_sweep_is_resumed_by_rerunning_it_into_its_folder_with_resume_true(tmp
     # resume=<one folder> in a sweep is refused: it names one run.
     refused = subprocess.run([*common, f"resume={cut}"], cwd=ROOT, env=env, capture_output=True, text=True)
     assert refused.returncode != 0 and "resume=<run folder> names one run, but this is a sweep" in refused.stdout + refused.stderr
+
+
+def test_trials_csv_names_the_waypoints_then_every_searched_extra(tmp_path):
+    assert param_names(6) == ["w1_x", "w1_y", "w1_z", "w2_x", "w2_y", "w2_z"]
+    assert param_names(8, ("onset", "spin_up"))[-3:] == ["w2_z", "onset", "spin_up"]
+    assert param_names(5, ("spin_up",)) == ["p0", "p1", "p2", "p3", "p4"]  # 4 coordinates are no waypoints: numbered
+    RunFolder(tmp_path, n_params=7, extra=("spin_up",))
+    header = (tmp_path / "trials.csv").read_text().splitlines()[0].split(",")
+    assert header[1:9] == [*param_names(6), "spin_up", "objective"]
+    with pytest.raises(ValueError, match="column 8 is 'spin_up' there and 'onset' here"):
+        RunFolder.reopen(tmp_path, n_params=7, extra=("onset",))

@@ -153,9 +153,11 @@ class RunFolder:
             raise ValueError(f"{folder.trials_path} is missing: {root} is not a run folder that can be resumed.")
         header = next(csv.reader(io.StringIO(folder.trials_path.read_text().split("\n", 1)[0])), [])
         if header != folder._columns:
+            first = next((i for i, (a, b) in enumerate(zip(header, folder._columns)) if a != b), min(len(header), len(folder._columns)))
+            theirs, ours = header[first] if first < len(header) else "(none)", folder._columns[first] if first < len(folder._columns) else "(none)"
             raise ValueError(
-                f"{folder.trials_path} has columns {header[:4]}... ({len(header)}), this run writes "
-                f"{folder._columns[:4]}... ({len(folder._columns)}): it was written by another task or policy "
+                f"{folder.trials_path} has {len(header)} columns, this run writes {len(folder._columns)}; column "
+                f"{first + 1} is {theirs!r} there and {ours!r} here: it was written by another task or policy "
                 "configuration (or an older viptl), and cannot be resumed by this one."
             )
         rows = read_trials(folder.trials_path)

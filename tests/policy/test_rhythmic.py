@@ -465,6 +465,51 @@ def test_a_searched_onset_is_the_last_parameter(tmp_path: Path) -> None:
         RhythmicSkill(dmp=skill.dmp, waypoints=WAYPOINTS, shift=SHIFT, period_s=1.0, n_periods=3, dt=0.01, onset=-1.0)
 
 
+def test_a_spin_up_starts_the_pace_from_rest_and_trails_by_half_its_length(policy: RhythmicPolicy) -> None:
+    plain = policy.fit(WAYPOINTS).rollout()
+    spun = policy.fit(WAYPOINTS, spin_up=0.5).rollout()
+    assert spun.y.shape == plain.y.shape  # the duration is kept
+    np.testing.assert_allclose(spun.y[0], plain.y[0], atol=1e-12)  # at v_1 ...
+    assert np.linalg.norm(spun.dy[0]) == 0.0 and np.linalg.norm(spun.ddy[0]) < 1e-9  # ... at rest
+    # From R = half a period on it is the plain motion a quarter period (R / 2) late.
+    late = PER // 4
+    np.testing.assert_allclose(spun.y[PER // 2 :], plain.y[PER // 2 - late : -late], atol=1e-9)
+    # Before R, its phase time follows w = R (5/2 u^4 - 3 u^5 + u^6): at u = 1/2, R * 5/64.
+    half_r = PER // 4
+    expected = np.array([np.interp(0.5 * 5 / 64 * PER, np.arange(len(plain.y)), plain.y[:, k]) for k in range(3)])
+    np.testing.assert_allclose(spun.y[half_r], expected, atol=1e-6)
+    # The warp never raises a speed; velocities and accelerations are those of the positions.
+    assert np.linalg.norm(spun.dy, axis=1).max() <= np.linalg.norm(plain.dy, axis=1).max() * (1 + 1e-9)
+    np.testing.assert_allclose(np.diff(spun.y, axis=0) / DT, 0.5 * (spun.dy[1:] + spun.dy[:-1]), atol=2e-3)
+    np.testing.assert_allclose(np.diff(spun.dy, axis=0) / DT, 0.5 * (spun.ddy[1:] + spun.ddy[:-1]), atol=0.05 * np.abs(spun.ddy).max())
+    # Zero is the plain motion, exactly.
+    np.testing.assert_array_equal(policy.fit(WAYPOINTS, spin_up=0.0).rollout().y, plain.y)
+
+
+def test_a_searched_spin_up_follows_a_searched_onset_and_is_saved(tmp_path: Path) -> None:
+    both = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, search_onset=True, onset=0.25,
+                          search_spin_up=True, spin_up=0.1, spin_up_max=0.7)
+    assert both.extra_names == ("onset", "spin_up") and both.n_params == 17
+    bounds = both.parameter_bounds(np.stack([np.full(15, -1.0), np.full(15, 1.0)]))
+    np.testing.assert_array_equal(bounds[:, 15:], [[0.0, 0.0], [1.0, 0.7]])
+    x = both.params_from_waypoints(WAYPOINTS)
+    np.testing.assert_array_equal(x[15:], [0.25, 0.1])  # searches start at the fixed values
+    x[15:] = [0.4, 0.6]
+    skill = both.skill_from_params(x)
+    assert (skill.onset, skill.spin_up) == (0.4, 0.6)
+    loaded = RhythmicSkill.load(skill.save(tmp_path / "spun"))
+    assert loaded.spin_up == 0.6
+    np.testing.assert_allclose(loaded.trajectory().positions, skill.trajectory().positions)
+    only = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, search_spin_up=True)
+    assert only.extra_names == ("spin_up",) and only.skill_from_params(np.append(WAYPOINTS.ravel(), 0.3)).spin_up == 0.3
+    fixed = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, spin_up=0.3)
+    assert fixed.n_params == 15 and fixed.skill_from_params(WAYPOINTS.ravel()).spin_up == 0.3
+    with pytest.raises(ValueError, match="spin_up must be a number of periods >= 0"):
+        RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, spin_up=-0.1)
+    with pytest.raises(ValueError, match="spin_up_max must be a number of periods > 0"):
+        RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, spin_up_max=0.0)
+
+
 def test_shift_phase_moves_the_waypoints_along_their_motion():
     """A drifting ellipse sampled at L phases, shifted by delta, is the ellipse sampled at phases + delta
     (to the periodic spline's interpolation error); 0 and 1 are exact."""
