@@ -10,7 +10,7 @@ import pytest
 from scipy.interpolate import CubicSpline
 
 from viptl.policy.rdmp import RhythmicDMP
-from viptl.policy.rhythmic import RhythmicPolicy, RhythmicSkill, periodic_curve
+from viptl.policy.rhythmic import RhythmicPolicy, RhythmicSkill, periodic_curve, shift_phase
 from viptl.types import Trajectory
 
 # One period of a wiping-like loop (m); it ends 20 mm further along x and y than it starts.
@@ -465,21 +465,29 @@ def test_a_searched_onset_is_the_last_parameter(tmp_path: Path) -> None:
         RhythmicSkill(dmp=skill.dmp, waypoints=WAYPOINTS, shift=SHIFT, period_s=1.0, n_periods=3, dt=0.01, onset=-1.0)
 
 
-def test_a_spin_up_starts_the_pace_from_rest_and_trails_by_half_its_length(policy: RhythmicPolicy) -> None:
+def test_a_spin_up_starts_the_pace_from_rest_and_falls_onto_the_waypoints_cycle(policy: RhythmicPolicy) -> None:
     plain = policy.fit(WAYPOINTS).rollout()
     spun = policy.fit(WAYPOINTS, spin_up=0.5).rollout()
     assert spun.y.shape == plain.y.shape  # the duration is kept
-    np.testing.assert_allclose(spun.y[0], plain.y[0], atol=1e-12)  # at v_1 ...
-    assert np.linalg.norm(spun.dy[0]) == 0.0 and np.linalg.norm(spun.ddy[0]) < 1e-9  # ... at rest
-    # From R = half a period on it is the plain motion a quarter period (R / 2) late.
-    late = PER // 4
-    np.testing.assert_allclose(spun.y[PER // 2 :], plain.y[PER // 2 - late : -late], atol=1e-9)
-    # Before R, its phase time follows w = R (5/2 u^4 - 3 u^5 + u^6): at u = 1/2, R * 5/64.
-    half_r = PER // 4
-    expected = np.array([np.interp(0.5 * 5 / 64 * PER, np.arange(len(plain.y)), plain.y[:, k]) for k in range(3)])
-    np.testing.assert_allclose(spun.y[half_r], expected, atol=1e-6)
+    # It starts at rest a quarter period (spin_up / 2) ahead of v_1 along the cycle ...
+    ahead = np.array([np.interp(PER // 4, np.arange(len(plain.y)), plain.y[:, k]) for k in range(3)])
+    np.testing.assert_allclose(spun.y[0], shift_phase(WAYPOINTS, 0.25)[0], atol=2e-3)  # (the DMP fit, not an interpolation)
+    assert np.linalg.norm(spun.y[0] - ahead) < 0.15 * np.linalg.norm(plain.y[0] - ahead)  # (the plain DMP's start-up aside)
+    assert np.linalg.norm(spun.dy[0]) == 0.0 and np.linalg.norm(spun.ddy[0]) < 1e-9
+    # ... and once its first-period transient is gone, is the waypoints' own motion: exactly for a
+    # closed loop, and within a fraction of the drift when the goal steps by it (at the moved
+    # motion's period boundaries, a quarter period off the waypoints').
+    np.testing.assert_allclose(spun.y[2 * PER :], plain.y[2 * PER :], atol=0.2 * np.linalg.norm(SHIFT))
+    loop = np.concatenate([WAYPOINTS[:-1], WAYPOINTS[:1]])
+    np.testing.assert_allclose(policy.fit(loop, spin_up=0.5).rollout().y[2 * PER :], policy.fit(loop).rollout().y[2 * PER :], atol=1e-3)
+    # Before R, its phase time follows w = R (5/2 u^4 - 3 u^5 + u^6): at u = 1/2, R * 5/64, on the
+    # DMP of the moved waypoints.
+    moved = RhythmicPolicy(n_waypoints=5, n_periods=N_PERIODS, period_s=PERIOD_S, dt=DT).fit(shift_phase(WAYPOINTS, 0.25)).rollout()
+    expected = np.array([np.interp(0.5 * 5 / 64 * PER, np.arange(len(moved.y)), moved.y[:, k]) for k in range(3)])
+    np.testing.assert_allclose(spun.y[PER // 4], expected, atol=1e-6)
+    np.testing.assert_allclose(spun.y[PER // 2 :], moved.y[PER // 4 : -PER // 4], atol=1e-9)  # R / 2 behind, exactly
     # The warp never raises a speed; velocities and accelerations are those of the positions.
-    assert np.linalg.norm(spun.dy, axis=1).max() <= np.linalg.norm(plain.dy, axis=1).max() * (1 + 1e-9)
+    assert np.linalg.norm(spun.dy, axis=1).max() <= np.linalg.norm(moved.dy, axis=1).max() * (1 + 1e-9)
     np.testing.assert_allclose(np.diff(spun.y, axis=0) / DT, 0.5 * (spun.dy[1:] + spun.dy[:-1]), atol=2e-3)
     np.testing.assert_allclose(np.diff(spun.dy, axis=0) / DT, 0.5 * (spun.ddy[1:] + spun.ddy[:-1]), atol=0.05 * np.abs(spun.ddy).max())
     # Zero is the plain motion, exactly.

@@ -20,13 +20,17 @@ is the last entry of the parameter vector, searched in ``[0, onset_max]`` like t
 Spin-up (``spin_up``, in periods; 0 by default): a person may also start the rhythm itself from
 rest, its *pace* growing rather than its size (a hand winding a rope sets off slowly along its
 circle). With ``spin_up > 0`` the skill's time is warped: the motion is at phase time ``w(t)``
-with ``dw/dt = S(t / R)``, ``R = spin_up * period``, so it starts at rest at ``v_1`` and moves
-at the full pace after ``R``, trailing a motion started at full pace by ``R / 2`` from then on
-(``w(t) = R (5/2 u^4 - 3 u^5 + u^6)``, ``u = t / R``, up to R, then ``t - R / 2``; positions,
-velocities and accelerations stay continuous). The trajectory keeps its duration, so it ends
-``spin_up / 2`` periods short of its last cycle. The warp never raises a speed (``dw/dt <= 1``).
-With ``search_spin_up`` the spin-up is a search parameter in ``[0, spin_up_max]``, after the
-onset when both are searched. The hidden exemplary motion is never read for it.
+with ``dw/dt = S(t / R)``, ``R = spin_up * period``, so it starts at rest and moves at the full
+pace after ``R``, ``R / 2`` behind a motion started at full pace (``w(t) = R (5/2 u^4 - 3 u^5 +
+u^6)``, ``u = t / R``, up to R, then ``t - R / 2``; positions, velocities and accelerations stay
+continuous). The DMP is fitted to the waypoints moved ``spin_up / 2`` periods ahead along their
+motion (:func:`shift_phase`), so the spin-up changes only how the motion starts, not the cycle
+the waypoints describe: it starts at rest ``spin_up / 2`` periods ahead of ``v_1`` along that
+cycle and is the waypoints' own motion from ``R`` on (up to the DMP's first-period transient),
+so a search can move the spin-up without moving the cycle. The warp never raises a speed
+(``dw/dt <= 1``). With ``search_spin_up`` the spin-up is a search parameter in
+``[0, spin_up_max]``, after the onset when both are searched. The hidden exemplary motion is
+never read for it.
 
 Executable by construction: given the backend's speed bound and the workspace box
 (:class:`MotionLimits`), :meth:`RhythmicPolicy.fit` shrinks the motion about its initial
@@ -291,7 +295,8 @@ class RhythmicSkill:
         onset: periods (>= 0) over which the oscillation grows from rest (module doc); 0 starts
             on the limit cycle.
         spin_up: periods (>= 0) over which the pace grows from rest (module doc); 0 starts at
-            full pace.
+            full pace. With a spin-up the DMP was fitted to ``waypoints`` moved ``spin_up / 2``
+            periods ahead along their motion.
         box_low, box_high: (3,) corners of the box the positions are projected onto (metres),
             or None (no projection; see ``RhythmicPolicy(workspace="clip")``).
     """
@@ -731,7 +736,11 @@ class RhythmicPolicy:
             ValueError: if the shape is not (n_waypoints, 3) or a value is not finite.
         """
         waypoints = self._check_waypoints(waypoints)
-        curve, shift = periodic_curve(waypoints, self.samples_per_period)
+        spin_up = self.spin_up if spin_up is None else float(spin_up)
+        if not (np.isfinite(spin_up) and spin_up >= 0.0):
+            raise ValueError(f"spin_up must be a finite number of periods >= 0, got {spin_up}")
+        # With a spin-up the motion starts spin_up / 2 periods ahead and falls back onto the waypoints' cycle.
+        curve, shift = periodic_curve(shift_phase(waypoints, spin_up / 2.0) if spin_up > 0.0 else waypoints, self.samples_per_period)
         dmp = RhythmicDMP(n_basis=self.n_basis, width=self.width, alpha_z=self.alpha_z, alpha_g=self.alpha_g)
         dmp.fit(curve, tau=tau_for_period(self.period_s))
         skill = RhythmicSkill(
@@ -742,7 +751,7 @@ class RhythmicPolicy:
             n_periods=self.n_periods,
             dt=self.dt,
             onset=self.onset if onset is None else onset,
-            spin_up=self.spin_up if spin_up is None else spin_up,
+            spin_up=spin_up,
         )
         if self.limits is None or not self.feasible:
             return skill
