@@ -58,6 +58,10 @@ BACKEND_RUNTIME_KEYS = ("embodiment", "render")
 PERCEPTION_RUNTIME_KEYS = ("threads", "device")
 """Perception settings that change how fast a model trains, not what it learns."""
 
+_PERCEPTION_KEYS_HASHED_WHEN_SET = {"occluders": 0.0}
+"""Perception settings added after models were cached: at these values they are left out of the
+model's key, so models trained before the setting existed stay valid."""
+
 
 def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
@@ -212,6 +216,9 @@ class Artifacts:
     def keypoint_model_spec(self) -> dict[str, Any]:
         """What the keypoint model depends on: the keys of the play it trains on and its settings."""
         perception = _settings(self._perception, PERCEPTION_RUNTIME_KEYS)
+        for name, unset in _PERCEPTION_KEYS_HASHED_WHEN_SET.items():
+            if perception.get(name) == unset:
+                perception.pop(name)
         embodiments = list(perception.get("embodiments", ["human", "robot"]))
         return {"play": {e: cache_key("play", self.play_spec(e)) for e in embodiments}, "perception": perception}
 

@@ -50,11 +50,20 @@ class FramePairSampler:
         masks: (F, S, S) bool agent masks, or None to use every pixel.
         episode: (F,) a globally unique episode id per frame (videos do not share ids).
         max_offset: largest frame offset between the two frames of a pair (>= 1).
+        occluders: probability in [0, 1] that an image of a pair gets the agent of another random
+            play frame pasted over it (its pixels where that frame's mask is set, the mask joining the
+            pair's), independently for source and target; needs ``masks``. 0: none.
     """
 
-    def __init__(self, frames: np.ndarray, masks: np.ndarray | None, episode: np.ndarray, max_offset: int) -> None:
+    def __init__(self, frames: np.ndarray, masks: np.ndarray | None, episode: np.ndarray, max_offset: int,
+                 occluders: float = 0.0) -> None:
         if max_offset < 1:
             raise ValueError(f"max_offset must be >= 1 frame, got {max_offset}.")
+        if not 0.0 <= occluders <= 1.0:
+            raise ValueError(f"perception.occluders must be a probability in [0, 1], got {occluders}.")
+        if occluders > 0 and masks is None:
+            raise ValueError("perception.occluders pastes play frames' agents, which needs their masks: set perception.mask_agents=true.")
+        self.occluders = float(occluders)
         self.frames = torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 3, 1, 2)  # uint8 (F, 3, S, S)
         self.masks = None if masks is None else torch.from_numpy(np.ascontiguousarray(masks))
         self.episode = np.asarray(episode)
@@ -80,6 +89,16 @@ class FramePairSampler:
         source = self.frames[ia].float() / 255.0
         target = self.frames[ib].float() / 255.0
         mask = None if self.masks is None else (self.masks[ia] | self.masks[ib])
+        if self.occluders > 0:
+            for image in (source, target):
+                pasted = np.flatnonzero(rng.random(batch_size) < self.occluders)
+                if len(pasted) == 0:
+                    continue
+                donors = torch.from_numpy(rng.integers(0, len(self.frames), size=len(pasted)))
+                rows = torch.from_numpy(pasted)
+                agent = self.masks[donors]  # (P, S, S)
+                image[rows] = torch.where(agent[:, None], self.frames[donors].float() / 255.0, image[rows])
+                mask[rows] |= agent
         return source, target, mask
 
 
@@ -98,6 +117,11 @@ class TransporterTraining:
         mask_agents: mask the agents out of the loss (the method); False is the ablation.
         motion_weight: pixels weigh 1 + motion_weight * |b - a| in the loss (0: plain mean), so
             that thin moving objects matter (see :func:`~viptl.perception.transporter.motion_weights`).
+        occluders: probability that a training image gets another play frame's agent pasted over
+            it (:class:`FramePairSampler`; its pixels join the loss mask). The agent in a play frame
+            moves the object, so a keypoint that follows it lowers the loss; a pasted agent is
+            unrelated to the object, so it teaches keypoints to ignore agents and what they hide.
+            0 (default): none, the paper's training. Needs ``mask_agents``.
         embodiments: whose play videos to train on ("human", "robot").
         seed: seeds the initial weights and the pair sampling.
         human_masks: where the human play's hand masks come from: "recorded" (the video's own,
@@ -123,6 +147,7 @@ class TransporterTraining:
         max_offset_s: float = 2.0,
         mask_agents: bool = True,
         motion_weight: float = 0.0,
+        occluders: float = 0.0,
         embodiments: Sequence[str] = ("human", "robot"),
         seed: int = 0,
         human_masks: str = "recorded",
@@ -160,6 +185,11 @@ class TransporterTraining:
         if motion_weight < 0:
             raise ValueError(f"perception.motion_weight must be >= 0, got {motion_weight}.")
         self.motion_weight = float(motion_weight)
+        if not 0.0 <= occluders <= 1.0:
+            raise ValueError(f"perception.occluders must be a probability in [0, 1], got {occluders}.")
+        if occluders > 0 and not mask_agents:
+            raise ValueError("perception.occluders pastes play frames' agents into the loss mask: it needs perception.mask_agents=true.")
+        self.occluders = float(occluders)
         self.embodiments = tuple(embodiments)
         self.seed = int(seed)
         self.threads = threads
@@ -183,7 +213,8 @@ class TransporterTraining:
             next_id += int(ids.max()) + 1
         max_offset = max(1, int(round(self.max_offset_s * fps)))
         return FramePairSampler(
-            np.concatenate(frames), np.concatenate(masks) if self.mask_agents else None, np.concatenate(episodes), max_offset
+            np.concatenate(frames), np.concatenate(masks) if self.mask_agents else None, np.concatenate(episodes), max_offset,
+            occluders=self.occluders,
         )
 
     def _agent_masks(self, play: PlayData) -> np.ndarray:
