@@ -44,10 +44,11 @@ def test_the_perturbations_centre_imitates_an_exemplary_motion_that_eases_in():
     first_period = task.waypoint_bounds.clip(task.exemplary_motion(demo.speed * t + demo.phase_s)).ravel()
     assert bench._plan_score(policy, first_period, evaluate) < 0.2
 
-    centre = bench.exemplar_waypoints(task, demo, policy, evaluate, max_evaluations=150)
+    second_period = task.waypoint_bounds.clip(task.exemplary_motion(demo.speed * t + demo.phase_s + task.period_s)).ravel()
+    centre = bench.exemplar_waypoints(task, demo, policy, evaluate, max_evaluations=60)
     lo, hi = task.parameter_bounds
     assert centre.shape == lo.shape and np.all(centre >= lo) and np.all(centre <= hi)
-    assert bench._plan_score(policy, centre, evaluate) > 0.8
+    assert bench._plan_score(policy, centre, evaluate) > max(0.8, bench._plan_score(policy, second_period, evaluate))
 
 
 def test_policy_set_is_uniform_then_perturbations_growing_from_2_to_20_percent_of_the_box():
