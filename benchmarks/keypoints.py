@@ -18,8 +18,8 @@ from the cache, exactly as ``run.py`` would):
   score (against the demo's tau_E, as every run is scored) over a policy set that spans what an
   optimizer visits: ``--policies`` random policies (waypoints uniform in the task's bounds, as
   BO's first proposals) and as many perturbations of the exemplar's waypoints (the parameters
-  whose rDMP plan comes closest to tau_E, see ``exemplar_waypoints``) with Gaussian noise of std 2 % ... 20 % of the box
-  (evenly spread). Policies are fitted and executed as ``run.py`` does (n_rep from the
+  whose rDMP plan comes closest to tau_E, see ``exemplar_waypoints``) with Gaussian noise of
+  std 2 % ... 20 % of the box (evenly spread). Policies are fitted and executed as ``run.py`` does (n_rep from the
   periodicity estimate, the backend's speed bound). The clipped score in [0, 1] ties every
   policy worse than standing still at 0, so the correlation is computed with the unclipped
   score 1 - d/d0 (the target, >= 0.8) and also printed with the clipped one, and for the random
