@@ -7,7 +7,7 @@ For each run folder this rebuilds the run's demo, objective and policy from its 
 (dotlist overrides after the runs change them, e.g. the cache folder), and executes the skills
 whose waypoints lie on the straight segment from the run's kept skill (``best_policy.npz``,
 alpha = 0) to the ceiling's (alpha = 1: one steady period of the demo's exemplary trajectory
-tau_E, as ``benchmarks/ceiling.py`` fits it), with the kept skill's onset. Each is scored twice:
+tau_E, as ``benchmarks/ceiling.py`` fits it), with the kept skill's onset and spin-up. Each is scored twice:
 the run's objective (what the method sees) and the hidden score (evaluation only: no method
 reads tau_E). Printed per run: both at every alpha, Spearman's rank correlation of the two along
 the segment, and the objective's gain from the kept skill to the ceiling's.
@@ -64,7 +64,7 @@ def line(run: Path, overrides: list[str], steps: int) -> list[tuple[float, float
         policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits)
         for alpha in np.linspace(0.0, 1.0, steps + 1):
             waypoints = (1.0 - alpha) * kept.waypoints + alpha * ceiling
-            rollout = backend.execute(policy.fit(waypoints, onset=kept.onset).trajectory())
+            rollout = backend.execute(policy.fit(waypoints, onset=kept.onset, spin_up=kept.spin_up).trajectory())
             points.append((float(alpha), float(objective(rollout)), evaluate(rollout.ee_positions).score))
     return points
 
