@@ -291,3 +291,13 @@ def test_scene_fields_added_later_enter_the_hash_only_when_set():
     marked, plain = scene_identity(RopeTask(rope_tip_length=0.2)), scene_identity(RopeTask(rope_tip_length=None))
     assert marked["scene_sha256"] != plain["scene_sha256"]
     assert scene_identity(RopeTask(rope_tip_length=0.3))["scene_sha256"] != marked["scene_sha256"]
+
+
+def test_perception_settings_added_later_enter_the_model_key_only_when_set(tmp_path):
+    """perception.occluders at 0 keys the model as before the setting existed; set, it keys another."""
+    keys = {}
+    for value in (0.0, 0.5):
+        cfg = compose_config([*BASE, f"perception.occluders={value}"], cache_dir=tmp_path)
+        keys[value] = Artifacts.from_config(cfg, instantiate(cfg.task)).keypoint_model_spec()
+    assert "occluders" not in keys[0.0]["perception"] and keys[0.5]["perception"]["occluders"] == 0.5
+    assert {k: v for k, v in keys[0.5]["perception"].items() if k != "occluders"} == keys[0.0]["perception"]

@@ -59,17 +59,21 @@ PERCEPTION_RUNTIME_KEYS = ("threads", "device")
 """Perception settings that change how fast a model trains, not what it learns."""
 
 _PERCEPTION_KEYS_HASHED_WHEN_SET = {"occluders": 0.0}
-"""Perception settings added after models were cached: at these values they are left out of the
-model's key, so models trained before the setting existed stay valid."""
+"""Perception settings added after models were cached, with their unset values (see :func:`_without_unset`)."""
 
 
 def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-_SCENE_FIELDS_HASHED_WHEN_SET = ("flex_bands",)
-"""``SceneSpec`` fields added after caches were first written: they enter a scene's hash only when
-set, so that the play data and keypoint models of scenes that do not use them stay valid."""
+_SCENE_FIELDS_HASHED_WHEN_SET = {"flex_bands": ()}
+"""``SceneSpec`` fields added after caches were first written, with their unset values (see :func:`_without_unset`)."""
+
+
+def _without_unset(settings: dict[str, Any], unset: Mapping[str, Any]) -> dict[str, Any]:
+    """``settings`` without the keys of ``unset`` that hold their unset value: a setting added after
+    caches were written enters a key only when set, so the artefacts made before it stay valid."""
+    return {k: v for k, v in settings.items() if not (k in unset and v == unset[k])}
 
 
 def scene_identity(task: Task) -> dict[str, Any]:
@@ -78,10 +82,7 @@ def scene_identity(task: Task) -> dict[str, Any]:
     Two tasks with equal identities build the same simulation of the same objects, whatever
     their other settings (periods, waypoints, the hidden motion).
     """
-    spec = dataclasses.asdict(task.scene())
-    for name in _SCENE_FIELDS_HASHED_WHEN_SET:
-        if not spec[name]:
-            del spec[name]
+    spec = _without_unset(dataclasses.asdict(task.scene()), _SCENE_FIELDS_HASHED_WHEN_SET)
     return {
         "task": f"{type(task).__module__}.{type(task).__qualname__}",
         "scene_sha256": _sha256(json.dumps(spec, sort_keys=True).encode()),
@@ -215,10 +216,7 @@ class Artifacts:
 
     def keypoint_model_spec(self) -> dict[str, Any]:
         """What the keypoint model depends on: the keys of the play it trains on and its settings."""
-        perception = _settings(self._perception, PERCEPTION_RUNTIME_KEYS)
-        for name, unset in _PERCEPTION_KEYS_HASHED_WHEN_SET.items():
-            if perception.get(name) == unset:
-                perception.pop(name)
+        perception = _without_unset(_settings(self._perception, PERCEPTION_RUNTIME_KEYS), _PERCEPTION_KEYS_HASHED_WHEN_SET)
         embodiments = list(perception.get("embodiments", ["human", "robot"]))
         return {"play": {e: cache_key("play", self.play_spec(e)) for e in embodiments}, "perception": perception}
 

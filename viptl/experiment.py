@@ -104,9 +104,9 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float | None:
         torch.manual_seed(cfg.seed)
 
         task = instantiate(cfg.task)
-        bounds = search_bounds(cfg, task)
         # A closed-loop controller searches no parameters: its rows have none.
-        n_params, extra = (0, ()) if is_closed_loop(cfg) else (bounds.shape[1], searched_extras(cfg, task))
+        nominal = nominal_policy(cfg, task)
+        n_params, extra = (0, ()) if is_closed_loop(cfg) else (nominal.n_params, nominal.extra_names)
         if previous is None:
             folder = RunFolder(output_dir, n_params=n_params, extra=extra)
             folder.write_config(cfg)
@@ -414,19 +414,10 @@ def is_closed_loop(cfg: DictConfig) -> bool:
     return issubclass(get_class(cfg.optimizer._target_), ClosedLoopController)
 
 
-def _config_policy(cfg: DictConfig, task):
-    """The config's policy at the task's nominal periods (for what does not depend on the demo)."""
+def nominal_policy(cfg: DictConfig, task):
+    """The config's policy at the task's nominal periods: what it searches (``n_params``,
+    ``extra_names``) before the demo is read."""
     return instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=task.n_periods, period_s=task.period_s)
-
-
-def search_bounds(cfg: DictConfig, task) -> np.ndarray:
-    """The optimizer's box (2, n_params): the task's waypoint bounds (metres), plus the onset and spin-up (periods) the policy searches."""
-    return _config_policy(cfg, task).parameter_bounds(task.parameter_bounds)
-
-
-def searched_extras(cfg: DictConfig, task) -> tuple[str, ...]:
-    """Names of the searched parameters after the waypoints (the policy's ``extra_names``)."""
-    return tuple(_config_policy(cfg, task).extra_names)
 
 
 def task_effect(task, rollout) -> float | None:

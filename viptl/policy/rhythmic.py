@@ -736,9 +736,7 @@ class RhythmicPolicy:
             ValueError: if the shape is not (n_waypoints, 3) or a value is not finite.
         """
         waypoints = self._check_waypoints(waypoints)
-        spin_up = self.spin_up if spin_up is None else float(spin_up)
-        if not (np.isfinite(spin_up) and spin_up >= 0.0):
-            raise ValueError(f"spin_up must be a finite number of periods >= 0, got {spin_up}")
+        spin_up = self.spin_up if spin_up is None else float(spin_up)  # validated by the skill
         # With a spin-up the motion starts spin_up / 2 periods ahead and falls back onto the waypoints' cycle.
         curve, shift = periodic_curve(shift_phase(waypoints, spin_up / 2.0) if spin_up > 0.0 else waypoints, self.samples_per_period)
         dmp = RhythmicDMP(n_basis=self.n_basis, width=self.width, alpha_z=self.alpha_z, alpha_g=self.alpha_g)
