@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> None:
             evaluate = Evaluator.for_demo(task, demo, cfg.policy.dt)
             waypoints = steady_waypoints(task, demo)
             with instantiate(cfg.backend)(task=task, render=False) as backend:
-                limits = MotionLimits(backend.max_speed, task.workspace.low, task.workspace.high)
+                limits = MotionLimits(backend.max_speed, task.workspace.low, task.workspace.high, start=task.home)
                 policy = instantiate(cfg.policy)(
                     n_waypoints=task.n_waypoints, n_periods=demo.true_periods, period_s=task.period_s, limits=limits
                 )

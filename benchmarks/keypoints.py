@@ -145,7 +145,7 @@ def measure(task_name: str, n_policies: int, overrides: list[str], out_dir: Path
 
     exemplary = task.exemplary_trajectory(0.01)
     with factory(task=task, embodiment="robot") as robot, factory(task=task, embodiment="human") as human:
-        limits = MotionLimits(robot.max_speed, task.workspace.low, task.workspace.high)
+        limits = MotionLimits(robot.max_speed, task.workspace.low, task.workspace.high, start=task.home)
         policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits)
         # Agent invariance: the same motion by both embodiments.
         r = robot.execute(exemplary)

@@ -60,7 +60,7 @@ def line(run: Path, overrides: list[str], steps: int) -> list[tuple[float, float
     ceiling = steady_waypoints(task, demo)
     points = []
     with instantiate(cfg.backend)(task=task) as backend:
-        limits = MotionLimits(backend.max_speed, task.workspace.low, task.workspace.high)
+        limits = MotionLimits(backend.max_speed, task.workspace.low, task.workspace.high, start=task.home)
         policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits)
         for alpha in np.linspace(0.0, 1.0, steps + 1):
             waypoints = (1.0 - alpha) * kept.waypoints + alpha * ceiling

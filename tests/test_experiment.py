@@ -122,6 +122,23 @@ def test_a_given_period_count_drives_the_policy(tmp_path):
     assert json.loads((tmp_path / "run" / "periodicity.json").read_text())["n_periods"] == 3
 
 
+def test_an_approach_makes_the_kept_skill_start_where_the_robot_stands(tmp_path):
+    """policy.approach: the experiment gives the policy the task's home, and the kept skill starts there at rest."""
+    from hydra.utils import instantiate
+
+    cfg = compose_config([*tiny("random"), "trials=1", "objective=trajectory", "policy.onset_from_demo=false",
+                          "policy.approach=0.25"], cache_dir=tmp_path / "cache")
+    run(cfg, output_dir=tmp_path / "run")
+    skill = RhythmicSkill.load(tmp_path / "run" / "best_policy.npz")
+    home = instantiate(cfg.task).home
+    assert skill.approach >= 0.25
+    np.testing.assert_allclose(skill.start, home)
+    positions = skill.trajectory().positions
+    np.testing.assert_allclose(positions[0], home, atol=1e-12)
+    np.testing.assert_allclose(positions[1], home, atol=1e-5)  # at rest: a cubic start, 1e-2 s in
+    assert OmegaConf.load(tmp_path / "run" / "config.yaml").policy.approach == 0.25
+
+
 def test_trajectory_objective_trains_no_keypoint_model_unless_the_policy_reads_the_onset(tmp_path):
     cfg = compose_config([*tiny("random"), "trials=1", "objective=trajectory", "policy.onset_from_demo=false"],
                          cache_dir=tmp_path / "cache")

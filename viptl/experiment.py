@@ -216,7 +216,7 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict, threads: int 
     n_rep = periods.n_periods
     backend = instantiate(cfg.backend)(task=task)
     low, high = backend.box if backend.box is not None else (task.workspace.low, task.workspace.high)
-    limits = MotionLimits(backend.max_speed, low, high)
+    limits = MotionLimits(backend.max_speed, low, high, start=task.home)
     # The keypoint model is trained (or loaded) only if the objective, the optimizer or the policy's
     # onset_from_demo asks for it.
     keypoints = KeypointModelSource(artifacts)

@@ -579,3 +579,69 @@ def test_fit_waypoints_recovers_the_motion_it_is_sampled_from():
         fit_waypoints(observed, phases[:-1], 5)
     with pytest.raises(ValueError, match="finite"):
         fit_waypoints(np.full_like(observed, np.nan), phases, 5)
+
+
+def test_an_approach_starts_the_reference_at_the_robots_start_and_blends_onto_the_motion(tmp_path: Path) -> None:
+    from viptl.policy.rhythmic import MotionLimits, ease_in
+
+    start = np.array([0.47, -0.03, 0.19])
+    limits = MotionLimits(0.5, np.full(3, -1.0), np.full(3, 1.0), start=start)
+    # A 2 s period: the motion is slow enough for the bound as it is (scale 1), the approach too.
+    plain = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=2.0, dt=DT, limits=limits).fit(WAYPOINTS)
+    blended = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=2.0, dt=DT, limits=limits, approach=0.5).fit(WAYPOINTS)
+    assert blended.approach == 0.5 and blended.scale == plain.scale == 1.0  # slow enough as asked: kept, the motion not shrunk
+    p, b = plain.rollout(), blended.rollout()
+    assert b.y.shape == p.y.shape  # the duration is kept
+    np.testing.assert_allclose(b.y[0], start, atol=1e-12)  # no move before t = 0: the robot is already there
+    assert np.linalg.norm(b.dy[0]) < 1e-12 and np.linalg.norm(b.ddy[0]) < 1e-12  # at rest
+    blend = PER  # A = 0.5 x 2 s = 1 s
+    np.testing.assert_allclose(b.y[blend:], p.y[blend:], atol=1e-12)  # from A on, the motion itself
+    # Half-way through A it is S(1/2) = 1/2 of the way from the start to the motion.
+    np.testing.assert_allclose(b.y[blend // 2], 0.5 * (start + p.y[blend // 2]), atol=1e-12)
+    assert ease_in(0.5)[0] == 0.5
+    # C2: velocities and accelerations are those of the positions.
+    np.testing.assert_allclose(np.diff(b.y, axis=0) / DT, 0.5 * (b.dy[1:] + b.dy[:-1]), atol=2e-3)
+    np.testing.assert_allclose(np.diff(b.dy, axis=0) / DT, 0.5 * (b.ddy[1:] + b.ddy[:-1]), atol=0.05 * np.abs(b.ddy).max())
+    # Replayed twice as fast, the approach takes half the time and still starts at the start.
+    fast = blended.rollout(speed=2.0)
+    np.testing.assert_allclose(fast.y[0], start, atol=1e-12)
+    np.testing.assert_allclose(fast.y[PER // 2 :], plain.rollout(speed=2.0).y[PER // 2 :], atol=1e-12)
+    loaded = RhythmicSkill.load(blended.save(tmp_path / "approach"))
+    assert loaded.approach == 0.5
+    np.testing.assert_allclose(loaded.start, start)
+    np.testing.assert_array_equal(loaded.trajectory().positions, blended.trajectory().positions)
+
+
+def test_an_approach_too_fast_for_the_bound_is_lengthened_not_the_motion_shrunk() -> None:
+    from viptl.policy.rhythmic import MotionLimits
+
+    far = MotionLimits(0.5, np.full(3, -1.0), np.full(3, 1.0), start=np.array([0.6, -0.4, 0.1]))
+    plain = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, limits=far).fit(_fast_waypoints())
+    blended = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, limits=far, approach=0.05).fit(_fast_waypoints())
+    y = blended.trajectory().positions
+    # 0.8 m in 50 ms would be 30 m/s: the blend is lengthened until the samples move at most 0.5 m/s ...
+    assert blended.approach > 0.05 and (np.linalg.norm(np.diff(y, axis=0), axis=1) / 0.01).max() <= 0.5 * (1 + 1e-6)
+    assert blended.scale == plain.scale and 0 < plain.scale < 1  # ... the motion keeps its size
+    # ... to the shortest that fits (within 1.1 %): 5 % shorter it is too fast.
+    shorter = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, dt=0.01, limits=far, approach=0.95 * blended.approach)
+    assert shorter.fit(_fast_waypoints()).approach > 0.95 * blended.approach
+
+
+def test_an_approach_needs_the_start_and_zero_is_the_paper_execution() -> None:
+    from viptl.policy.rhythmic import MotionLimits
+
+    limits = MotionLimits(0.5, np.full(3, -1.0), np.full(3, 1.0))
+    with pytest.raises(ValueError, match="robot's start position"):
+        RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, limits=limits, approach=0.25).fit(WAYPOINTS)
+    with pytest.raises(ValueError, match="robot's start position"):
+        RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, approach=0.25).fit(WAYPOINTS)
+    with pytest.raises(ValueError, match="policy.approach must be a number of periods >= 0"):
+        RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, approach=-0.1)
+    with pytest.raises(ValueError, match="MotionLimits.start must be a finite"):
+        MotionLimits(0.5, np.full(3, -1.0), np.full(3, 1.0), start=np.array([0.0, np.nan, 0.0]))
+    skill = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, limits=limits).fit(WAYPOINTS)
+    with pytest.raises(ValueError, match="needs the start position"):
+        RhythmicSkill(dmp=skill.dmp, waypoints=WAYPOINTS, shift=SHIFT, period_s=1.0, n_periods=3, dt=0.01, approach=0.2)
+    with_start = MotionLimits(0.5, np.full(3, -1.0), np.full(3, 1.0), start=np.zeros(3))
+    off = RhythmicPolicy(n_waypoints=5, n_periods=3, period_s=1.0, limits=with_start).fit(WAYPOINTS)
+    np.testing.assert_array_equal(off.trajectory().positions, skill.trajectory().positions)  # approach 0: the start is not used

@@ -32,6 +32,19 @@ so a search can move the spin-up without moving the cycle. The warp never raises
 ``[0, spin_up_max]``, after the onset when both are searched. The hidden exemplary motion is
 never read for it.
 
+Approach (``approach``, in periods; 0 by default, the paper's execution): where the skill
+starts. The robot stands at its start position (the task's home, :attr:`MotionLimits.start`)
+when a skill begins; with ``approach = 0`` the backend first moves it from there to the
+rDMP's first position, before t = 0 and unrecorded, and that move drags whatever the end
+effector holds (measured on the rope: the oracle search's kept skill starts 11.6 cm from home,
+and its first keypoints read 0.37 from the demo's, whose hand sets off from home, against 0.05
+for the exemplary motion). With
+``approach > 0`` the reference starts at rest at the start position itself and blends onto the
+rDMP's motion over ``approach`` periods: ``start + S(t / A) (y(t) - start)``, ``A = approach *
+period`` (C2, the quintic ease-in ``S`` below), so the move is part of the execution, seen by
+the objective and scored like the rest. The duration is unchanged; a blend too fast for the
+speed bound is lengthened (:meth:`RhythmicPolicy.fit`).
+
 Executable by construction: given the backend's speed bound and the workspace box
 (:class:`MotionLimits`), :meth:`RhythmicPolicy.fit` shrinks the motion about its initial
 centre by the largest factor ``scale`` in (0, 1] that keeps the reference's peak speed below
@@ -226,11 +239,14 @@ class MotionLimits:
     Attributes:
         max_speed: the largest end-effector speed the plan may ask for, m/s.
         low, high: (3,) corners of the box every position must stay in, metres.
+        start: (3,) where the end effector stands when a skill begins (the task's home), metres, or
+            None (unknown: a policy with ``approach > 0`` then cannot be fitted).
     """
 
     max_speed: float
     low: np.ndarray
     high: np.ndarray
+    start: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if not self.max_speed > 0:
@@ -240,6 +256,11 @@ class MotionLimits:
             raise ValueError(f"MotionLimits needs a box with low < high on 3 axes, got {low} and {high}.")
         object.__setattr__(self, "low", low)
         object.__setattr__(self, "high", high)
+        if self.start is not None:
+            start = np.asarray(self.start, dtype=float)
+            if start.shape != (3,) or not np.all(np.isfinite(start)):
+                raise ValueError(f"MotionLimits.start must be a finite (3,) position in metres, got {self.start}.")
+            object.__setattr__(self, "start", start)
 
 
 ONSET_SPEED_ALLOWANCE = 1.25
@@ -297,6 +318,10 @@ class RhythmicSkill:
         spin_up: periods (>= 0) over which the pace grows from rest (module doc); 0 starts at
             full pace. With a spin-up the DMP was fitted to ``waypoints`` moved ``spin_up / 2``
             periods ahead along their motion.
+        approach: periods (>= 0) over which the reference blends from ``start`` onto the rDMP's
+            motion (module doc); 0 starts on the rDMP's first position.
+        start: (3,) metres, where the reference starts when ``approach > 0`` (the robot's start
+            position), else None.
         box_low, box_high: (3,) corners of the box the positions are projected onto (metres),
             or None (no projection; see ``RhythmicPolicy(workspace="clip")``).
     """
@@ -310,6 +335,8 @@ class RhythmicSkill:
     scale: float = 1.0
     onset: float = 0.0
     spin_up: float = 0.0
+    approach: float = 0.0
+    start: np.ndarray | None = None
     box_low: np.ndarray | None = None
     box_high: np.ndarray | None = None
 
@@ -337,6 +364,15 @@ class RhythmicSkill:
         self.spin_up = float(self.spin_up)
         if not (np.isfinite(self.spin_up) and self.spin_up >= 0.0):
             raise ValueError(f"spin_up must be a finite number of periods >= 0, got {self.spin_up}")
+        self.approach = float(self.approach)
+        if not (np.isfinite(self.approach) and self.approach >= 0.0):
+            raise ValueError(f"approach must be a finite number of periods >= 0, got {self.approach}")
+        if self.start is not None:
+            self.start = np.array(self.start, dtype=float).reshape(-1)
+            if self.start.shape != (3,) or not np.all(np.isfinite(self.start)):
+                raise ValueError(f"start must be a finite (3,) position in metres, got {self.start}")
+        if self.approach > 0.0 and self.start is None:
+            raise ValueError("a skill with approach > 0 needs the start position it approaches from (start, (3,) metres)")
         if (self.box_low is None) != (self.box_high is None):
             raise ValueError("box_low and box_high must be given together")
         if self.box_low is not None:
@@ -372,7 +408,7 @@ class RhythmicSkill:
         base = self.period_s if period_s is None else positive("period_s", period_s)
         speed = positive("speed", speed)
         tau = tau_for_period(base / speed)
-        return self._project(self._spun(self._eased(n_periods, base, speed, tau, amplitude), base, speed))
+        return self._project(self._approached(self._spun(self._eased(n_periods, base, speed, tau, amplitude), base, speed), base, speed))
 
     def _project(self, result: RDMPRollout) -> RDMPRollout:
         """Positions projected onto the box (when the skill has one); velocity and acceleration 0 where clipped."""
@@ -428,6 +464,23 @@ class RhythmicSkill:
             ddy=at(result.ddy) * (rate**2)[:, None] + dy * accel[:, None], goal=at(result.goal),
         )
 
+    def _approached(self, result: RDMPRollout, base: float, speed: float) -> RDMPRollout:
+        """``result`` blended from rest at ``start`` onto its motion over the approach (module doc):
+        ``start + S(t / A) (y - start)``, so y(0) = start, y'(0) = 0, and the motion is ``result``'s from A on."""
+        if self.approach == 0.0:
+            return result
+        duration = self.approach * base / speed  # A, seconds
+        grown, slope, curvature = ease_in(result.t / duration)
+        grown, slope, curvature = grown[:, None], (slope / duration)[:, None], (curvature / duration**2)[:, None]
+        away = result.y - self.start
+        return RDMPRollout(
+            t=result.t,
+            y=self.start + grown * away,
+            dy=grown * result.dy + slope * away,
+            ddy=grown * result.ddy + 2.0 * slope * result.dy + curvature * away,
+            goal=result.goal,
+        )
+
     def trajectory(
         self,
         n_periods: int | None = None,
@@ -478,7 +531,10 @@ class RhythmicSkill:
             "scale": np.array(self.scale),
             "onset": np.array(self.onset),
             "spin_up": np.array(self.spin_up),
+            "approach": np.array(self.approach),
         }
+        if self.start is not None:
+            arrays["start"] = self.start
         if self.box_low is not None:
             arrays["box_low"], arrays["box_high"] = self.box_low, self.box_high
         for key, value in self.dmp.to_dict().items():
@@ -532,6 +588,8 @@ class RhythmicSkill:
             scale=float(contents["scale"]) if "scale" in contents else 1.0,
             onset=float(contents["onset"]) if "onset" in contents else 0.0,
             spin_up=float(contents["spin_up"]) if "spin_up" in contents else 0.0,
+            approach=float(contents["approach"]) if "approach" in contents else 0.0,
+            start=contents.get("start"),
             box_low=contents.get("box_low"),
             box_high=contents.get("box_high"),
         )
@@ -586,6 +644,10 @@ class RhythmicPolicy:
         search_spin_up: make the spin-up a search parameter: the last entry of the parameter
             vector (after the onset when that is searched too), bounded by ``[0, spin_up_max]``.
         spin_up_max: the largest searched spin-up, periods (> 0).
+        approach: periods (>= 0) over which the reference blends from the robot's start position
+            (``limits.start``, which it then needs) onto the rDMP's motion (module doc); 0 (the
+            paper's execution) starts on the rDMP's first position, the backend moving the robot
+            there before t = 0. A blend too fast for the speed bound is lengthened (:meth:`fit`).
 
     Raises:
         ValueError: on invalid arguments.
@@ -613,6 +675,7 @@ class RhythmicPolicy:
         spin_up: float = 0.0,
         search_spin_up: bool = False,
         spin_up_max: float = 1.0,
+        approach: float = 0.0,
     ) -> None:
         self.n_waypoints = integer("n_waypoints", n_waypoints)
         if self.n_waypoints < 3:
@@ -646,6 +709,8 @@ class RhythmicPolicy:
             raise ValueError(f"policy.spin_up must be a number of periods >= 0, got {spin_up}")
         if not (np.isfinite(spin_up_max) and spin_up_max > 0.0):
             raise ValueError(f"policy.spin_up_max must be a number of periods > 0, got {spin_up_max}")
+        if not (np.isfinite(approach) and approach >= 0.0):
+            raise ValueError(f"policy.approach must be a number of periods >= 0, got {approach}")
         if workspace not in ("clip", "scale"):
             raise ValueError(f"policy.workspace must be 'clip' or 'scale', got {workspace!r}")
         self.workspace = workspace
@@ -656,6 +721,7 @@ class RhythmicPolicy:
         self.spin_up = float(spin_up)
         self.search_spin_up = bool(search_spin_up)
         self.spin_up_max = float(spin_up_max)
+        self.approach = float(approach)
         if self.samples_per_period < max(2 * self.n_basis, 8):
             raise ValueError(
                 f"samples_per_period must be >= {max(2 * self.n_basis, 8)} (2 * n_basis), "
@@ -736,6 +802,11 @@ class RhythmicPolicy:
             ValueError: if the shape is not (n_waypoints, 3) or a value is not finite.
         """
         waypoints = self._check_waypoints(waypoints)
+        if self.approach > 0.0 and (self.limits is None or self.limits.start is None):
+            raise ValueError(
+                f"policy.approach={self.approach:g} blends the reference from the robot's start position, which this policy "
+                "was not given: pass limits=MotionLimits(..., start=task.home), or set policy.approach=0"
+            )
         spin_up = self.spin_up if spin_up is None else float(spin_up)  # validated by the skill
         # With a spin-up the motion starts spin_up / 2 periods ahead and falls back onto the waypoints' cycle.
         curve, shift = periodic_curve(shift_phase(waypoints, spin_up / 2.0) if spin_up > 0.0 else waypoints, self.samples_per_period)
@@ -750,13 +821,17 @@ class RhythmicPolicy:
             dt=self.dt,
             onset=self.onset if onset is None else onset,
             spin_up=spin_up,
+            approach=self.approach,
+            start=None if self.limits is None else self.limits.start,
         )
         if self.limits is None or not self.feasible:
             return skill
+        skill.approach = 0.0  # the scale is the motion's; the approach is then lengthened to fit the bound
         full = skill.rollout()
         if self.workspace == "scale":
             bound = MotionLimits(self.speed_margin * self.limits.max_speed, self.limits.low, self.limits.high)
             skill.scale = feasible_scale(dmp.goal, full.y - dmp.goal, full.dy, bound)
+            self._lengthen_approach(skill, self.approach)
             return skill
         bound = self.speed_margin * self.limits.max_speed
         peak = _peak_speed(full, skill.dt, skill.onset > 0.0)
@@ -764,7 +839,39 @@ class RhythmicPolicy:
             peak = self._lengthen_onset(skill, peak, bound)
         skill.scale = min(1.0, bound / peak) if peak > 0 else 1.0
         skill.box_low, skill.box_high = self.limits.low.copy(), self.limits.high.copy()
+        self._lengthen_approach(skill, self.approach)
         return skill
+
+    def _lengthen_approach(self, skill: RhythmicSkill, approach: float) -> None:
+        """Set ``skill.approach`` to ``approach``, lengthened (in place) until the blended reference's peak
+        speed (of its samples' differences too) is within the backend's bound ``limits.max_speed``.
+
+        The blend moves at ``S'(t / A) / A`` times the distance from the start to the motion (S' peaks
+        at 15/8) plus ``S`` times the motion's own speed, which the scale keeps within
+        ``speed_margin`` of the bound; so a long enough blend always fits, and the blend never
+        shrinks the motion. A blend too fast doubles until it fits, then is bisected
+        (geometrically, six times) back to the shortest that does, within 1.1 %.
+        """
+        skill.approach = approach
+        if approach == 0.0:
+            return
+        allowed = self.limits.max_speed * (1.0 + 1e-9)
+
+        def fits(value: float) -> bool:
+            skill.approach = value
+            return _peak_speed(skill.rollout(), skill.dt, True) <= allowed
+
+        if fits(approach):
+            return
+        short, long = approach, 2.0 * approach
+        for _ in range(60):
+            if fits(long):
+                break
+            short, long = long, 2.0 * long
+        for _ in range(6):
+            middle = np.sqrt(short * long)
+            short, long = (short, middle) if fits(middle) else (middle, long)
+        skill.approach = long
 
     def _lengthen_onset(self, skill: RhythmicSkill, peak: float, bound: float) -> float:
         """Lengthen ``skill.onset`` (in place) until its ease-in no longer raises the peak speed; return the peak (m/s).
@@ -836,5 +943,5 @@ class RhythmicPolicy:
             f"period_s={self.period_s:g}, dt={self.dt:g}, n_basis={self.n_basis}, alpha_z={self.alpha_z:g}, "
             f"alpha_g={self.alpha_g:g}, samples_per_period={self.samples_per_period}, width={self.width:g}, "
             f"onset={'searched' if self.search_onset else self.onset}, "
-            f"spin_up={'searched' if self.search_spin_up else self.spin_up})"
+            f"spin_up={'searched' if self.search_spin_up else self.spin_up}, approach={self.approach:g})"
         )
