@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import logging
 
 import numpy as np
@@ -91,16 +92,23 @@ def _composite_run(model: str, seed: int, n_trials: int = 25, acquisition: str =
     return opt, form, f_nl
 
 
+@functools.lru_cache(maxsize=None)
+def _scalar_best(seed: int) -> float:
+    """The scalar model's best value on seed ``seed``'s problem: the baseline of both acquisitions' runs, computed
+    once (a run is deterministic by seed; it is the slow one, ~15 s)."""
+    scalar, _, _ = _composite_run("scalar", seed)
+    return float(scalar.best[1])
+
+
 @pytest.mark.parametrize("acquisition", ["thompson", "mean"])
 def test_composite_beats_the_scalar_model_and_random_search_on_a_composite_problem(acquisition):
     for seed in range(2):
         composite, form, f = _composite_run("composite", seed, acquisition=acquisition)
-        scalar, _, _ = _composite_run("scalar", seed)
         rs = RandomSearch(bounds=composite.bounds, seed=seed)
         for _ in range(25):
             x = rs.ask()
             rs.tell(x, float(form.value(f(x))))
-        assert composite.best[1] > scalar.best[1] and composite.best[1] > rs.best[1]
+        assert composite.best[1] > _scalar_best(seed) and composite.best[1] > rs.best[1]
         assert composite.best[1] > composite.Y[:5].max()  # it improved on its warm start
         assert composite.model_kind == "composite" and composite.n_fits > 0
 
