@@ -277,6 +277,30 @@ def _peak_speed(rollout: RDMPRollout, dt: float, sampled: bool) -> float:
     return peak
 
 
+def _lengthened(value: float, peak: float, peak_at, allowed: float) -> tuple[float, float]:
+    """The shortest duration from ``value`` on whose peak speed fits: ``(duration, its peak)``.
+
+    ``value`` (whose peak speed is ``peak``, m/s) doubles until ``peak_at(duration) <= allowed``,
+    then is bisected geometrically, six times, between the last duration too short and the first
+    that fits: within a factor 2 ** (1 / 64) (1.1 %) of the shortest. A ``value`` that fits is
+    returned as it is.
+    """
+    short = value
+    for _ in range(60):  # grow until it fits ...
+        if peak <= allowed:
+            break
+        short, value = value, 2.0 * value
+        peak = peak_at(value)
+    for _ in range(6 if value > short else 0):  # ... then bisect
+        middle = np.sqrt(short * value)
+        middle_peak = peak_at(middle)
+        if middle_peak <= allowed:
+            value, peak = middle, middle_peak
+        else:
+            short = middle
+    return value, peak
+
+
 def feasible_scale(centre: np.ndarray, excursion: np.ndarray, velocity: np.ndarray, limits: MotionLimits) -> float:
     """The largest k in [0, 1] such that ``centre + k * excursion`` stays in the box and ``k * velocity`` under the speed bound.
 
@@ -821,17 +845,16 @@ class RhythmicPolicy:
             dt=self.dt,
             onset=self.onset if onset is None else onset,
             spin_up=spin_up,
-            approach=self.approach,
             start=None if self.limits is None else self.limits.start,
-        )
+        )  # without its approach: the scale is the motion's, and the approach is then fitted to the bound
         if self.limits is None or not self.feasible:
+            skill.approach = self.approach
             return skill
-        skill.approach = 0.0  # the scale is the motion's; the approach is then lengthened to fit the bound
         full = skill.rollout()
         if self.workspace == "scale":
             bound = MotionLimits(self.speed_margin * self.limits.max_speed, self.limits.low, self.limits.high)
             skill.scale = feasible_scale(dmp.goal, full.y - dmp.goal, full.dy, bound)
-            self._lengthen_approach(skill, self.approach)
+            self._lengthen_approach(skill)
             return skill
         bound = self.speed_margin * self.limits.max_speed
         peak = _peak_speed(full, skill.dt, skill.onset > 0.0)
@@ -839,39 +862,28 @@ class RhythmicPolicy:
             peak = self._lengthen_onset(skill, peak, bound)
         skill.scale = min(1.0, bound / peak) if peak > 0 else 1.0
         skill.box_low, skill.box_high = self.limits.low.copy(), self.limits.high.copy()
-        self._lengthen_approach(skill, self.approach)
+        self._lengthen_approach(skill)
         return skill
 
-    def _lengthen_approach(self, skill: RhythmicSkill, approach: float) -> None:
-        """Set ``skill.approach`` to ``approach``, lengthened (in place) until the blended reference's peak
+    def _lengthen_approach(self, skill: RhythmicSkill) -> None:
+        """Give ``skill`` the policy's approach, lengthened (in place) until the blended reference's peak
         speed (of its samples' differences too) is within the backend's bound ``limits.max_speed``.
 
         The blend moves at ``S'(t / A) / A`` times the distance from the start to the motion (S' peaks
         at 15/8) plus ``S`` times the motion's own speed, which the scale keeps within
         ``speed_margin`` of the bound; so a long enough blend always fits, and the blend never
-        shrinks the motion. A blend too fast doubles until it fits, then is bisected
-        (geometrically, six times) back to the shortest that does, within 1.1 %.
+        shrinks the motion. A blend too fast is lengthened to the shortest that fits, within 1.1 %
+        (:func:`_lengthened`).
         """
-        skill.approach = approach
-        if approach == 0.0:
+        skill.approach = self.approach
+        if self.approach == 0.0:
             return
-        allowed = self.limits.max_speed * (1.0 + 1e-9)
 
-        def fits(value: float) -> bool:
-            skill.approach = value
-            return _peak_speed(skill.rollout(), skill.dt, True) <= allowed
+        def peak_at(approach: float) -> float:
+            skill.approach = approach
+            return _peak_speed(skill.rollout(), skill.dt, True)
 
-        if fits(approach):
-            return
-        short, long = approach, 2.0 * approach
-        for _ in range(60):
-            if fits(long):
-                break
-            short, long = long, 2.0 * long
-        for _ in range(6):
-            middle = np.sqrt(short * long)
-            short, long = (short, middle) if fits(middle) else (middle, long)
-        skill.approach = long
+        skill.approach, _ = _lengthened(self.approach, peak_at(self.approach), peak_at, self.limits.max_speed * (1.0 + 1e-9))
 
     def _lengthen_onset(self, skill: RhythmicSkill, peak: float, bound: float) -> float:
         """Lengthen ``skill.onset`` (in place) until its ease-in no longer raises the peak speed; return the peak (m/s).
@@ -898,20 +910,7 @@ class RhythmicPolicy:
             skill.onset = onset
             return _peak_speed(skill.rollout(), skill.dt, True)
 
-        short, onset = skill.onset, skill.onset
-        for _ in range(60):  # grow until feasible ...
-            if peak <= allowed * (1.0 + 1e-6):
-                break
-            short, onset = onset, 2.0 * onset
-            peak = peak_at(onset)
-        for _ in range(6 if onset > short else 0):  # ... then bisect it to within a factor 2 ** (1 / 64)
-            middle = np.sqrt(short * onset)
-            middle_peak = peak_at(middle)
-            if middle_peak <= allowed * (1.0 + 1e-6):
-                onset, peak = middle, middle_peak
-            else:
-                short = middle
-        skill.onset = onset
+        skill.onset, peak = _lengthened(skill.onset, peak, peak_at, allowed * (1.0 + 1e-6))
         return peak
 
     def trajectory(self, waypoints: np.ndarray) -> Trajectory:
