@@ -150,7 +150,7 @@ def measure(task_name: str, n_policies: int, overrides: list[str], out_dir: Path
         # Agent invariance: the same motion by both embodiments.
         r = robot.execute(exemplary)
         h = human.execute(exemplary)
-        kr, kh = detector(r.frames), detector(h.frames)
+        kr, kh = detector(r.frames, r.agent_masks), detector(h.frames, h.agent_masks)
         out["invariance"] = _mean_l1(kr, kh)
         half = max(1, int(round(0.5 * task.period_s * robot.fps)))
         out["half_period_self"] = _mean_l1(kr[half:], kr[:-half])
@@ -160,18 +160,20 @@ def measure(task_name: str, n_policies: int, overrides: list[str], out_dir: Path
         out["moved_object"] = _mean_l1(kr, kr[:1])
         robot.reset()
         physics = robot.physics
-        frozen = []
+        frozen, frozen_masks = [], []
         for t in r.frame_times:
             physics.ee_position = exemplary.positions[min(int(round(t / exemplary.dt)), len(exemplary.positions) - 1)]
             mujoco.mj_forward(physics.model, physics.data)
-            frozen.append(robot.render_frame()[0])
-        ks = detector(np.stack(frozen))
+            rgb, mask = robot.render_frame()
+            frozen.append(rgb)
+            frozen_masks.append(mask)
+        ks = detector(np.stack(frozen), np.stack(frozen_masks))
         out["agent_only"] = _mean_l1(ks, ks[:1])
 
         # Inference speed on the execution's frames.
         t0 = time.perf_counter()
         for _ in range(3):
-            detector(r.frames)
+            detector(r.frames, r.agent_masks)
         out["infer_ms"] = (time.perf_counter() - t0) * 1000 / (3 * len(r.frames))
 
         # Objective fidelity over random policies and perturbations of the exemplar.
@@ -197,7 +199,7 @@ def measure(task_name: str, n_policies: int, overrides: list[str], out_dir: Path
     # Picture: demo (top) and the robot's exemplary motion (bottom) at the same fractions of progress.
     idx_d = progress_indices(len(demo.video), 6)
     idx_r = progress_indices(len(r.frames), 6)
-    kd = detector(demo.video.frames)
+    kd = detector(demo.video.frames, demo.video.agent_masks)
     top = np.concatenate([draw_keypoints(demo.video.frames[i], kd[i]) for i in idx_d], axis=1)
     bottom = np.concatenate([draw_keypoints(r.frames[i], kr[i]) for i in idx_r], axis=1)
     out_dir.mkdir(parents=True, exist_ok=True)

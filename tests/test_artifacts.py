@@ -12,7 +12,9 @@ from hydra.utils import instantiate
 from tests.conftest import TINY_BASE, compose_config
 from viptl.artifacts import Artifacts, KeypointModelSource
 from viptl.cache import cache_key
+from viptl.data.video import write_video
 from viptl.perception.detector import KeypointDetector
+from viptl.perception.masks import SkinColourMasks
 from viptl.perception.training import TransporterTraining
 
 BASE = [*TINY_BASE, "play.duration_s=2", "perception.steps=3", "perception.image_size=16", "perception.batch_size=2",
@@ -293,11 +295,28 @@ def test_scene_fields_added_later_enter_the_hash_only_when_set():
     assert scene_identity(RopeTask(rope_tip_length=0.3))["scene_sha256"] != marked["scene_sha256"]
 
 
-def test_perception_settings_added_later_enter_the_model_key_only_when_set(tmp_path):
-    """perception.occluders at 0 keys the model as before the setting existed; set, it keys another."""
+@pytest.mark.parametrize(("key", "unset", "value"), [("occluders", 0.0, 0.5), ("blank_agents", "none", "background")])
+def test_perception_settings_added_later_enter_the_model_key_only_when_set(tmp_path, key, unset, value):
+    """A perception setting added after models were cached keys the model as before while unset; set, another."""
     keys = {}
-    for value in (0.0, 0.5):
-        cfg = compose_config([*BASE, f"perception.occluders={value}"], cache_dir=tmp_path)
-        keys[value] = Artifacts.from_config(cfg, instantiate(cfg.task)).keypoint_model_spec()
-    assert "occluders" not in keys[0.0]["perception"] and keys[0.5]["perception"]["occluders"] == 0.5
-    assert {k: v for k, v in keys[0.5]["perception"].items() if k != "occluders"} == keys[0.0]["perception"]
+    for v in (unset, value):
+        cfg = compose_config([*BASE, f"perception.{key}={v}"], cache_dir=tmp_path)
+        keys[v] = Artifacts.from_config(cfg, instantiate(cfg.task)).keypoint_model_spec()
+    assert key not in keys[unset]["perception"] and keys[value]["perception"][key] == value
+    assert {k: v for k, v in keys[value]["perception"].items() if k != key} == keys[unset]["perception"]
+
+
+def test_a_blanking_model_gets_the_demo_with_its_hand_masks(env, tmp_path):
+    """perception.blank_agents needs the demo's hand masks: a generated demo has its own; a video
+    file has none, so they are found as the human play's were (perception.human_masks), or refused."""
+    generated = _chain(env.cfg("perception.blank_agents=background")).demo()
+    assert generated.video.agent_masks is not None and generated.video.agent_masks.any()
+    path = write_video(tmp_path / "demo.mp4", generated.video)
+    plain = _chain(env.cfg(f"demo.path={path}")).demo()
+    assert plain.video.agent_masks is None  # no blanking: the file is read as it is
+    with pytest.raises(ValueError, match="has no hand masks.*perception.human_masks=skin or mediapipe"):
+        _chain(env.cfg(f"demo.path={path}", "perception.blank_agents=background")).demo()
+    skin = _chain(env.cfg(f"demo.path={path}", "perception.blank_agents=gray", "perception.human_masks=skin")).demo()
+    expected = SkinColourMasks()(skin.video.frames)
+    np.testing.assert_array_equal(skin.video.agent_masks, expected)
+    assert skin.video.agent_masks.shape == skin.video.frames.shape[:3]

@@ -70,13 +70,17 @@ def test_tiny_run_writes_the_run_folder(tmp_path):
     np.testing.assert_allclose(skill.waypoints, expected, rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("alignment", ["period", "progress"])
-def test_keypoint_objective_is_minus_the_keypoint_distance_to_the_demo(alignment, tmp_path):
-    """The default objective trains (or loads) the keypoint model and logs -D for every trial."""
+@pytest.mark.parametrize(("alignment", "optimizer", "blanking"),
+                         [("period", "random", "none"), ("progress", "random", "none"), ("progress", "viptl", "background")])
+def test_keypoint_objective_is_minus_the_keypoint_distance_to_the_demo(alignment, optimizer, blanking, tmp_path):
+    """The default objective trains (or loads) the keypoint model and logs -D for every trial; a model
+    that blanks the agents (perception.blank_agents) reads every video with its agent masks, the
+    warm start's play and the demo's onset included."""
     from viptl.artifacts import Artifacts
     from viptl.objectives.keypoint import keypoint_distance
 
-    cfg = compose_config([*tiny("random"), "trials=2", "seed=1", f"objective.alignment={alignment}"], cache_dir=tmp_path / "cache")
+    cfg = compose_config([*tiny(optimizer), "trials=2", "seed=1", f"objective.alignment={alignment}",
+                          f"perception.blank_agents={blanking}"], cache_dir=tmp_path / "cache")
     assert cfg.objective._target_.endswith("KeypointObjective")
     run(cfg, output_dir=tmp_path / "run")
     rows = read_trials(tmp_path / "run" / "trials.csv")
@@ -99,7 +103,8 @@ def test_keypoint_objective_is_minus_the_keypoint_distance_to_the_demo(alignment
         onset = json.loads((tmp_path / "run" / "onset.json").read_text())["onset_used_periods"]
         rollout = backend.execute(policy.fit(policy.waypoints_from_params(x), onset=onset).trajectory())
     demo = Artifacts.from_config(cfg, task).demo()
-    demo_kp, robot_kp = detector(demo.video.frames), detector(rollout.frames)
+    assert detector.needs_masks == (blanking != "none")
+    demo_kp, robot_kp = detector(demo.video.frames, demo.video.agent_masks), detector(rollout.frames, rollout.agent_masks)
     if alignment == "progress":
         expected = -keypoint_distance(demo_kp, robot_kp, 10 * n_rep)
     else:  # equal phases over the periods the demo video shows, each video read at its own period

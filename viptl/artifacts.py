@@ -45,6 +45,7 @@ from viptl.cache import ArtifactCache, cache_key
 from viptl.data.demo import Demo
 from viptl.data.play import PlayData
 from viptl.perception.detector import KeypointDetector
+from viptl.perception.masks import human_mask_source
 from viptl.tasks.base import Task
 
 log = logging.getLogger(__name__)
@@ -58,7 +59,7 @@ BACKEND_RUNTIME_KEYS = ("embodiment", "render")
 PERCEPTION_RUNTIME_KEYS = ("threads", "device")
 """Perception settings that change how fast a model trains, not what it learns."""
 
-_PERCEPTION_KEYS_HASHED_WHEN_SET = {"occluders": 0.0}
+_PERCEPTION_KEYS_HASHED_WHEN_SET = {"occluders": 0.0, "blank_agents": "none"}
 """Perception settings added after models were cached, with their unset values (see :func:`_without_unset`)."""
 
 
@@ -254,9 +255,30 @@ class Artifacts:
         """The human demonstration: read from ``demo.path`` (never cached), or generated once and cached."""
         source = self.demo_source()
         if source.path:
-            return source.load(self.task, self.backend_factory(), image_size=self.image_size)
+            return self._with_hand_masks(source.load(self.task, self.backend_factory(), image_size=self.image_size))
         build = lambda tmp: source.load(self.task, self.backend_factory(), self.image_size).save(tmp)  # noqa: E731
-        return Demo.load(self.cache.get_or_create("demo", self.demo_spec(), build))
+        return self._with_hand_masks(Demo.load(self.cache.get_or_create("demo", self.demo_spec(), build)))
+
+    def _with_hand_masks(self, demo: Demo) -> Demo:
+        """``demo`` with the hand masks a keypoint model that blanks the agents needs (``perception.blank_agents``).
+
+        The masks come from where the human play's came from in training (``perception.human_masks``):
+        the video's own (``recorded``), or found by the skin or MediaPipe detector. Without
+        blanking the demo is returned as it is.
+        """
+        if self._perception.get("blank_agents", "none") == "none":
+            return demo
+        kind = self._perception.get("human_masks", "recorded")
+        finder = human_mask_source(kind, self._perception.get("hand_model_path"))
+        if finder is None:
+            if demo.video.agent_masks is None:
+                raise ValueError(
+                    f"The demo ({demo.source}) has no hand masks, but perception.blank_agents="
+                    f"{self._perception['blank_agents']} paints the agents out of every frame the keypoint model sees: "
+                    "set perception.human_masks=skin or mediapipe to find the hand (and train the model on the same masks)."
+                )
+            return demo
+        return dataclasses.replace(demo, video=dataclasses.replace(demo.video, agent_masks=finder(demo.video.frames)))
 
     def play(self, embodiment: str, seed: int | None = None) -> PlayData:
         """Play data of ``embodiment`` ("robot" or "human"), generated once and cached.
@@ -339,7 +361,8 @@ class Artifacts:
         """
 
         def build(tmp):
-            keypoints = detector(self.play(embodiment, seed).video.frames)
+            video = self.play(embodiment, seed).video
+            keypoints = detector(video.frames, video.agent_masks)
             with open(tmp, "wb") as f:
                 np.save(f, keypoints.astype(np.float32))
 

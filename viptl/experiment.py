@@ -520,7 +520,7 @@ def demo_onset(policy_factory, demo: Demo, periods: PeriodEstimate, keypoints: K
     if not arguments.get("onset_from_demo", False):
         return {}
     configured = float(arguments.get("onset", 0.0))
-    estimate = estimate_onset(keypoints.get()(demo.video.frames), periods, float(arguments.get("onset_max", 1.0)))
+    estimate = estimate_onset(keypoints.get()(demo.video.frames, demo.video.agent_masks), periods, float(arguments.get("onset_max", 1.0)))
     onset = configured if estimate.onset is None else estimate.onset
     folder.write_json("onset.json", {**estimate.record(), "onset_used_periods": onset})
     if estimate.onset is None:

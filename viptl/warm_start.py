@@ -79,7 +79,7 @@ class WarmStartSource:
     def demo_keypoints(self) -> np.ndarray:
         """(F_H, K, 2) keypoints in [0, 1] of every frame of the whole demo (all its periods; detected once)."""
         if self._demo_keypoints is None:
-            self._demo_keypoints = self._keypoints.get()(self._demo.video.frames)
+            self._demo_keypoints = self._keypoints.get()(self._demo.video.frames, self._demo.video.agent_masks)
         return self._demo_keypoints
 
 

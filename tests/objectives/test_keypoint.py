@@ -128,7 +128,7 @@ class CentroidDetector:
     def __init__(self) -> None:
         self.calls = []
 
-    def __call__(self, frames):
+    def __call__(self, frames, masks=None):
         frames = np.asarray(frames)
         self.calls.append(len(frames))
         weight = frames.astype(float).sum(-1)  # (F, H, W)
@@ -247,7 +247,7 @@ class PhaseDetector:
     def __init__(self, phases: dict[int, float]):
         self.phases = phases
 
-    def __call__(self, frames: np.ndarray) -> np.ndarray:
+    def __call__(self, frames: np.ndarray, masks: np.ndarray | None = None) -> np.ndarray:
         phase = np.array([self.phases[int(f[0, 0, 0]) + 256 * int(f[0, 0, 1])] for f in frames])
         angle = 2 * np.pi * phase
         return np.stack([0.5 + 0.3 * np.cos(angle), 0.5 + 0.3 * np.sin(angle)], axis=-1)[:, None, :]

@@ -22,6 +22,7 @@ import torch
 from tqdm.auto import tqdm
 
 from viptl.data.play import PlayData
+from viptl.perception.blanking import background_image, blank, check_mode, fill_image
 from viptl.perception.detector import KeypointDetector
 from viptl.perception.device import resolve_device
 from viptl.perception.images import resize_frames, resize_masks
@@ -53,17 +54,22 @@ class FramePairSampler:
         occluders: probability in [0, 1] that an image of a pair gets the agent of another random
             play frame pasted over it (its pixels where that frame's mask is set, the mask joining the
             pair's), independently for source and target; needs ``masks``. 0: none.
+        fill: (3, S, S) float in [0, 1] that each image's agent pixels (its own mask and any pasted
+            agent's) are painted with (:mod:`viptl.perception.blanking`); None: left as they are.
     """
 
     def __init__(self, frames: np.ndarray, masks: np.ndarray | None, episode: np.ndarray, max_offset: int,
-                 occluders: float = 0.0) -> None:
+                 occluders: float = 0.0, fill: torch.Tensor | None = None) -> None:
         if max_offset < 1:
             raise ValueError(f"max_offset must be >= 1 frame, got {max_offset}.")
         if not 0.0 <= occluders <= 1.0:
             raise ValueError(f"perception.occluders must be a probability in [0, 1], got {occluders}.")
         if occluders > 0 and masks is None:
             raise ValueError("perception.occluders pastes play frames' agents, which needs their masks: set perception.mask_agents=true.")
+        if fill is not None and masks is None:
+            raise ValueError("perception.blank_agents paints over the agents, which needs their masks: set perception.mask_agents=true.")
         self.occluders = float(occluders)
+        self.fill = fill
         self.frames = torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 3, 1, 2)  # uint8 (F, 3, S, S)
         self.masks = None if masks is None else torch.from_numpy(np.ascontiguousarray(masks))
         self.episode = np.asarray(episode)
@@ -79,7 +85,8 @@ class FramePairSampler:
             raise ValueError("Play data has no episode with two frames or more: cannot form frame pairs.")
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """source (B, 3, S, S), target (B, 3, S, S) float in [0, 1], and the union of their masks (B, S, S)."""
+        """source (B, 3, S, S), target (B, 3, S, S) float in [0, 1], and the union of their masks (B, S, S)
+        (None without masks)."""
         a = rng.choice(self._sources, size=batch_size)
         lo = np.maximum(self._episode_start[a], a - self.max_offset)
         hi = np.minimum(self._episode_end[a] - 1, a + self.max_offset)
@@ -88,9 +95,11 @@ class FramePairSampler:
         ia, ib = torch.from_numpy(a), torch.from_numpy(b)
         source = self.frames[ia].float() / 255.0
         target = self.frames[ib].float() / 255.0
-        mask = None if self.masks is None else (self.masks[ia] | self.masks[ib])
+        if self.masks is None:
+            return source, target, None
+        mask_a, mask_b = self.masks[ia].clone(), self.masks[ib].clone()
         if self.occluders > 0:
-            for image in (source, target):
+            for image, mask in ((source, mask_a), (target, mask_b)):
                 pasted = np.flatnonzero(rng.random(batch_size) < self.occluders)
                 if len(pasted) == 0:
                     continue
@@ -99,7 +108,9 @@ class FramePairSampler:
                 agent = self.masks[donors]  # (P, S, S)
                 image[rows] = torch.where(agent[:, None], self.frames[donors].float() / 255.0, image[rows])
                 mask[rows] |= agent
-        return source, target, mask
+        if self.fill is not None:
+            source, target = blank(source, mask_a, self.fill), blank(target, mask_b, self.fill)
+        return source, target, mask_a | mask_b
 
 
 class TransporterTraining:
@@ -122,6 +133,10 @@ class TransporterTraining:
             moves the object, so a keypoint that follows it lowers the loss; a pasted agent is
             unrelated to the object, so it teaches keypoints to ignore agents and what they hide.
             0 (default): none, the paper's training. Needs ``mask_agents``.
+        blank_agents: paint the agents' pixels over in the network's input, in training and at
+            inference (:mod:`viptl.perception.blanking`): "none" (default, the paper's), "background"
+            (the scene without agents, estimated from the play and stored with the model) or "gray".
+            The model then needs every frame's agent masks at inference too. Needs ``mask_agents``.
         embodiments: whose play videos to train on ("human", "robot").
         seed: seeds the initial weights and the pair sampling.
         human_masks: where the human play's hand masks come from: "recorded" (the video's own,
@@ -148,6 +163,7 @@ class TransporterTraining:
         mask_agents: bool = True,
         motion_weight: float = 0.0,
         occluders: float = 0.0,
+        blank_agents: str = "none",
         embodiments: Sequence[str] = ("human", "robot"),
         seed: int = 0,
         human_masks: str = "recorded",
@@ -190,6 +206,9 @@ class TransporterTraining:
         if occluders > 0 and not mask_agents:
             raise ValueError("perception.occluders pastes play frames' agents into the loss mask: it needs perception.mask_agents=true.")
         self.occluders = float(occluders)
+        self.blank_agents = check_mode(blank_agents)
+        if blank_agents != "none" and not mask_agents:
+            raise ValueError("perception.blank_agents paints over the agents' masks: it needs perception.mask_agents=true.")
         self.embodiments = tuple(embodiments)
         self.seed = int(seed)
         self.threads = threads
@@ -212,9 +231,12 @@ class TransporterTraining:
             episodes.append(ids + next_id)
             next_id += int(ids.max()) + 1
         max_offset = max(1, int(round(self.max_offset_s * fps)))
+        frames = np.concatenate(frames)
+        masks = np.concatenate(masks) if self.mask_agents else None
+        background = background_image(frames, masks, seed=self.seed) if self.blank_agents == "background" else None
         return FramePairSampler(
-            np.concatenate(frames), np.concatenate(masks) if self.mask_agents else None, np.concatenate(episodes), max_offset,
-            occluders=self.occluders,
+            frames, masks, np.concatenate(episodes), max_offset,
+            occluders=self.occluders, fill=fill_image(self.blank_agents, background, self.image_size),
         )
 
     def _agent_masks(self, play: PlayData) -> np.ndarray:
@@ -284,4 +306,4 @@ class TransporterTraining:
             final_loss=float(losses[-window:].mean()),
             losses=losses,
         )
-        return KeypointDetector(model, self.image_size, device=device), report
+        return KeypointDetector(model, self.image_size, device=device, fill=sampler.fill), report
