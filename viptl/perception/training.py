@@ -97,7 +97,7 @@ class FramePairSampler:
         target = self.frames[ib].float() / 255.0
         if self.masks is None:
             return source, target, None
-        mask_a, mask_b = self.masks[ia].clone(), self.masks[ib].clone()
+        mask_a, mask_b = self.masks[ia], self.masks[ib]  # indexing copies: pasting below leaves self.masks alone
         if self.occluders > 0:
             for image, mask in ((source, mask_a), (target, mask_b)):
                 pasted = np.flatnonzero(rng.random(batch_size) < self.occluders)
