@@ -320,3 +320,50 @@ def test_a_blanking_model_gets_the_demo_with_its_hand_masks(env, tmp_path):
     expected = SkinColourMasks()(skin.video.frames)
     np.testing.assert_array_equal(skin.video.agent_masks, expected)
     assert skin.video.agent_masks.shape == skin.video.frames.shape[:3]
+
+
+def test_candidates_choose_the_model_that_predicts_held_out_robot_play(env, monkeypatch):
+    """perception.candidates=n trains the models of seeds s..s+n-1 (each cached as its own seed's) and keeps
+    the one of lowest held-out position error; the choice is made once and cached."""
+    from viptl.perception import selection as selection_module
+
+    play = ("play.episode_s=0.5",)  # four episodes of robot play, so that some can be held out
+    errors = {}
+    real = selection_module.position_error
+
+    def recorded(keypoints, ee_positions, episode, validation_fraction, steps):
+        error = real(keypoints, ee_positions, episode, validation_fraction, steps=20)  # a short fit: any error will do
+        errors[len(errors)] = error
+        return error
+
+    monkeypatch.setattr(selection_module, "position_error", recorded)
+    before = len(env.trainings)
+    chain = _chain(env.cfg(*play, "perception.candidates=3", "perception.seed=2"))
+    assert chain.candidate_seeds == [2, 3, 4]
+    selection = chain.model_selection()
+    assert [t["seed"] for t in env.trainings[before:]] == [2, 3, 4]
+    assert selection.seeds == (2, 3, 4) and selection.rmse_m == tuple(errors[i] for i in range(3))
+    chosen = 2 + int(np.argmin([errors[i] for i in range(3)]))
+    assert chain.model_seed == selection.seed == chosen
+    # The run's model is exactly the chosen seed's model, under that seed's key (no "candidates" in it).
+    single = _chain(env.cfg(*play, f"perception.seed={chosen}"))
+    assert chain.keypoint_model_spec() == single.keypoint_model_spec()
+    assert "candidates" not in chain.keypoint_model_spec()["perception"]
+    assert chain.keypoint_model_path == single.keypoint_model_path
+    assert chain.keys()["play_keypoints"] == single.keys()["play_keypoints"]
+    np.testing.assert_array_equal(chain.play_keypoints(chain.keypoint_model()), single.play_keypoints(single.keypoint_model()))
+    source = KeypointModelSource(chain)
+    assert source.selection is None  # nothing loaded yet
+    source.get()
+    assert source.selection == {"seeds": [2, 3, 4], "rmse_m": list(selection.rmse_m), "chosen_seed": chosen}
+    # Made once: a new chain (another run of the sweep) reads the choice, trains and measures nothing.
+    monkeypatch.setattr(selection_module, "position_error", lambda *a, **k: pytest.fail("measured again"))
+    again = _chain(env.cfg(*play, "perception.candidates=3", "perception.seed=2"))
+    assert again.model_selection() == selection and len(env.trainings) == before + 3
+    # One candidate is the configured seed's model, with the key it always had.
+    assert _chain(env.cfg(*play, "perception.candidates=1")).keypoint_model_spec() == _chain(env.cfg(*play)).keypoint_model_spec()
+
+
+def test_candidates_must_be_a_positive_integer():
+    with pytest.raises(ValueError, match="perception.candidates must be an integer >= 1"):
+        TransporterTraining(candidates=0)

@@ -70,6 +70,25 @@ def test_tiny_run_writes_the_run_folder(tmp_path):
     np.testing.assert_allclose(skill.waypoints, expected, rtol=1e-5, atol=1e-6)
 
 
+def test_a_run_with_candidates_is_the_run_of_the_seed_it_keeps(tmp_path):
+    """perception.candidates=2: the run records the choice and runs exactly as perception.seed=<chosen> does."""
+    common = [*tiny("viptl"), "trials=1", "play.episode_s=0.5"]  # four play episodes: one can be held out
+    cfg = compose_config([*common, "perception.candidates=2"], cache_dir=tmp_path / "cache")
+    run(cfg, output_dir=tmp_path / "chosen")
+    summary = json.loads((tmp_path / "chosen" / "summary.json").read_text())
+    selection = summary["keypoint_selection"]
+    assert selection["seeds"] == [0, 1] and len(selection["rmse_m"]) == 2
+    assert selection["chosen_seed"] == int(np.argmin(selection["rmse_m"]))
+    assert len(list((tmp_path / "cache" / "keypoints").glob("*.pt"))) == 2
+    single = compose_config([*common, f"perception.seed={selection['chosen_seed']}"], cache_dir=tmp_path / "cache")
+    run(single, output_dir=tmp_path / "single")
+    assert len(list((tmp_path / "cache" / "keypoints").glob("*.pt"))) == 2  # the chosen model, reused
+    alone = json.loads((tmp_path / "single" / "summary.json").read_text())
+    assert alone["keypoint_selection"] is None and alone["keypoint_model"] == summary["keypoint_model"]
+    assert [r["objective"] for r in read_trials(tmp_path / "chosen" / "trials.csv")] == \
+        [r["objective"] for r in read_trials(tmp_path / "single" / "trials.csv")]
+
+
 @pytest.mark.parametrize(("alignment", "optimizer", "blanking"),
                          [("period", "random", "none"), ("progress", "random", "none"), ("progress", "viptl", "background")])
 def test_keypoint_objective_is_minus_the_keypoint_distance_to_the_demo(alignment, optimizer, blanking, tmp_path):

@@ -8,6 +8,11 @@ nothing else::
     play[e]         <- scene, the task's play box, backend settings, play settings, embodiment e
     keypoint model  <- play[e] of the embodiments it trains on, perception settings
     play keypoints  <- keypoint model, play[robot]
+    model selection <- the candidate keypoint models (perception.seed, seed + 1, ...), play[robot]
+
+With ``perception.candidates`` = n > 1 the run's keypoint model is the one of the n seeds whose
+keypoints best predict held-out robot play (:mod:`viptl.perception.selection`); each candidate
+is the cached model of its own seed, so a selection reuses the models already trained.
 
 The scene enters as what the simulator is given (a hash of the generated scene and the boxes),
 not as the task's config, so a task setting that only the trials use (``n_periods``,
@@ -46,6 +51,7 @@ from viptl.data.demo import Demo
 from viptl.data.play import PlayData
 from viptl.perception.detector import KeypointDetector
 from viptl.perception.masks import human_mask_source
+from viptl.perception.selection import Selection, select_model
 from viptl.tasks.base import Task
 
 log = logging.getLogger(__name__)
@@ -61,6 +67,12 @@ PERCEPTION_RUNTIME_KEYS = ("threads", "device")
 
 _PERCEPTION_KEYS_HASHED_WHEN_SET = {"occluders": 0.0, "blank_agents": "none"}
 """Perception settings added after models were cached, with their unset values (see :func:`_without_unset`)."""
+
+_PERCEPTION_SELECTION_KEYS = ("candidates",)
+"""Perception settings that choose among models rather than shape one: the models' keys leave them out."""
+
+SELECTION_RULE = {"validation_fraction": 0.1, "steps": 3000}
+"""The held-out fraction of robot-play episodes and the network's steps of :func:`viptl.perception.selection.select_model`."""
 
 
 def _sha256(data: bytes) -> str:
@@ -142,6 +154,7 @@ class Artifacts:
         self._perception = _settings(perception)
         self._scene: dict[str, Any] | None = None
         self._fingerprints: dict[str, dict[str, Any]] = {}
+        self._selection: Selection | None = None
 
     @classmethod
     def from_config(cls, cfg: DictConfig, task: Task, play_workers: int | None = None) -> "Artifacts":
@@ -215,16 +228,49 @@ class Artifacts:
         """The play generator's seed in the config (``play.seed``)."""
         return int(self._play.get("seed", 0))
 
-    def keypoint_model_spec(self) -> dict[str, Any]:
-        """What the keypoint model depends on: the keys of the play it trains on and its settings."""
-        perception = _without_unset(_settings(self._perception, PERCEPTION_RUNTIME_KEYS), _PERCEPTION_KEYS_HASHED_WHEN_SET)
+    @property
+    def candidates(self) -> int:
+        """How many keypoint models the run chooses from (``perception.candidates``; 1: the one of ``perception.seed``)."""
+        return int(self._perception.get("candidates", 1))
+
+    @property
+    def candidate_seeds(self) -> list[int]:
+        """The candidates' ``perception.seed``: the configured seed and the ``candidates - 1`` after it."""
+        first = int(self._perception.get("seed", 0))
+        return list(range(first, first + self.candidates))
+
+    @property
+    def model_seed(self) -> int:
+        """``perception.seed`` of the run's keypoint model: the configured one, or the selection's choice."""
+        return self.model_selection().seed if self.candidates > 1 else self.candidate_seeds[0]
+
+    def _model_perception(self, seed: int) -> dict[str, Any]:
+        """The perception settings of the model of ``seed``."""
+        settings = _settings(self._perception)
+        if "seed" in settings or seed != 0:
+            settings["seed"] = int(seed)
+        return settings
+
+    def keypoint_model_spec(self, seed: int | None = None) -> dict[str, Any]:
+        """What the keypoint model of ``perception.seed=seed`` (None: the run's) depends on: the play it trains on, its settings."""
+        settings = self._model_perception(self.model_seed if seed is None else seed)
+        perception = _without_unset(_settings(settings, PERCEPTION_RUNTIME_KEYS + _PERCEPTION_SELECTION_KEYS),
+                                    _PERCEPTION_KEYS_HASHED_WHEN_SET)
         embodiments = list(perception.get("embodiments", ["human", "robot"]))
         return {"play": {e: cache_key("play", self.play_spec(e)) for e in embodiments}, "perception": perception}
 
-    def play_keypoints_spec(self, embodiment: str = "robot", seed: int | None = None) -> dict[str, Any]:
-        """What the keypoints of ``embodiment``'s play (of play seed ``seed``) depend on: the model and that play."""
+    def model_selection_spec(self) -> dict[str, Any]:
+        """What the choice among the candidate models depends on: their keys, the robot play, the rule."""
         return {
-            "model": cache_key("keypoints", self.keypoint_model_spec()),
+            "models": [cache_key("keypoints", self.keypoint_model_spec(s)) for s in self.candidate_seeds],
+            "play": cache_key("play", self.play_spec("robot")),
+            "rule": SELECTION_RULE,
+        }
+
+    def play_keypoints_spec(self, embodiment: str = "robot", seed: int | None = None, model_seed: int | None = None) -> dict[str, Any]:
+        """What the keypoints of ``embodiment``'s play (of play seed ``seed``) depend on: the model (of ``model_seed``) and that play."""
+        return {
+            "model": cache_key("keypoints", self.keypoint_model_spec(model_seed)),
             "play": cache_key("play", self.play_spec(embodiment, seed)),
         }
 
@@ -315,29 +361,31 @@ class Artifacts:
 
     @property
     def keypoint_model_path(self) -> Path:
-        """Where the keypoint model is (or will be) cached."""
+        """Where the run's keypoint model is (or will be) cached."""
         return self.cache.path("keypoints", self.keypoint_model_spec(), suffix=".pt")
 
     @property
     def training_report_path(self) -> Path:
-        """The keypoint model's training report (JSON: seconds, steps, first and final loss)."""
+        """The run's keypoint model's training report (JSON: seconds, steps, first and final loss)."""
         return self.cache.path("keypoints", self.keypoint_model_spec(), suffix=".training.json")
 
-    def keypoint_model(self) -> KeypointDetector:
-        """The keypoint model: loaded from the cache, or trained on the play data first."""
-        training = instantiate(OmegaConf.create(self._perception))
-        spec = self.keypoint_model_spec()
+    def keypoint_model(self, seed: int | None = None) -> KeypointDetector:
+        """The keypoint model of ``perception.seed=seed`` (None: the run's): loaded from the cache, or trained first."""
+        seed = self.model_seed if seed is None else int(seed)
+        training = instantiate(OmegaConf.create(self._model_perception(seed)))
+        spec = self.keypoint_model_spec(seed)
+        report_path = self.cache.path("keypoints", spec, suffix=".training.json")
 
         def build(tmp):
             play = self.plays(training.embodiments)
             log.info(
-                "keypoint model: training %d keypoints at %d px for %d steps on %s play (%s frames)",
+                "keypoint model: training %d keypoints at %d px for %d steps on %s play (%s frames), seed %d",
                 training.n_keypoints, training.image_size, training.steps, "+".join(training.embodiments),
-                "+".join(str(len(p.video)) for p in play),
+                "+".join(str(len(p.video)) for p in play), seed,
             )
             detector, report = training.train(play)
             detector.save(tmp)
-            self.training_report_path.write_text(json.dumps(
+            report_path.write_text(json.dumps(
                 {"seconds": report.seconds, "steps": report.steps, "first_loss": report.first_loss, "final_loss": report.final_loss},
                 indent=2,
             ))
@@ -353,11 +401,40 @@ class Artifacts:
                 raise RuntimeError(f"The keypoint model just trained at {path} {problem}: a bug in training or saving.")
         return detector
 
-    def play_keypoints(self, detector: KeypointDetector, embodiment: str = "robot", seed: int | None = None) -> np.ndarray:
+    def model_selection(self) -> Selection:
+        """The choice among the ``perception.candidates`` models, made once and cached (see :mod:`viptl.perception.selection`).
+
+        Trains the candidates that are not cached yet (one after another) and detects each one's
+        keypoints of the robot play (cached like the run's play keypoints).
+        """
+        if self._selection is not None:
+            return self._selection
+        seeds = self.candidate_seeds
+
+        def build(tmp):
+            play = self.play("robot")
+            if play.ee_positions is None:
+                raise ValueError("perception.candidates > 1 chooses by the robot play's end-effector positions, but the robot play has none.")
+            keypoints = [self.play_keypoints(self.keypoint_model(s), "robot", model_seed=s) for s in seeds]
+            selection = select_model(seeds, keypoints, play.ee_positions, play.episode, **SELECTION_RULE)
+            log.info(
+                "keypoint model selection: held-out robot-play RMSE %s; keeping perception.seed=%d",
+                ", ".join(f"seed {s} {e * 1000:.1f} mm" for s, e in zip(selection.seeds, selection.rmse_m)), selection.seed,
+            )
+            with open(tmp, "wb") as f:
+                np.savez(f, seeds=np.asarray(selection.seeds), rmse_m=np.asarray(selection.rmse_m))
+
+        with np.load(self.cache.get_or_create("keypoint_selection", self.model_selection_spec(), build)) as data:
+            self._selection = Selection(tuple(int(s) for s in data["seeds"]), tuple(float(e) for e in data["rmse_m"]))
+        return self._selection
+
+    def play_keypoints(self, detector: KeypointDetector, embodiment: str = "robot", seed: int | None = None,
+                       model_seed: int | None = None) -> np.ndarray:
         """(F, K, 2) keypoints in [0, 1] of every frame of ``embodiment``'s play, computed once and cached.
 
-        ``detector`` must be this chain's :meth:`keypoint_model` (the key is that model's);
-        ``seed`` as for :meth:`play` (the model stays the one trained on the config's play).
+        ``detector`` must be :meth:`keypoint_model` of ``model_seed`` (None: the run's model; the
+        key is that model's); ``seed`` as for :meth:`play` (the model stays the one trained on the
+        config's play).
         """
 
         def build(tmp):
@@ -366,7 +443,8 @@ class Artifacts:
             with open(tmp, "wb") as f:
                 np.save(f, keypoints.astype(np.float32))
 
-        path = self.cache.get_or_create("play_keypoints", self.play_keypoints_spec(embodiment, seed), build, suffix=".npy")
+        spec = self.play_keypoints_spec(embodiment, seed, model_seed)
+        path = self.cache.get_or_create("play_keypoints", spec, build, suffix=".npy")
         return np.load(path)
 
 
@@ -409,6 +487,13 @@ class KeypointModelSource:
     def path(self) -> str | None:
         """The cached model file, once it has been loaded (None before)."""
         return None if self._detector is None else str(self.artifacts.keypoint_model_path)
+
+    @property
+    def selection(self) -> dict | None:
+        """The choice among ``perception.candidates`` models (seeds, held-out RMSE in m, chosen seed) once loaded; None without one."""
+        if self._detector is None or self.artifacts.candidates == 1:
+            return None
+        return self.artifacts.model_selection().to_dict()
 
     @property
     def device(self) -> str | None:

@@ -346,6 +346,7 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict, threads: int 
         "demo": {"source": demo.source, "frames": len(demo.video), "fps": demo.video.fps},
         "keypoint_model": keypoints.path,
         "keypoint_device": keypoints.device,  # perception.device as resolved on this machine
+        "keypoint_selection": keypoints.selection,  # perception.candidates > 1: the seeds, their errors, the one kept
         "periodicity": periodicity,
         "optimizer_state": optimizer.describe(),
         "recording": None if recorder.path is None else recorder.path.name,

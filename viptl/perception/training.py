@@ -139,6 +139,11 @@ class TransporterTraining:
             The model then needs every frame's agent masks at inference too. Needs ``mask_agents``.
         embodiments: whose play videos to train on ("human", "robot").
         seed: seeds the initial weights and the pair sampling.
+        candidates: how many models the run chooses from: those of ``seed``, ``seed + 1``, ...,
+            ``seed + candidates - 1``, each trained (and cached) as if it were the only one, and
+            the one whose keypoints best predict the robot's end-effector position on held-out
+            robot play is kept (:mod:`viptl.perception.selection`; the artefact chain,
+            :class:`viptl.artifacts.Artifacts`, makes the choice). 1 (default): the model of ``seed``.
         human_masks: where the human play's hand masks come from: "recorded" (the video's own,
             as in simulation), "skin" or "mediapipe" (see :mod:`viptl.perception.masks`).
         hand_model_path: the MediaPipe hand landmarker ``.task`` file for ``human_masks="mediapipe"``.
@@ -166,6 +171,7 @@ class TransporterTraining:
         blank_agents: str = "none",
         embodiments: Sequence[str] = ("human", "robot"),
         seed: int = 0,
+        candidates: int = 1,
         human_masks: str = "recorded",
         hand_model_path: str | None = None,
         threads: int | None = None,
@@ -211,6 +217,9 @@ class TransporterTraining:
             raise ValueError("perception.blank_agents paints over the agents' masks: it needs perception.mask_agents=true.")
         self.embodiments = tuple(embodiments)
         self.seed = int(seed)
+        if int(candidates) != candidates or candidates < 1:
+            raise ValueError(f"perception.candidates must be an integer >= 1 (keypoint models to choose from), got {candidates!r}.")
+        self.candidates = int(candidates)
         self.threads = threads
         self.device = device
         self.torch_device = resolve_device(device)  # validates; raises if CUDA is asked for and absent
