@@ -46,6 +46,7 @@ class Selection:
         return int(self.seeds[self.index])
 
     def to_dict(self) -> dict:
+        """JSON-ready: ``seeds``, ``rmse_m`` (metres) and ``chosen_seed`` (as ``summary.json`` records it)."""
         return {"seeds": list(self.seeds), "rmse_m": list(self.rmse_m), "chosen_seed": self.seed}
 
 
