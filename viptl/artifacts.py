@@ -51,7 +51,7 @@ from viptl.data.demo import Demo
 from viptl.data.play import PlayData
 from viptl.perception.detector import KeypointDetector
 from viptl.perception.masks import human_mask_source
-from viptl.perception.selection import Selection, select_model
+from viptl.perception.selection import NETWORK_STEPS, VALIDATION_FRACTION, Selection, select_model
 from viptl.tasks.base import Task
 
 log = logging.getLogger(__name__)
@@ -71,8 +71,8 @@ _PERCEPTION_KEYS_HASHED_WHEN_SET = {"occluders": 0.0, "blank_agents": "none"}
 _PERCEPTION_SELECTION_KEYS = ("candidates",)
 """Perception settings that choose among models rather than shape one: the models' keys leave them out."""
 
-SELECTION_RULE = {"validation_fraction": 0.1, "steps": 3000}
-"""The held-out fraction of robot-play episodes and the network's steps of :func:`viptl.perception.selection.select_model`."""
+SELECTION_RULE = {"validation_fraction": VALIDATION_FRACTION, "steps": NETWORK_STEPS}
+"""The held-out fraction of robot-play episodes and the network's steps of :func:`viptl.perception.selection.select_model` (part of its key)."""
 
 
 def _sha256(data: bytes) -> str:
@@ -247,7 +247,7 @@ class Artifacts:
     def _model_perception(self, seed: int) -> dict[str, Any]:
         """The perception settings of the model of ``seed``."""
         settings = _settings(self._perception)
-        if "seed" in settings or seed != 0:
+        if seed != int(settings.get("seed", 0)):
             settings["seed"] = int(seed)
         return settings
 

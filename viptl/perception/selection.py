@@ -23,6 +23,12 @@ import numpy as np
 
 from viptl.optimizers.keypoint_regressor import KeypointRegressor
 
+VALIDATION_FRACTION = 0.1
+"""The fraction of the robot play's episodes held out (the last ones), as the warm start's network holds out."""
+
+NETWORK_STEPS = 3000
+"""Adam steps of each candidate's keypoint->position network (the warm start's default)."""
+
 
 @dataclass(frozen=True)
 class Selection:
@@ -67,7 +73,7 @@ def held_out_split(episode: np.ndarray, validation_fraction: float) -> np.ndarra
 
 
 def position_error(keypoints: np.ndarray, ee_positions: np.ndarray, episode: np.ndarray,
-                   validation_fraction: float = 0.1, steps: int = 3000, seed: int = 0) -> float:
+                   validation_fraction: float = VALIDATION_FRACTION, steps: int = NETWORK_STEPS, seed: int = 0) -> float:
     """Held-out RMSE (m) of a keypoint->end-effector network trained on the other episodes.
 
     Args:
@@ -75,7 +81,7 @@ def position_error(keypoints: np.ndarray, ee_positions: np.ndarray, episode: np.
         ee_positions: (F, 3) the end effector's position at each frame, metres.
         episode: (F,) episode ids; the last ``validation_fraction`` of the episodes are held out.
         validation_fraction: see :func:`held_out_split`.
-        steps: Adam steps of the network (the warm start's default, 3000).
+        steps: Adam steps of the network.
         seed: the network's seed (the same for every candidate, so only the keypoints differ).
     """
     keypoints = np.asarray(keypoints)
@@ -91,7 +97,7 @@ def position_error(keypoints: np.ndarray, ee_positions: np.ndarray, episode: np.
 
 
 def select_model(seeds: Sequence[int], keypoints: Sequence[np.ndarray], ee_positions: np.ndarray, episode: np.ndarray,
-                 validation_fraction: float = 0.1, steps: int = 3000) -> Selection:
+                 validation_fraction: float = VALIDATION_FRACTION, steps: int = NETWORK_STEPS) -> Selection:
     """The candidate whose keypoints best predict held-out robot play (see the module docstring).
 
     Args:
