@@ -120,7 +120,7 @@ ImaginedTrajectoriesConfig = _schema(ImaginedTrajectories)
 _TrustRegionSettings = _schema(
     SeededTuRBO,
     partial=True,
-    runtime=(*_OPTIMIZER_RUNTIME, "seeds", "n_seed_samples", "seed_scale", "n_warm", "model", "acquisition"),
+    runtime=(*_OPTIMIZER_RUNTIME, "seeds", "n_seed_samples", "seed_scale", "n_warm", "model", "acquisition", "freeze_lengthscale"),
 )
 
 SCHEMAS: dict[str, dict[str, type]] = {

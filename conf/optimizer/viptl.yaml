@@ -5,7 +5,8 @@
 # regressed_seed, regressed_from), that skill shifted in phase (regressed_phases) and the best
 # candidates; then, in a box around the best
 # observation (grown on success, shrunk on failure, restarted around the next-best distinct
-# candidate when it collapses), the point whose keypoints a GP over every keypoint coordinate
+# candidate when it collapses; flat along a coordinate the GP sees no effect of,
+# freeze_lengthscale), the point whose keypoints a GP over every keypoint coordinate
 # predicts closest to the demo's.
 # See viptl/optimizers/viptl.py. The paper's GP-UCB search is optimizer=viptl_paper.
 defaults:

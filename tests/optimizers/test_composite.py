@@ -167,3 +167,90 @@ def test_between_refits_the_composite_model_keeps_its_hyperparameters():
     np.testing.assert_allclose(reused.lengthscale.numpy(), opt._composite_hyper["init_lengthscale"].numpy())
     assert reused.eta == pytest.approx(opt._composite_hyper["init_eta"])
     assert fitted.lengthscale.shape == reused.lengthscale.shape
+
+
+# ----------------------------------------------------------------------------- freeze_lengthscale
+BLIND = [6, 7]  # inputs no feature depends on
+
+
+def _blind_run(seed: int, n_trials: int = 25, model: str = "composite", freeze: float | None = 1.0, check=None):
+    """SeededTuRBO (mean acquisition) on value = -mean |sin(3 A x + b) - t| with A's columns BLIND zero: features
+    that bend within the box along every input they depend on (as keypoints do along a waypoint)."""
+    rng = np.random.default_rng(20 + seed)
+    a = rng.normal(size=(M, D))
+    a[:, BLIND] = 0.0
+    b = rng.normal(size=M)
+    f = lambda x: np.sin(3.0 * np.asarray(x) @ a.T + b)  # noqa: E731
+    x_star = rng.uniform(0.25, 0.75, D)
+    form = CompositeForm(target=f(x_star), offset=0.0, weight=1.0 / M)
+    seeds = np.clip(x_star + rng.normal(0, 0.2, (30, D)), 0, 1)
+    seeds = seeds[np.argsort(-form.value(f(seeds)))]
+    opt = SeededTuRBO(
+        bounds=np.stack([np.zeros(D), np.ones(D)]), seed=seed, seeds=seeds, n_warm=5, n_candidates=300,
+        model=model, objective_form=form, acquisition="mean", freeze_lengthscale=freeze,
+    )
+    for _ in range(n_trials):
+        length = opt.state.length
+        x = opt.ask()
+        if check is not None and opt.model is not None and not opt.in_initial_phase:
+            check(opt, x, length)
+        z = f(x)
+        opt.tell(x, float(form.value(z)), features=z)
+    return opt, form, f
+
+
+@functools.lru_cache(maxsize=None)
+def _recorded_run(seed: int, freeze: float | None = 1.0):
+    """A run of :func:`_blind_run` with, per trust-region proposal, what the region was built from
+    (the model's lengthscales, the length, the centre), the region, the frozen mask and the proposal."""
+    records = []
+
+    def record(opt, x, length):
+        records.append((opt.model.lengthscale.numpy().copy(), length, opt.last_tr_center.copy(), opt.last_tr_bounds.copy(),
+                        None if opt.last_frozen is None else opt.last_frozen.copy(), np.asarray(x).copy()))
+
+    opt, form, f = _blind_run(seed, freeze=freeze, check=record)
+    return opt, form, f, records
+
+
+def test_the_region_freezes_the_inputs_no_feature_depends_on():
+    """With the composite model, coordinates whose lengthscale exceeds 1 have no extent: every proposal
+    keeps the centre's value there; the others span TuRBO's region, weighted over every coordinate.
+    The ignored inputs are frozen in most proposals (once frozen, new trials tell the model nothing
+    of them and their lengthscales drift back with the prior), the others in few, and the ignored
+    inputs move far less than in TuRBO's region."""
+    opt, _, _, records = _recorded_run(0)
+    assert len(records) == 20
+    for ls, length, centre, bounds, frozen, x in records:
+        half = 0.5 * length * ls / np.exp(np.log(ls).mean())
+        half[ls > 1.0] = 0.0
+        np.testing.assert_array_equal(frozen, ls > 1.0)
+        np.testing.assert_allclose(bounds[0], np.clip(centre - half, 0, 1), atol=1e-12)
+        np.testing.assert_allclose(bounds[1], np.clip(centre + half, 0, 1), atol=1e-12)
+        np.testing.assert_allclose(x[frozen], centre[frozen], atol=1e-12)
+    seen = np.array([r[4] for r in records])
+    assert np.all(seen[:, BLIND].mean(axis=0) >= 0.6)
+    assert np.all(seen[:, [i for i in range(D) if i not in BLIND]].mean(axis=0) <= 0.2)
+    assert opt.describe()["frozen_coordinates"] == [int(i) for i in np.flatnonzero(opt.last_frozen)]
+    plain = _recorded_run(0, None)[0]
+    assert np.all(np.ptp(opt.X[5:, BLIND], axis=0) < np.ptp(plain.X[5:, BLIND], axis=0))
+
+
+def test_without_the_option_or_with_a_scalar_model_nothing_is_frozen():
+    plain = _recorded_run(0, None)[0]
+    assert plain.last_frozen is None and "frozen_coordinates" not in plain.describe()
+    scalar, _, _ = _blind_run(0, n_trials=8, model="scalar")
+    assert scalar.model is not None and scalar.last_frozen is None  # a scalar GP's lengthscales are mostly its prior's
+
+
+def test_freezing_is_deterministic_by_seed_and_beats_random_search():
+    recorded, form, f, _ = _recorded_run(0)
+    again, _, _ = _blind_run(0)
+    np.testing.assert_array_equal(recorded.X, again.X)
+    other, _, _ = _blind_run(1, n_trials=8)
+    assert not np.allclose(other.X[-1], again.X[7])
+    rs = RandomSearch(bounds=recorded.bounds, seed=0)
+    for _ in range(25):
+        x = rs.ask()
+        rs.tell(x, float(form.value(f(x))))
+    assert recorded.best[1] > rs.best[1] and recorded.best[1] > recorded.Y[:5].max()

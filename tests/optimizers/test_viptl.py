@@ -329,3 +329,16 @@ def test_candidate_points_spread_the_parameters_play_says_nothing_about():
     # Without trailing parameters the points are the waypoints.
     _, plain = candidate_points(bounds[:, :9], ready, ImaginedTrajectories(), 0, "viptl")
     np.testing.assert_array_equal(plain, ready.waypoints.reshape(12, 9))
+
+
+
+def test_viptl_freezes_what_its_model_does_not_see_by_default():
+    """optimizer=viptl's trust region freezes coordinates of lengthscale > 1 (composite model;
+    tests/optimizers/test_composite.py tests the rule); None restores TuRBO's region."""
+    assert _viptl(0).freeze_lengthscale == 1.0
+    plain = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=random_walk_play(), imagined=SMALL_IMAGINED, n_warm=4,
+                           regressor_steps=200, regressed_phases=[], freeze_lengthscale=None)
+    assert plain.freeze_lengthscale is None
+    with pytest.raises(ValueError, match="freeze_lengthscale"):
+        ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=random_walk_play(), imagined=SMALL_IMAGINED, n_warm=4,
+                       regressor_steps=200, regressed_phases=[], freeze_lengthscale=0.0)

@@ -45,7 +45,16 @@ warning.
 
 All lengths are in unit-cube coordinates (a fraction of each parameter's range): the trust
 region's box is ``centre +- length * w / 2`` with ``w`` the GP's ARD lengthscales normalised to
-geometric mean 1, clipped to the cube.
+geometric mean 1, clipped to the cube. With the composite model and ``freeze_lengthscale``, a
+coordinate whose lengthscale exceeds it has no extent: the step keeps the centre's value there.
+Above 1 (unit cube) the kernel still correlates the coordinate's two ends by more than
+exp(-1/2): no feature responds to it across its whole range, so a move along it follows noise,
+and it is the region's widest side. So a parameter the objective does not see (the rope's
+heights under a top-down camera: lengthscales 1.3-7, against 0.2-0.9 for the plane's) stays where
+the warm start put it instead of drifting across the box. The composite model's lengthscales are
+fitted to the N_s x K x 2 features of every trial; a scalar GP's, from tens of values in 21
+dimensions, are mostly its prior's (above 1 for 13-16 of the 21 coordinates of a test problem
+that ignores 7 of them), so its region stays TuRBO's.
 """
 
 from __future__ import annotations
@@ -113,6 +122,9 @@ class SeededTuRBO(TuRBO):
         model: "scalar" (a GP on the value) or "composite" (a GP on the objective's features,
             composed into the value through ``objective_form``; see the module doc).
         objective_form: the objective's :class:`CompositeForm` (given by the experiment), or None.
+        freeze_lengthscale: with the composite model, a coordinate whose fitted lengthscale (unit
+            cube) exceeds this, > 0, gets a trust region of no extent: the proposal keeps the
+            centre's value there (see the module doc). None (default): TuRBO's region.
 
     Raises:
         ValueError: on invalid arguments; the message names the argument and value.
@@ -137,6 +149,7 @@ class SeededTuRBO(TuRBO):
         refit_every: int = 1,
         model: str = "scalar",
         objective_form: CompositeForm | None = None,
+        freeze_lengthscale: float | None = None,
     ) -> None:
         n_warm = integer("n_warm", n_warm, 1)
         super().__init__(
@@ -145,6 +158,8 @@ class SeededTuRBO(TuRBO):
             failure_tolerance=integer("failure_tolerance", failure_tolerance, 1), n_candidates=n_candidates,
             refit_every=refit_every,
         )
+        self.freeze_lengthscale = None if freeze_lengthscale is None else real("freeze_lengthscale", freeze_lengthscale, 0.0, strict=True)
+        self.last_frozen: np.ndarray | None = None  # bool (d,): the coordinates the last region froze
         self.seeds = validate_points(seeds, self.bounds, "seeds")
         if n_warm > len(self.seeds):
             raise ValueError(f"n_warm ({n_warm}) cannot exceed the number of seeds ({len(self.seeds)}); lower n_warm.")
@@ -257,6 +272,18 @@ class SeededTuRBO(TuRBO):
             self._n_at_last_fit = self.n_observed
         return model
 
+    def trust_region(self, model: SingleTaskGP | CompositeGP, center: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """TuRBO's lengthscale-weighted region (weights over every coordinate), with ``lb = ub = center``
+        where the composite model's lengthscale exceeds ``freeze_lengthscale`` (:attr:`last_frozen`)."""
+        low, high = super().trust_region(model, center)
+        if self.freeze_lengthscale is None or not isinstance(model, CompositeGP):
+            self.last_frozen = None
+            return low, high
+        frozen = self.lengthscales(model) > self.freeze_lengthscale
+        self.last_frozen = frozen.numpy().copy()
+        center = center.to(DTYPE)
+        return torch.where(frozen, center, low), torch.where(frozen, center, high)
+
     def lengthscales(self, model: SingleTaskGP | CompositeGP) -> torch.Tensor:
         if isinstance(model, CompositeGP):
             return model.lengthscale.clone()
@@ -337,7 +364,8 @@ class SeededTuRBO(TuRBO):
 
     def describe(self) -> dict[str, Any]:
         """The trust region's state, for the run's summary."""
+        frozen = {} if self.last_frozen is None else {"frozen_coordinates": [int(i) for i in np.flatnonzero(self.last_frozen)]}
         return {
-            "restarts": self.n_restarts, "length": float(self.state.length), "restart_seeds": list(self.restart_seeds),
-            "model": self.model_kind, "acquisition": self.acquisition,
+            **super().describe(), "restart_seeds": list(self.restart_seeds), "model": self.model_kind, "acquisition": self.acquisition,
+            **frozen,
         }

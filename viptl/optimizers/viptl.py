@@ -18,7 +18,10 @@ candidates):
 2. Then a trust region: a box in the unit cube of the search bounds, of side ``length`` scaled
    per coordinate by the model's ARD lengthscales (geometric mean 1), centred on the best
    observation of the current restart; the first one has side ``length_init`` around the best
-   warm trial.
+   warm trial. A coordinate whose lengthscale exceeds ``freeze_lengthscale`` (default 1: the
+   model sees next to no effect of it across its whole range) has no extent and keeps the
+   centre's value: the rope's heights, which its top-down camera does not see, stay the warm
+   start's instead of drifting where the objective cannot tell.
 3. The model (``model="composite"``, default): the objective is an L1 distance between the
    execution's features and the demo's (the N_s x K keypoint coordinates; the oracle's path), so
    a GP with one shared RBF-ARD + linear kernel models all m features
@@ -142,6 +145,14 @@ class ViPTLOptimizer(SeededTuRBO):
             stirring's regressed skills: +0.025 to +0.05 of a period scored 0.06-0.10 higher, and the
             keypoint objective ranked the shifts as the score did). [] tries none; with fewer than
             ``1 + len(regressed_phases)`` warm trials, the first ``n_warm - 1`` of them.
+        freeze_lengthscale: with the composite model, coordinates whose fitted lengthscale (unit
+            cube) exceeds this keep the centre's value in the trust region (:class:`SeededTuRBO`;
+            None: TuRBO's rule, every coordinate spans its side). Default 1: under a top-down camera the rope's
+            heights fit lengthscales of 1.3-7 (the plane's 0.2-0.9), so the ARD-shaped region was
+            widest along them and the steps drifted in height where the objective cannot tell.
+            Measured (keypoint objective, 5 runs per task, trials 10 / 25 / 50): the rope 0.812 /
+            0.811 / 0.810 -> 0.812 / 0.837 / 0.839, wiping 0.935 / 0.917 / 0.933 -> 0.935 / 0.936 /
+            0.948, stirring 0.897 / 0.888 / 0.884 -> 0.897 / 0.898 / 0.885.
         **search: the trust region's settings, as for :class:`SeededTuRBO` (``length_init``,
             ``length_min``, ``length_max``, ``success_tolerance``, ``failure_tolerance``,
             ``n_candidates``, ``beta``, ``refit_every``).
@@ -172,6 +183,7 @@ class ViPTLOptimizer(SeededTuRBO):
         regressed_align: bool = False,
         extra_segment_steps: Sequence[int] = (),
         regressed_phases: Sequence[float] = (0.025, -0.025, 0.05, -0.05),
+        freeze_lengthscale: float | None = 1.0,
         **search: Any,
     ) -> None:
         imagined = imagined or ImaginedTrajectories()
@@ -223,7 +235,8 @@ class ViPTLOptimizer(SeededTuRBO):
             self.regressed = {**direct.describe(), "phases": phases}
         super().__init__(
             bounds=bounds, seed=seed, seeds=seeds, n_warm=n_warm, n_seed_samples=n_pool_candidates,
-            seed_scale=candidate_scale, objective_form=objective_form, model=model, acquisition=acquisition, **search,
+            seed_scale=candidate_scale, objective_form=objective_form, model=model, acquisition=acquisition,
+            freeze_lengthscale=freeze_lengthscale, **search,
         )
 
     def warm_trials_per_scale(self) -> list[int]:
