@@ -73,22 +73,31 @@ def test_composite_model_validation():
         CompositeForm(target=np.zeros(3), offset=0.0, weight=0.0)
 
 
+def _seeded_run(f, rng, seed: int, n_trials: int, check=None, **options):
+    """SeededTuRBO on value = -mean |f(x) - f(x*)| (m = M features), x* drawn from ``rng`` in [0.25, 0.75]^D,
+    seeded by 30 perturbations of it ranked by value; ``check(opt, x, length)`` sees every
+    trust-region proposal ``x`` and the side ``length`` its region was built with."""
+    x_star = rng.uniform(0.25, 0.75, D)
+    form = CompositeForm(target=f(x_star), offset=0.0, weight=1.0 / M)
+    seeds = np.clip(x_star + rng.normal(0, 0.2, (30, D)), 0, 1)
+    seeds = seeds[np.argsort(-form.value(f(seeds)))]
+    opt = SeededTuRBO(bounds=np.stack([np.zeros(D), np.ones(D)]), seed=seed, seeds=seeds, n_warm=5, n_candidates=300,
+                      objective_form=form, **options)
+    for _ in range(n_trials):
+        length, in_region = opt.state.length, not opt.in_initial_phase
+        x = opt.ask()
+        if check is not None and in_region:
+            check(opt, x, length)
+        z = f(x)
+        opt.tell(x, float(form.value(z)), features=z)
+    return opt, form
+
+
 def _composite_run(model: str, seed: int, n_trials: int = 25, acquisition: str = "thompson"):
-    """SeededTuRBO on value = -mean |A x + b - t|, seeded by perturbations of x*, for ``model``."""
+    """SeededTuRBO on value = -mean |tanh(0.3 (A x + b)) - t|, seeded by perturbations of x*, for ``model``."""
     f, rng = _linear_problem(10 + seed)
     f_nl = lambda x: np.tanh(0.3 * f(x))  # noqa: E731
-    x_star = rng.uniform(0.25, 0.75, D)
-    form = CompositeForm(target=f_nl(x_star), offset=0.0, weight=1.0 / M)
-    seeds = np.clip(x_star + rng.normal(0, 0.2, (30, D)), 0, 1)
-    seeds = seeds[np.argsort(-form.value(f_nl(seeds)))]
-    opt = SeededTuRBO(
-        bounds=np.stack([np.zeros(D), np.ones(D)]), seed=seed, seeds=seeds, n_warm=5, n_candidates=300,
-        model=model, objective_form=form, acquisition=acquisition,
-    )
-    for _ in range(n_trials):
-        x = opt.ask()
-        z = f_nl(x)
-        opt.tell(x, float(form.value(z)), features=z)
+    opt, form = _seeded_run(f_nl, rng, seed, n_trials, model=model, acquisition=acquisition)
     return opt, form, f_nl
 
 
@@ -181,21 +190,7 @@ def _blind_run(seed: int, n_trials: int = 25, model: str = "composite", freeze: 
     a[:, BLIND] = 0.0
     b = rng.normal(size=M)
     f = lambda x: np.sin(3.0 * np.asarray(x) @ a.T + b)  # noqa: E731
-    x_star = rng.uniform(0.25, 0.75, D)
-    form = CompositeForm(target=f(x_star), offset=0.0, weight=1.0 / M)
-    seeds = np.clip(x_star + rng.normal(0, 0.2, (30, D)), 0, 1)
-    seeds = seeds[np.argsort(-form.value(f(seeds)))]
-    opt = SeededTuRBO(
-        bounds=np.stack([np.zeros(D), np.ones(D)]), seed=seed, seeds=seeds, n_warm=5, n_candidates=300,
-        model=model, objective_form=form, acquisition="mean", freeze_lengthscale=freeze,
-    )
-    for _ in range(n_trials):
-        length = opt.state.length
-        x = opt.ask()
-        if check is not None and opt.model is not None and not opt.in_initial_phase:
-            check(opt, x, length)
-        z = f(x)
-        opt.tell(x, float(form.value(z)), features=z)
+    opt, form = _seeded_run(f, rng, seed, n_trials, check, model=model, acquisition="mean", freeze_lengthscale=freeze)
     return opt, form, f
 
 
