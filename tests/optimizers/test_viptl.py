@@ -339,6 +339,5 @@ def test_viptl_freezes_what_its_model_does_not_see_by_default():
     plain = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=random_walk_play(), imagined=SMALL_IMAGINED, n_warm=4,
                            regressor_steps=200, regressed_phases=[], freeze_lengthscale=None)
     assert plain.freeze_lengthscale is None
-    with pytest.raises(ValueError, match="freeze_lengthscale"):
-        ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=random_walk_play(), imagined=SMALL_IMAGINED, n_warm=4,
-                       regressor_steps=200, regressed_phases=[], freeze_lengthscale=0.0)
+    with pytest.raises(ValueError, match=r"optimizer.freeze_lengthscale must be > 0, got 0.0"):  # before any warm-start work
+        ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=None, freeze_lengthscale=0.0)

@@ -76,7 +76,7 @@ from typing import Any
 import numpy as np
 
 from viptl.objectives.base import CompositeForm
-from viptl.checks import integer
+from viptl.checks import integer, real
 from viptl.optimizers.direct import DirectImitation
 from viptl.optimizers.imagined import ImaginedCandidates, ImaginedTrajectories, WarmStartData, candidate_points
 from viptl.optimizers.seeded_turbo import SeededTuRBO
@@ -192,6 +192,8 @@ class ViPTLOptimizer(SeededTuRBO):
         phases = [float(d) for d in regressed_phases]
         if not all(np.isfinite(d) and 0.0 < abs(d) < 0.5 for d in phases):  # before the warm start's work
             raise ValueError(f"optimizer.regressed_phases must be phase shifts in periods, 0 < |d| < 0.5, got {phases}.")
+        if freeze_lengthscale is not None:  # before the warm start's work
+            freeze_lengthscale = real("optimizer.freeze_lengthscale", freeze_lengthscale, 0.0, strict=True)
         if regressed_from not in DirectImitation.SOURCES:
             raise ValueError(f"optimizer.regressed_from must be one of {list(DirectImitation.SOURCES)}, got {regressed_from!r}.")
         if regressed_align and regressed_from != "clip":
