@@ -331,7 +331,6 @@ def test_candidate_points_spread_the_parameters_play_says_nothing_about():
     np.testing.assert_array_equal(plain, ready.waypoints.reshape(12, 9))
 
 
-
 def test_viptl_freezes_what_its_model_does_not_see_by_default():
     """optimizer=viptl's trust region freezes coordinates of lengthscale > 1 (composite model;
     tests/optimizers/test_composite.py tests the rule); None restores TuRBO's region."""

@@ -147,9 +147,10 @@ class ViPTLOptimizer(SeededTuRBO):
             ``1 + len(regressed_phases)`` warm trials, the first ``n_warm - 1`` of them.
         freeze_lengthscale: with the composite model, coordinates whose fitted lengthscale (unit
             cube) exceeds this keep the centre's value in the trust region (:class:`SeededTuRBO`;
-            None: TuRBO's rule, every coordinate spans its side). Default 1: under a top-down camera the rope's
-            heights fit lengthscales of 1.3-7 (the plane's 0.2-0.9), so the ARD-shaped region was
-            widest along them and the steps drifted in height where the objective cannot tell.
+            None: TuRBO's rule, every coordinate spans its side). Default 1: under a top-down
+            camera the rope's heights fit lengthscales of 1.3-7 (the plane's 0.2-0.9), so the
+            ARD-shaped region was widest along them and the steps drifted in height where the
+            objective cannot tell.
             Measured (keypoint objective, 5 runs per task, trials 10 / 25 / 50): the rope 0.812 /
             0.811 / 0.810 -> 0.812 / 0.837 / 0.839, wiping 0.935 / 0.917 / 0.933 -> 0.935 / 0.936 /
             0.948, stirring 0.897 / 0.888 / 0.884 -> 0.897 / 0.898 / 0.885.
