@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import os
 import tempfile
 from pathlib import Path
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 
 from viptl.config import register_configs
@@ -64,6 +66,12 @@ def compose_config(overrides: list[str] | tuple[str, ...] = (), cache_dir: str |
 
 
 _SESSION_CACHE = Path(tempfile.mkdtemp(prefix="viptl-test-cache-"))
+
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # One pytest-xdist worker per core (the README's `pytest -n auto`): torch's own thread pool in
+    # each would only oversubscribe the cores. Measured on 2 cores: the suite took 15.7 min in one
+    # process, 13.0 min on two workers with torch's default threads, 6.0 min with one thread each.
+    torch.set_num_threads(1)
 
 
 @pytest.fixture
