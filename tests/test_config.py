@@ -140,6 +140,22 @@ def test_bad_overrides_fail_at_composition(override, error):
         compose_config([override])
 
 
+@pytest.mark.parametrize("task,approach", [("wiping", 0.0), ("rope", 0.25), ("stirring", 0.0)])
+def test_the_policy_starts_skills_as_the_task_says_unless_overridden(task, approach):
+    """policy.approach defaults to task.approach (the rope's held end is dragged by an unrecorded move)."""
+    cfg = compose_config([f"task={task}"])
+    assert instantiate(cfg.task).approach == approach
+    assert cfg.policy.approach == approach
+    assert instantiate(cfg.policy)(n_waypoints=5, n_periods=2, period_s=2.0).approach == approach
+    assert compose_config([f"task={task}", "task.approach=0.5"]).policy.approach == 0.5
+    assert compose_config([f"task={task}", "policy.approach=0.1"]).policy.approach == 0.1
+
+
+def test_a_negative_task_approach_is_refused_by_name():
+    with pytest.raises(Exception, match=r"task.approach must be a number of periods >= 0, got -1"):
+        instantiate(compose_config(["task=rope", "task.approach=-1"]).task)
+
+
 def test_typed_fields_reject_wrong_types_after_composition():
     cfg = compose_config([])
     with pytest.raises(ValidationError):

@@ -237,6 +237,8 @@ def test_the_rope_turbo_sweep_of_the_issue_runs_as_written(tmp_path):
     for name in folders:
         summary = json.loads((tmp_path / name / "summary.json").read_text())
         assert summary["optimizer"] == "TuRBO" and summary["task"] == "rope" and summary["trials"] == 2
+        # The rope's skills start at home (task.approach, the default of policy.approach).
+        assert RhythmicSkill.load(tmp_path / name / "best_policy.npz").approach >= 0.25
 
 
 @pytest.mark.parametrize("objective", ["keypoint", "trajectory"])

@@ -137,6 +137,11 @@ class Task(abc.ABC):
         home: (3,) end-effector start position in metres; every episode starts here.
         play_region: box (metres) where task-agnostic random play moves the end effector: where
             the objects are, so that play interacts with them. Defaults to ``waypoint_bounds``.
+        approach: periods (>= 0) over which this task's skills blend from ``home`` onto their
+            motion: the default of ``policy.approach`` (``conf/policy/rdmp.yaml`` reads it as
+            ``${task.approach}``; :class:`viptl.policy.rhythmic.RhythmicPolicy`). 0 starts a
+            skill on its first position, the backend moving the end effector there from home
+            before t = 0, unrecorded and unscored.
     """
 
     name: str = "task"
@@ -152,6 +157,7 @@ class Task(abc.ABC):
         waypoint_bounds: Box,
         home: np.ndarray,
         play_region: Box | None = None,
+        approach: float = 0.0,
     ) -> None:
         if n_waypoints < 3:
             raise ValueError(f"A rhythmic policy needs at least 3 waypoints per period, got n_waypoints={n_waypoints}.")
@@ -159,6 +165,8 @@ class Task(abc.ABC):
             raise ValueError(f"n_periods must be >= 1, got {n_periods}.")
         if period_s <= 0:
             raise ValueError(f"period_s must be positive (seconds), got {period_s}.")
+        if not (np.isfinite(approach) and approach >= 0):
+            raise ValueError(f"task.approach must be a number of periods >= 0, got {approach}.")
         home = np.asarray(home, dtype=float)
         if not workspace.contains(waypoint_bounds.low) or not workspace.contains(waypoint_bounds.high):
             raise ValueError("The waypoint bounds must lie inside the workspace box.")
@@ -170,6 +178,7 @@ class Task(abc.ABC):
         self.workspace = workspace
         self.waypoint_bounds = waypoint_bounds
         self.home = home
+        self.approach = float(approach)
         self.play_region = waypoint_bounds if play_region is None else play_region
         if not workspace.contains(self.play_region.low) or not workspace.contains(self.play_region.high):
             raise ValueError("The play region must lie inside the workspace box.")

@@ -141,6 +141,14 @@ class RopeTask(Task):
             ``camera_distance`` from its target, and the hand's height shows in the frames.
             60 (with the marked tip) was measured worse: first trials 0.50-0.53 against 0.73-0.75.
         camera_distance: distance of the camera from its target, m.
+        approach: periods over which a skill blends from home onto its motion, the default of
+            ``policy.approach`` (:class:`~viptl.tasks.base.Task`). The end effector holds the
+            rope, so the move from home to a skill's first position, which the backend makes
+            before t = 0 without one, drags the rope unrecorded, and the objective then reads
+            its effect with none of its cause. A quarter period: measured (5 viptl runs each,
+            trial 50) 0.853 against 0.839, and on seven held-out runs (seeds 3-7, demo seeds 3
+            and 4, another keypoint model) 0.848 against 0.832, the first trial higher in all
+            seven (README, *What limits the targets*).
     """
 
     name = "rope"
@@ -176,6 +184,7 @@ class RopeTask(Task):
         camera_fovy: float = 42.0,
         camera_elevation: float = 90.0,
         camera_distance: float = 0.9,
+        approach: float = 0.25,
     ) -> None:
         lengths = {
             "circle_radius": circle_radius,
@@ -257,6 +266,7 @@ class RopeTask(Task):
             waypoint_bounds=Box(np.array(waypoint_low), np.array(waypoint_high)),
             home=home,
             play_region=Box(np.array(play_low), np.array(play_high)),
+            approach=approach,
         )
         if not np.all(self.waypoint_bounds.contains(self.exemplary_trajectory(0.01).positions)):
             raise ValueError("The waypoint bounds must contain the exemplary circles around the spool.")

@@ -222,6 +222,9 @@ class StirringTask(Task):
         camera_distance: distance of the camera from its target, metres.
         camera_target_xy: (x, y) on the table the camera looks at, metres.
         camera_fovy: the camera's vertical field of view, degrees.
+        approach: periods over which a skill blends from home onto its motion, the default of
+            ``policy.approach`` (:class:`~viptl.tasks.base.Task`). 0: a quarter period gave 0.904
+            at trial 50 against 0.885, within the runs' spread (5 runs; README).
 
     The default boxes fit the default tray, grains and spoon; the constructor refuses boxes that
     would let the spoon head reach the walls, the floor or above the wall tops, and names the
@@ -254,6 +257,7 @@ class StirringTask(Task):
         camera_distance: float = 1.2,
         camera_target_xy: tuple[float, float] = (0.0, -0.03),
         camera_fovy: float = 17.0,
+        approach: float = 0.0,
     ) -> None:
         if not 0 < camera_elevation <= 90:
             raise ValueError(f"camera_elevation must lie in (0, 90] degrees, got {camera_elevation}.")
@@ -304,6 +308,7 @@ class StirringTask(Task):
             waypoint_bounds=Box(np.array(waypoint_low), np.array(waypoint_high)),
             home=home,
             play_region=Box(np.array(play_low), np.array(play_high)),
+            approach=approach,
         )
         circles = self.exemplary_motion(np.linspace(0.0, 2 * self.period_s, 400))
         if not np.all(self.waypoint_bounds.contains(circles)):

@@ -35,6 +35,9 @@ class WipingTask(Task):
         waypoint_low, waypoint_high: corners of the box each waypoint is searched in, metres.
         play_low, play_high: corners of the box random play moves in, metres: over the table,
             low enough to keep the cloth in contact (lifted higher, a limp cloth bunches up).
+        approach: periods over which a skill blends from home onto its motion, the default of
+            ``policy.approach`` (:class:`~viptl.tasks.base.Task`). 0: measured with a quarter
+            period, viptl scored 0.917 at trial 50 against 0.948 (5 runs; README).
     """
 
     name = "wiping"
@@ -58,6 +61,7 @@ class WipingTask(Task):
         waypoint_high: tuple[float, float, float] = (0.2, 0.2, 0.5),
         play_low: tuple[float, float, float] = (-0.2, -0.2, 0.42),
         play_high: tuple[float, float, float] = (0.2, 0.2, 0.46),
+        approach: float = 0.0,
     ) -> None:
         if cloth_count < 3 or cloth_count % 2 == 0:
             raise ValueError(f"cloth_count must be odd and >= 3 so the cloth has a centre vertex, got {cloth_count}.")
@@ -75,6 +79,7 @@ class WipingTask(Task):
             waypoint_bounds=Box(np.array(waypoint_low), np.array(waypoint_high)),
             home=home,
             play_region=Box(np.array(play_low), np.array(play_high)),
+            approach=approach,
         )
 
     # ----------------------------------------------------------------------------------- scene
