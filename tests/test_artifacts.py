@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 from hydra.utils import instantiate
 
 from tests.conftest import TINY_BASE, compose_config
@@ -109,6 +110,7 @@ def test_trained_once_then_reused(env, first):
     assert json.loads((env.root / "keypoints" / f"{key}.json").read_text())["spec"] == json.loads(json.dumps(spec))
     report = json.loads((env.root / "keypoints" / f"{key}.training.json").read_text())
     assert report["steps"] == 3 and np.isfinite(report["first_loss"]) and np.isfinite(report["final_loss"])
+    assert report["threads"] == 1 and report["device"] == "cpu" and report["torch"] == torch.__version__
     assert len(list((env.root / "play").glob("*.npz"))) == 2  # the human's and the robot's play, cached too
     assert isinstance(detector, KeypointDetector)
     assert detector.image_size == 16 and detector.n_keypoints == cfg.perception.n_keypoints == 6
@@ -190,7 +192,6 @@ DEPENDENCIES = [
     ("objective.samples_per_period=4", set()),
     ("policy.n_basis=20", set()),
     ("periodicity.min_periods=3", set()),
-    ("perception.threads=2", set()),
     ("backend.render=false", set()),
     ("task.n_periods=3", set()),  # the demo's own periods are set (demo.n_periods=2 in BASE)
     # The demonstrator's motion: only the demo.
@@ -207,6 +208,7 @@ DEPENDENCIES = [
     ("perception.n_keypoints=3", MODEL_AND_DOWN),
     ("perception.seed=2", MODEL_AND_DOWN),
     ("perception.embodiments=[robot]", MODEL_AND_DOWN),
+    ("perception.threads=2", MODEL_AND_DOWN),  # another thread count's round-off: another draw of the model
     # The scene and the simulator: everything.
     ("task.cloth_size=0.18", ALL),
     ("task.stroke_amplitude=0.1", ALL),  # the cloth lies under the stroke's start
@@ -295,7 +297,8 @@ def test_scene_fields_added_later_enter_the_hash_only_when_set():
     assert scene_identity(RopeTask(rope_tip_length=0.3))["scene_sha256"] != marked["scene_sha256"]
 
 
-@pytest.mark.parametrize(("key", "unset", "value"), [("occluders", 0.0, 0.5), ("blank_agents", "none", "background")])
+@pytest.mark.parametrize(("key", "unset", "value"),
+                         [("occluders", 0.0, 0.5), ("blank_agents", "none", "background"), ("threads", 1, 2)])
 def test_perception_settings_added_later_enter_the_model_key_only_when_set(tmp_path, key, unset, value):
     """A perception setting added after models were cached keys the model as before while unset; set, another."""
     keys = {}

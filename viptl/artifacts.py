@@ -19,9 +19,10 @@ not as the task's config, so a task setting that only the trials use (``n_period
 ``n_waypoints``, the waypoint box) never rebuilds play data or a keypoint model; the demo's key
 holds the hand's reference trajectory itself, so a task setting changes the demo exactly when
 it changes what the demonstrator does. Settings that change how fast an artefact is made, not
-what it is (``perception.threads``, ``perception.device``), are left out: the device changes how
-fast, not which model is trained, up to float round-off, so a model trained on a GPU is reused on
-a CPU. The imagined warm-start candidates are not cached: the optimizer stitches them from the
+what it is, are left out: ``perception.device`` (another device trains another draw of the same
+model, through its round-off, and a model trained on a GPU is reused on a CPU). The training's
+thread count, ``perception.threads``, is pinned to 1 by default and enters the key when set
+otherwise, since the round-off of another count is another draw too. The imagined warm-start candidates are not cached: the optimizer stitches them from the
 cached play keypoints at the start of a run.
 
 Components receive the :class:`Artifacts` of their run (or the artefacts themselves), never
@@ -43,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig, OmegaConf
 
@@ -62,10 +64,10 @@ DEMO_FORMAT = 2
 BACKEND_RUNTIME_KEYS = ("embodiment", "render")
 """Backend settings each artefact sets itself (who acts, whether frames are drawn): not part of any key."""
 
-PERCEPTION_RUNTIME_KEYS = ("threads", "device")
-"""Perception settings that change how fast a model trains, not what it learns."""
+PERCEPTION_RUNTIME_KEYS = ("device",)
+"""Perception settings that change how fast a model trains and its round-off, not what it learns."""
 
-_PERCEPTION_KEYS_HASHED_WHEN_SET = {"occluders": 0.0, "blank_agents": "none"}
+_PERCEPTION_KEYS_HASHED_WHEN_SET = {"occluders": 0.0, "blank_agents": "none", "threads": 1}
 """Perception settings added after models were cached, with their unset values (see :func:`_without_unset`)."""
 
 _PERCEPTION_SELECTION_KEYS = ("candidates",)
@@ -386,7 +388,8 @@ class Artifacts:
             detector, report = training.train(play)
             detector.save(tmp)
             report_path.write_text(json.dumps(
-                {"seconds": report.seconds, "steps": report.steps, "first_loss": report.first_loss, "final_loss": report.final_loss},
+                {"seconds": report.seconds, "steps": report.steps, "first_loss": report.first_loss, "final_loss": report.final_loss,
+                 "threads": report.threads, "device": str(training.torch_device), "torch": torch.__version__},
                 indent=2,
             ))
             log.info("keypoint model: trained in %.0f s, loss %.5f -> %.5f", report.seconds, report.first_loss, report.final_loss)

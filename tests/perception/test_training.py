@@ -205,6 +205,8 @@ def test_resize_frames_shapes():
         ({"embodiments": ["human", "cat"]}, r"non-empty subset of \['human', 'robot'\]"),
         ({"embodiments": []}, "non-empty subset"),
         ({"embodiments": "human"}, "non-empty subset"),  # a string is not a list of embodiments
+        ({"threads": 0}, "perception.threads must be an integer >= 1"),
+        ({"threads": 1.5}, "perception.threads must be an integer >= 1"),
     ],
 )
 def test_training_config_errors(kwargs, message):
@@ -300,6 +302,24 @@ def test_training_is_seeded(synthetic_play):
 
     np.testing.assert_array_equal(losses(0), losses(0))
     assert not np.allclose(losses(0), losses(1))
+
+
+def test_training_pins_its_thread_count_whatever_torch_was_set_to(synthetic_play):
+    """The default (one thread) trains the same weights whatever the process's torch threads."""
+
+    def weights(ambient: int):
+        previous = torch.get_num_threads()
+        torch.set_num_threads(ambient)
+        try:
+            training = TransporterTraining(n_keypoints=2, image_size=16, steps=3, batch_size=4, embodiments=["human"])
+            detector, report = training.train([synthetic_play], progress=False)
+        finally:
+            torch.set_num_threads(previous)
+        assert report.threads == 1
+        return torch.cat([p.detach().flatten() for p in detector.model.parameters()])
+
+    assert TransporterTraining().threads == 1
+    assert torch.equal(weights(1), weights(2))
 
 
 # ---------------------------------------------------------------------------------- save / load

@@ -41,6 +41,7 @@ class TrainingReport:
     first_loss: float
     final_loss: float
     losses: np.ndarray  # (steps,) masked reconstruction loss per step
+    threads: int = 1  # torch CPU threads it trained with
 
 
 class FramePairSampler:
@@ -147,12 +148,19 @@ class TransporterTraining:
         human_masks: where the human play's hand masks come from: "recorded" (the video's own,
             as in simulation), "skin" or "mediapipe" (see :mod:`viptl.perception.masks`).
         hand_model_path: the MediaPipe hand landmarker ``.task`` file for ``human_masks="mediapipe"``.
-        threads: torch CPU threads while training (None: torch's default).
+        threads: torch CPU threads while training (default 1; None: torch's default, one per
+            core). The weights depend on it: torch's CPU kernels split their sums by thread, and
+            over the training's steps the round-off grows into another draw of the model (30 steps
+            on the rope's play: identical weights at one thread twice, up to 0.012 apart at one
+            against two), so pinned the model is a function of its settings and the CPU, whatever
+            the machine's cores or the run's ``threads``. Part of the model's cache key when not 1.
         device: where the model trains and later infers: "auto" (CUDA when
             ``torch.cuda.is_available()``, else the CPU), "cpu", "cuda", or a specific "cuda:N".
-            Asking for CUDA where torch reports none is an error here, at construction. The
-            device changes how fast the model trains, not which model (up to float round-off):
-            it is not part of the model's cache key, and the saved weights load on a CPU.
+            Asking for CUDA where torch reports none is an error here, at construction. Another
+            device trains another draw of the same model (its round-off, as for ``threads``);
+            it is not part of the model's cache key, so a model trained on a GPU is reused on a
+            CPU, and the saved weights load on a CPU. ``<model>.training.json`` in the cache
+            records the device and threads a model was trained with.
     """
 
     def __init__(
@@ -174,7 +182,7 @@ class TransporterTraining:
         candidates: int = 1,
         human_masks: str = "recorded",
         hand_model_path: str | None = None,
-        threads: int | None = None,
+        threads: int | None = 1,
         device: str = "auto",
     ) -> None:
         if image_size < 8 or image_size % 4:
@@ -220,7 +228,9 @@ class TransporterTraining:
         if int(candidates) != candidates or candidates < 1:
             raise ValueError(f"perception.candidates must be an integer >= 1 (keypoint models to choose from), got {candidates!r}.")
         self.candidates = int(candidates)
-        self.threads = threads
+        if threads is not None and (int(threads) != threads or threads < 1):
+            raise ValueError(f"perception.threads must be an integer >= 1 (torch CPU threads while training) or null, got {threads!r}.")
+        self.threads = None if threads is None else int(threads)
         self.device = device
         self.torch_device = resolve_device(device)  # validates; raises if CUDA is asked for and absent
 
@@ -314,5 +324,6 @@ class TransporterTraining:
             first_loss=float(losses[:window].mean()),
             final_loss=float(losses[-window:].mean()),
             losses=losses,
+            threads=torch.get_num_threads(),
         )
         return KeypointDetector(model, self.image_size, device=device, fill=sampler.fill), report
