@@ -145,10 +145,11 @@ class RopeTask(Task):
             ``policy.approach`` (:class:`~viptl.tasks.base.Task`). The end effector holds the
             rope, so the move from home to a skill's first position, which the backend makes
             before t = 0 without one, drags the rope unrecorded, and the objective then reads
-            its effect with none of its cause. A quarter period: measured (5 viptl runs each,
-            trial 50) 0.853 against 0.839, and on seven held-out runs (seeds 3-7, demo seeds 3
-            and 4, another keypoint model) 0.848 against 0.832, the first trial higher in all
-            seven (README, *What limits the targets*).
+            its effect with none of its cause. A quarter period: measured (viptl, trial 50)
+            0.853 against 0.839 over 5 runs, and on another draw of the keypoint model 0.852
+            against 0.841 over the same 5 and 0.848 against 0.832 over 7 held-out runs (seeds
+            3-7, demo seeds 3 and 4), the first trial higher in all seven (README, *What limits
+            the targets*).
     """
 
     name = "rope"
