@@ -22,8 +22,9 @@ it changes what the demonstrator does. Settings that change how fast an artefact
 what it is, are left out: ``perception.device`` (another device trains another draw of the same
 model, through its round-off, and a model trained on a GPU is reused on a CPU). The training's
 thread count, ``perception.threads``, is pinned to 1 by default and enters the key when set
-otherwise, since the round-off of another count is another draw too. The imagined warm-start candidates are not cached: the optimizer stitches them from the
-cached play keypoints at the start of a run.
+otherwise, since the round-off of another count is another draw too. The imagined warm-start
+candidates are not cached: the optimizer stitches them from the cached play keypoints at the
+start of a run.
 
 Components receive the :class:`Artifacts` of their run (or the artefacts themselves), never
 the whole config.
