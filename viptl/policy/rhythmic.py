@@ -32,18 +32,18 @@ so a search can move the spin-up without moving the cycle. The warp never raises
 ``[0, spin_up_max]``, after the onset when both are searched. The hidden exemplary motion is
 never read for it.
 
-Approach (``approach``, in periods; 0 by default, the paper's execution, and in the configs
-the task's ``task.approach``, a quarter period on the rope): where the skill starts. The robot
-stands at its start position (the task's home, :attr:`MotionLimits.start`) when a skill
-begins; with ``approach = 0`` the backend first moves it from there to the rDMP's first
-position, before t = 0 and unrecorded, and that move drags whatever the end effector holds
-(measured on the rope: the oracle search's kept skill starts 11.6 cm from home, and its first
-keypoints read 0.37 from the demo's, whose hand sets off from home, against 0.05 for the
-exemplary motion). With ``approach > 0`` the reference starts at rest at the start position itself and blends onto the
-rDMP's motion over ``approach`` periods: ``start + S(t / A) (y(t) - start)``, ``A = approach *
-period`` (C2, the quintic ease-in ``S`` below), so the move is part of the execution, seen by
-the objective and scored like the rest. The duration is unchanged; a blend too fast for the
-speed bound is lengthened (:meth:`RhythmicPolicy.fit`).
+Approach (``approach``, in periods; 0 by default, the paper's execution, and in the configs the
+task's ``task.approach``, a quarter period on the rope): where the skill starts. The robot
+stands at its start position (the task's home, :attr:`MotionLimits.start`) when a skill begins;
+with ``approach = 0`` the backend first moves it from there to the rDMP's first position,
+before t = 0 and unrecorded, and that move drags whatever the end effector holds (measured on
+the rope: the oracle search's kept skill starts 11.6 cm from home, and its first keypoints read
+0.37 from the demo's, whose hand sets off from home, against 0.05 for the exemplary motion).
+With ``approach > 0`` the reference starts at rest at the start position itself and blends onto
+the rDMP's motion over ``approach`` periods: ``start + S(t / A) (y(t) - start)``, ``A =
+approach * period`` (C2, the quintic ease-in ``S`` below), so the move is part of the
+execution, seen by the objective and scored like the rest. The duration is unchanged; a blend
+too fast for the speed bound is lengthened (:meth:`RhythmicPolicy.fit`).
 
 Executable by construction: given the backend's speed bound and the workspace box
 (:class:`MotionLimits`), :meth:`RhythmicPolicy.fit` shrinks the motion about its initial
