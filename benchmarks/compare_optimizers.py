@@ -139,6 +139,23 @@ def table(out: Path, jobs: list[tuple[str, str, int, int]], trials: int) -> str:
     return "\n".join(lines)
 
 
+def check_options(flag: str, names: list[str], group: str) -> None:
+    """Exit with a clear message when ``names`` (given to ``flag``) are not options of ``conf/<group>/``.
+
+    ``--tasks`` and ``--optimizers`` take every word up to the next option, so config overrides
+    written right after them (``--tasks rope objective=trajectory``) would be read as names.
+    """
+    options = sorted(p.stem for p in (ROOT / "conf" / group).glob("*.yaml"))
+    overrides = [n for n in names if "=" in n]
+    if overrides:
+        raise SystemExit(f"{flag} got {' '.join(overrides)}, which look like config overrides: {flag} takes every word up to "
+                         f"the next option, so put overrides after another option or last after '--', e.g. "
+                         f"'{flag} {' '.join(n for n in names if '=' not in n) or options[0]} --out DIR {' '.join(overrides)}'")
+    unknown = [n for n in names if n not in options]
+    if unknown:
+        raise SystemExit(f"{flag}: {', '.join(unknown)} not an option of conf/{group}/ (options: {', '.join(options)})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--tasks", nargs="+", default=["wiping", "rope", "stirring"])
@@ -154,6 +171,9 @@ def main() -> None:
     parser.add_argument("--report-only", action="store_true", help="print the table of finished runs and exit")
     parser.add_argument("overrides", nargs="*", help="config overrides for every run, e.g. objective=trajectory")
     args = parser.parse_args()
+    check_options("--tasks", args.tasks, "task")
+    check_options("--optimizers", args.optimizers, "optimizer")
+    check_options("--demo-seed-optimizers", args.demo_seed_optimizers, "optimizer")
 
     jobs = plan(args.tasks, args.optimizers, args.seeds, args.demo_seeds, args.demo_seed_optimizers)
     if not args.report_only:

@@ -31,6 +31,14 @@ def _write_run(folder, objective, score, success=1.0):
     (folder / "summary.json").write_text(json.dumps({"trials": len(rows)}))
 
 
+def test_overrides_written_after_tasks_are_refused_not_run_as_tasks():
+    with pytest.raises(SystemExit, match=r"--tasks got paths.cache_dir=/c policy.approach=0.25, which look like config overrides"):
+        compare.check_options("--tasks", ["rope", "paths.cache_dir=/c", "policy.approach=0.25"], "task")
+    with pytest.raises(SystemExit, match=r"--optimizers: vipt not an option of conf/optimizer/ \(options: bo, direct"):
+        compare.check_options("--optimizers", ["viptl", "vipt"], "optimizer")
+    compare.check_options("--tasks", ["wiping", "rope", "stirring"], "task")  # the defaults pass
+
+
 def test_rank_correlation_of_objective_and_score():
     assert compare.rank_correlation([1, 2, 3, 4], [0.1, 0.5, 0.6, 0.9]) == pytest.approx(1.0)
     assert compare.rank_correlation([1, 2, 3, 4], [0.9, 0.6, 0.5, 0.1]) == pytest.approx(-1.0)
