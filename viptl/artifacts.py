@@ -69,7 +69,8 @@ PERCEPTION_RUNTIME_KEYS = ("device",)
 """Perception settings that change how fast a model trains and its round-off, not what it learns."""
 
 _PERCEPTION_KEYS_HASHED_WHEN_SET = {"occluders": 0.0, "blank_agents": "none", "threads": 1}
-"""Perception settings added after models were cached, with their unset values (see :func:`_without_unset`)."""
+"""Perception settings added to the model's key after models were cached (``threads`` was a runtime key
+until its default was pinned to 1), with their unset values (see :func:`_without_unset`)."""
 
 _PERCEPTION_SELECTION_KEYS = ("candidates",)
 """Perception settings that choose among models rather than shape one: the models' keys leave them out."""
