@@ -5,8 +5,8 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from viptl.config import register_configs
-from viptl.resume import check_command_line
+from viptl.run.config import register_configs
+from viptl.run.resume import check_command_line
 
 register_configs()
 
@@ -19,7 +19,7 @@ sys.argv = [sys.argv[0], *[a for a in sys.argv[1:] if a in _MULTIRUN], *[a for a
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
 def main(cfg: DictConfig) -> float:
-    from viptl.experiment import run
+    from viptl.run.experiment import run
 
     return run(cfg)
 

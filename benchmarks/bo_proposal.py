@@ -13,7 +13,7 @@ spec proposes the same points at each ``--threads`` count.
 
 The optimizer is composed from ``conf/`` exactly as ``run.py`` composes it (Hydra's compose API)
 and its ``_partial_`` factory is called with the wiping task's 21-D waypoint box (7 waypoints x 3)
-and a seed, as :func:`viptl.experiment.run` does. What the experiment would add:
+and a seed, as :func:`viptl.run.experiment.run` does. What the experiment would add:
 
 * ``warm_start`` (viptl, viptl_paper): ready :class:`ImaginedCandidates` (100 candidates,
   ``n_top``'s default) scattered around the problem's optimum, as in
@@ -65,9 +65,9 @@ import torch  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 from hydra.utils import instantiate  # noqa: E402
 
-from viptl.config import register_configs  # noqa: E402
+from viptl.run.config import register_configs  # noqa: E402
 from viptl.objectives.base import CompositeForm  # noqa: E402
-from viptl.optimizers.imagined import ImaginedCandidates  # noqa: E402
+from viptl.methods.imagined import ImaginedCandidates  # noqa: E402
 
 #: The wiping task's waypoint box (metres), 7 waypoints: a 21-D search space.
 LOW, HIGH = np.array([-0.2, -0.2, 0.42]), np.array([0.2, 0.2, 0.5])

@@ -30,8 +30,8 @@ def _job(args: tuple[str, int, int, str, str, list[str], str]) -> str:
     import torch
     from hydra import compose, initialize_config_dir
 
-    from viptl.config import register_configs
-    from viptl.experiment import run
+    from viptl.run.config import register_configs
+    from viptl.run.experiment import run
 
     torch.set_num_threads(1)
     logging.basicConfig(level=logging.INFO, format=f"[{optimizer} seed {seed}] %(message)s")
@@ -56,7 +56,7 @@ def main() -> None:
     parser.add_argument("overrides", nargs="*", help="extra config overrides, after --")
     args = parser.parse_args()
 
-    from viptl.run_folder import read_trials
+    from viptl.run.folder import read_trials
 
     jobs = [(o, s, args.trials, args.task, args.objective, args.overrides, args.out) for o in args.optimizers for s in args.seeds]
     with ProcessPoolExecutor(max_workers=args.workers, mp_context=get_context("spawn")) as pool:

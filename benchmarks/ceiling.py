@@ -28,9 +28,9 @@ import numpy as np  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 from hydra.utils import instantiate  # noqa: E402
 
-from viptl.config import register_configs  # noqa: E402
-from viptl.artifacts import Artifacts  # noqa: E402
-from viptl.metrics import Evaluator  # noqa: E402
+from viptl.run.config import register_configs  # noqa: E402
+from viptl.artifacts.chain import Artifacts  # noqa: E402
+from viptl.score import Evaluator  # noqa: E402
 from viptl.policy.rhythmic import MotionLimits  # noqa: E402
 
 

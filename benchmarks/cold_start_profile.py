@@ -38,7 +38,7 @@ play 80 s (robot) and 95 s (human) each in one process, physics (``mj_step``) 64
 rendering 22-27 % (RGB and segmentation passes about equal), the Python control loop 4 %; keypoint
 training 425 s on 1 thread (3.5 steps/s), 259 s on 2 (5.8 steps/s), backward 59 % and forward 39 %
 of a step, pair sampling 1 %; play keypoints 14 s (1 thread) / 6 s (2); demo 1.4 s, imagined warm
-start 0.2 s, periodicity 0.05 s, ``import viptl.experiment`` 3.1 s.
+start 0.2 s, periodicity 0.05 s, ``import viptl.run.experiment`` 3.1 s.
 """
 
 from __future__ import annotations
@@ -65,9 +65,9 @@ from hydra.utils import instantiate  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 from viptl.backends.mujoco.backend import MujocoBackend  # noqa: E402
-from viptl.config import register_configs  # noqa: E402
+from viptl.run.config import register_configs  # noqa: E402
 from viptl.data.play import PlayData  # noqa: E402
-from viptl.optimizers.imagined import WarmStartData  # noqa: E402
+from viptl.methods.imagined import WarmStartData  # noqa: E402
 from viptl.perception.detector import KeypointDetector  # noqa: E402
 from viptl.perception.transporter import Transporter, masked_reconstruction_loss, motion_weights  # noqa: E402
 
@@ -323,7 +323,7 @@ def load_optimizer_cfg(option: str, overrides: list[str]):
 
 def stage_imports() -> None:
     print("\n[imports]")
-    for module in ("viptl.experiment",):
+    for module in ("viptl.run.experiment",):
         start = time.perf_counter()
         subprocess.run([sys.executable, "-c", f"import {module}"], check=True, cwd=ROOT)
         row(f"import {module} (fresh interpreter)", time.perf_counter() - start, "paid by run.py and by each play worker process")

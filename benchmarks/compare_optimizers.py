@@ -48,7 +48,7 @@ import numpy as np
 from scipy.stats import spearmanr
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from viptl.run_folder import read_trials  # noqa: E402
+from viptl.run.folder import read_trials  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CHECKPOINTS = (10, 25, 50)

@@ -32,9 +32,9 @@ from hydra import compose, initialize_config_dir  # noqa: E402
 from hydra.utils import instantiate  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
-from viptl.config import register_configs  # noqa: E402
+from viptl.run.config import register_configs  # noqa: E402
 from viptl.data.play import PlayData  # noqa: E402
-from viptl.types import Video  # noqa: E402
+from viptl.core.types import Video  # noqa: E402
 
 
 def synthetic_play(embodiment: str, n_frames: int, size: int, fps: float, seed: int) -> PlayData:

@@ -51,10 +51,10 @@ from hydra.utils import instantiate  # noqa: E402
 from scipy.optimize import minimize  # noqa: E402
 from scipy.stats import spearmanr  # noqa: E402
 
-from viptl.artifacts import Artifacts  # noqa: E402
-from viptl.config import register_configs  # noqa: E402
-from viptl.experiment import make_objective  # noqa: E402
-from viptl.metrics import Evaluator  # noqa: E402
+from viptl.artifacts.chain import Artifacts  # noqa: E402
+from viptl.run.config import register_configs  # noqa: E402
+from viptl.run.experiment import make_objective  # noqa: E402
+from viptl.score import Evaluator  # noqa: E402
 from viptl.policy.rhythmic import MotionLimits  # noqa: E402
 from viptl.objectives.keypoint import KeypointObjective, progress_indices  # noqa: E402
 

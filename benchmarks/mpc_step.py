@@ -4,13 +4,13 @@
     python benchmarks/mpc_step.py --hidden 128 --layers 3 --candidates 2000
     python benchmarks/mpc_step.py --out benchmarks/results/mpc_step.md   # also append the table there
 
-One MPC step is what the MBIL controller (:mod:`viptl.controllers.mbil`) does at every decision:
-:func:`~viptl.controllers.keypoint_dynamics.sample_actions` (``--candidates`` displacements in
+One MPC step is what the MBIL controller (:mod:`viptl.methods.mbil`) does at every decision:
+:func:`~viptl.methods.keypoint_dynamics.sample_actions` (``--candidates`` displacements in
 a ball, here of radius ``backend.max_speed * backend.control_dt``, clipped to the task's workspace;
 the radius does not change the cost),
 the model's prediction for all of them, and the choice of the one closest to the target
 keypoints. Two ways of predicting are timed: ``predict`` (what
-:func:`~viptl.controllers.keypoint_dynamics.mpc_choose` calls: one batched float32 forward
+:func:`~viptl.methods.keypoint_dynamics.mpc_choose` calls: one batched float32 forward
 pass of the full inputs) and ``predictor`` (:meth:`KeypointDynamics.predictor`: the current
 keypoints, end effector and standardisation folded into the first and last layers once per
 step, then the forward pass on the actions alone, and the same L1 choice in numpy). The
@@ -45,8 +45,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 
-from viptl.config import register_configs  # noqa: E402
-from viptl.controllers.keypoint_dynamics import KeypointDynamics, Transitions, mpc_choose, sample_actions  # noqa: E402
+from viptl.run.config import register_configs  # noqa: E402
+from viptl.methods.keypoint_dynamics import KeypointDynamics, Transitions, mpc_choose, sample_actions  # noqa: E402
 
 
 def synthetic(k: int, n: int, low: np.ndarray, high: np.ndarray, max_step: float, rng: np.random.Generator) -> Transitions:

@@ -35,9 +35,9 @@ from omegaconf import OmegaConf  # noqa: E402
 from scipy.stats import spearmanr  # noqa: E402
 
 from ceiling import steady_waypoints  # noqa: E402
-from viptl.artifacts import Artifacts, KeypointModelSource  # noqa: E402
-from viptl.experiment import make_objective  # noqa: E402
-from viptl.metrics import Evaluator  # noqa: E402
+from viptl.artifacts.chain import Artifacts, KeypointModelSource  # noqa: E402
+from viptl.run.experiment import make_objective  # noqa: E402
+from viptl.score import Evaluator  # noqa: E402
 from viptl.policy.rhythmic import MotionLimits, RhythmicSkill  # noqa: E402
 
 

@@ -40,7 +40,7 @@ import numpy as np  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 from hydra.utils import instantiate  # noqa: E402
 
-from viptl.config import register_configs  # noqa: E402
+from viptl.run.config import register_configs  # noqa: E402
 
 LONG_CLIP_FRAMES = 900  # 30 s at 30 fps
 
@@ -63,7 +63,7 @@ def _timed(estimator, frames: np.ndarray):
 
 # ---------------------------------------------------------------------------- generated demos
 def measure(task_name: str, n_demos: int, overrides: list[str]) -> dict:
-    from viptl.artifacts import Artifacts
+    from viptl.artifacts.chain import Artifacts
 
     exact, errors, refused, seconds = 0, [], 0, []
     for k in range(n_demos):

@@ -26,8 +26,8 @@ import numpy as np  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 from hydra.utils import instantiate  # noqa: E402
 
-from viptl.artifacts import Artifacts  # noqa: E402
-from viptl.config import register_configs  # noqa: E402
+from viptl.artifacts.chain import Artifacts  # noqa: E402
+from viptl.run.config import register_configs  # noqa: E402
 
 
 def measure(task_name: str, seconds: float, workers: int, overrides: list[str]) -> dict:

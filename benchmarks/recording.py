@@ -28,8 +28,8 @@ import numpy as np  # noqa: E402
 from viptl.recording.base import RunStart  # noqa: E402
 from viptl.recording.read import read_recording  # noqa: E402
 from viptl.recording.rerun_recorder import RerunRecorder  # noqa: E402
-from viptl.run_folder import TrialRecord  # noqa: E402
-from viptl.types import Rollout, Video  # noqa: E402
+from viptl.run.folder import TrialRecord  # noqa: E402
+from viptl.core.types import Rollout, Video  # noqa: E402
 
 
 def frames(kind: str, n: int, size: int, rng: np.random.Generator) -> np.ndarray:

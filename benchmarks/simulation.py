@@ -26,7 +26,7 @@ import viptl  # noqa: E402,F401  (sets MUJOCO_GL before mujoco is imported)
 from hydra import compose, initialize_config_dir  # noqa: E402
 from hydra.utils import instantiate  # noqa: E402
 
-from viptl.config import register_configs  # noqa: E402
+from viptl.run.config import register_configs  # noqa: E402
 
 
 def _cfg(task: str, overrides: list[str]):

@@ -3,7 +3,7 @@
 # score itself (objective=trajectory), every task x seeds 0-2, 50 trials (18 runs). It bounds
 # what the search can reach in 50 trials whatever the perception; compare with paper_sim:
 #   python run.py -m experiment=oracle_sim
-#   python -m viptl.report outputs/multirun/<date>_<time>
+#   python -m viptl.cli.report outputs/multirun/<date>_<time>
 defaults:
   - override /objective: trajectory
   - override /hydra/launcher: joblib

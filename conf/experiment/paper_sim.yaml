@@ -5,7 +5,7 @@
 # parallel processes, one per core, each with a share of the cores' torch threads; on a cluster:
 #   python run.py -m experiment=paper_sim
 #   python run.py -m experiment=paper_sim hydra/launcher=slurm hydra.launcher.partition=<partition>
-#   python -m viptl.report outputs/multirun/<date>_<time>
+#   python -m viptl.cli.report outputs/multirun/<date>_<time>
 defaults:
   - override /objective: keypoint
   - override /hydra/launcher: joblib

@@ -3,5 +3,5 @@ defaults:
   - /schema/optimizer/bo@_here_
   - _self_
 
-# Keys and defaults: the arguments of viptl.optimizers.bo.BayesianOptimizer (documented in its docstring);
+# Keys and defaults: the arguments of viptl.search.bo.BayesianOptimizer (documented in its docstring);
 # `python run.py optimizer=bo --cfg job` prints them. Set here only what this option changes.

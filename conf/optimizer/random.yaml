@@ -3,5 +3,5 @@ defaults:
   - /schema/optimizer/random@_here_
   - _self_
 
-# Keys and defaults: the arguments of viptl.optimizers.random_search.RandomSearch (documented in its docstring);
+# Keys and defaults: the arguments of viptl.search.random_search.RandomSearch (documented in its docstring);
 # `python run.py optimizer=random --cfg job` prints them. Set here only what this option changes.

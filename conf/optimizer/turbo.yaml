@@ -4,5 +4,5 @@ defaults:
   - /schema/optimizer/turbo@_here_
   - _self_
 
-# Keys and defaults: the arguments of viptl.optimizers.turbo.TuRBO (documented in its docstring);
+# Keys and defaults: the arguments of viptl.search.turbo.TuRBO (documented in its docstring);
 # `python run.py optimizer=turbo --cfg job` prints them. Set here only what this option changes.

@@ -8,10 +8,10 @@
 # candidate when it collapses; flat along a coordinate the GP sees no effect of,
 # freeze_lengthscale), the point whose keypoints a GP over every keypoint coordinate
 # predicts closest to the demo's.
-# See viptl/optimizers/viptl.py. The paper's GP-UCB search is optimizer=viptl_paper.
+# See viptl/methods/viptl.py. The paper's GP-UCB search is optimizer=viptl_paper.
 defaults:
   - /schema/optimizer/viptl@_here_
   - _self_
 
-# Keys and defaults: the arguments of viptl.optimizers.viptl.ViPTLOptimizer (documented in its docstring);
+# Keys and defaults: the arguments of viptl.methods.viptl.ViPTLOptimizer (documented in its docstring);
 # `python run.py optimizer=viptl --cfg job` prints them. Set here only what this option changes.

@@ -6,7 +6,7 @@ defaults:
   - /schema/optimizer/viptl_paper@_here_
   - _self_
 
-# Keys and defaults: the arguments of viptl.optimizers.viptl_paper.ViPTLPaperOptimizer (documented in its docstring);
+# Keys and defaults: the arguments of viptl.methods.viptl_paper.ViPTLPaperOptimizer (documented in its docstring);
 # `python run.py optimizer=viptl_paper --cfg job` prints them. Set here only what this option changes.
 imagined:
   segment_steps: 10  # T_s robot play frames per segment, the paper's (10 segments of 10 frames in one period)

@@ -5,5 +5,5 @@ defaults:
   - /schema/periodicity/selfsim@_here_
   - _self_
 
-# Keys and defaults: the arguments of viptl.periodicity.estimator.SelfSimilarityPeriodEstimator (documented in its docstring);
+# Keys and defaults: the arguments of viptl.periodicity.selfsim.SelfSimilarityPeriodEstimator (documented in its docstring);
 # `python run.py periodicity=selfsim --cfg job` prints them. Set here only what this option changes.

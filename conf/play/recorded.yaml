@@ -1,4 +1,4 @@
-# Play recorded on the real setup with `python -m viptl.record play --agent robot|human`: one file
+# Play recorded on the real setup with `python -m viptl.cli.record play --agent robot|human`: one file
 # per embodiment (the format of the cached simulated play). Set play.robot=<file> play.human=<file>.
 defaults:
   - /schema/play/recorded@_here_

@@ -12,7 +12,7 @@ from viptl.backends.kinova.simulated import KinematicArm
 from viptl.tasks.rope import RopeTask
 from viptl.tasks.stirring import StirringTask
 from viptl.tasks.wiping import WipingTask
-from viptl.types import Trajectory
+from viptl.core.types import Trajectory
 
 TASKS = {"wiping": WipingTask, "rope": RopeTask, "stirring": StirringTask}
 

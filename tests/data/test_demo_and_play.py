@@ -7,7 +7,7 @@ from hydra.utils import instantiate
 from tests.conftest import compose_config
 from viptl.data.demo import DemoSource
 from viptl.data.play import PlayData, RandomPlay
-from viptl.artifacts import Artifacts
+from viptl.artifacts.chain import Artifacts
 from viptl.data.video import write_video
 from viptl.tasks.wiping import WipingTask
 

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from viptl.data.video import read_video, write_video
-from viptl.types import Video
+from viptl.core.types import Video
 
 
 def _moving_square(n=12, size=40):

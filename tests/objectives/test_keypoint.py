@@ -8,7 +8,7 @@ import pytest
 from viptl.data.demo import Demo
 from viptl.objectives.keypoint import KeypointObjective, keypoint_distance, progress_indices
 from viptl.tasks.wiping import WipingTask
-from viptl.types import Rollout, Video
+from viptl.core.types import Rollout, Video
 
 # ------------------------------------------------------------------------------ progress_indices
 

@@ -13,7 +13,7 @@ from tests.conftest import ROOT, compose_config
 from viptl.data.demo import Demo
 from viptl.objectives.twentybn import CHECKPOINTS, VideoClassifierObjective, check_model_dir, clip_indices
 from viptl.tasks.wiping import WipingTask
-from viptl.types import Rollout, Video
+from viptl.core.types import Rollout, Video
 
 pytest.importorskip("transformers")
 

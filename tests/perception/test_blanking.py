@@ -11,7 +11,7 @@ from viptl.data.play import PlayData
 from viptl.perception.blanking import background_image, blank, check_mode, fill_image
 from viptl.perception.detector import KeypointDetector
 from viptl.perception.training import FramePairSampler, TransporterTraining
-from viptl.types import Video
+from viptl.core.types import Video
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

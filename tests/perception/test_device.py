@@ -10,13 +10,13 @@ import torch
 from hydra.utils import instantiate
 
 from tests.conftest import TINY_BASE, compose_config
-from viptl.artifacts import Artifacts
+from viptl.artifacts.chain import Artifacts
 from viptl.data.play import PlayData
 from viptl.perception.detector import KeypointDetector
 from viptl.perception.device import resolve_device
 from viptl.perception.training import TransporterTraining
 from viptl.perception.transporter import Transporter
-from viptl.types import Video
+from viptl.core.types import Video
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

@@ -11,7 +11,7 @@ from viptl.perception.detector import KeypointDetector
 from viptl.perception.images import resize_frames, resize_masks
 from viptl.perception.training import FramePairSampler, TransporterTraining
 from viptl.perception.transporter import Transporter
-from viptl.types import Video
+from viptl.core.types import Video
 
 S = 4  # side of the index-encoding frames
 

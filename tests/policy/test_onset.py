@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from viptl.periodicity.estimator import PeriodEstimate
+from viptl.periodicity.base import PeriodEstimate
 from viptl.policy.onset import estimate_onset, mean_ease, onset_from_ratio
 from viptl.policy.rhythmic import ease_in
 

@@ -11,7 +11,7 @@ from scipy.interpolate import CubicSpline
 
 from viptl.policy.rdmp import RhythmicDMP
 from viptl.policy.rhythmic import RhythmicPolicy, RhythmicSkill, periodic_curve, shift_phase
-from viptl.types import Trajectory
+from viptl.core.types import Trajectory
 
 # One period of a wiping-like loop (m); it ends 20 mm further along x and y than it starts.
 WAYPOINTS = np.array(

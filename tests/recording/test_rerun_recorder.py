@@ -11,13 +11,13 @@ import pytest
 from rerun.chunk import RrdReader
 
 from tests.conftest import TINY, compose_config
-from viptl.experiment import run
+from viptl.run.experiment import run
 from viptl.objectives.keypoint import KeypointObjective, progress_indices
 from viptl.recording.base import RunStart
 from viptl.recording.read import read_recording
 from viptl.recording.rerun_recorder import RerunRecorder, box_edges
-from viptl.run_folder import TrialRecord, read_trials
-from viptl.types import Rollout, Video
+from viptl.run.folder import TrialRecord, read_trials
+from viptl.core.types import Rollout, Video
 
 PER_TRIAL = ["/world/executed", "/world/waypoints", "/scalars/objective", "/scalars/score", "/scalars/best_score", "/log"]
 STATIC = ["/world/exemplary", "/world/waypoint_box", "/world/play", "/run", "/periodicity", "/play/robot", "/play/human"]

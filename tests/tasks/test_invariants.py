@@ -16,7 +16,7 @@ from hydra.utils import instantiate
 from tests.conftest import CONF, compose_config
 from viptl.backends.mujoco import MujocoBackend
 from viptl.data.play import RandomPlay
-from viptl.types import Trajectory
+from viptl.core.types import Trajectory
 
 TASKS = sorted(p.stem for p in (CONF / "task").glob("*.yaml"))
 

@@ -5,7 +5,7 @@ import pytest
 
 from viptl.backends.mujoco import MujocoBackend
 from viptl.tasks.rope import TABLE_TOP_Z, RopeTask, wrap_angle
-from viptl.types import Trajectory
+from viptl.core.types import Trajectory
 
 
 @pytest.fixture(scope="module")

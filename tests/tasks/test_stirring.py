@@ -6,7 +6,7 @@ import pytest
 
 from viptl.backends.mujoco import MujocoBackend
 from viptl.tasks.stirring import FLOOR_Z, SPOON_HEAD_RADIUS, StirringTask, mixing_index
-from viptl.types import Trajectory
+from viptl.core.types import Trajectory
 
 N_PERIODS, PERIOD_S = 2, 2.0  # two circles: enough to mix well above the threshold
 

@@ -2,10 +2,10 @@
 
 An **episode** is ``begin_episode(start)`` (reset the scene, move to ``start`` at bounded speed,
 settle: t = 0), then ``step(target)`` once per control period, then ``end_episode()``, which
-returns everything observed as a :class:`~viptl.types.Rollout`. Every ``step`` returns an
+returns everything observed as a :class:`~viptl.core.types.Rollout`. Every ``step`` returns an
 :class:`Observation`: the end effector's position and, when a camera frame is due (every
 ``1 / fps`` seconds from t = 0), the frame and the agent mask. Closed-loop controllers
-(:mod:`viptl.controllers`) drive a backend through these calls; :meth:`Backend.execute` tracks a
+(:mod:`viptl.methods.closed_loop`) drive a backend through these calls; :meth:`Backend.execute` tracks a
 whole reference trajectory through the same calls, so an open-loop trial and a closed-loop one
 are recorded the same way, and a real robot implements the three calls once for both.
 """
@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from viptl.types import Rollout, Trajectory
+from viptl.core.types import Rollout, Trajectory
 
 
 @dataclass(frozen=True)
@@ -80,7 +80,7 @@ class EpisodeLog:
         return Observation(time=self.step * self.control_dt, ee_position=position, frame=rgb, agent_mask=mask)
 
     def rollout(self, image_size: int, sim_warnings: dict[str, int], final_state: np.ndarray | None) -> Rollout:
-        """The finished episode as a :class:`~viptl.types.Rollout` (frames (F, S, S, 3); none: (0, S, S, 3))."""
+        """The finished episode as a :class:`~viptl.core.types.Rollout` (frames (F, S, S, 3); none: (0, S, S, 3))."""
         size = image_size
         return Rollout(
             ee_positions=np.array(self.positions),

@@ -6,7 +6,7 @@ would: at its own speed, starting at another point of the cycle, with a little h
 with it as ground truth for evaluation, tests and benchmarks; no method may read them (methods
 estimate the periods from the frames). From them :meth:`Demo.exemplary_trajectory` gives the
 demo's exemplary trajectory tau_E: what the demonstrator did, without its jitter, which the
-evaluation score compares every execution with (``viptl.metrics``).
+evaluation score compares every execution with (``viptl.score``).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 from viptl.backends.base import Backend
 from viptl.data.video import MIN_FRAMES, read_video
 from viptl.tasks.base import Task
-from viptl.types import Trajectory, Video
+from viptl.core.types import Trajectory, Video
 
 log = logging.getLogger(__name__)
 
@@ -55,7 +55,7 @@ class Demo:
         ``task.exemplary_motion(phase_s + speed * t)`` for demo time t in [0, true_periods *
         period_s / speed], sampled every ``dt`` seconds of demo time and clipped to the
         workspace, exactly as the hand's reference was made before its jitter was added. The
-        score compares it with an execution by fraction of progress (``viptl.metrics``), so the
+        score compares it with an execution by fraction of progress (``viptl.score``), so the
         robot may take its own time per period. None for a demo read from a file (nothing is
         known of what its demonstrator did): its executions have no score.
 

@@ -20,7 +20,7 @@ from scipy.interpolate import PchipInterpolator
 
 from viptl.backends.base import Backend
 from viptl.tasks.base import Task
-from viptl.types import Trajectory, Video
+from viptl.core.types import Trajectory, Video
 
 log = logging.getLogger(__name__)
 

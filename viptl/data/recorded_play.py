@@ -1,6 +1,6 @@
 """Play data recorded on the real setup (``play=recorded``): one file per embodiment.
 
-``python -m viptl.record play --agent robot|human`` writes the files (the format of the
+``python -m viptl.cli.record play --agent robot|human`` writes the files (the format of the
 simulator's cached play, :class:`~viptl.data.play.PlayData`); this source reads them, so
 perception, the warm start and every method use real play unchanged. A file's SHA-256 is part of
 the artefact keys (:meth:`RecordedPlay.fingerprint`): a new recording retrains what depends on it.
@@ -19,8 +19,8 @@ class RecordedPlay:
 
     Args:
         robot: the robot's play file (``.npz`` with end-effector positions), from
-            ``python -m viptl.record play --agent robot``.
-        human: the human's play file, from ``python -m viptl.record play --agent human``.
+            ``python -m viptl.cli.record play --agent robot``.
+        human: the human's play file, from ``python -m viptl.cli.record play --agent human``.
     """
 
     def __init__(self, robot: str | None = None, human: str | None = None) -> None:
@@ -32,12 +32,12 @@ class RecordedPlay:
         path = self.paths[embodiment]
         if not path:
             raise ValueError(
-                f"play=recorded needs the {embodiment}'s play file: record it with `python -m viptl.record play --agent "
+                f"play=recorded needs the {embodiment}'s play file: record it with `python -m viptl.cli.record play --agent "
                 f"{embodiment} --minutes 10 --out <file>.npz` and set play.{embodiment}=<file>.npz."
             )
         path = Path(path).expanduser()
         if not path.is_file():
-            raise FileNotFoundError(f"play.{embodiment}={path} does not exist (record it with python -m viptl.record play).")
+            raise FileNotFoundError(f"play.{embodiment}={path} does not exist (record it with python -m viptl.cli.record play).")
         return path
 
     @staticmethod
@@ -61,9 +61,9 @@ class RecordedPlay:
         try:
             play = PlayData.load(path)
         except Exception as err:  # noqa: BLE001 - not a play file
-            raise ValueError(f"{path} is not a play recording of python -m viptl.record ({type(err).__name__}: {err}).") from err
+            raise ValueError(f"{path} is not a play recording of python -m viptl.cli.record ({type(err).__name__}: {err}).") from err
         if play.embodiment != embodiment:
             raise ValueError(f"{path} holds the {play.embodiment}'s play, but play.{embodiment} names it.")
         if embodiment == "robot" and play.ee_positions is None:
-            raise ValueError(f"{path} has no end-effector positions: robot play is recorded with them (viptl.record play --agent robot).")
+            raise ValueError(f"{path} has no end-effector positions: robot play is recorded with them (viptl.cli.record play --agent robot).")
         return play

@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from viptl.types import Video
+from viptl.core.types import Video
 
 log = logging.getLogger(__name__)
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from viptl.types import Rollout
+from viptl.core.types import Rollout
 
 
 @dataclass(frozen=True)
@@ -16,7 +16,7 @@ class CompositeForm:
 
     An objective with this form exposes the features ``z`` (m,) of its last evaluation as
     ``last_features``, so an optimiser can model the m features instead of the one value
-    (``optimizer.model=composite``, :mod:`viptl.optimizers.composite`).
+    (``optimizer.model=composite``, :mod:`viptl.search.composite`).
 
     Attributes:
         target: (m,) what the features are compared with.

@@ -29,7 +29,7 @@ from viptl.data.demo import Demo
 from viptl.objectives.base import CompositeForm, Objective
 from viptl.perception.detector import KeypointDetector
 from viptl.tasks.base import Task
-from viptl.types import Rollout
+from viptl.core.types import Rollout
 
 
 def progress_indices(n_frames: int, n_samples: int) -> np.ndarray:

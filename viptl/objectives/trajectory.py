@@ -8,14 +8,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from viptl.metrics import Evaluator, resample
+from viptl.score import Evaluator, resample
 from viptl.objectives.base import CompositeForm, Objective
 from viptl.tasks.base import Task
-from viptl.types import Rollout
+from viptl.core.types import Rollout
 
 
 class TrajectoryObjective(Objective):
-    """Value = 1 - d / d_0 against the demo's tau_E, the score before clipping (see ``viptl.metrics``).
+    """Value = 1 - d / d_0 against the demo's tau_E, the score before clipping (see ``viptl.score``).
 
     Unclipped so the optimiser still sees a slope among trials worse than standing still.
 

@@ -37,7 +37,7 @@ import numpy as np
 from viptl.data.demo import Demo
 from viptl.objectives.base import Objective
 from viptl.tasks.base import Task
-from viptl.types import Rollout
+from viptl.core.types import Rollout
 
 #: ``model_type`` of the saved config -> the ``transformers`` class that loads it.
 SUPPORTED_MODELS = {"videomae": "VideoMAEModel", "timesformer": "TimesformerModel"}

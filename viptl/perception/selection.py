@@ -4,7 +4,7 @@ Unsupervised keypoint training is a lottery: models that differ only in ``percep
 place their keypoints differently, and the rope's keypoint models swept so far score 0.61-0.81
 at trial 50 (README, *What limits the targets*). What separated them, measured, was how well a
 model's keypoints tell where the robot is: the warm start's keypoint->position network
-(:class:`~viptl.optimizers.keypoint_regressor.KeypointRegressor`) predicts held-out robot play
+(:class:`~viptl.perception.regressor.KeypointRegressor`) predicts held-out robot play
 to 33 mm from the best model's keypoints and to 41-49 mm from the others'.
 
 The rule (:func:`select_model`): for every candidate, that network is trained on the robot play's
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from viptl.optimizers.keypoint_regressor import KeypointRegressor
+from viptl.perception.regressor import KeypointRegressor
 
 VALIDATION_FRACTION = 0.1
 """The fraction of the robot play's episodes held out (the last ones), as the warm start's network holds out."""

@@ -144,7 +144,7 @@ class TransporterTraining:
             ``seed + candidates - 1``, each trained (and cached) as if it were the only one, and
             the one whose keypoints best predict the robot's end-effector position on held-out
             robot play is kept (:mod:`viptl.perception.selection`; the artefact chain,
-            :class:`viptl.artifacts.Artifacts`, makes the choice). 1 (default): the model of ``seed``.
+            :class:`viptl.artifacts.chain.Artifacts`, makes the choice). 1 (default): the model of ``seed``.
         human_masks: where the human play's hand masks come from: "recorded" (the video's own,
             as in simulation), "skin" or "mediapipe" (see :mod:`viptl.perception.masks`).
         hand_model_path: the MediaPipe hand landmarker ``.task`` file for ``human_masks="mediapipe"``.

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from viptl.periodicity.estimator import PeriodEstimate
+from viptl.periodicity.base import PeriodEstimate
 
 
 class FixedPeriods:

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from viptl.periodicity.estimator import PeriodEstimate
+from viptl.periodicity.base import PeriodEstimate
 from viptl.periodicity.repnet_public import is_public_checkpoint, public_repnet
 
 FORMAT = "viptl-repnet"
@@ -315,7 +315,7 @@ class RepNetPeriodEstimator:
         periodicity_threshold: a frame is periodic if its periodicity probability exceeds this.
         threads: torch CPU threads during inference (None: torch's default).
         partial_tolerance: a last period counts if at least ``1 - partial_tolerance`` of it was
-            shown (as in :class:`~viptl.periodicity.estimator.SelfSimilarityPeriodEstimator`).
+            shown (as in :class:`~viptl.periodicity.selfsim.SelfSimilarityPeriodEstimator`).
     """
 
     def __init__(

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from viptl.periodicity.estimator import PeriodEstimate
+from viptl.periodicity.base import PeriodEstimate
 
 __all__ = ["OnsetEstimate", "estimate_onset", "mean_ease", "onset_from_ratio"]
 

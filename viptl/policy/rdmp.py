@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 from scipy import optimize, special
 
-from viptl.checks import integer, positive, real
+from viptl.core.checks import integer, positive, real
 
 __all__ = [
     "DEFAULT_PARTITION_RIPPLE",

@@ -62,7 +62,7 @@ Typical use with an optimiser that proposes flat parameter vectors::
 
     policy = RhythmicPolicy(n_waypoints=6, n_periods=4, period_s=1.5, dt=0.002)
     skill = policy.fit(policy.waypoints_from_params(x))
-    trajectory = skill.trajectory()               # viptl.types.Trajectory, (T, 3) metres
+    trajectory = skill.trajectory()               # viptl.core.types.Trajectory, (T, 3) metres
     faster = skill.trajectory(speed=1.5)          # 1.5x the frequency, 1/1.5 the duration
 """
 
@@ -78,9 +78,9 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from viptl.checks import integer, positive
+from viptl.core.checks import integer, positive
 from viptl.policy.rdmp import RDMPRollout, RhythmicDMP, tau_for_period
-from viptl.types import Trajectory
+from viptl.core.types import Trajectory
 
 __all__ = ["MotionLimits", "RhythmicPolicy", "RhythmicSkill", "ease_in", "feasible_scale", "fit_waypoints", "periodic_curve", "shift_phase"]
 
@@ -527,7 +527,7 @@ class RhythmicSkill:
             speed: frequency multiplier (> 0); duration scales as ``1 / speed``.
 
         Returns:
-            A :class:`~viptl.types.Trajectory` with positions (T, 3) in metres every ``dt``
+            A :class:`~viptl.core.types.Trajectory` with positions (T, 3) in metres every ``dt``
             seconds, ``T = round(n_periods * period_s / speed / dt) + 1``.
         """
         result = self.rollout(n_periods=n_periods, period_s=period_s, amplitude=amplitude, speed=speed)

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from viptl.run_folder import TrialRecord
-from viptl.types import Rollout, Video
+from viptl.run.folder import TrialRecord
+from viptl.core.types import Rollout, Video
 
 
 @dataclass(frozen=True)

@@ -43,8 +43,8 @@ import rerun.blueprint as rrb
 
 from viptl.objectives.keypoint import progress_indices
 from viptl.recording.base import Recorder, RunStart
-from viptl.run_folder import TrialRecord
-from viptl.types import Rollout
+from viptl.run.folder import TrialRecord
+from viptl.core.types import Rollout
 
 APPLICATION_ID = "viptl"
 TRIAL, FRAME = "trial", "frame"
@@ -244,7 +244,7 @@ def record_replay(
     image_size: int = 96,
     jpeg_quality: int = 85,
 ) -> Path:
-    """Write the Rerun recording of a replayed skill (``python -m viptl.replay``) to ``path``.
+    """Write the Rerun recording of a replayed skill (``python -m viptl.cli.replay``) to ``path``.
 
     Timeline ``time`` (seconds since the motion started): the camera frames (``video/robot``),
     the end effector (``world/ee``) and its tracking error (``scalars/tracking_error_mm``).

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from viptl.types import Trajectory
+from viptl.core.types import Trajectory
 
 
 @dataclass(frozen=True)

@@ -23,8 +23,8 @@ footer: |
 
   After a run:
     rerun <run dir>/recording*.rrd                 (every trial in the Rerun viewer; a resume adds a segment)
-    python -m viptl.report <outputs or multirun dir>   (figures and tables over all runs below it)
-    python -m viptl.replay <run dir> periods=6 amplitude=1.5 speed=0.5
+    python -m viptl.cli.report <outputs or multirun dir>   (figures and tables over all runs below it)
+    python -m viptl.cli.replay <run dir> periods=6 amplitude=1.5 speed=0.5
 
   Each run writes config.yaml, run.json, trials.csv, best_policy.npz and recording.rrd under outputs/ (see README).
   Use --hydra-help for Hydra's own options; --cfg job prints the composed config.

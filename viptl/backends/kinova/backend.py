@@ -45,7 +45,7 @@ import numpy as np
 from viptl.backends.base import Backend, EpisodeLog, Observation, control_reference
 from viptl.backends.kinova.arm import Arm, ToolPose
 from viptl.backends.kinova.safety import SafetyLimits, UnsafeTrajectory
-from viptl.types import Rollout, Trajectory
+from viptl.core.types import Rollout, Trajectory
 
 log = logging.getLogger(__name__)
 
@@ -128,7 +128,7 @@ class KinovaBackend(Backend):
         embodiment: "robot"; "human" only with ``arm=sim`` (a simulated hand for play and demos).
         camera_serial: the RealSense's serial number (None: the first camera).
         table_depth: the empty table's depth for the robot mask: metres (a camera looking straight
-            down) or the path of a ``.npy`` depth image from the calibration (``python -m viptl.record
+            down) or the path of a ``.npy`` depth image from the calibration (``python -m viptl.cli.record
             table``); needed with ``arm=kortex`` and rendering.
         robot_mask_height_m: what stands higher than this above the table is masked as the robot, m.
         camera_extrinsics: path of a ``.npy`` 4 x 4 transform from the base frame to the camera
@@ -179,7 +179,7 @@ class KinovaBackend(Backend):
         if embodiment != "robot" and arm != "sim":
             raise ValueError(
                 f"backend=kinova drives the robot; embodiment={embodiment!r} exists only in the dry run (backend.arm=sim). "
-                "Human play and demos on the real setup are recorded: python -m viptl.record play --agent human / demo."
+                "Human play and demos on the real setup are recorded: python -m viptl.cli.record play --agent human / demo."
             )
         self.task = task
         self.arm_kind = arm
@@ -238,11 +238,11 @@ class KinovaBackend(Backend):
             return
         if not str(cfg.play.get("_target_", "")).endswith("RecordedPlay"):
             raise ValueError(
-                "backend=kinova with the real arm learns from recorded play: record it with `python -m viptl.record play "
+                "backend=kinova with the real arm learns from recorded play: record it with `python -m viptl.cli.record play "
                 "--agent robot|human ...` and set play=recorded play.robot=<file> play.human=<file> (README: Real robot)."
             )
         if not cfg.demo.get("path"):
-            raise ValueError("backend=kinova with the real arm needs a recorded demo: `python -m viptl.record demo --out demo.mp4 "
+            raise ValueError("backend=kinova with the real arm needs a recorded demo: `python -m viptl.cli.record demo --out demo.mp4 "
                              "backend=kinova`, then demo.path=demo.mp4.")
 
     def _open_camera(self, serial: str | None):
@@ -250,7 +250,7 @@ class KinovaBackend(Backend):
 
         if self._table_depth is None:
             raise ValueError("backend.table_depth is needed for the robot mask with a real camera: the empty table's depth in "
-                             "metres, or the .npy of `python -m viptl.record table`.")
+                             "metres, or the .npy of `python -m viptl.cli.record table`.")
         if isinstance(self._table_depth, str):
             self._table_depth = np.load(self._table_depth)
         camera = RealSenseCamera(image_size=self.image_size, serial=serial)

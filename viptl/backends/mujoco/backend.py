@@ -11,7 +11,7 @@ from viptl.backends.base import Backend, EpisodeLog, Observation
 from viptl.backends.mujoco.physics import Physics
 from viptl.backends.mujoco.scene import build_scene_xml
 from viptl.tasks.base import FlexBand, Task
-from viptl.types import Rollout
+from viptl.core.types import Rollout
 
 log = logging.getLogger(__name__)
 

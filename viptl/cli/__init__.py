@@ -1,0 +1,1 @@
+"""Command-line tools: ``python -m viptl.cli.<name>`` (record, replay, report, preview)."""

@@ -1,0 +1,1 @@
+"""Small shared types and checks; nothing here imports the rest of viptl."""

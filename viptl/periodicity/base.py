@@ -1,0 +1,46 @@
+"""What every period estimator returns, and the single-period clip it defines.
+
+An estimator (``periodicity=``) has one method, ``estimate_frames(frames) -> PeriodEstimate`` for
+frames (F, H, W, 3) uint8 RGB; the run unrolls the policy for ``n_periods`` and cuts V_H*, the
+single-period clip, with :func:`single_period_clip`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class PeriodEstimate:
+    """What the estimator found.
+
+    Attributes:
+        period_frames: the period in frames (sub-frame precision; the median local period).
+        n_periods: whole periods in the video (a partial last period is not counted).
+        periods_exact: cycles counted, a float (e.g. 3.4).
+        confidence: the autocorrelation at the period, in [-1, 1] (1 = exact repetition).
+        start_frame: first frame of the most representative single period.
+        first_frame: first frame of the part of the video that repeats.
+        stop_frame: one past the last frame that repeats (None: the end of the video).
+    """
+
+    period_frames: float
+    n_periods: int
+    periods_exact: float
+    confidence: float
+    start_frame: int = 0
+    first_frame: int = 0
+    stop_frame: int | None = None
+
+    def period_s(self, fps: float) -> float:
+        """The period in seconds for a video at ``fps`` frames per second."""
+        return self.period_frames / fps
+
+
+def single_period_clip(n_frames: int, estimate: PeriodEstimate, start: int | None = None) -> slice:
+    """The frames of one period: a slice into the video, from ``start`` (default: the estimate's most representative period)."""
+    start = estimate.start_frame if start is None else start
+    length = int(round(estimate.period_frames))
+    if start < 0 or start + length > n_frames:
+        raise ValueError(f"A period of {length} frames from frame {start} does not fit in {n_frames} frames.")
+    return slice(start, start + length)

@@ -1,1 +1,0 @@
-"""Command-line tools: ``python -m viptl.tools.<name> [overrides]``."""
