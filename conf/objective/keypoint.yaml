@@ -7,6 +7,5 @@ defaults:
 
 # Keys and defaults: the arguments of viptl.objectives.keypoint.KeypointObjective (documented in its docstring);
 # `python run.py objective=keypoint --cfg job` prints them. Set here only what this option changes.
-# Demo and execution are aligned by phase at the estimated period (the demo video stops up to a
-# frame before its last period ends); alignment=progress is the paper's frame-fraction alignment.
-alignment: period
+# Demo and execution are aligned by phase at the estimated period (alignment=period, the default);
+# objective=keypoint_paper is the paper's frame-fraction alignment.

@@ -23,7 +23,7 @@ def backend(task, arm, **kwargs) -> KinovaBackend:
 
 @pytest.mark.parametrize("name", list(TASKS))
 def test_the_loop_tracks_every_task_exemplary_trajectory_within_5_mm(name):
-    """20 ms command latency and 0.5 mm feedback noise: the tool stays within 5 mm of the reference (measured 2.9-3.8 mm)."""
+    """20 ms command latency and 0.5 mm feedback noise: the tool stays within 5 mm of the reference."""
     task = TASKS[name]()
     arm = KinematicArm(start=task.home, latency_s=0.02, noise_m=0.0005)
     with backend(task, arm) as b:

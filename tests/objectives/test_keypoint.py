@@ -1,4 +1,4 @@
-"""The keypoint objective: progress alignment, the L1 keypoint distance, and the objective's value."""
+"""The keypoint objective: progress and period alignment, the L1 keypoint distance, and the objective's value."""
 
 import viptl  # noqa: F401  (sets MUJOCO_GL before anything imports mujoco)
 
@@ -93,7 +93,7 @@ def test_tracks_are_aligned_by_progress_not_by_frame():
     slow = _track(21, speed=0.25)  # a quarter cycle: slowly varying
     fast = _track(41, speed=0.25)  # the same motion filmed at twice the frame rate
     assert keypoint_distance(slow, fast, 11) == pytest.approx(0.0, abs=1e-12)  # same instants exactly
-    # Nearest frames: only a rounding error (measured 0.006; at most 0.029 from the track's slope).
+    # Nearest frames: only a rounding error (at most 0.029 from the track's slope).
     assert keypoint_distance(slow, fast, 30) < 0.01
     # Frame by frame the two would be far apart: the first 21 frames of the fast one are half the motion.
     assert np.abs(slow - fast[:21]).sum(-1).mean() > 0.1
@@ -202,9 +202,9 @@ def test_value_is_zero_for_the_demo_and_negative_otherwise(task):
 
 
 def test_value_of_a_dot_that_stays_put(task):
-    objective = KeypointObjective(task, _demo(), CentroidDetector(), samples_per_period=2)  # 6 samples
+    objective = KeypointObjective(task, _demo(), CentroidDetector(), samples_per_period=2, alignment="progress")
     value = objective(_rollout(_dot_frames([10] * 9, [8] * 9)))
-    # Demo frames nearest to 0, 1/5, ..., 1 of its 16 frames (0 ... 15): 0, 3, 6, 9, 12, 15.
+    # 6 samples, at the demo frames nearest to 0, 1/5, ..., 1 of its 16 frames (0 ... 15): 0, 3, 6, 9, 12, 15.
     frames = np.array([0, 3, 6, 9, 12, 15])
     expected = (np.abs(DEMO_X[frames] - 10) + np.abs(DEMO_Y[frames] - 8)).mean() / W
     assert value == pytest.approx(-expected, abs=1e-12)
@@ -213,6 +213,7 @@ def test_value_of_a_dot_that_stays_put(task):
 
 def test_number_of_samples(task):
     demo, det = _demo(), CentroidDetector()
+    assert KeypointObjective(task, demo, det).alignment == "period"  # the method's; "progress" is the paper's
     assert KeypointObjective(task, demo, det).n_samples == 10 * 3
     assert KeypointObjective(task, demo, det, samples_per_period=7).n_samples == 21
     assert KeypointObjective(task, demo, det, samples_per_period=7, n_rep=2).n_samples == 14

@@ -1,4 +1,4 @@
-"""The training-free period estimator on signals and videos whose periods are known by construction."""
+"""SelfSimilarityPeriodEstimator (viptl.periodicity.selfsim) on signals and videos whose periods are known by construction."""
 
 from __future__ import annotations
 
@@ -187,11 +187,6 @@ def test_the_single_period_clip_starts_at_the_demos_phase(period, start_phase):
     offset = est.start_frame / period  # whole cycles after frame 0, to within a frame
     assert round(offset) >= 1 and abs(offset - round(offset)) * period <= 1.0
     assert single_period_clip(n, est).start == est.start_frame
-    # The rule before: the most representative period at any frame; it need not keep the phase.
-    anywhere = SelfSimilarityPeriodEstimator(clip_phase="any").estimate_frames(frames)
-    assert anywhere.period_frames == est.period_frames and anywhere.n_periods == est.n_periods
-    with pytest.raises(ValueError, match="clip_phase must be one of"):
-        SelfSimilarityPeriodEstimator(clip_phase="first")
 
 
 def test_the_clip_keeps_the_demos_phase_when_the_period_drifts():

@@ -7,18 +7,18 @@ height). N_s = ``samples_per_period`` * n_rep (10 n_rep in the paper). The optim
 
 How the two videos are aligned (``alignment``):
 
-- ``"period"``: by phase. The N_s samples are at equal phases phi in [0, Phi] periods
-  from each video's first frame: demo frame ``phi * P_H`` (P_H: the demo's estimated period in
-  frames, ``period_frames``) and robot time ``phi * task.period_s`` (the rollout's frame times),
-  keypoints interpolated linearly between the two nearest frames. Phi = min(n_rep, (F_H - 1) /
-  P_H): as many periods as the demo video shows. A video of whole periods sampled at its frame
-  rate ends up to one frame before its last period does (a 7.68 s demo at 10 fps has its last
-  frame at 7.6 s: 98.9 % of the way), while the robot's video holds the end; aligning the two by
-  frame fraction then asks the robot to lag the demonstrator by up to 1.1 % of the motion, 0.044
-  of a period at the end of four (measured on stirring: the kept skills lagged tau_E by 0.036 of a
-  period, and the motion that imitates the demo exactly ranked below them).
-- ``"progress"`` (default, the paper's): at equal fractions of progress through each video, first frame
-  to last (nearest frames).
+- ``"period"`` (default, the method's): by phase. The N_s samples are at equal phases phi in
+  [0, Phi] periods from each video's first frame: demo frame ``phi * P_H`` (P_H: the demo's
+  estimated period in frames, ``period_frames``) and robot time ``phi * task.period_s`` (the
+  rollout's frame times), keypoints interpolated linearly between the two nearest frames.
+  Phi = min(n_rep, (F_H - 1) / P_H): as many periods as the demo video shows. A video of whole
+  periods sampled at its frame rate ends up to one frame before its last period does (a 7.68 s
+  demo at 10 fps has its last frame at 7.6 s: 98.9 % of the way), while the robot's video holds
+  the end; aligning the two by frame fraction then asks the robot to lag the demonstrator by up
+  to 1.1 % of the motion, 0.044 of a period at the end of four, and ranks the motion that
+  imitates the demo exactly below ones that lag it.
+- ``"progress"`` (the paper's; the preset ``objective=keypoint_paper``): at equal fractions of
+  progress through each video, first frame to last (nearest frames).
 """
 
 from __future__ import annotations
@@ -77,11 +77,12 @@ class KeypointObjective(Objective):
             uses ``task.n_periods``.
         period_frames: the demo's estimated period, demo frames (passed by the experiment); None
             takes the demo video as n_rep whole periods, (F_H - 1) / n_rep frames each.
-        alignment: "progress" (default, the paper's) or "period"; see the module docstring.
+        alignment: "period" (by phase at the estimated period) or "progress" (the paper's, by
+            frame fraction); see the module docstring.
     """
 
     def __init__(self, task: Task, demo: Demo, keypoints, samples_per_period: int = 10, n_rep: int | None = None,
-                 period_frames: float | None = None, alignment: str = "progress") -> None:
+                 period_frames: float | None = None, alignment: str = "period") -> None:
         if samples_per_period < 1:
             raise ValueError(f"objective.samples_per_period must be >= 1, got {samples_per_period}.")
         if n_rep is not None and n_rep < 1:

@@ -1,8 +1,13 @@
-"""What every period estimator returns, and the single-period clip it defines.
+"""The period-estimator protocol, what an estimator returns, and the single-period clip it defines.
 
-An estimator (``periodicity=``) has one method, ``estimate_frames(frames) -> PeriodEstimate`` for
-frames (F, H, W, 3) uint8 RGB; the run unrolls the policy for ``n_periods`` and cuts V_H*, the
-single-period clip, with :func:`single_period_clip`.
+A period estimator (the ``periodicity`` config group: :mod:`~viptl.periodicity.selfsim`, the
+default; :mod:`~viptl.periodicity.repnet`; :mod:`~viptl.periodicity.fixed`) has one method::
+
+    estimate_frames(frames: np.ndarray) -> PeriodEstimate   # frames (F, H, W, 3) uint8 RGB
+
+and raises ``ValueError`` with the reason when the video shows no usable repetition. The run
+takes ``n_periods`` as the demo's n_rep and cuts V_H*, the single-period clip, with
+:func:`single_period_clip`.
 """
 
 from __future__ import annotations
@@ -38,7 +43,10 @@ class PeriodEstimate:
 
 
 def single_period_clip(n_frames: int, estimate: PeriodEstimate, start: int | None = None) -> slice:
-    """The frames of one period: a slice into the video, from ``start`` (default: the estimate's most representative period)."""
+    """The frames of one period of a video of ``n_frames`` frames: ``slice(start, start + round(period_frames))``.
+
+    ``start`` defaults to the estimate's ``start_frame`` (its most representative period).
+    """
     start = estimate.start_frame if start is None else start
     length = int(round(estimate.period_frames))
     if start < 0 or start + length > n_frames:

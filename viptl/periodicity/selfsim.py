@@ -30,10 +30,10 @@ A periodic video returns to similar frames every period. The estimator:
 6. **counts cycles** as the annotators of real data sets do: the integral of 1 / P(t) over the
    repeating part, rounded down past ``partial_tolerance``. The period reported is the median
    P(t) there, and the single-period clip is the period that matches its neighbours best (the
-   most representative period, not necessarily the first). With ``clip_phase="demo"`` (default)
-   it is chosen among the counted cycles, whole numbers of local periods after the first repeating
-   frame, so it begins at the phase the demo begins at: a skill built from the clip starts where
-   the demonstrator started, which is what the keypoint objective compares it with.
+   most representative period, not necessarily the first), chosen among the counted cycles
+   (whole numbers of local periods after the first repeating frame), so it begins at the phase
+   the demo begins at: a skill built from the clip starts where the demonstrator started, which
+   is what the keypoint objective compares it with.
 
 Refusals (``ValueError`` with the reason): too short a video, a still video, no repetition (no
 prominent peak, or self-similarity under ``min_confidence``), fewer than ``min_periods`` cycles.
@@ -49,8 +49,8 @@ import numpy as np
 from viptl.periodicity.base import PeriodEstimate
 
 
-# Changes under these floors are sensor noise, not motion (measured on still clips with noise of
-# 1-6 grey levels: thumbnails change by < 0.1 grey level, residual flow < 0.02 px per frame).
+# Changes under these floors are sensor noise, not motion: on still clips with sensor noise of 1-6
+# grey levels the thumbnails change by < 0.1 grey level and the residual flow is < 0.02 px per frame.
 GREY_FLOOR = 0.25 / 255  # RMS change of the grey thumbnails, in [0, 1] grey units
 FLOW_FLOOR = 0.02  # RMS of camera-compensated flow, px per frame at the flow_size image
 GENERIC_FLOOR = 1e-6  # any other features: only a constant signal is still
@@ -211,14 +211,7 @@ class SelfSimilarityPeriodEstimator:
         local_span: length, in global periods, of the windows that estimate the local period.
         trim_ratio: frames whose match with the period before or after is under this fraction of
             the clip's median match are outside the repeating part (0: count the whole video).
-        clip_phase: where the single-period clip may start. ``"demo"``: at a counted cycle's first
-            frame (a whole number of local periods after the repeating part's first frame), so the
-            clip has the demo's starting phase. ``"any"``: at any frame (the most representative
-            period whatever its phase; the rule before 2026-12-17, which cut stirring's demo 0.35
-            of a period off its starting phase).
     """
-
-    CLIP_PHASES = ("demo", "any")
 
     def __init__(
         self,
@@ -235,7 +228,6 @@ class SelfSimilarityPeriodEstimator:
         period_drift: float = 1.6,
         local_span: float = 2.5,
         trim_ratio: float = 0.5,
-        clip_phase: str = "demo",
     ) -> None:
         if min_period_frames < 2:
             raise ValueError(f"periodicity.min_period_frames must be >= 2, got {min_period_frames}.")
@@ -253,11 +245,6 @@ class SelfSimilarityPeriodEstimator:
             raise ValueError(f"periodicity.local_span must be >= 2 periods, got {local_span}.")
         if not 0.0 <= trim_ratio < 1.0:
             raise ValueError(f"periodicity.trim_ratio must be in [0, 1), got {trim_ratio}.")
-        if clip_phase not in self.CLIP_PHASES:
-            raise ValueError(
-                f"periodicity.clip_phase must be one of {list(self.CLIP_PHASES)} (demo: the clip starts at the demo's "
-                f"phase; any: at any frame), got {clip_phase!r}."
-            )
         self.min_period_frames = int(min_period_frames)
         self.min_periods = int(min_periods)
         self.peak_tolerance = float(peak_tolerance)
@@ -271,7 +258,6 @@ class SelfSimilarityPeriodEstimator:
         self.period_drift = float(period_drift)
         self.local_span = float(local_span)
         self.trim_ratio = float(trim_ratio)
-        self.clip_phase = str(clip_phase)
 
     # ------------------------------------------------------------------------------ entry points
     def estimate_frames(self, frames: np.ndarray) -> PeriodEstimate:
@@ -410,8 +396,7 @@ class SelfSimilarityPeriodEstimator:
             raise ValueError(
                 f"The demo shows {exact:.1f} periods of {period:.1f} frames; at least {self.min_periods} are needed."
             )
-        allowed = _cycle_starts(local, first, stop) if self.clip_phase == "demo" else None
-        start = self._representative_start(corr, period, first, stop, allowed)
+        start = self._representative_start(corr, period, first, stop, _cycle_starts(local, first, stop))
         return PeriodEstimate(
             period_frames=period, n_periods=count, periods_exact=exact, confidence=float(confidence),
             start_frame=start, first_frame=int(first), stop_frame=int(stop),
@@ -450,7 +435,7 @@ class SelfSimilarityPeriodEstimator:
         return np.interp(np.arange(n), centres[ok], periods[ok])
 
     def _moving_frames(self, sources: dict, n: int, period0: float) -> np.ndarray:
-        """(F,) bool: frames that visibly change, by any source, over an eighth of a period either side."""
+        """(F,) bool: frames that visibly change, by any source, over period0 / 8 frames either side."""
         k = max(1, int(round(period0 / 8)))
         frames = np.arange(n)
         later, earlier = np.minimum(frames + k, n - 1), np.maximum(frames - k, 0)
@@ -498,16 +483,15 @@ class SelfSimilarityPeriodEstimator:
 
     @staticmethod
     def _representative_start(
-        corr: _WindowedCorrelation, period: float, first: int, stop: int, allowed: np.ndarray | None = None
+        corr: _WindowedCorrelation, period: float, first: int, stop: int, allowed: np.ndarray
     ) -> int:
         """First frame of the period in [first, stop) most similar to the periods before and after it.
 
-        ``allowed``: the frames it may start at (None: any frame).
+        ``allowed``: the frames it may start at (the counted cycles' first frames, :func:`_cycle_starts`).
         """
         lag = int(round(period))
         starts = np.arange(first, stop - lag + 1)
-        if allowed is not None:
-            starts = starts[np.isin(starts, allowed)]
+        starts = starts[np.isin(starts, allowed)]
         if len(starts) == 0 or lag < 1:
             return int(first)
         if len(starts) == 1:

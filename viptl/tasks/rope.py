@@ -7,9 +7,8 @@ ends are attached by ``connect`` equalities, to the spool's body and to the end 
 
 The rope end at the spool is deliberately *not* a pinned vertex: a pinned vertex has no degrees
 of freedom, so a contact between the spool and the rope's first element (near that vertex) has an
-almost vanishing Jacobian, and the Newton solver diverged on it within a single step in about one
-run in five (rope lengths and resolutions in the default's neighbourhood), silently, without a
-MuJoCo warning. With the end connected instead, no run diverged.
+almost vanishing Jacobian, on which the Newton solver can diverge within a single step, silently
+(no MuJoCo warning). A connected end keeps its vertex's degrees of freedom.
 """
 
 from __future__ import annotations
@@ -38,12 +37,9 @@ default mixing), so rope-table contacts use the table's 1.0 and rope-rope contac
 SPOOL_FRICTION = 0.8
 """Friction of rope-spool contacts (the spool's contact priority makes its parameters win)."""
 
-# Newton converges in ~3 iterations per step here (max 7 measured over the exemplary episode), so
-# the iteration caps only bound the cost of a pathological step. In a 9-run sweep (rope length x
-# resolution) Newton, CG and Newton with elliptic cones all wound the rope stably; CG cost ~40 %
-# more per step and the elliptic cone ~15 % more, with the rope sinking deeper into the spool.
-# (With the spool end pinned instead, CG diverged in 2 of 9 runs and the elliptic cone let the rope
-# slip a turn over the spool in 9 of 9.)
+# Newton with pyramidal cones: it converges in a few iterations per step (at most 7 over the
+# exemplary episode), so the iteration caps only bound the cost of a pathological step. CG costs
+# ~40 % more per step and elliptic cones ~15 % more, with the rope sinking deeper into the spool.
 # PGS is unsupported with flexes under ``discrete``.
 _ROPE_OPTION = 'integrator="discrete" solver="Newton" cone="pyramidal" iterations="50" ls_iterations="20"'
 
@@ -117,16 +113,13 @@ class RopeTask(Task):
         rope_radius: radius of the rope, m.
         rope_render_radius: radius the rope is drawn with in the camera's frames, m (None: as
             simulated). Only its look: the physics keeps ``rope_radius``. A 5 mm rope is one
-            pixel wide at the keypoint model's 64 px and its keypoints collapse onto the spool
-            (they move 0.007 image sides over the exemplary motion); drawn 25 mm thick, they sit
-            on the rope and move 0.34 (``benchmarks/keypoints.py``).
+            pixel wide at the keypoint model's 64 px and its keypoints collapse onto the spool;
+            drawn 25 mm thick, they sit on the rope and follow its motion (``benchmarks/keypoints.py``).
         rope_tip_length: length of rope at the held end drawn in ``rope_tip_rgba``, m (None: the
             whole rope in one colour). Only its look, like ``rope_render_radius``. Wound, a
             one-coloured rope is a coil at the spool whatever circle the hand draws, and its
             keypoints gather on the coil; the marked end runs from the coil to the hand, so its
-            length and direction are the hand's radius and angle. Measured (5 viptl runs, one
-            keypoint model per look): 0.2 m raised the kept score at trial 50 from 0.61 to 0.81
-            and the regressed first trial from 0.60 to 0.73; 0.3 m gave 0.60-0.66.
+            length and direction are the hand's radius and angle.
         rope_tip_rgba: colour of the marked end (red, green, blue, alpha in [0, 1]).
         fold_width: width of the rope's initial U-turn, m.
         workspace_low, workspace_high: corners of the box the end effector is kept in, m.
@@ -139,17 +132,12 @@ class RopeTask(Task):
         camera_elevation: angle of the camera's line of sight above the table, degrees; 90 looks
             straight down. Below 90 the camera sits on the far side (+y), opposite the agent,
             ``camera_distance`` from its target, and the hand's height shows in the frames.
-            60 (with the marked tip) was measured worse: first trials 0.50-0.53 against 0.73-0.75.
         camera_distance: distance of the camera from its target, m.
         approach: periods over which a skill blends from home onto its motion, the default of
             ``policy.approach`` (:class:`~viptl.tasks.base.Task`). The end effector holds the
             rope, so the move from home to a skill's first position, which the backend makes
             before t = 0 without one, drags the rope unrecorded, and the objective then reads
-            its effect with none of its cause. A quarter period: measured (viptl, trial 50)
-            0.853 against 0.839 over 5 runs, and on another draw of the keypoint model 0.852
-            against 0.841 over the same 5 and 0.848 against 0.832 over 7 held-out runs (seeds
-            3-7, demo seeds 3 and 4), the first trial higher in all seven (README, *What limits
-            the targets*).
+            its effect with none of its cause; a quarter period blends it in on camera.
     """
 
     name = "rope"
@@ -363,8 +351,8 @@ class RopeTask(Task):
         """The camera, ``camera_distance`` from its target on the +y side at ``camera_elevation``."""
         target = np.array([*self.camera_xy, TABLE_TOP_Z])
         if self.camera_elevation == 90.0:
-            # Straight down, written as this scene always wrote it: the scene's hash keys the
-            # cached play data and keypoint models, which stay valid for the default view.
+            # Straight down, as pos + xyaxes: the scene's XML is hashed into the keys of the cached
+            # play data and keypoint models, so this text must stay as it is for the default view.
             cam_x, cam_y = self.camera_xy
             return f'<camera name="top" pos="{cam_x} {cam_y} {TABLE_TOP_Z + self.camera_distance}" xyaxes="1 0 0 0 1 0" fovy="{self.camera_fovy:g}"/>'
         return far_side_camera_xml(target, self.camera_elevation, self.camera_distance, self.camera_fovy)

@@ -214,17 +214,14 @@ class StirringTask(Task):
             (the spoon head in the food).
         camera_elevation: angle of the camera's line of sight above the table, degrees. It sits on
             the tray's far side (+y), opposite the agent, and looks at ``camera_target_xy`` on
-            the table from ``camera_distance``. 90 looks straight down (the earlier view, with
-            ``camera_target_xy=(0, -0.04)`` and ``camera_fovy=18``): the hand then hides a third
-            of the tray. At 55 the hand, 15 cm above the food, projects beyond the tray's near
-            wall, so both embodiments' videos show the whole tray (agent pixels: human 4.5 %,
-            robot 0.9 % over the exemplary motion).
+            the table from ``camera_distance``. 90 looks straight down, where the hand hides about
+            a third of the tray. At 55 the hand, 15 cm above the food, projects beyond the tray's
+            near wall, so both embodiments' videos show the whole tray.
         camera_distance: distance of the camera from its target, metres.
         camera_target_xy: (x, y) on the table the camera looks at, metres.
         camera_fovy: the camera's vertical field of view, degrees.
         approach: periods over which a skill blends from home onto its motion, the default of
-            ``policy.approach`` (:class:`~viptl.tasks.base.Task`). 0: a quarter period gave 0.904
-            at trial 50 against 0.885, within the runs' spread (5 runs; README).
+            ``policy.approach`` (:class:`~viptl.tasks.base.Task`).
 
     The default boxes fit the default tray, grains and spoon; the constructor refuses boxes that
     would let the spoon head reach the walls, the floor or above the wall tops, and names the

@@ -36,8 +36,7 @@ class WipingTask(Task):
         play_low, play_high: corners of the box random play moves in, metres: over the table,
             low enough to keep the cloth in contact (lifted higher, a limp cloth bunches up).
         approach: periods over which a skill blends from home onto its motion, the default of
-            ``policy.approach`` (:class:`~viptl.tasks.base.Task`). 0: measured with a quarter
-            period, viptl scored 0.917 at trial 50 against 0.948 (5 runs; README).
+            ``policy.approach`` (:class:`~viptl.tasks.base.Task`).
     """
 
     name = "wiping"
@@ -112,8 +111,8 @@ class WipingTask(Task):
             equality=equality,
             camera="top",
             option='integrator="implicitfast" solver="Newton"',
-            # 5 ms: stable with the edge equality and implicitfast, 2.8x cheaper than 2 ms
-            # (10 min of play: 130 s instead of 370 s), same cloth behaviour in the tests.
+            # 5 ms: stable with the edge equality and implicitfast, 2.8x cheaper than 2 ms, with
+            # the same cloth behaviour in the tests.
             timestep=0.005,
         )
 
