@@ -68,6 +68,17 @@ def test_the_reader_command_prints_the_trials(recorded_run):
     assert "4 trials recorded" in out and "/world/executed" in out
 
 
+@pytest.mark.parametrize("module, not_loaded", [
+    ("viptl.recording.read", {"torch", "botorch", "mujoco", "viptl.recording.rerun_recorder"}),
+    ("viptl.recording.rerun_recorder", {"viptl.recording.read"}),
+])
+def test_the_reader_and_the_writer_import_only_what_they_need(module, not_loaded):
+    """The reader loads no heavy library and not the writer; the writer does not load the reader."""
+    code = f"import {module}, sys; loaded = set(sys.modules) & {not_loaded!r}; assert not loaded, loaded"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+
+
 def test_logger_none_writes_no_recording(tmp_path):
     run(compose_config([*TINY, "trials=1", "logger=none"]), output_dir=tmp_path)
     assert not list(tmp_path.glob("*.rrd"))

@@ -1,10 +1,11 @@
 """The recorder interface the experiment calls, and the recorder that records nothing.
 
 A recorder is built with the run folder, whether the run is resumed (a recording then adds to
-what the earlier processes recorded) and the run's id. The experiment calls :meth:`Recorder.start` once per segment (the demo, the hidden exemplary trajectory for
-display, the periodicity estimate, the play data summary), :meth:`Recorder.trial` after every
-trial and :meth:`Recorder.close` at the end, also when the run fails, so that what was recorded
-up to the failure stays readable.
+what the earlier processes recorded) and the run's id. The experiment calls
+:meth:`Recorder.start` once per segment (the demo, the hidden exemplary trajectory for display,
+the periodicity estimate, the play data summary), :meth:`Recorder.trial` after every trial and
+:meth:`Recorder.close` at the end, also when the run fails, so that what was recorded up to the
+failure stays readable.
 """
 
 from __future__ import annotations

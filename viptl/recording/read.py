@@ -10,12 +10,12 @@ segments (``recording.2.rrd``, ...) together with the first.
 from __future__ import annotations
 
 import sys
-import warnings
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from rerun.chunk import RrdReader
+from viptl.recording.chunks import chunks
+from viptl.recording.layout import FIRST_SEGMENT, FRAME, SCORE, TRIAL, as_read, existing_segments
 
 
 @dataclass
@@ -41,7 +41,7 @@ class RecordingContents:
     @property
     def trials(self) -> list[int]:
         """The trial indices recorded (those with a score)."""
-        return sorted(self.scalars.get("/scalars/score", {}))
+        return sorted(self.scalars.get(as_read(SCORE), {}))
 
 
 def segments(path: str | Path) -> list[Path]:
@@ -50,19 +50,18 @@ def segments(path: str | Path) -> list[Path]:
     ``path`` is the first segment's name (it need not exist when the run was first killed before
     it recorded anything) or the run folder itself.
     """
-    from viptl.recording.rerun_recorder import existing_segments
-
     path = Path(path)
     if path.is_dir():
-        path = path / "recording.rrd"
+        path = path / FIRST_SEGMENT
     found = [p for _, p in existing_segments(path)]
     if not found:
-        raise FileNotFoundError(f"No recording at {path}: a run with logger=rerun writes <run dir>/recording.rrd.")
+        raise FileNotFoundError(f"No recording at {path}: a run with logger=rerun writes <run dir>/{FIRST_SEGMENT}.")
     return found
 
 
 def read_recording(path: str | Path) -> RecordingContents:
-    """Load a recording (a ``.rrd`` or a run folder) and its resume segments, and index them (see :class:`RecordingContents`).
+    """Load a recording (a ``.rrd`` or a run folder) and its resume segments, and index them
+    (see :class:`RecordingContents`).
 
     A segment that ends in a cut-off chunk (the run was killed while writing it) is read up to it.
     """
@@ -79,25 +78,8 @@ def read_segment(path: str | Path) -> RecordingContents:
     return out
 
 
-def _chunks(path: Path):
-    """The chunks of one ``.rrd``; stops at a chunk cut off by a kill."""
-    try:
-        with warnings.catch_warnings():  # a run still writing (or killed) has no footer yet: read it whole
-            warnings.filterwarnings("ignore", message="RRD file has no footer")
-            stream = iter(RrdReader(path).stream().to_chunks())
-    except Exception:  # noqa: BLE001 - cut off before its first chunk
-        return
-    while True:
-        try:
-            yield next(stream)
-        except StopIteration:
-            return
-        except Exception:  # noqa: BLE001 - a truncated file: keep what was read
-            return
-
-
 def _read_segment(path: Path, out: RecordingContents) -> None:
-    for chunk in _chunks(path):
+    for chunk in chunks(path):
         entity = str(chunk.entity_path)
         if entity.startswith("/__"):
             continue
@@ -106,10 +88,10 @@ def _read_segment(path: Path, out: RecordingContents) -> None:
         out.rows[entity] += batch.num_rows
         if chunk.is_static:
             out.static.add(entity)
-        trials = batch.column("trial").to_pylist() if "trial" in names else []
+        trials = batch.column(TRIAL).to_pylist() if TRIAL in names else []
         out.trial_rows[entity].extend(trials)
-        if "frame" in names:
-            out.frames[entity].extend(batch.column("frame").to_pylist())
+        if FRAME in names:
+            out.frames[entity].extend(batch.column(FRAME).to_pylist())
         if "Scalars:scalars" in names:
             for trial, value in zip(trials, batch.column("Scalars:scalars").to_pylist()):
                 out.scalars[entity][trial] = float(value[0])
@@ -121,7 +103,7 @@ def _read_segment(path: Path, out: RecordingContents) -> None:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) != 1:
-        print("usage: python -m viptl.recording.read <recording.rrd>", file=sys.stderr)
+        print("usage: python -m viptl.recording.read <recording.rrd | run dir>", file=sys.stderr)
         return 2
     try:
         contents = read_recording(argv[0])
@@ -131,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     for entity in sorted(contents.rows):
         kind = "static" if entity in contents.static else f"{len(set(contents.trial_rows[entity]))} trials"
         print(f"{entity:32s} {contents.rows[entity]:6d} rows  ({kind})")
-    scores = contents.scalars.get("/scalars/score", {})
+    scores = contents.scalars.get(as_read(SCORE), {})
     print(f"{len(scores)} trials recorded" + (f"; highest score executed {max(scores.values()):.3f}" if scores else ""))
     return 0
 

@@ -12,10 +12,12 @@ Open it with ``rerun <run dir>/recording.rrd``. Two timelines:
   timelines show everything.
 
 Static (on every timeline): the demo's exemplary end-effector trajectory tau_E (display only: no
-method reads it; absent for a demo read from a file), the waypoint box, the robot play's end-effector positions, and text documents with the run,
-the periodicity estimate and the play data summary.
+method reads it; absent for a demo read from a file), the waypoint box, the robot play's
+end-effector positions, and text documents with the run, the periodicity estimate and the play
+data summary.
 
-Entity paths (metres in ``world/``, pixels of the logged image in ``video/``)::
+Entity paths (metres in ``world/``, pixels of the logged image in ``video/``; the names the reader
+shares are in :mod:`viptl.recording.layout`)::
 
     world/exemplary  world/executed  world/best  world/waypoints  world/waypoint_box  world/play
     video/demo  video/demo/keypoints  video/robot  video/robot/keypoints
@@ -41,13 +43,12 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from viptl.core.types import Rollout
 from viptl.objectives.keypoint import progress_indices
 from viptl.recording.base import Recorder, RunStart
+from viptl.recording.chunks import logged_trials
+from viptl.recording.layout import APPLICATION_ID, FIRST_SEGMENT, FRAME, LOG, TRIAL, existing_segments, segment_path
 from viptl.run.folder import TrialRecord
-from viptl.core.types import Rollout
-
-APPLICATION_ID = "viptl"
-TRIAL, FRAME = "trial", "frame"
 
 # RGB colours
 EXEMPLARY, EXECUTED, BEST, WAYPOINT, PLAY = (60, 180, 75), (245, 130, 48), (0, 130, 200), (230, 25, 75), (150, 150, 150)
@@ -97,7 +98,7 @@ def blueprint() -> rrb.Blueprint:
                 rrb.TextDocumentView(origin="run", name="run"),
                 rrb.TextDocumentView(origin="periodicity", name="periodicity"),
                 rrb.TextDocumentView(origin="play", name="play data"),
-                rrb.TextLogView(origin="log", name="trials"),
+                rrb.TextLogView(origin=LOG, name="trials"),
             ),
             column_shares=[2, 3, 2],
         ),
@@ -125,7 +126,7 @@ class RerunRecorder(Recorder):
     def __init__(
         self,
         folder: str | Path,
-        file: str = "recording.rrd",
+        file: str = FIRST_SEGMENT,
         image_size: int = 64,
         jpeg_quality: int = 85,
         frames: bool = True,
@@ -195,7 +196,8 @@ class RerunRecorder(Recorder):
             value = getattr(record, name)
             if value is not None and np.isfinite(value):  # no score without tau_E, no effect without object state
                 self._log(f"scalars/{name}", rr.Scalars(float(value)))
-        self._log("log", rr.TextLog(_trial_line(record, rollout), level="INFO" if record.ok and (rollout is None or rollout.stable) else "WARN"))
+        level = "INFO" if record.ok and (rollout is None or rollout.stable) else "WARN"
+        self._log(LOG, rr.TextLog(_trial_line(record, rollout), level=level))
         if self.frames and rollout is not None and len(rollout.frames):
             self._trial_frames(k, rollout, robot_keypoints)
         self._stream.reset_time()
@@ -217,11 +219,9 @@ class RerunRecorder(Recorder):
                                                                      radii=1.5, keypoint_ids=k_ids))
 
     def recorded_trials(self) -> set[int]:
-        from viptl.recording.read import read_segment
-
         recorded: set[int] = set()
         for _, path in self._earlier:
-            recorded.update(read_segment(path).trial_rows.get("/log", []))
+            recorded.update(logged_trials(path, LOG))
         return recorded
 
     def close(self) -> None:
@@ -286,21 +286,6 @@ def record_replay(
     stream.flush()
     stream.disconnect()
     return path
-
-
-def segment_path(first: Path, segment: int) -> Path:
-    """The file of recording segment ``segment`` (1: ``first`` itself, n: ``<stem>.<n>.rrd``)."""
-    return first if segment == 1 else first.with_name(f"{first.stem}.{segment}{first.suffix}")
-
-
-def existing_segments(first: Path) -> list[tuple[int, Path]]:
-    """The segments of the recording ``first`` (its segment 1) that exist, as (number, path) in order."""
-    found = [(1, first)] if first.is_file() else []
-    for candidate in first.parent.glob(f"{first.stem}.*{first.suffix}"):
-        number = candidate.name[len(first.stem) + 1 : -len(first.suffix)]
-        if number.isdigit() and int(number) > 1:
-            found.append((int(number), candidate))
-    return sorted(found)
 
 
 def _trial_line(record: TrialRecord, rollout: Rollout | None) -> str:
