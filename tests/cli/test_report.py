@@ -34,9 +34,13 @@ def a_curve(seed: int, n: int = 12) -> np.ndarray:
 
 
 def make_run(folder: Path, *, task="wiping", optimizer="viptl", objective="keypoint", seed=0, trials=12,
-             best=(), seconds=1.0, status="complete", error=None, legacy=False, targets=None, success=None,
+             best=(), seconds=1.0, status="complete", error=None, run_json=True, targets=None, success=None,
              kept=None) -> Path:
-    """Write a run folder as viptl.run.experiment.run does: config.yaml, trials.csv, run.json, summary.json."""
+    """Write a run folder as viptl.run.experiment.run does: config.yaml, trials.csv, run.json, summary.json.
+
+    ``run_json=False``: a folder without run.json; its summary.json (when complete) names the task by
+    its name and the optimizer and objective by their class names, as the run writes them.
+    """
     targets = {**TARGETS, **(targets or {})}
     cfg = {"task": {"_target_": targets[task], "n_waypoints": 1}, "optimizer": {"_target_": targets[optimizer], "beta": 0.1},
            "objective": {"_target_": targets[objective]}, "paths": {"cache_dir": f"/cache/{folder.name}"},
@@ -48,12 +52,14 @@ def make_run(folder: Path, *, task="wiping", optimizer="viptl", objective="keypo
                                best_trial=k if kept is None else kept[k - 1], best_objective=-1.0,
                                best_score=None if b is None else float(b), seconds=seconds, propose_seconds=0.01,
                                stable=True, success=None if success is None else success[k - 1]))
-    if not legacy:
+    if run_json:
         run.write_json("run.json", {"status": status, "task": task, "optimizer": optimizer, "objective": objective,
-                                    "seed": seed, "trials": trials, "started": "2026-12-14T20:00:00", "finished": None,
-                                    "error": error, "traceback": "Traceback ...\n" if error else None})
-    if status == "complete" and (not legacy or len(best) == trials):
-        run.write_summary({"task": task, "optimizer": "X", "objective": "Y", "seed": seed, "trials": trials,
+                                    "seed": seed, "trials": trials, "error": error,
+                                    "traceback": "Traceback ...\n" if error else None})
+    if status == "complete" and (run_json or len(best) == trials):
+        class_name = {g: targets[name].rsplit(".", 1)[-1]
+                      for g, name in (("optimizer", optimizer), ("objective", objective))}
+        run.write_summary({"task": task, **class_name, "seed": seed, "trials": trials,
                            "best_trial": len(best), "best_score": None if best[-1] is None else float(best[-1]),
                            "seconds": 1.0})
     return folder
@@ -69,16 +75,17 @@ def runs_dir(tmp_path_factory) -> Path:
     make_run(root / "b0", optimizer="bo", seed=0, trials=30, best=[0.2] * 30, seconds=0.5)
     make_run(root / "b1", optimizer="bo", seed=1, trials=30, best=[0.4] * 30, seconds=0.5)
     make_run(root / "b1_again", optimizer="bo", seed=1, trials=10, best=[0.9] * 10, seconds=0.5)
-    # left out: a failed run, a running one, one marked complete with rows missing, a legacy one without summary
+    # left out: a failed run, a running one, one marked complete with rows missing, one killed without run.json
     make_run(root / "failed", seed=7, best=[1.0] * 4, status="failed", error="ValueError: trials went wrong")
     make_run(root / "running", seed=8, trials=5, best=[1.0] * 3, status="running")
     make_run(root / "short", seed=9, trials=12, best=[1.0] * 11)
-    make_run(root / "rope" / "legacy_killed", task="rope", optimizer="turbo", seed=5, trials=5, best=[1.0] * 2, legacy=True)
-    # second task, legacy folders (no run.json): names from conf/<group>/*.yaml, or the class name
-    make_run(root / "rope" / "legacy", task="rope", optimizer="turbo", objective="trajectory", trials=5,
-             best=[0.0, 0.1, 0.1, 0.3, 0.3], legacy=True)
-    make_run(root / "rope" / "legacy_custom", task="rope", optimizer="custom", trials=5, best=[0.5] * 5, legacy=True,
-             targets={"custom": "mylab.optim.FancyOptimizer"})
+    make_run(root / "rope" / "no_run_json_killed", task="rope", optimizer="turbo", seed=5, trials=5, best=[1.0] * 2,
+             run_json=False)
+    # second task, folders without run.json: the names summary.json holds, as they are
+    make_run(root / "rope" / "no_run_json", task="rope", optimizer="turbo", objective="trajectory", trials=5,
+             best=[0.0, 0.1, 0.1, 0.3, 0.3], run_json=False)
+    make_run(root / "rope" / "no_run_json_custom", task="rope", optimizer="custom", trials=5, best=[0.5] * 5,
+             run_json=False, targets={"custom": "mylab.optim.FancyOptimizer"})
     stale = root / "report" / "old"  # an earlier report folder is never read as runs
     stale.mkdir(parents=True)
     (stale / "trials.csv").write_text("trial,best_score,seconds\n1,1.0,1.0\n")
@@ -103,11 +110,13 @@ def test_find_runs_reads_status_names_and_trials(runs_dir):
     assert (runs["failed"].trials_done, runs["failed"].trials_planned) == (4, 12)
     assert (runs["running"].status, runs["running"].trials_done, runs["running"].trials_planned) == ("incomplete", 3, 5)
     assert runs["short"].status == "incomplete" and "11 of 12" in runs["short"].error
-    assert runs["legacy_killed"].status == "incomplete"
-    legacy = runs["legacy"]
-    assert (legacy.status, legacy.task, legacy.optimizer, legacy.objective, legacy.seed) == (
-        "complete", "rope", "turbo", "trajectory", 0)
-    assert runs["legacy_custom"].optimizer == "FancyOptimizer"  # no conf/optimizer option builds it
+    killed = runs["no_run_json_killed"]  # no summary.json either: the class names config.yaml's _target_ entries name
+    assert (killed.status, killed.task, killed.optimizer, killed.objective) == (
+        "incomplete", "RopeTask", "TuRBO", "KeypointObjective")
+    plain = runs["no_run_json"]
+    assert (plain.status, plain.task, plain.optimizer, plain.objective, plain.seed) == (
+        "complete", "rope", "TuRBO", "TrajectoryObjective", 0)
+    assert runs["no_run_json_custom"].optimizer == "FancyOptimizer"
     np.testing.assert_allclose(runs["1_wiping_viptl_seed1"].best_so_far, a_curve(1), atol=1e-6)
     assert runs["b0"].config["optimizer.beta"] == 0.1 and runs["b0"].config["paths.cache_dir"] == "/cache/b0"
 
@@ -115,7 +124,7 @@ def test_find_runs_reads_status_names_and_trials(runs_dir):
 def test_summary_means_over_complete_runs_only(runs_dir):
     summary = summarise(find_runs(runs_dir, exclude=runs_dir / "report"), runs_dir)
     groups = {(g.task, g.optimizer, g.objective): g for g in summary.groups}
-    assert list(groups) == [("rope", "FancyOptimizer", "keypoint"), ("rope", "turbo", "trajectory"),
+    assert list(groups) == [("rope", "FancyOptimizer", "KeypointObjective"), ("rope", "TuRBO", "TrajectoryObjective"),
                             ("wiping", "bo", "keypoint"), ("wiping", "viptl", "keypoint")]
     a = groups["wiping", "viptl", "keypoint"]
     assert a.seeds == [0, 1, 2]  # the failed (7), running (8) and short (9) runs are not averaged
@@ -129,7 +138,7 @@ def test_summary_means_over_complete_runs_only(runs_dir):
     assert b.at(10) == pytest.approx((0.5, np.sqrt((0.3**2 + 0.1**2 + 0.4**2) / 3)), abs=1e-6)
     assert b.at(25) == pytest.approx((0.3, 0.1), abs=1e-6) and b.at(50) is None
     assert list(b.count[[0, 9, 10, 29]]) == [3, 3, 2, 2]
-    assert {r.path.name for r in summary.excluded} == {"failed", "running", "short", "legacy_killed"}
+    assert {r.path.name for r in summary.excluded} == {"failed", "running", "short", "no_run_json_killed"}
 
 
 def test_warnings_name_duplicate_seeds_and_config_differences(runs_dir):
@@ -156,11 +165,11 @@ def test_markdown_lists_the_table_warnings_and_runs_not_included(report):
     assert written["markdown"] == out / "report.md"
     assert "| wiping | viptl | keypoint | 3 (0, 1, 2) | 0.600 ± 0.082 | — | — | 0.700 ± 0.082 | — | 2.00 |" in text
     assert "| wiping | bo | keypoint | 3 (0, 1, 1) | 0.500 ± 0.294 | 0.300 ± 0.100 | — | 0.500 ± 0.294 | — | 0.50 |" in text
-    assert "| rope | turbo | trajectory | 1 (0) | — | — | — | 0.300 ± 0.000 |" in text
+    assert "| rope | TuRBO | TrajectoryObjective | 1 (0) | — | — | — | 0.300 ± 0.000 |" in text
     excluded = text.split("## Runs not included", 1)[1]
     assert "| failed | wiping | viptl | keypoint | 7 | failed | 4 / 12 | ValueError: trials went wrong |" in excluded
     assert "| running | wiping | viptl | keypoint | 8 | incomplete | 3 / 5 |" in excluded
-    assert "rope/legacy_killed | rope | turbo | keypoint | 5 | incomplete | 2 / 5 |" in excluded
+    assert "rope/no_run_json_killed | RopeTask | TuRBO | KeypointObjective | 5 | incomplete | 2 / 5 |" in excluded
     assert "seed 1 appears 2 times" in text.split("## Warnings", 1)[1]
     assert "![wiping](wiping.png)" in text
 
@@ -176,7 +185,7 @@ def test_csv_holds_the_numbers(report):
     assert a["score_at_25_mean"] == a["score_at_50_std"] == ""
     assert float(a["final_mean"]) == pytest.approx(0.7, abs=1e-5) and float(a["median_s_per_trial"]) == 2.0
     assert float(rows["wiping", "bo"]["score_at_25_std"]) == pytest.approx(0.1, abs=1e-5)
-    assert list(rows) == [("rope", "FancyOptimizer"), ("rope", "turbo"), ("wiping", "bo"), ("wiping", "viptl")]
+    assert list(rows) == [("rope", "FancyOptimizer"), ("rope", "TuRBO"), ("wiping", "bo"), ("wiping", "viptl")]
 
 
 def test_one_valid_png_per_task(report):
@@ -215,6 +224,13 @@ def test_python_m_viptl_report_writes_next_to_the_runs(tmp_path):
     report = tmp_path / "runs" / "report"
     assert f"wrote {report / 'report.md'}" in result.stdout and (report / "wiping.png").is_file()
     assert "None: every run folder is complete and included." in (report / "report.md").read_text()
+
+
+def test_the_report_imports_no_torch_botorch_or_mujoco():
+    """Reading run folders needs none of the heavy libraries: the report starts in a second on a laptop."""
+    code = "import viptl.cli.report, sys; assert not {'torch', 'botorch', 'mujoco'} & set(sys.modules)"
+    result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
 
 
 def test_a_running_run_whose_process_is_gone_is_reported_as_killed(tmp_path):

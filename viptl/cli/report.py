@@ -1,17 +1,19 @@
 """Compare the runs below a folder: a table, best-so-far curves and the runs left out.
 
-    python -m viptl.cli.report outputs/multirun/2026-12-14_20-10-59        # writes <dir>/report/
+    python -m viptl.cli.report outputs/multirun/<date>_<time>        # writes <dir>/report/
     python -m viptl.cli.report outputs/benchmarks/compare_optimizers --out /tmp/report
 
 Every folder below ``<dir>`` that holds a ``trials.csv`` is a run (see :mod:`viptl.run.folder`).
-Complete runs are grouped by (task, optimizer, objective) -- the Hydra option names, from
-``run.json`` or, for older runs, the option whose class ``config.yaml``'s ``_target_`` names
-(a method trained on n > 1 times the play data is ``<option>_<n>x``, see :func:`method_label`) --
-and their seeds averaged. The score is the best-so-far score: the
-hidden evaluation score (0..1) of the best trial by objective so far (``best_score``). Runs on a
-demo read from a file have no score (empty cells): their groups show "absent", never 0. The
-success rate is the share of runs whose kept execution (the best trial by objective) achieved
-the task's effect (``success`` in ``trials.csv``).
+Complete runs are grouped by (task, optimizer, objective) -- the Hydra option names from
+``run.json`` (a method trained on n > 1 times the play data is ``<option>_<n>x``, see
+:func:`method_label`) -- and their seeds averaged. A folder without ``run.json`` is named as it
+is by ``summary.json`` (``rope``, ``TuRBO``, ``KeypointObjective``) or, when the run wrote none,
+by the class names of ``config.yaml``'s ``_target_`` entries (``RopeTask``, ...).
+
+The score is the best-so-far score: the hidden evaluation score (0..1) of the best trial by
+objective so far (``best_score``). Runs on a demo read from a file have no score (empty cells):
+their groups show "absent", never 0. The success rate is the share of runs whose kept execution
+(the best trial by objective) achieved the task's effect (``success`` in ``trials.csv``).
 
 Writes to the output folder: ``report.md`` (table, figures, warnings, runs not included),
 ``report.csv`` (one row per group) and ``<task>.png`` (mean +- std curves per group). Failed
@@ -34,7 +36,6 @@ from typing import Any
 import numpy as np
 from omegaconf import OmegaConf
 
-from viptl.run.config import option_name
 from viptl.core.tree import flatten
 from viptl.run.folder import read_trials
 
@@ -58,7 +59,7 @@ class RunResult:
     running). ``failed_trials`` counts the trials whose status is not ok. ``best_so_far`` (n_trials,) is the
     ``best_score`` column (0..1; NaN where the run has no score) and ``seconds`` (n_trials,) the
     wall seconds of each trial. ``kept_success`` (n_trials,) is 1/0 when the execution kept after
-    each trial achieved the task's effect, NaN where unknown (older runs).
+    each trial achieved the task's effect, NaN where ``trials.csv`` does not say.
     ``config`` is ``config.yaml`` flattened to dotted keys (``optimizer.beta``).
     """
 
@@ -146,7 +147,7 @@ def read_run(folder: Path) -> RunResult:
     tree = _read_config(folder / "config.yaml")
     config = flatten(tree)
     best, seconds, kept_success, failed_trials = _read_trials(folder / "trials.csv")
-    names = {g: meta.get(g) or _option_name(g, tree.get(g), summary.get(g)) for g in GROUPS}
+    names = {g: meta.get(g) or summary.get(g) or _class_name(tree.get(g)) for g in GROUPS}
     names["optimizer"] = method_label(names["optimizer"], config)
     planned = _first(meta.get("trials"), config.get("trials"), summary.get("trials"))
     seed = _first(meta.get("seed"), config.get("seed"), summary.get("seed"))
@@ -201,8 +202,8 @@ def _read_config(path: Path) -> dict:
 def _read_trials(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """(best_score, seconds, kept execution's success) per trial, and the number of failed trials.
 
-    An empty score cell (no exemplary trajectory, or no successful trial yet) or a missing
-    success column (older runs) reads as NaN; a cut-off last line is not read
+    An empty score cell (no exemplary trajectory, or no successful trial yet), an empty success
+    cell or a missing success column reads as NaN; a cut-off last line is not read
     (:func:`viptl.run.folder.read_trials`).
     """
     rows = read_trials(path)
@@ -233,12 +234,10 @@ def method_label(option: str, config: dict[str, Any]) -> str:
     return option if option.endswith(suffix) else option + suffix
 
 
-def _option_name(group: str, node: Any, summary_name: str | None) -> str:
-    """The option of ``group`` that built ``node`` (by its ``_target_``; see :func:`viptl.run.config.option_name`)."""
+def _class_name(node: Any) -> str:
+    """The class name that ``node``'s ``_target_`` names (``viptl.search.turbo.TuRBO`` -> ``TuRBO``), or "unknown"."""
     target = node.get("_target_") if isinstance(node, dict) else None
-    if target is None:
-        return summary_name or "unknown"
-    return option_name(group, target)
+    return "unknown" if target is None else str(target).rsplit(".", 1)[-1]
 
 
 # -------------------------------------------------------------------------------- summarising
