@@ -63,7 +63,8 @@ def contact_sheet(overrides: list[str], n_columns: int = 8) -> tuple[np.ndarray,
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python -m viptl.cli.preview", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("overrides", nargs="*", help="config overrides, as for run.py (task=rope ...)")
     parser.add_argument("--out", default="outputs/preview", help="folder of the PNGs")
     parser.add_argument("--columns", type=int, default=8)

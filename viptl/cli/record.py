@@ -35,7 +35,7 @@ import numpy as np
 
 log = logging.getLogger("viptl.cli.record")
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+CONF = Path(__file__).resolve().parents[2] / "conf"  # the repository's conf/, as run.py composes it
 
 
 def compose(overrides: list[str]):
