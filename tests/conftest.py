@@ -42,9 +42,8 @@ TINY_VIPTL = [
     "optimizer.imagined.n_top=5",
     "optimizer.imagined.d_seg_fraction=10",
 ]
-# viptl's own: a short regression for its first warm trial, and a second time scale that 2 s of play
-# holds (optimizer.extra_segment_steps, off by default, runs end to end).
-TINY_VIPTL_ONLY = ["optimizer.regressor_steps=50", "optimizer.extra_segment_steps=[4]"]
+# viptl's own: a short regression for its first warm trial.
+TINY_VIPTL_ONLY = ["optimizer.regressor_steps=50"]
 TINY = [*TINY_BASE, *TINY_VIPTL, *TINY_VIPTL_ONLY]
 
 

@@ -14,7 +14,8 @@ from omegaconf import OmegaConf
 from tests.conftest import ROOT, TINY, TINY_BASE, compose_config, tiny
 from viptl.run.experiment import run
 from viptl.policy.onset import OnsetEstimate, onset_from_ratio
-from viptl.policy.rhythmic import MotionLimits, RhythmicSkill
+from viptl.policy.limits import MotionLimits
+from viptl.policy.skill import RhythmicSkill
 from viptl.run.folder import read_trials
 
 
@@ -47,16 +48,15 @@ def test_tiny_run_writes_the_run_folder(tmp_path):
     # first of optimizer.regressed_phases (the tiny run has two warm trials: no imagined one ran).
     state = summary["optimizer_state"]
     assert summary["optimizer"] == "ViPTLOptimizer" and state["warm_start"]["candidates"] == 5
-    assert state["regressed_seed"]["train_frames"] > 0 and state["warm_trials_per_scale"] == [0, 0]
+    assert state["regressed_seed"]["train_frames"] > 0
     assert state["regressed_seed"]["phases"] == [0.025] and state["n_warm"] == 2
     with np.load(tmp_path / "imagined_candidates.npz") as saved:
         waypoints, distances = saved["waypoints"], saved["distances"]
     assert waypoints.shape == (5, 7, 3) and np.all(np.diff(distances) >= 0)
-    assert (tmp_path / "imagined_candidates_ts4.npz").is_file()
     executed = [np.array([[rows[k][f"w{i + 1}_{a}"] for a in "xyz"] for i in range(7)]) for k in range(2)]
     from hydra.utils import instantiate
 
-    from viptl.policy.rhythmic import shift_phase
+    from viptl.policy.waypoints import shift_phase
 
     box = instantiate(OmegaConf.load(tmp_path / "config.yaml").task).waypoint_bounds
     np.testing.assert_allclose(executed[1], box.clip(shift_phase(executed[0], 0.025)), rtol=1e-5, atol=1e-6)
@@ -89,17 +89,14 @@ def test_a_run_with_candidates_is_the_run_of_the_seed_it_keeps(tmp_path):
         [r["objective"] for r in read_trials(tmp_path / "single" / "trials.csv")]
 
 
-@pytest.mark.parametrize(("alignment", "optimizer", "blanking"),
-                         [("period", "random", "none"), ("progress", "random", "none"), ("progress", "viptl", "background")])
-def test_keypoint_objective_is_minus_the_keypoint_distance_to_the_demo(alignment, optimizer, blanking, tmp_path):
-    """The default objective trains (or loads) the keypoint model and logs -D for every trial; a model
-    that blanks the agents (perception.blank_agents) reads every video with its agent masks, the
-    warm start's play and the demo's onset included."""
+@pytest.mark.parametrize(("alignment", "optimizer"), [("period", "random"), ("progress", "random"), ("progress", "viptl")])
+def test_keypoint_objective_is_minus_the_keypoint_distance_to_the_demo(alignment, optimizer, tmp_path):
+    """The default objective trains (or loads) the keypoint model and logs -D for every trial."""
     from viptl.artifacts.chain import Artifacts
     from viptl.objectives.keypoint import keypoint_distance
 
-    cfg = compose_config([*tiny(optimizer), "trials=2", "seed=1", f"objective.alignment={alignment}",
-                          f"perception.blank_agents={blanking}"], cache_dir=tmp_path / "cache")
+    cfg = compose_config([*tiny(optimizer), "trials=2", "seed=1", f"objective.alignment={alignment}"],
+                         cache_dir=tmp_path / "cache")
     assert cfg.objective._target_.endswith("KeypointObjective")
     run(cfg, output_dir=tmp_path / "run")
     rows = read_trials(tmp_path / "run" / "trials.csv")
@@ -122,8 +119,7 @@ def test_keypoint_objective_is_minus_the_keypoint_distance_to_the_demo(alignment
         onset = json.loads((tmp_path / "run" / "onset.json").read_text())["onset_used_periods"]
         rollout = backend.execute(policy.fit(policy.waypoints_from_params(x), onset=onset).trajectory())
     demo = Artifacts.from_config(cfg, task).demo()
-    assert detector.needs_masks == (blanking != "none")
-    demo_kp, robot_kp = detector(demo.video.frames, demo.video.agent_masks), detector(rollout.frames, rollout.agent_masks)
+    demo_kp, robot_kp = detector(demo.video.frames), detector(rollout.frames)
     if alignment == "progress":
         expected = -keypoint_distance(demo_kp, robot_kp, 10 * n_rep)
     else:  # equal phases over the periods the demo video shows, each video read at its own period
@@ -242,23 +238,16 @@ def test_the_rope_turbo_sweep_of_the_issue_runs_as_written(tmp_path):
 
 
 @pytest.mark.parametrize("objective", ["keypoint", "trajectory"])
-def test_the_composite_model_and_a_searched_onset_run_end_to_end(objective, tmp_path, one_torch_thread):
-    """model=composite models the objective's features; the searched onset is the last parameter."""
-    cfg = compose_config([*tiny("viptl"), f"objective={objective}", "trials=4", "optimizer.model=composite",
-                          "policy.search_onset=true", "policy.onset=0.25", "policy.onset_from_demo=false"])
+def test_viptl_models_the_features_of_an_l1_objective_end_to_end(objective, tmp_path, one_torch_thread):
+    """Both L1 objectives have a composite form: viptl's trust region runs past its warm trials on it."""
+    cfg = compose_config([*tiny("viptl"), f"objective={objective}", "trials=4", "policy.onset_from_demo=false"])
     run(cfg, output_dir=tmp_path)
     rows = read_trials(tmp_path / "trials.csv")
     header = (tmp_path / "trials.csv").read_text().splitlines()[0].split(",")
-    assert header[header.index("objective") - 1] == "onset"
-    # The warm trials start at the policy's onset; the region's proposals search it, inside [0, onset_max].
-    assert rows[0]["onset"] == 0.25 and all(0.0 <= r["onset"] <= 1.0 for r in rows)
-    assert len({r["onset"] for r in rows}) > 1
-    skill = RhythmicSkill.load(tmp_path / "best_policy.npz")
-    best = min(rows, key=lambda r: -r["objective"])
-    # The searched onset, or longer where its ease-in is too fast for the speed bound (viptl.policy.rhythmic).
-    assert skill.onset >= best["onset"] - 1e-9
+    assert header[header.index("objective") - 1] == "w7_z"  # the waypoints are the only searched parameters
+    assert len(rows) == 4 and all(r["status"] == "ok" for r in rows)
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["optimizer_state"]["restarts"] >= 0
+    assert summary["optimizer_state"]["model"] == "composite" and summary["optimizer_state"]["restarts"] >= 0
 
 
 def test_the_onset_read_from_the_demo_drives_the_policy(tmp_path, one_torch_thread):
@@ -287,13 +276,13 @@ def test_the_onset_read_from_the_demo_drives_the_policy(tmp_path, one_torch_thre
 @pytest.mark.parametrize("estimated, used", [(0.3, 0.3), (None, 0.4)])
 def test_the_policy_uses_the_demo_onset_or_keeps_its_own(estimated, used, tmp_path, monkeypatch, one_torch_thread):
     """Whatever the demo's tracks give (the tiny keypoint model barely moves), the run uses it; None keeps policy.onset."""
-    import viptl.run.experiment as experiment
+    import viptl.run.assemble as assemble
 
-    monkeypatch.setattr(experiment, "estimate_onset", lambda tracks, periods, onset_max: OnsetEstimate(
+    monkeypatch.setattr(assemble, "estimate_onset", lambda tracks, periods: OnsetEstimate(
         onset=estimated, ratio=None, excursions=[0.1], cycle_starts=[0]))
     run(compose_config([*tiny("bo"), "trials=2", "policy.onset_from_demo=true", "policy.onset=0.4"]), output_dir=tmp_path)
     assert json.loads((tmp_path / "onset.json").read_text())["onset_used_periods"] == used
-    # The skill starts from it; an ease-in too fast for the speed bound is lengthened (viptl.policy.rhythmic).
+    # The skill starts from it; an ease-in too fast for the speed bound is lengthened (viptl.policy.limits).
     assert used <= RhythmicSkill.load(tmp_path / "best_policy.npz").onset <= 1.2 * used
 
 

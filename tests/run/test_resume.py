@@ -241,12 +241,11 @@ def test_a_sweep_is_resumed_by_rerunning_it_into_its_folder_with_resume_true(tmp
     assert refused.returncode != 0 and "resume=<run folder> names one run, but this is a sweep" in refused.stdout + refused.stderr
 
 
-def test_trials_csv_names_the_waypoints_then_every_searched_extra(tmp_path):
+def test_trials_csv_names_the_waypoint_coordinates_and_refuses_another_layout(tmp_path):
     assert param_names(6) == ["w1_x", "w1_y", "w1_z", "w2_x", "w2_y", "w2_z"]
-    assert param_names(8, ("onset", "spin_up"))[-3:] == ["w2_z", "onset", "spin_up"]
-    assert param_names(5, ("spin_up",)) == ["p0", "p1", "p2", "p3", "p4"]  # 4 coordinates are no waypoints: numbered
-    RunFolder(tmp_path, n_params=7, extra=("spin_up",))
+    assert param_names(5) == ["p0", "p1", "p2", "p3", "p4"]  # not whole waypoints: numbered
+    RunFolder(tmp_path, n_params=6)
     header = (tmp_path / "trials.csv").read_text().splitlines()[0].split(",")
-    assert header[1:9] == [*param_names(6), "spin_up", "objective"]
-    with pytest.raises(ValueError, match="column 8 is 'spin_up' there and 'onset' here"):
-        RunFolder.reopen(tmp_path, n_params=7, extra=("onset",))
+    assert header[1:8] == [*param_names(6), "objective"]
+    with pytest.raises(ValueError, match="column 8 is 'objective' there and 'w3_x' here"):
+        RunFolder.reopen(tmp_path, n_params=9)

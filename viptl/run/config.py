@@ -6,8 +6,9 @@ populate_full_signature=True)``, stored in Hydra's ConfigStore as ``schema/<grou
 Each YAML option in ``conf/<group>/`` extends its schema and sets only what that option does
 differently, so a misspelt key (``optimizer.n_inital=3``) or a wrong type (``trials=abc``)
 fails when Hydra composes the config, before anything is simulated. Arguments that the
-experiment passes at run time (the task, the search bounds, the seed, the demo, ...) are left
-out of the schemas; the ``_partial_`` factories receive them from :func:`viptl.run.experiment.run`.
+run passes at run time (the task, the search bounds, the seed, the demo, ...; a method's are
+declared in :class:`viptl.run.inputs.MethodInputs`) are left out of the schemas; the
+``_partial_`` factories receive them from :mod:`viptl.run.assemble`.
 What each key means is documented in the constructor's docstring (``Args:``).
 """
 
@@ -21,7 +22,7 @@ from typing import Any, Literal, Optional, Union, get_args, get_origin
 
 from hydra.core.config_store import ConfigStore
 from hydra_zen import BuildsFn
-from omegaconf import MISSING
+from omegaconf import MISSING, OmegaConf
 
 from viptl.backends.kinova import KinovaBackend
 from viptl.backends.mujoco import MujocoBackend
@@ -47,6 +48,8 @@ from viptl.periodicity.repnet import RepNetPeriodEstimator
 from viptl.policy.rhythmic import RhythmicPolicy
 from viptl.recording.base import NullRecorder
 from viptl.recording.rerun_recorder import RerunRecorder
+from viptl.run.inputs import NAMES as METHOD_INPUTS
+from viptl.run.resume import hydra_output_subdir, hydra_run_dir
 from viptl.tasks.rope import RopeTask
 from viptl.tasks.stirring import StirringTask
 from viptl.tasks.wiping import WipingTask
@@ -85,9 +88,9 @@ def _schema(
     """The structured config of ``target``'s constructor: every argument but the ``runtime`` ones.
 
     Args:
-        partial: build a ``functools.partial`` (``_partial_: true``) that the experiment calls
+        partial: build a ``functools.partial`` (``_partial_: true``) that the run calls
             with the run-time arguments.
-        runtime: arguments the experiment passes when it calls the factory (not config keys).
+        runtime: arguments the run passes when it calls the factory (not config keys).
         bases: schemas whose fields this one inherits (arguments a constructor forwards with
             ``**kwargs``).
         convert: Hydra's ``_convert_`` ("all": lists and dicts reach the constructor as plain
@@ -106,11 +109,9 @@ def _schema(
     )
 
 
-# Given at run time by the experiment, never by the config.
-_OPTIMIZER_RUNTIME = (
-    "bounds", "seed", "warm_start", "objective_form", "candidate_suffix", "anchors", "initial_points", "keypoints", "duration_s",
-    "limits", "demo_keypoints",
-)
+# A method's run-time inputs (viptl.run.inputs.MethodInputs), and the array arguments that only Python
+# callers give (tests, subclasses): never config keys.
+_OPTIMIZER_RUNTIME = (*METHOD_INPUTS, "anchors", "initial_points", "demo_keypoints")
 _OBJECTIVE_RUNTIME = ("task", "demo", "keypoints", "n_rep")
 _RECORDER_RUNTIME = ("folder", "resumed", "recording_id")
 
@@ -206,10 +207,6 @@ def option_name(group: str, target: str) -> str:
 
 def register_configs() -> None:
     """Store the schemas in Hydra's ConfigStore (idempotent)."""
-    from omegaconf import OmegaConf
-
-    from viptl.run.resume import hydra_output_subdir, hydra_run_dir
-
     OmegaConf.register_new_resolver("viptl_run_dir", hydra_run_dir, replace=True)
     OmegaConf.register_new_resolver("viptl_hydra_subdir", hydra_output_subdir, replace=True)
     cs = ConfigStore.instance()

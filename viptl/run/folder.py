@@ -88,21 +88,19 @@ class TrialRecord:
         return self.status == "ok"
 
 
-def param_names(n_params: int, extra: Sequence[str] = ()) -> list[str]:
-    """Column names of the flattened waypoints, ``w1_x, w1_y, w1_z, w2_x, ...``, then the searched
-    parameters after them (``extra``, the policy's ``extra_names``: ``onset``, ``spin_up``)."""
-    extra = list(extra)
-    n_waypoint = n_params - len(extra)
-    if n_waypoint % 3 or n_waypoint < 0:
+def param_names(n_params: int) -> list[str]:
+    """Column names of the flattened waypoints, ``w1_x, w1_y, w1_z, w2_x, ...`` (``p0, p1, ...`` when
+    ``n_params`` is not a multiple of 3)."""
+    if n_params % 3:
         return [f"p{i}" for i in range(n_params)]
-    return [f"w{i // 3 + 1}_{'xyz'[i % 3]}" for i in range(n_waypoint)] + extra
+    return [f"w{i // 3 + 1}_{'xyz'[i % 3]}" for i in range(n_params)]
 
 
-def trial_columns(n_params: int, extra: Sequence[str] = ()) -> list[str]:
+def trial_columns(n_params: int) -> list[str]:
     """The header of ``trials.csv``."""
     return (
         ["trial"]
-        + param_names(n_params, extra)
+        + param_names(n_params)
         + ["objective", "score", "distance", "best_trial", "best_objective", "best_score", "seconds", "propose_seconds",
            "stable", "effect", "success", "tracking_m", "status", "told", "error"]
     )
@@ -122,18 +120,18 @@ class RunFolder:
 
     Args:
         root: the run folder (created if missing).
-        n_params: the number of searched parameters (columns after ``trial``).
-        extra: names of the searched parameters after the waypoints (see :func:`param_names`).
+        n_params: the number of searched parameters (columns after ``trial``): 3 L waypoint
+            coordinates, 0 for a closed-loop controller.
     """
 
-    def __init__(self, root: str | os.PathLike, n_params: int, extra: Sequence[str] = (), *, _reopen: bool = False) -> None:
+    def __init__(self, root: str | os.PathLike, n_params: int, *, _reopen: bool = False) -> None:
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
         self.trials_path = self.root / "trials.csv"
         self.features_path = self.root / "features.jsonl"
         self.best_policy_path = self.root / "best_policy.npz"
         self.summary_path = self.root / "summary.json"
-        self._columns = trial_columns(n_params, extra)
+        self._columns = trial_columns(n_params)
         self._n_params = n_params
         self.dropped_lines = 0
         if not _reopen:
@@ -141,14 +139,14 @@ class RunFolder:
             _write_atomically(self.features_path, "")
 
     @classmethod
-    def reopen(cls, root: str | os.PathLike, n_params: int, extra: Sequence[str] = ()) -> "RunFolder":
+    def reopen(cls, root: str | os.PathLike, n_params: int) -> "RunFolder":
         """Continue the run in ``root``: check the header, cut off a half-written last line.
 
         Raises:
             ValueError: if ``trials.csv`` is missing or its header is not this run's (another
                 task or policy wrote the folder).
         """
-        folder = cls(root, n_params, extra, _reopen=True)
+        folder = cls(root, n_params, _reopen=True)
         if not folder.trials_path.is_file():
             raise ValueError(f"{folder.trials_path} is missing: {root} is not a run folder that can be resumed.")
         header = next(csv.reader(io.StringIO(folder.trials_path.read_text().split("\n", 1)[0])), [])
