@@ -9,9 +9,10 @@ footer: |
   Examples:
     python run.py                                  (wiping, keypoint objective, viptl, 50 trials)
     python run.py task=rope optimizer=turbo -m seed=0,1,2
-    python run.py -m experiment=paper_sim          (3 tasks x 5 optimizers x seeds 0-2)
+    python run.py -m experiment=paper_sim          (3 tasks x 8 methods x seeds 0-2 = 72 runs)
     python run.py optimizer=bo objective=trajectory trials=20
-    python run.py perception.mask_agents=false     (the no-masking ablation: a second keypoint model)
+    python run.py optimizer=viptl_paper policy=rdmp_paper objective=keypoint_paper perception.mask_agents=false
+                                                   (the paper's configuration)
     python run.py optimizer=random -m seed=0,1,2
     python run.py -m task=wiping,rope seed=0,1 hydra/launcher=joblib   (jobs in parallel processes)
     python run.py -m experiment=paper_sim hydra/launcher=slurm hydra.launcher.partition=<p>
@@ -26,7 +27,8 @@ footer: |
     python -m viptl.cli.report <outputs or multirun dir>   (figures and tables over all runs below it)
     python -m viptl.cli.replay <run dir> periods=6 amplitude=1.5 speed=0.5
 
-  Each run writes config.yaml, run.json, trials.csv, best_policy.npz and recording.rrd under outputs/ (see README).
+  Each run writes config.yaml, run.json, trials.csv, summary.json, best_policy.npz and recording.rrd under outputs/
+  (docs/run_folder.md; every page: README.md).
   Use --hydra-help for Hydra's own options; --cfg job prints the composed config.
 template: |
   ${hydra.help.header}

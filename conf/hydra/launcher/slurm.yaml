@@ -9,4 +9,4 @@ partition: null      # null: the cluster's default partition
 timeout_min: 180     # a 50-trial run with its first keypoint training takes ~20 min on 2 cores
 cpus_per_task: 2     # each run sets torch to this many threads (threads=null)
 mem_gb: 8
-array_parallelism: 36  # jobs of the sweep running at once (experiment=paper_sim has 36)
+array_parallelism: 36  # jobs of the sweep running at once (experiment=paper_sim has 72: half of them at a time)
