@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from viptl.periodicity.base import PeriodEstimate
-from viptl.policy.onset import estimate_onset, mean_ease, onset_from_ratio
-from viptl.policy.rhythmic import ease_in
+from viptl.policy.onset import ONSET_MAX, estimate_onset, mean_ease, onset_from_ratio
+from viptl.policy.waypoints import ease_in
 
 
 @pytest.mark.parametrize("onset", [0.0, 0.3, 0.8, 1.0, 1.4, 2.5])
@@ -26,6 +26,7 @@ def test_onset_from_ratio_clips_to_zero_and_the_maximum():
     assert onset_from_ratio(1.0, 1.0) == 0.0
     assert onset_from_ratio(1.3, 1.0) == 0.0  # a first cycle larger than the steady ones: no onset
     assert onset_from_ratio(0.2, 1.0) == 1.0  # below m(1) = 0.5
+    assert onset_from_ratio(0.2) == ONSET_MAX == 1.0  # a demo's onset is at most a period
     with pytest.raises(ValueError, match="ratio"):
         onset_from_ratio(float("nan"), 1.0)
     with pytest.raises(ValueError, match="onset_max"):

@@ -55,7 +55,7 @@ def test_rollout_reproduces_demo_over_all_periods(dmp: RhythmicDMP) -> None:
     result = dmp.rollout(n_periods=3, dt=0.002)
     expected = figure_eight(result.t / TAU)
     abs_err = np.abs(result.y - expected).max(axis=0)
-    # Defaults (N = 25, h ~= 40.4): measured per dimension [0.012, 0.048, 0.044] of that
+    # Defaults (N = 25, h ~= 40.4): per dimension [0.012, 0.048, 0.044] of that
     # dimension's extent, 0.024 of the figure's largest extent. The floor is the smoothing bias
     # of zeroth-order LWR with 25 bases on the 2nd/3rd harmonics (see default_width).
     assert np.all(abs_err / PTP < 0.05), abs_err / PTP
@@ -65,7 +65,7 @@ def test_rollout_reproduces_demo_over_all_periods(dmp: RhythmicDMP) -> None:
 def test_more_bases_reproduce_demo_within_two_percent() -> None:
     result = RhythmicDMP(n_basis=50).fit(demo(), TAU).rollout(n_periods=3, dt=0.002)
     rel_err = np.abs(result.y - figure_eight(result.t / TAU)).max(axis=0) / PTP
-    assert np.all(rel_err < 0.015), rel_err  # measured [0.003, 0.012, 0.012]
+    assert np.all(rel_err < 0.015), rel_err  # [0.003, 0.012, 0.012] here
 
 
 def test_single_harmonic_is_reproduced_tighter() -> None:
@@ -74,7 +74,7 @@ def test_single_harmonic_is_reproduced_tighter() -> None:
     result = RhythmicDMP().fit(y, TAU).rollout(2, 0.002)
     expected = np.stack([0.2 * np.cos(result.t / TAU), 0.1 * np.sin(result.t / TAU)], axis=1)
     rel_err = np.abs(result.y - expected).max(axis=0) / np.array([0.4, 0.2])
-    assert np.all(rel_err < 0.015), rel_err  # measured 0.0124
+    assert np.all(rel_err < 0.015), rel_err  # 0.0124 here
 
 
 def test_goal_is_demo_centre(dmp: RhythmicDMP) -> None:
@@ -182,10 +182,10 @@ def test_acceleration_has_no_jump_at_goal_change(dmp: RhythmicDMP) -> None:
     shift = np.full(3, 0.03)  # m, a large step (30 % of the x excursion)
     unfiltered_jump = dmp.alpha_z * dmp.beta_z * np.abs(shift) / TAU**2  # 185 m/s^2
     steps, j = _acceleration_steps(dmp, shift, dt)
-    # Measured: steps[j] / unfiltered ~= 0.0055 in every dimension.
+    # Here steps[j] / unfiltered ~= 0.0055 in every dimension.
     assert np.all(steps[j] < 0.01 * unfiltered_jump), steps[j] / unfiltered_jump
     # Continuous, not a spike: the filtered goal only kinks the acceleration, so the step across
-    # the switch is no larger than the steps that follow it (measured ratio ~0.37).
+    # the switch is no larger than the steps that follow it (a ratio of about 0.37 here).
     assert np.all(steps[j] <= steps[j + 1 : j + 11].max(axis=0)), steps[j - 2 : j + 5]
     # The same measure does see a jump when the goal filter is (nearly) removed (0.96).
     stepped = RhythmicDMP(alpha_g=1e5).fit(demo(), TAU)
@@ -196,7 +196,7 @@ def test_acceleration_has_no_jump_at_goal_change(dmp: RhythmicDMP) -> None:
 def test_small_goal_change_step_is_like_an_ordinary_step(dmp: RhythmicDMP) -> None:
     steps, j = _acceleration_steps(dmp, np.full(3, 0.005), dt=0.0015)
     normal = steps[: j - 1].max(axis=0)  # largest step during period 0, which has no switch
-    assert np.all(steps[j] < 1.5 * normal), steps[j] / normal  # measured [0.98, 0.01, 0.70]
+    assert np.all(steps[j] < 1.5 * normal), steps[j] / normal  # [0.98, 0.01, 0.70] here
 
 
 # ---------------------------------------------------------------------- scaling

@@ -1,8 +1,8 @@
 """The policy's onset read from the demo: how much the demonstrator's first period grows from rest.
 
 A person starting a rhythmic motion from rest often grows it over the first period: a stirring
-spoon spirals out from the tray's centre. The rhythmic policy models this with its onset
-(:mod:`viptl.policy.rhythmic`): the oscillation about the moving centre is multiplied by the
+spoon spirals out from the tray's centre. A skill models this with its onset
+(:mod:`viptl.policy.skill`): the oscillation about the moving centre is multiplied by the
 quintic ease-in ``S(min(u / onset, 1))``, u the time in periods. Over the first period such a
 motion's mean excursion about its centre is ``m(onset)`` times the limit cycle's, where
 
@@ -25,7 +25,11 @@ import numpy as np
 
 from viptl.periodicity.base import PeriodEstimate
 
-__all__ = ["OnsetEstimate", "estimate_onset", "mean_ease", "onset_from_ratio"]
+__all__ = ["ONSET_MAX", "OnsetEstimate", "estimate_onset", "mean_ease", "onset_from_ratio"]
+
+ONSET_MAX = 1.0
+"""The largest onset read from a demo, periods: a first cycle that moves less than ``m(1) = 1/2`` of the
+later ones' reads as this (the ease then spans the whole first period)."""
 
 
 def mean_ease(onset: float) -> float:
@@ -39,7 +43,7 @@ def mean_ease(onset: float) -> float:
     return onset * (2.5 * w**4 - 3.0 * w**5 + w**6)
 
 
-def onset_from_ratio(ratio: float, onset_max: float) -> float:
+def onset_from_ratio(ratio: float, onset_max: float = ONSET_MAX) -> float:
     """The onset (periods) whose first-period mean excursion is ``ratio`` of the limit cycle's: m^-1, clipped to [0, onset_max].
 
     ``ratio >= 1`` gives 0; a ratio below ``m(onset_max)`` gives ``onset_max``.
@@ -85,7 +89,7 @@ class OnsetEstimate:
                 "cycle_excursions": self.excursions, "cycle_starts": self.cycle_starts}
 
 
-def estimate_onset(keypoints: np.ndarray, periods: PeriodEstimate, onset_max: float = 1.0) -> OnsetEstimate:
+def estimate_onset(keypoints: np.ndarray, periods: PeriodEstimate) -> OnsetEstimate:
     """The demonstrator's onset (module doc) from the demo's keypoint tracks.
 
     Args:
@@ -93,13 +97,12 @@ def estimate_onset(keypoints: np.ndarray, periods: PeriodEstimate, onset_max: fl
         periods: the demo's period estimate (demo frames): the cycles are ``round(period_frames)``
             frames long, from ``periods.first_frame``, as many whole ones as fit before the repeating
             part's end.
-        onset_max: the largest onset returned, periods (> 0).
 
     Returns:
-        The estimate; its ``onset`` is None when fewer than two whole cycles fit or the later ones
-        do not move, and 0 when shorter than one demo frame (``1 / period_frames`` periods): the
-        demo cannot show so short an onset, and the ratio is then within its noise of 1 (wiping's
-        demos read 0.97-1.03; a ratio of 0.99992 once gave 1.5e-4 periods).
+        The estimate; its ``onset`` is at most :data:`ONSET_MAX`, None when fewer than two whole
+        cycles fit or the later ones do not move, and 0 when shorter than one demo frame
+        (``1 / period_frames`` periods): the demo cannot show so short an onset, and the ratio is
+        then within its noise of 1.
     """
     keypoints = np.asarray(keypoints, dtype=float)
     if keypoints.ndim != 3 or keypoints.shape[-1] != 2 or len(keypoints) < 2:
@@ -123,7 +126,7 @@ def estimate_onset(keypoints: np.ndarray, periods: PeriodEstimate, onset_max: fl
     if steady <= 1e-9 * max(1.0, float(np.abs(flat).max())):  # still in the steady cycles (to rounding): nothing to compare with
         return OnsetEstimate(onset=None, ratio=None, excursions=excursions, cycle_starts=starts)
     ratio = excursions[0] / steady
-    onset = onset_from_ratio(ratio, onset_max)
+    onset = onset_from_ratio(ratio, ONSET_MAX)
     if onset < 1.0 / periods.period_frames:
         onset = 0.0  # shorter than one demo frame: the demo cannot show it (a ratio within noise of 1)
     return OnsetEstimate(onset=onset, ratio=ratio, excursions=excursions, cycle_starts=starts)
