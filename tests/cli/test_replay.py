@@ -11,7 +11,7 @@ import pytest
 
 from tests.conftest import ROOT, compose_config, tiny
 from viptl.run.experiment import run
-from viptl.policy.rhythmic import RhythmicSkill
+from viptl.policy.skill import RhythmicSkill
 from viptl.cli.replay import main, parse_settings, replay
 
 

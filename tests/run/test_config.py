@@ -89,7 +89,7 @@ def _build_method(cfg, task):
     """The optimizer group's method, given the run-time arguments it names (as the experiment does)."""
     import inspect
 
-    from viptl.policy.rhythmic import MotionLimits
+    from viptl.policy.limits import MotionLimits
 
     factory = instantiate(cfg.optimizer)
     runtime = {
@@ -142,12 +142,12 @@ def test_bad_overrides_fail_at_composition(override, error):
 
 @pytest.mark.parametrize("task,approach", [("wiping", 0.0), ("rope", 0.25), ("stirring", 0.0)])
 def test_the_policy_starts_skills_as_the_task_says_unless_overridden(task, approach):
-    """policy.approach defaults to task.approach (the rope's held end is dragged by an unrecorded move)."""
+    """policy.approach is null by default, for the run to pass task.approach (the rope's held end is dragged by an
+    unrecorded move); a number overrides it."""
     cfg = compose_config([f"task={task}"])
     assert instantiate(cfg.task).approach == approach
-    assert cfg.policy.approach == approach
-    assert instantiate(cfg.policy)(n_waypoints=5, n_periods=2, period_s=2.0).approach == approach
-    assert compose_config([f"task={task}", "task.approach=0.5"]).policy.approach == 0.5
+    assert cfg.policy.approach is None
+    assert instantiate(cfg.policy)(n_waypoints=5, n_periods=2, period_s=2.0, approach=approach).approach == approach
     assert compose_config([f"task={task}", "policy.approach=0.1"]).policy.approach == 0.1
 
 

@@ -23,7 +23,7 @@ import numpy as np
 
 import viptl  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from viptl.data.video import write_video
-from viptl.policy.rhythmic import RhythmicSkill
+from viptl.policy.skill import RhythmicSkill
 from viptl.core.types import Video
 
 log = logging.getLogger(__name__)

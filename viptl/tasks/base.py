@@ -138,8 +138,8 @@ class Task(abc.ABC):
         play_region: box (metres) where task-agnostic random play moves the end effector: where
             the objects are, so that play interacts with them. Defaults to ``waypoint_bounds``.
         approach: periods (>= 0) over which this task's skills blend from ``home`` onto their
-            motion: the default of ``policy.approach`` (``conf/policy/rdmp.yaml`` reads it as
-            ``${task.approach}``; :class:`viptl.policy.rhythmic.RhythmicPolicy`). 0 starts a
+            motion: the run passes it as ``policy.approach`` when that is null, its default
+            (:class:`viptl.policy.rhythmic.RhythmicPolicy`). 0 starts a
             skill on its first position, the backend moving the end effector there from home
             before t = 0, unrecorded and unscored.
     """
