@@ -44,7 +44,8 @@ def mean_ease(onset: float) -> float:
 
 
 def onset_from_ratio(ratio: float, onset_max: float = ONSET_MAX) -> float:
-    """The onset (periods) whose first-period mean excursion is ``ratio`` of the limit cycle's: m^-1, clipped to [0, onset_max].
+    """The onset (periods) whose first-period mean excursion is ``ratio`` of the limit cycle's: m^-1, clipped to
+    [0, onset_max].
 
     ``ratio >= 1`` gives 0; a ratio below ``m(onset_max)`` gives ``onset_max``.
     """
@@ -108,7 +109,9 @@ def estimate_onset(keypoints: np.ndarray, periods: PeriodEstimate) -> OnsetEstim
     if keypoints.ndim != 3 or keypoints.shape[-1] != 2 or len(keypoints) < 2:
         raise ValueError(f"keypoints must be (F >= 2, K, 2) tracks of the demo's frames, got shape {keypoints.shape}.")
     if not np.isfinite(keypoints).all():
-        raise ValueError("The demo's keypoint tracks contain NaN or infinite values; the onset cannot be read from them.")
+        raise ValueError(
+            "The demo's keypoint tracks contain NaN or infinite values; the onset cannot be read from them."
+        )
     length = int(round(periods.period_frames))
     if length < 2:
         raise ValueError(f"A period of {periods.period_frames:g} frames is too short to measure an excursion over.")
@@ -123,7 +126,8 @@ def estimate_onset(keypoints: np.ndarray, periods: PeriodEstimate) -> OnsetEstim
     if len(starts) < 2:
         return OnsetEstimate(onset=None, ratio=None, excursions=excursions, cycle_starts=starts)
     steady = float(np.median(excursions[1:]))
-    if steady <= 1e-9 * max(1.0, float(np.abs(flat).max())):  # still in the steady cycles (to rounding): nothing to compare with
+    # Still in the steady cycles (to rounding): nothing to compare with.
+    if steady <= 1e-9 * max(1.0, float(np.abs(flat).max())):
         return OnsetEstimate(onset=None, ratio=None, excursions=excursions, cycle_starts=starts)
     ratio = excursions[0] / steady
     onset = onset_from_ratio(ratio, ONSET_MAX)

@@ -424,7 +424,9 @@ class RhythmicDMP:
         # z-equation input u(s) = alpha_z * beta_z * g(s) + r * f(s), shape (M, D).
         g_nodes = self._filtered_goal(s_nodes, goal0, shift, n_periods, first_shift_period)
         u_nodes = ab * g_nodes + self.forcing(s_nodes, amplitude)
-        u_mid = ab * self._filtered_goal(s_mid, goal0, shift, n_periods, first_shift_period) + self.forcing(s_mid, amplitude)
+        u_mid = ab * self._filtered_goal(s_mid, goal0, shift, n_periods, first_shift_period) + self.forcing(
+            s_mid, amplitude
+        )
 
         # For the linear system x' = A x + [0, u]^T, one RK4 step is exactly
         # x+ = M x + (h/6) (C0 e2 u(s) + Ch e2 u(s + h/2) + C1 e2 u(s + h)).
