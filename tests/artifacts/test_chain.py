@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 import torch
 from hydra.utils import instantiate
+from omegaconf import OmegaConf
 
 from tests.conftest import TINY_BASE, compose_config
 from viptl.artifacts.chain import Artifacts, KeypointModelSource
+from viptl.artifacts.keys import scene_identity
 from viptl.artifacts.store import cache_key
-from viptl.data.video import write_video
 from viptl.perception.detector import KeypointDetector
-from viptl.perception.masks import SkinColourMasks
 from viptl.perception.training import TransporterTraining
 
 BASE = [*TINY_BASE, "play.duration_s=2", "perception.steps=3", "perception.image_size=16", "perception.batch_size=2",
@@ -27,7 +27,8 @@ def _chain(cfg) -> Artifacts:
 
 
 def _keys(*overrides: str) -> dict[str, str]:
-    return _chain(compose_config([*BASE, *overrides])).keys()
+    chain = _chain(compose_config([*BASE, *overrides]))
+    return chain.keys.all(chain.model_seed)
 
 
 def _key(*overrides: str) -> str:
@@ -93,9 +94,9 @@ def test_key_depends_on_play_and_perception_only():
     # settings share it.
     for override in ("seed=7", "optimizer=random", "objective=trajectory", "trials=3", "demo.seed=4", "task.period_s=2.5"):
         assert _key(override) == base, override
-    spec = _chain(compose_config(BASE)).keypoint_model_spec()
+    spec = _chain(compose_config(BASE)).keys.keypoint_model_spec(0)
     assert set(spec) == {"play", "perception"} and set(spec["play"]) == {"human", "robot"}
-    assert spec["perception"]["steps"] == 3 and "threads" not in spec["perception"]
+    assert spec["perception"]["steps"] == 3 and spec["perception"]["threads"] == 1
     json.dumps(spec)  # JSON-serialisable
 
 
@@ -103,7 +104,7 @@ def test_trained_once_then_reused(env, first):
     cfg, task, detector = first
     assert len(env.trainings) == 1
     assert env.trainings[0]["embodiments"] == ["human", "robot"]  # both embodiments' play
-    spec = _chain(cfg).keypoint_model_spec()
+    spec = _chain(cfg).keys.keypoint_model_spec(0)
     key = cache_key("keypoints", spec)
     path = env.root / "keypoints" / f"{key}.pt"
     assert path.is_file() and env.models() == {path.name}
@@ -245,14 +246,14 @@ def test_settings_only_the_trials_use_rebuild_nothing(env, first):
 
 
 def test_keys_are_json_and_name_their_inputs():
-    chain = _chain(compose_config(BASE))
-    keys = chain.keys()
+    specs = _chain(compose_config(BASE)).keys
+    keys = specs.all(0)
     assert set(keys) == ALL and all(len(k) == 16 for k in keys.values())
-    assert chain.play_keypoints_spec() == {"model": keys["keypoints"], "play": keys["play_robot"]}
-    assert chain.keypoint_model_spec()["play"] == {"human": keys["play_human"], "robot": keys["play_robot"]}
-    demo = chain.demo_spec()
+    assert specs.play_keypoints_spec(0) == {"model": keys["keypoints"], "play": keys["play_robot"]}
+    assert specs.keypoint_model_spec(0)["play"] == {"human": keys["play_human"], "robot": keys["play_robot"]}
+    demo = specs.demo_spec()
     assert "path" not in demo["demo"] and demo["reference"]["n_periods"] == 2
-    json.dumps([chain.demo_spec(), chain.play_spec("robot"), chain.keypoint_model_spec()])
+    json.dumps([specs.demo_spec(), specs.play_spec("robot"), specs.keypoint_model_spec(0)])
 
 
 def test_plays_generated_in_parallel_processes_equal_those_made_in_one(tmp_path):
@@ -278,18 +279,17 @@ def test_play_workers_must_be_positive(tmp_path):
         Artifacts.from_config(compose_config(BASE, cache_dir=tmp_path), instantiate(compose_config(BASE).task), play_workers=0)
 
 
-def test_scene_fields_added_later_enter_the_hash_only_when_set():
-    """A scene without flex bands hashes as it did before the field existed; bands change the hash."""
+def test_the_scene_hash_is_that_of_the_whole_scene_spec():
+    """Every field of the task's SceneSpec enters the scene's hash; the rope's tip marker (flex bands) changes it."""
     import dataclasses
     import hashlib
 
-    from viptl.artifacts.chain import scene_identity
     from viptl.tasks.rope import RopeTask
     from viptl.tasks.wiping import WipingTask
 
     task = WipingTask()
     spec = dataclasses.asdict(task.scene())
-    del spec["flex_bands"]
+    assert "flex_bands" in spec
     expected = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()
     assert scene_identity(task)["scene_sha256"] == expected
     marked, plain = scene_identity(RopeTask(rope_tip_length=0.2)), scene_identity(RopeTask(rope_tip_length=None))
@@ -297,32 +297,14 @@ def test_scene_fields_added_later_enter_the_hash_only_when_set():
     assert scene_identity(RopeTask(rope_tip_length=0.3))["scene_sha256"] != marked["scene_sha256"]
 
 
-@pytest.mark.parametrize(("key", "unset", "value"),
-                         [("occluders", 0.0, 0.5), ("blank_agents", "none", "background"), ("threads", 1, 2)])
-def test_perception_settings_added_later_enter_the_model_key_only_when_set(tmp_path, key, unset, value):
-    """A perception setting added after models were cached keys the model as before while unset; set, another."""
-    keys = {}
-    for v in (unset, value):
-        cfg = compose_config([*BASE, f"perception.{key}={v}"], cache_dir=tmp_path)
-        keys[v] = Artifacts.from_config(cfg, instantiate(cfg.task)).keypoint_model_spec()
-    assert key not in keys[unset]["perception"] and keys[value]["perception"][key] == value
-    assert {k: v for k, v in keys[value]["perception"].items() if k != key} == keys[unset]["perception"]
-
-
-def test_a_blanking_model_gets_the_demo_with_its_hand_masks(env, tmp_path):
-    """perception.blank_agents needs the demo's hand masks: a generated demo has its own; a video
-    file has none, so they are found as the human play's were (perception.human_masks), or refused."""
-    generated = _chain(env.cfg("perception.blank_agents=background")).demo()
-    assert generated.video.agent_masks is not None and generated.video.agent_masks.any()
-    path = write_video(tmp_path / "demo.mp4", generated.video)
-    plain = _chain(env.cfg(f"demo.path={path}")).demo()
-    assert plain.video.agent_masks is None  # no blanking: the file is read as it is
-    with pytest.raises(ValueError, match="has no hand masks.*perception.human_masks=skin or mediapipe"):
-        _chain(env.cfg(f"demo.path={path}", "perception.blank_agents=background")).demo()
-    skin = _chain(env.cfg(f"demo.path={path}", "perception.blank_agents=gray", "perception.human_masks=skin")).demo()
-    expected = SkinColourMasks()(skin.video.frames)
-    np.testing.assert_array_equal(skin.video.agent_masks, expected)
-    assert skin.video.agent_masks.shape == skin.video.frames.shape[:3]
+def test_every_perception_setting_but_the_device_and_the_candidates_keys_the_model():
+    """The model's key holds the perception settings as they are, defaults included, less ``device``
+    (how fast it trains) and ``candidates`` (which model to choose)."""
+    cfg = compose_config(BASE)
+    settings = OmegaConf.to_container(cfg.perception, resolve=True)
+    spec = _chain(cfg).keys.keypoint_model_spec(0)
+    assert spec["perception"] == {k: v for k, v in settings.items() if k not in ("device", "candidates")}
+    assert {"threads", "mask_agents", "human_masks", "hand_model_path"} <= set(spec["perception"])
 
 
 def test_candidates_choose_the_model_that_predicts_held_out_robot_play(env, monkeypatch):
@@ -342,7 +324,7 @@ def test_candidates_choose_the_model_that_predicts_held_out_robot_play(env, monk
     monkeypatch.setattr(selection_module, "position_error", recorded)
     before = len(env.trainings)
     chain = _chain(env.cfg(*play, "perception.candidates=3", "perception.seed=2"))
-    assert chain.candidate_seeds == [2, 3, 4]
+    assert chain.keys.candidate_seeds == [2, 3, 4]
     selection = chain.model_selection()
     assert [t["seed"] for t in env.trainings[before:]] == [2, 3, 4]
     assert selection.seeds == (2, 3, 4) and selection.rmse_m == tuple(errors[i] for i in range(3))
@@ -350,10 +332,10 @@ def test_candidates_choose_the_model_that_predicts_held_out_robot_play(env, monk
     assert chain.model_seed == selection.seed == chosen
     # The run's model is exactly the chosen seed's model, under that seed's key (no "candidates" in it).
     single = _chain(env.cfg(*play, f"perception.seed={chosen}"))
-    assert chain.keypoint_model_spec() == single.keypoint_model_spec()
-    assert "candidates" not in chain.keypoint_model_spec()["perception"]
+    assert chain.keys.keypoint_model_spec(chain.model_seed) == single.keys.keypoint_model_spec(single.model_seed)
+    assert "candidates" not in chain.keys.keypoint_model_spec(chain.model_seed)["perception"]
     assert chain.keypoint_model_path == single.keypoint_model_path
-    assert chain.keys()["play_keypoints"] == single.keys()["play_keypoints"]
+    assert chain.keys.all(chain.model_seed)["play_keypoints"] == single.keys.all(single.model_seed)["play_keypoints"]
     np.testing.assert_array_equal(chain.play_keypoints(chain.keypoint_model()), single.play_keypoints(single.keypoint_model()))
     source = KeypointModelSource(chain)
     assert source.selection is None  # nothing loaded yet
@@ -364,7 +346,8 @@ def test_candidates_choose_the_model_that_predicts_held_out_robot_play(env, monk
     again = _chain(env.cfg(*play, "perception.candidates=3", "perception.seed=2"))
     assert again.model_selection() == selection and len(env.trainings) == before + 3
     # One candidate is the configured seed's model, with the key it always had.
-    assert _chain(env.cfg(*play, "perception.candidates=1")).keypoint_model_spec() == _chain(env.cfg(*play)).keypoint_model_spec()
+    one, plain = _chain(env.cfg(*play, "perception.candidates=1")), _chain(env.cfg(*play))
+    assert one.keys.all(one.model_seed) == plain.keys.all(plain.model_seed)
 
 
 def test_candidates_must_be_a_positive_integer():

@@ -84,7 +84,8 @@ BASE = [*TINY_BASE, "perception.steps=3", "perception.image_size=16", "perceptio
 
 def _keypoint_key(*overrides: str) -> str:
     cfg = compose_config([*BASE, *overrides])
-    return Artifacts.from_config(cfg, instantiate(cfg.task)).keys()["keypoints"]
+    chain = Artifacts.from_config(cfg, instantiate(cfg.task))
+    return chain.keys.all(chain.model_seed)["keypoints"]
 
 
 def test_the_device_is_not_part_of_the_keypoint_models_key():
@@ -95,7 +96,7 @@ def test_the_device_is_not_part_of_the_keypoint_models_key():
     # ... while a setting that changes what is learnt changes the key.
     assert _keypoint_key("perception.seed=1") != base
     cfg = compose_config([*BASE, "perception.device=cuda"])
-    spec = Artifacts.from_config(cfg, instantiate(cfg.task)).keypoint_model_spec()
+    spec = Artifacts.from_config(cfg, instantiate(cfg.task)).keys.keypoint_model_spec(0)
     assert "device" not in spec["perception"] and spec["perception"]["seed"] == 0
 
 
@@ -110,7 +111,7 @@ def test_the_chain_loads_a_cached_model_onto_the_configured_device(tmp_path, mon
     torch.manual_seed(5)
     cached = KeypointDetector(Transporter(6), 16)
     auto = chain("auto")  # cached as a device=auto run would have: through the cache, with its sidecar
-    auto.cache.get_or_create("keypoints", auto.keypoint_model_spec(), cached.save, suffix=".pt")
+    auto.cache.get_or_create("keypoints", auto.keys.keypoint_model_spec(0), cached.save, suffix=".pt")
     frames = _tiny_play().video.frames
     for device in ("cpu", "auto"):
         detector = chain(device).keypoint_model()
@@ -129,7 +130,8 @@ def test_the_chain_passes_the_configured_device_to_the_model_it_loads(tmp_path, 
     monkeypatch.setattr(Artifacts, "plays", lambda self, embodiments: pytest.fail("the cached model was not reused"))
     cfg = compose_config([*BASE, "perception.device=cuda"], cache_dir=tmp_path)
     chain = Artifacts.from_config(cfg, instantiate(cfg.task))
-    chain.cache.get_or_create("keypoints", chain.keypoint_model_spec(), KeypointDetector(Transporter(6), 16).save, suffix=".pt")
+    model = KeypointDetector(Transporter(6), 16)
+    chain.cache.get_or_create("keypoints", chain.keys.keypoint_model_spec(0), model.save, suffix=".pt")
 
     asked = []
     load = KeypointDetector.load.__func__

@@ -92,42 +92,12 @@ def test_sampling_is_reproducible_from_the_rng():
     torch.testing.assert_close(first[1], again[1])
 
 
-def test_occluders_paste_another_frames_agent_and_join_its_mask():
-    rng = np.random.default_rng(0)
-    frames = _index_frames(len(EPISODE))
-    masks = rng.uniform(size=(len(EPISODE), S, S)) < 0.3
-    plain = FramePairSampler(frames, masks, EPISODE, max_offset=3)
-    pasted = FramePairSampler(frames, masks, EPISODE, max_offset=3, occluders=0.5)
-    n = 4000
-    source, target, mask = pasted.sample(n, np.random.default_rng(1))
-    clean = plain.sample(n, np.random.default_rng(1))  # the same pairs: pasting draws after them
-    a, b = _decode(clean[0]), _decode(clean[1])
-    for image, own in ((source, a), (target, b)):
-        index = np.rint(image[:, 0].numpy() * 255).astype(int)  # (B, S, S) the frame each pixel comes from
-        changed = (index != own[:, None, None]).any(axis=(1, 2))
-        assert 0.4 < changed.mean() < 0.6  # about half the images carry an occluder
-        for i in np.flatnonzero(changed)[:200]:
-            donor = index[i][index[i] != own[i]][0]
-            # The donor's pixels are exactly where its agent is (or where it coincides with the image's own).
-            np.testing.assert_array_equal(index[i] == donor, masks[donor] | (own[i] == donor))
-            assert mask[i].numpy()[masks[donor]].all()  # what it hides leaves the loss
-        np.testing.assert_allclose(image[:, 1].numpy(), clean[0][:, 1].numpy(), atol=1e-6)  # pixels stay in place
-    # Outside the pasted agents the mask is the pair's, as without occluders.
-    assert (mask.numpy() >= clean[2].numpy()).all()
-
-
 def test_sampler_errors():
     frames = _index_frames(4)
     with pytest.raises(ValueError, match="max_offset must be >= 1"):
         FramePairSampler(frames, None, np.zeros(4), max_offset=0)
     with pytest.raises(ValueError, match="no episode with two frames"):
         FramePairSampler(frames, None, np.array([0, 1, 2, 3]), max_offset=2)
-    with pytest.raises(ValueError, match="occluders must be a probability"):
-        FramePairSampler(frames, np.zeros((4, S, S), bool), np.zeros(4), max_offset=1, occluders=1.5)
-    with pytest.raises(ValueError, match="needs their masks"):
-        FramePairSampler(frames, None, np.zeros(4), max_offset=1, occluders=0.5)
-    with pytest.raises(ValueError, match="needs perception.mask_agents=true"):
-        TransporterTraining(mask_agents=False, occluders=0.5)
 
 
 def _play(n_frames_per_episode, embodiment="human", fps=10.0, masks=True, start=0):
@@ -273,7 +243,7 @@ def test_short_training_reduces_the_loss(trained):
     # first/final loss: the means of the first and last 5 % of the steps.
     assert report.first_loss == pytest.approx(report.losses[:5].mean())
     assert report.final_loss == pytest.approx(report.losses[-5:].mean())
-    assert report.final_loss < 0.2 * report.first_loss, (report.first_loss, report.final_loss)  # measured ~0.04x
+    assert report.final_loss < 0.2 * report.first_loss, (report.first_loss, report.final_loss)
     assert report.seconds > 0
 
 

@@ -5,7 +5,6 @@ from viptl.perception.transporter import (
     Transporter,
     gaussian_maps,
     masked_reconstruction_loss,
-    motion_weights,
     spatial_softmax_keypoints,
 )
 
@@ -110,29 +109,5 @@ def test_transport_learns_a_translated_blob():
         b, _ = _blobs(64, np.random.default_rng(3))
         rebuilt = masked_reconstruction_loss(model(a, b), b, None)
         copied = masked_reconstruction_loss(a, b, None)
-    assert rebuilt < 0.3 * copied, (rebuilt.item(), copied.item())  # measured ~0.1x after 150 steps
+    assert rebuilt < 0.3 * copied, (rebuilt.item(), copied.item())  # a trained model reconstructs far better
 
-
-def test_pixel_weights_give_a_weighted_mean_and_masked_pixels_still_count_for_nothing():
-    pred = torch.zeros(1, 3, 2, 2)
-    target = torch.zeros(1, 3, 2, 2)
-    target[0, :, 0, 0] = 1.0  # error 1 at (0, 0)
-    target[0, :, 1, 1] = 2.0  # error 4 at (1, 1)
-    weight = torch.tensor([[[3.0, 1.0], [1.0, 1.0]]])
-    # Weighted mean over the 4 pixels: (3*1 + 1*4) / (3 + 1 + 1 + 1).
-    assert masked_reconstruction_loss(pred, target, None, weight).item() == pytest.approx(7 / 6)
-    mask = torch.tensor([[[False, False], [False, True]]])
-    assert masked_reconstruction_loss(pred, target, mask, weight).item() == pytest.approx(3 / 5)
-    changed = target.clone()
-    changed[0, :, 1, 1] = -5.0  # inside the mask
-    assert masked_reconstruction_loss(pred, changed, mask, weight).item() == pytest.approx(3 / 5)
-
-
-def test_motion_weights_lift_changed_pixels():
-    a = torch.zeros(1, 3, 4, 4)
-    b = a.clone()
-    b[0, :, 1, 2] = 0.5
-    w = motion_weights(a, b, gain=10.0)
-    assert w.shape == (1, 4, 4)
-    assert w[0, 1, 2].item() == pytest.approx(6.0)
-    assert torch.all(w[0].flatten()[torch.arange(16) != 6] == 1.0)

@@ -1,6 +1,6 @@
 """Artefacts (demos, play data, keypoint models, play keypoints) cached on disk, keyed by what made them.
 
-An artefact's key is a hash of its inputs (see :mod:`viptl.artifacts.chain`, which owns the chain)
+An artefact's key is a hash of its inputs (see :mod:`viptl.artifacts.keys`, which says what they are)
 plus a version constant, so every seed and optimizer of a sweep shares one copy, and a changed
 input makes a new one. Beside each artefact, ``<key>.json`` records its kind, the cache version
 and the inputs it was made from; artefacts of an older cache version are never read (their keys
@@ -28,10 +28,11 @@ from viptl.core.failpoints import failpoint
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = 2
-"""Bump when the format, the generating code or the keying of cached artefacts changes.
+CACHE_VERSION = 3
+"""Bump when the format, the generating code or the keying of cached artefacts changes: the artefacts
+of another version are reported and never read.
 
-2: each artefact keyed by exactly its inputs (:mod:`viptl.artifacts.chain`) instead of whole config sections.
+3: every setting enters its artefact's key as it is (:mod:`viptl.artifacts.keys`).
 """
 
 _reported_stale: set[Path] = set()
@@ -150,7 +151,6 @@ class ArtifactCache:
     def verify(target: Path) -> bool:
         """Whether ``target`` is the file its sidecar describes (size and SHA-256); warns when it is not.
 
-        A sidecar from before checksums were recorded gets them added (the file is trusted once).
         Checked once per process and file (again if the file changes).
         """
         stat = target.stat()
@@ -162,10 +162,7 @@ class ArtifactCache:
         except (OSError, ValueError):
             log.warning("cache: %s has no readable sidecar %s, so it cannot be checked; rebuilding it", target, side.name)
             return False
-        if "sha256" not in sidecar:
-            sidecar.update(sha256=file_digest(target), bytes=stat.st_size)
-            _write_sidecar(side, sidecar)
-        elif sidecar.get("bytes") != stat.st_size or file_digest(target) != sidecar["sha256"]:
+        if sidecar.get("bytes") != stat.st_size or file_digest(target) != sidecar.get("sha256"):
             log.warning(
                 "cache: %s is damaged (%d bytes, its sidecar records %s and another checksum: cut short or changed); "
                 "it is not loaded, and is rebuilt", target, stat.st_size, sidecar.get("bytes"),

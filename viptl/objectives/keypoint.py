@@ -98,7 +98,7 @@ class KeypointObjective(Objective):
         self.n_rep = int(task.n_periods if n_rep is None else n_rep)
         self.n_samples = max(2, samples_per_period * self.n_rep)
         self.detector: KeypointDetector = keypoints.get() if hasattr(keypoints, "get") else keypoints
-        self.demo_keypoints = self.detector(demo.video.frames, demo.video.agent_masks)  # (F_H, K, 2)
+        self.demo_keypoints = self.detector(demo.video.frames)  # (F_H, K, 2)
         last = len(self.demo_keypoints) - 1
         self.period_frames = float(last / self.n_rep if period_frames is None else period_frames)
         # Phases (periods from the first frame) of the samples, for alignment="period".
@@ -113,7 +113,7 @@ class KeypointObjective(Objective):
     def __call__(self, rollout: Rollout) -> float:
         if len(rollout.frames) == 0:
             raise ValueError("The keypoint objective needs the execution's frames: set backend.render=true.")
-        robot = self.detector(rollout.frames, rollout.agent_masks)
+        robot = self.detector(rollout.frames)
         self.last_keypoints = robot
         samples = self.robot_samples(robot, rollout.frame_times)
         self.last_features = samples.reshape(-1)

@@ -12,8 +12,7 @@ import numpy as np
 import torch
 
 from viptl.perception.device import resolve_device
-from viptl.perception.blanking import blank
-from viptl.perception.images import resize_frames, resize_masks
+from viptl.perception.images import resize_frames
 from viptl.perception.transporter import Transporter
 
 FORMAT_VERSION = 1
@@ -28,24 +27,12 @@ class KeypointDetector:
         device: where inference runs: a torch device, or a name as ``perception.device``
             takes ("auto", "cpu", "cuda", "cuda:N"; see :func:`~viptl.perception.device.resolve_device`).
             The keypoints returned are numpy arrays on the CPU whatever the device.
-        fill: (3, S, S) float in [0, 1] that the agents' pixels are painted with before the
-            network sees a frame, as in its training (``perception.blank_agents``); None: the
-            frames are used as they are. With a fill, every call needs the frames' agent masks.
     """
 
-    def __init__(self, model: Transporter, image_size: int, device: str | torch.device = "cpu",
-                 fill: torch.Tensor | None = None) -> None:
+    def __init__(self, model: Transporter, image_size: int, device: str | torch.device = "cpu") -> None:
         self.device = device if isinstance(device, torch.device) else resolve_device(device)
         self.model = model.to(self.device).eval()
         self.image_size = int(image_size)
-        if fill is not None and tuple(fill.shape) != (3, self.image_size, self.image_size):
-            raise ValueError(f"The blanking fill must be (3, {self.image_size}, {self.image_size}), got {tuple(fill.shape)}.")
-        self.fill = None if fill is None else fill.detach().to(self.device, torch.float32)
-
-    @property
-    def needs_masks(self) -> bool:
-        """Whether the model blanks the agents out of its input, so that calls need the frames' agent masks."""
-        return self.fill is not None
 
     @property
     def n_keypoints(self) -> int:
@@ -60,32 +47,18 @@ class KeypointDetector:
         return torch.from_numpy(np.ascontiguousarray(frames)).to(self.device).permute(0, 3, 1, 2).float() / 255.0
 
     @torch.inference_mode()
-    def __call__(self, frames: np.ndarray, masks: np.ndarray | None = None, batch_size: int = 256) -> np.ndarray:
+    def __call__(self, frames: np.ndarray, *, batch_size: int = 256) -> np.ndarray:
         """(F, K, 2) keypoints as (x, y) fractions of the image width and height in [0, 1].
 
         Args:
             frames: (F, H, W, 3) uint8 RGB frames of any square-ish size (resized).
-            masks: (F, H, W) bool, True on the agent: needed by a model that blanks the agents
-                (:attr:`needs_masks`), ignored by one that does not.
+            batch_size: frames per forward pass.
         """
-        if self.fill is not None:
-            if masks is None:
-                raise ValueError(
-                    "This keypoint model paints the agents out of its input (it was trained with "
-                    "perception.blank_agents), so it needs the frames' agent masks: pass masks=, or use a model "
-                    "trained with perception.blank_agents=none."
-                )
-            masks = np.asarray(masks, dtype=bool)
-            if masks.shape != np.shape(frames)[:3]:
-                raise ValueError(f"Agent masks {masks.shape} do not match the frames {np.shape(frames)}: one (H, W) mask per frame.")
         if len(frames) == 0:
             return np.zeros((0, self.n_keypoints, 2))
         out = []
         for i in range(0, len(frames), batch_size):
             images = self._prepare(frames[i : i + batch_size])
-            if self.fill is not None:
-                part = resize_masks(masks[i : i + batch_size], self.image_size)
-                images = blank(images, torch.from_numpy(np.ascontiguousarray(part)).to(self.device), self.fill)
             out.append(Transporter.normalised(self.model.keypoints(images)).cpu().numpy())
         return np.concatenate(out).astype(np.float64)
 
@@ -99,7 +72,6 @@ class KeypointDetector:
             "n_keypoints": self.model.n_keypoints,
             "sigma": self.model.sigma,
             "image_size": self.image_size,
-            "fill": None if self.fill is None else self.fill.detach().cpu(),
             "state_dict": state,
         }
         with open(path, "wb") as f:
@@ -119,4 +91,4 @@ class KeypointDetector:
             raise ValueError(f"{path} is not a viptl keypoint model of format {FORMAT_VERSION}.")
         model = Transporter(int(payload["n_keypoints"]), float(payload["sigma"]))
         model.load_state_dict(payload["state_dict"])
-        return cls(model, int(payload["image_size"]), device=device, fill=payload.get("fill"))
+        return cls(model, int(payload["image_size"]), device=device)

@@ -1,11 +1,11 @@
 """Choosing one keypoint model among several trained with different seeds, from robot play alone.
 
 Unsupervised keypoint training is a lottery: models that differ only in ``perception.seed``
-place their keypoints differently, and the rope's keypoint models swept so far score 0.61-0.81
-at trial 50 (README, *What limits the targets*). What separated them, measured, was how well a
-model's keypoints tell where the robot is: the warm start's keypoint->position network
-(:class:`~viptl.perception.regressor.KeypointRegressor`) predicts held-out robot play
-to 33 mm from the best model's keypoints and to 41-49 mm from the others'.
+place their keypoints differently, and the searches built on them reach different scores. A
+model whose keypoints tell where the robot is serves the search better, and that can be judged
+from robot play alone: by how well the warm start's keypoint->position network
+(:class:`~viptl.perception.regressor.KeypointRegressor`) predicts held-out robot play from the
+model's keypoints.
 
 The rule (:func:`select_model`): for every candidate, that network is trained on the robot play's
 keypoints and end-effector positions of all episodes but the last ``validation_fraction`` of

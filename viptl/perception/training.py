@@ -22,12 +22,11 @@ import torch
 from tqdm.auto import tqdm
 
 from viptl.data.play import PlayData
-from viptl.perception.blanking import background_image, blank, check_mode, fill_image
 from viptl.perception.detector import KeypointDetector
 from viptl.perception.device import resolve_device
 from viptl.perception.images import resize_frames, resize_masks
 from viptl.perception.masks import human_mask_source
-from viptl.perception.transporter import Transporter, masked_reconstruction_loss, motion_weights
+from viptl.perception.transporter import Transporter, masked_reconstruction_loss
 
 log = logging.getLogger(__name__)
 
@@ -52,25 +51,11 @@ class FramePairSampler:
         masks: (F, S, S) bool agent masks, or None to use every pixel.
         episode: (F,) a globally unique episode id per frame (videos do not share ids).
         max_offset: largest frame offset between the two frames of a pair (>= 1).
-        occluders: probability in [0, 1] that an image of a pair gets the agent of another random
-            play frame pasted over it (its pixels where that frame's mask is set, the mask joining the
-            pair's), independently for source and target; needs ``masks``. 0: none.
-        fill: (3, S, S) float in [0, 1] that each image's agent pixels (its own mask and any pasted
-            agent's) are painted with (:mod:`viptl.perception.blanking`); None: left as they are.
     """
 
-    def __init__(self, frames: np.ndarray, masks: np.ndarray | None, episode: np.ndarray, max_offset: int,
-                 occluders: float = 0.0, fill: torch.Tensor | None = None) -> None:
+    def __init__(self, frames: np.ndarray, masks: np.ndarray | None, episode: np.ndarray, max_offset: int) -> None:
         if max_offset < 1:
             raise ValueError(f"max_offset must be >= 1 frame, got {max_offset}.")
-        if not 0.0 <= occluders <= 1.0:
-            raise ValueError(f"perception.occluders must be a probability in [0, 1], got {occluders}.")
-        if occluders > 0 and masks is None:
-            raise ValueError("perception.occluders pastes play frames' agents, which needs their masks: set perception.mask_agents=true.")
-        if fill is not None and masks is None:
-            raise ValueError("perception.blank_agents paints over the agents, which needs their masks: set perception.mask_agents=true.")
-        self.occluders = float(occluders)
-        self.fill = fill
         self.frames = torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 3, 1, 2)  # uint8 (F, 3, S, S)
         self.masks = None if masks is None else torch.from_numpy(np.ascontiguousarray(masks))
         self.episode = np.asarray(episode)
@@ -98,20 +83,7 @@ class FramePairSampler:
         target = self.frames[ib].float() / 255.0
         if self.masks is None:
             return source, target, None
-        mask_a, mask_b = self.masks[ia], self.masks[ib]  # indexing copies: pasting below leaves self.masks alone
-        if self.occluders > 0:
-            for image, mask in ((source, mask_a), (target, mask_b)):
-                pasted = np.flatnonzero(rng.random(batch_size) < self.occluders)
-                if len(pasted) == 0:
-                    continue
-                donors = torch.from_numpy(rng.integers(0, len(self.frames), size=len(pasted)))
-                rows = torch.from_numpy(pasted)
-                agent = self.masks[donors]  # (P, S, S)
-                image[rows] = torch.where(agent[:, None], self.frames[donors].float() / 255.0, image[rows])
-                mask[rows] |= agent
-        if self.fill is not None:
-            source, target = blank(source, mask_a, self.fill), blank(target, mask_b, self.fill)
-        return source, target, mask_a | mask_b
+        return source, target, self.masks[ia] | self.masks[ib]
 
 
 class TransporterTraining:
@@ -127,17 +99,6 @@ class TransporterTraining:
         weight_decay: Adam L2 weight decay.
         max_offset_s: largest time between the two frames of a pair, seconds.
         mask_agents: mask the agents out of the loss (the method); False is the ablation.
-        motion_weight: pixels weigh 1 + motion_weight * |b - a| in the loss (0: plain mean), so
-            that thin moving objects matter (see :func:`~viptl.perception.transporter.motion_weights`).
-        occluders: probability that a training image gets another play frame's agent pasted over
-            it (:class:`FramePairSampler`; its pixels join the loss mask). The agent in a play frame
-            moves the object, so a keypoint that follows it lowers the loss; a pasted agent is
-            unrelated to the object, so it teaches keypoints to ignore agents and what they hide.
-            0 (default): none, the paper's training. Needs ``mask_agents``.
-        blank_agents: paint the agents' pixels over in the network's input, in training and at
-            inference (:mod:`viptl.perception.blanking`): "none" (default, the paper's), "background"
-            (the scene without agents, estimated from the play and stored with the model) or "gray".
-            The model then needs every frame's agent masks at inference too. Needs ``mask_agents``.
         embodiments: whose play videos to train on ("human", "robot").
         seed: seeds the initial weights and the pair sampling.
         candidates: how many models the run chooses from: those of ``seed``, ``seed + 1``, ...,
@@ -150,10 +111,9 @@ class TransporterTraining:
         hand_model_path: the MediaPipe hand landmarker ``.task`` file for ``human_masks="mediapipe"``.
         threads: torch CPU threads while training (default 1; None: torch's default, one per
             core). The weights depend on it: torch's CPU kernels split their sums by thread, and
-            over the training's steps the round-off grows into another draw of the model (30 steps
-            on the rope's play: identical weights at one thread twice, up to 0.012 apart at one
-            against two), so pinned the model is a function of its settings and the CPU, whatever
-            the machine's cores or the run's ``threads``. Part of the model's cache key when not 1.
+            over the training's steps the round-off grows into another draw of the model, so
+            pinned the model is a function of its settings and the CPU, whatever the machine's
+            cores or the run's ``threads``. Part of the model's cache key.
         device: where the model trains and later infers: "auto" (CUDA when
             ``torch.cuda.is_available()``, else the CPU), "cpu", "cuda", or a specific "cuda:N".
             Asking for CUDA where torch reports none is an error here, at construction. Another
@@ -174,9 +134,6 @@ class TransporterTraining:
         weight_decay: float = 1e-5,
         max_offset_s: float = 2.0,
         mask_agents: bool = True,
-        motion_weight: float = 0.0,
-        occluders: float = 0.0,
-        blank_agents: str = "none",
         embodiments: Sequence[str] = ("human", "robot"),
         seed: int = 0,
         candidates: int = 1,
@@ -212,17 +169,6 @@ class TransporterTraining:
         self.weight_decay = float(weight_decay)
         self.max_offset_s = float(max_offset_s)
         self.mask_agents = bool(mask_agents)
-        if motion_weight < 0:
-            raise ValueError(f"perception.motion_weight must be >= 0, got {motion_weight}.")
-        self.motion_weight = float(motion_weight)
-        if not 0.0 <= occluders <= 1.0:
-            raise ValueError(f"perception.occluders must be a probability in [0, 1], got {occluders}.")
-        if occluders > 0 and not mask_agents:
-            raise ValueError("perception.occluders pastes play frames' agents into the loss mask: it needs perception.mask_agents=true.")
-        self.occluders = float(occluders)
-        self.blank_agents = check_mode(blank_agents)
-        if blank_agents != "none" and not mask_agents:
-            raise ValueError("perception.blank_agents paints over the agents' masks: it needs perception.mask_agents=true.")
         self.embodiments = tuple(embodiments)
         self.seed = int(seed)
         if int(candidates) != candidates or candidates < 1:
@@ -250,13 +196,8 @@ class TransporterTraining:
             episodes.append(ids + next_id)
             next_id += int(ids.max()) + 1
         max_offset = max(1, int(round(self.max_offset_s * fps)))
-        frames = np.concatenate(frames)
         masks = np.concatenate(masks) if self.mask_agents else None
-        background = background_image(frames, masks, seed=self.seed) if self.blank_agents == "background" else None
-        return FramePairSampler(
-            frames, masks, np.concatenate(episodes), max_offset,
-            occluders=self.occluders, fill=fill_image(self.blank_agents, background, self.image_size),
-        )
+        return FramePairSampler(np.concatenate(frames), masks, np.concatenate(episodes), max_offset)
 
     def _agent_masks(self, play: PlayData) -> np.ndarray:
         if play.embodiment == "human" and self.human_masks != "recorded":
@@ -302,8 +243,7 @@ class TransporterTraining:
             source, target, mask = (
                 None if t is None else t.to(device, non_blocking=True) for t in sampler.sample(self.batch_size, rng)
             )
-            weight = motion_weights(source, target, self.motion_weight) if self.motion_weight > 0 else None
-            loss = masked_reconstruction_loss(model(source, target), target, mask, weight)
+            loss = masked_reconstruction_loss(model(source, target), target, mask)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -326,4 +266,4 @@ class TransporterTraining:
             losses=losses,
             threads=torch.get_num_threads(),
         )
-        return KeypointDetector(model, self.image_size, device=device, fill=sampler.fill), report
+        return KeypointDetector(model, self.image_size, device=device), report

@@ -56,34 +56,19 @@ def masked_reconstruction_loss(
     prediction: torch.Tensor,
     target: torch.Tensor,
     agent_mask: torch.Tensor | None,
-    pixel_weight: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Mean squared error over the pixels *not* on the agent, normalised by their (weighted) count.
+    """Mean squared error over the pixels *not* on the agent, normalised by their count.
 
     Args:
         prediction, target: (B, 3, H, W).
         agent_mask: (B, H, W) bool, True where the agent is; None uses every pixel.
-        pixel_weight: (B, H, W) non-negative weights of the pixels (None: all 1); the loss is
-            the weighted mean over the unmasked pixels, so masked pixels count for nothing
-            whatever their weight.
     """
     error = ((prediction - target) ** 2).sum(dim=1) / 3.0  # (B, H, W)
     keep = torch.ones_like(error) if agent_mask is None else (~agent_mask).to(error.dtype)
-    if pixel_weight is not None:
-        keep = keep * pixel_weight.to(error.dtype)
     total = keep.sum()
     if total == 0:
         raise ValueError("Every pixel of the batch is masked: nothing to reconstruct.")
     return (error * keep).sum() / total
-
-
-def motion_weights(source: torch.Tensor, target: torch.Tensor, gain: float) -> torch.Tensor:
-    """(B, H, W) pixel weights 1 + gain * mean_c |target - source|: what changed between the frames counts more.
-
-    Thin or small moving objects (a rope) cover few pixels, so with plain weights the loss barely
-    notices whether they are reconstructed; this lifts them without changing what is optimal.
-    """
-    return 1.0 + gain * (target - source).abs().mean(dim=1)
 
 
 class Transporter(nn.Module):

@@ -50,7 +50,7 @@ class WarmStartSource:
             raise ValueError(f"play_sets must be an integer >= 1 (how many stretches of robot play), got {play_sets!r}.")
         detector = self._keypoints.get()
         positions, episodes, keypoints = [], [], []
-        base = self._artifacts.play_seed
+        base = self._artifacts.keys.play_seed
         for k in range(int(play_sets)):
             seed = None if k == 0 else base + k
             play = self._artifacts.play("robot", seed)
@@ -79,7 +79,7 @@ class WarmStartSource:
     def demo_keypoints(self) -> np.ndarray:
         """(F_H, K, 2) keypoints in [0, 1] of every frame of the whole demo (all its periods; detected once)."""
         if self._demo_keypoints is None:
-            self._demo_keypoints = self._keypoints.get()(self._demo.video.frames, self._demo.video.agent_masks)
+            self._demo_keypoints = self._keypoints.get()(self._demo.video.frames)
         return self._demo_keypoints
 
 
