@@ -1,8 +1,10 @@
 """Seconds per BO proposal (``ask``) at 10, 25 and 50 observations, per GP-based optimizer, 21-D.
 
-    python benchmarks/bo_proposal.py                                   # viptl viptl_paper bo turbo, 1 and 2 threads
-    python benchmarks/bo_proposal.py --threads 1 --specs bo "bo:optimizer.refit_every=5"
-    python benchmarks/bo_proposal.py --specs viptl --profile viptl     # cProfile of the asks at 50 observations
+    python -m benchmarks.bo_proposal                                  # viptl viptl_paper bo turbo, 1 and 2 threads
+    python -m benchmarks.bo_proposal --threads 1 --specs bo "bo:optimizer.refit_every=5"
+    python -m benchmarks.bo_proposal --specs viptl --profile viptl    # cProfile of the asks at 50 observations
+
+Figures: ``benchmarks/results/bo_proposal.md``.
 
 Each *spec* is a config option of ``conf/optimizer/`` optionally followed by ``:`` and
 comma-separated overrides (``bo:optimizer.n_pool_random=512,optimizer.n_pool_local=512``), so a
@@ -17,11 +19,11 @@ and a seed, as :func:`viptl.run.experiment.run` does. What the experiment would 
 
 * ``warm_start`` (viptl, viptl_paper): ready :class:`ImaginedCandidates` (100 candidates,
   ``n_top``'s default) scattered around the problem's optimum, as in
-  ``tests/optimizers/helpers.seeded_problem`` — no play data, keypoint model or imagining is
+  ``tests/search/helpers.seeded_problem`` — no play data, keypoint model or imagining is
   built (that is part of the run's start, not of a proposal).
-* ``objective_form`` (viptl, whose default model is ``composite``): the synthetic objective's
-  :class:`CompositeForm` with m = 480 features, the size of the default run's keypoint features
-  (N_s = 10 x 4 periods, K = 6 keypoints, x and y).
+* ``objective_form`` (viptl): the synthetic objective's :class:`CompositeForm` with m = 480
+  features, the size of the default run's keypoint features (N_s = 10 x 4 periods, K = 6
+  keypoints, x and y).
 
 The objective (the same for every optimizer, fixed seed): features ``z(u) = 0.5 + 0.25 tanh(W u +
 b)`` of the point ``u`` in the unit cube (W: 480 x 21 Gaussian / sqrt(21)), plus N(0, 1e-3^2)
@@ -33,41 +35,33 @@ trust region, refit schedule and warm-started hyper-parameters are what a run ha
 made with exactly n .. n + asks - 1 observations are the window reported for n. ``ask`` times are
 ``optimizer.last_ask_seconds``; ``fit s`` is the part of it spent in ``fit_model`` (GP build and
 hyper-parameter fit), measured by wrapping the instance's ``fit_model``. A throwaway run of the
-first spec up to its first model-based ask comes first, so that one-off initialisation (about 1 s
-in the first ask of a process) stays out of the tables. The ``load`` column is the 1-minute load
-average before and after the row: above the thread count, other processes shared the cores, and
-with 2 threads that can make asks several times slower (torch's threads wait on each other).
+first spec up to its first model-based ask comes first, so that one-off initialisation (lazy
+imports and set-up in torch, gpytorch and BoTorch) stays out of the tables. The ``load`` column is
+the 1-minute load average before and after the row: above the thread count, other processes
+shared the cores, and with 2 threads that can make asks several times slower (torch's threads
+wait on each other).
 
-Measured on 2 CPU cores, quiet machine, 2026-12-17 (medians at n = 50, 1 thread): viptl 0.27 s,
-viptl_paper 1.20 s, bo 1.52 s, turbo 0.95 s; the BoTorch fit (``fit_gpytorch_mll``) is 90-96 %
-of the bo, viptl_paper and turbo asks. In a real ``run.py`` (threads=null, quiet machine) viptl's
-``propose_seconds`` at trials 41-50 had a median of 0.19 s, bo's 1.68 s.
+The specs' overrides contain ``=``, so this benchmark takes no Hydra overrides of its own.
 """
 
 from __future__ import annotations
 
-import argparse
 import cProfile
 import inspect
 import io
 import os
 import pstats
 import statistics
-import sys
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import numpy as np
+import torch
+from hydra.utils import instantiate
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
-from hydra.utils import instantiate  # noqa: E402
-
-from viptl.run.config import register_configs  # noqa: E402
-from viptl.objectives.base import CompositeForm  # noqa: E402
-from viptl.methods.imagined import ImaginedCandidates  # noqa: E402
+from benchmarks.cli import BenchmarkParser
+from benchmarks.compose import compose
+from viptl.methods.imagined import ImaginedCandidates
+from viptl.objectives.base import CompositeForm
 
 #: The wiping task's waypoint box (metres), 7 waypoints: a 21-D search space.
 LOW, HIGH = np.array([-0.2, -0.2, 0.42]), np.array([0.2, 0.2, 0.5])
@@ -118,9 +112,7 @@ def parse_spec(spec: str) -> tuple[str, list[str]]:
 
 def build(name: str, overrides: list[str], problem: Problem, seed: int):
     """The optimizer as run.py builds it: composed from conf/, the partial factory called with bounds and seed."""
-    register_configs()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=[f"optimizer={name}", *overrides])
+    cfg = compose([f"optimizer={name}", *overrides])
     factory = instantiate(cfg.optimizer)
     accepts = inspect.signature(factory).parameters
     extra = {}
@@ -178,7 +170,7 @@ def summary(values: list[float]) -> tuple[float, float, float]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = BenchmarkParser(__doc__, overrides=False)
     parser.add_argument("--specs", nargs="+", default=DEFAULT_SPECS, help="optimizer option[:override,...]")
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch threads, one table each")
     parser.add_argument("--at", type=int, nargs="+", default=[10, 25, 50], help="observation counts n")
@@ -191,7 +183,7 @@ def main() -> None:
           "(median / p90 / max); fit = seconds of it in fit_model (median); load = 1-min load average before -> "
           "after the row (above the thread count means other processes shared the cores)")
     # The first asks of a process pay one-off costs (lazy imports and initialisation in torch, gpytorch
-    # and BoTorch: about 1 s); a throwaway run up to the first model-based ask keeps them out of the tables.
+    # and BoTorch); a throwaway run up to the first model-based ask keeps them out of the tables.
     run(args.specs[0], args.threads[0], [min(args.at)], 1, args.seed)
     by_threads: dict[str, np.ndarray] = {}
     for threads in args.threads:

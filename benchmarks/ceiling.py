@@ -1,7 +1,9 @@
 """What the policy class can reach: the score of the rDMP fitted to the demonstrator's own motion.
 
-    python benchmarks/ceiling.py                             # every task, demo seeds 0-2
-    python benchmarks/ceiling.py --tasks stirring --onsets 0 0.25 0.5 1
+    python -m benchmarks.ceiling                             # every task, demo seeds 0-2
+    python -m benchmarks.ceiling --tasks stirring --onsets 0 0.25 0.5 1 policy.n_basis=25
+
+Figures: ``benchmarks/results/ceiling.md``.
 
 A search can only find what the policy can express. Per task and demo seed this fits the policy
 to waypoints read off the demo's exemplary trajectory tau_E (evaluation only: no method reads
@@ -16,22 +18,14 @@ searched. Printed per run: the score, the task effect and the maximum tracking e
 
 from __future__ import annotations
 
-import argparse
-import sys
-from pathlib import Path
+import numpy as np
+from hydra.utils import instantiate
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import viptl  # noqa: E402,F401  (sets MUJOCO_GL before mujoco is imported)
-import numpy as np  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
-from hydra.utils import instantiate  # noqa: E402
-
-from viptl.run.config import register_configs  # noqa: E402
-from viptl.artifacts.chain import Artifacts  # noqa: E402
-from viptl.score import Evaluator  # noqa: E402
-from viptl.policy.rhythmic import MotionLimits  # noqa: E402
+from benchmarks.cli import BenchmarkParser
+from benchmarks.compose import compose
+from viptl.artifacts.chain import Artifacts
+from viptl.policy.limits import MotionLimits
+from viptl.score import Evaluator
 
 
 def steady_waypoints(task, demo) -> np.ndarray:
@@ -43,19 +37,17 @@ def steady_waypoints(task, demo) -> np.ndarray:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--tasks", nargs="+", default=["wiping", "rope", "stirring"])
-    parser.add_argument("--demo-seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser = BenchmarkParser(__doc__)
+    parser.add_tasks()
+    parser.add_argument("--demo-seeds", nargs="+", type=int, default=[0, 1, 2], help="demo.seed values")
     parser.add_argument("--onsets", nargs="+", type=float, default=[0.0, 0.5, 1.0], help="policy.onset values, periods")
-    parser.add_argument("overrides", nargs="*", help="config overrides, e.g. policy.n_basis=25")
     args = parser.parse_args(argv)
-    register_configs()
-    print("| task | demo seed | " + " | ".join(f"onset {o:g}" for o in args.onsets) + " | best | effect (best) | max tracking mm |")
+    print("| task | demo seed | " + " | ".join(f"onset {o:g}" for o in args.onsets)
+          + " | best | effect (best) | max tracking mm |")
     print("|---" * (len(args.onsets) + 5) + "|")
     for task_name in args.tasks:
         for demo_seed in args.demo_seeds:
-            with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-                cfg = compose(config_name="config", overrides=[f"task={task_name}", f"demo.seed={demo_seed}", *args.overrides])
+            cfg = compose([f"task={task_name}", f"demo.seed={demo_seed}", *args.overrides])
             task = instantiate(cfg.task)
             demo = Artifacts.from_config(cfg, task).demo()
             evaluate = Evaluator.for_demo(task, demo, cfg.policy.dt)

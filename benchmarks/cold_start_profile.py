@@ -1,8 +1,10 @@
 """Where the cold start of ``python run.py`` goes: seconds per stage, measured on short pieces.
 
-    python benchmarks/cold_start_profile.py                          # wiping, 20 s of play per embodiment, 30 training steps
-    python benchmarks/cold_start_profile.py --play-seconds 60 --train-steps 50 --threads 1 2
-    python benchmarks/cold_start_profile.py task=rope               # config overrides after the options
+    python -m benchmarks.cold_start_profile                 # wiping, 20 s of play per embodiment, 30 training steps
+    python -m benchmarks.cold_start_profile --play-seconds 60 --train-steps 50 --threads 1 2
+    python -m benchmarks.cold_start_profile task=rope --device cuda
+
+Figures: ``benchmarks/results/cold_start_profile.md``.
 
 A fresh clone's ``python run.py`` generates the demo, the robot's and the human's play (10 min
 each, in two processes), trains the keypoint model (1,500 steps), computes the robot play's
@@ -21,10 +23,11 @@ default size where the cost is linear in it:
 * **keypoint training**: the play just generated (both embodiments) feeds the config's
   :class:`TransporterTraining` sampler; ``--train-steps`` steps of the same loop as
   ``TransporterTraining._train`` (Adam, cosine schedule, masked loss) are timed phase by phase
-  (pair sampling, forward, loss, backward, optimiser step), at each of ``--threads`` torch
-  thread counts, and once more through ``TransporterTraining.train`` itself as a check.
-* **play keypoints**: the detector's inference over frames of the play's size (an untrained
-  model costs what a trained one does), scaled to the default play's frame count.
+  (pair sampling, forward, loss, backward, optimiser step; on CUDA each phase ends with a
+  synchronisation), at each of ``--threads`` torch thread counts, on ``--device``
+  (``perception.device``), and once more through ``TransporterTraining.train`` itself as a check.
+* **play keypoints**: the detector's inference on ``--device`` over frames of the play's size (an
+  untrained model costs what a trained one does), scaled to the default play's frame count.
 * **imagined warm start**: the config's ``optimizer.imagined`` on a synthetic robot play of the
   default length (a random walk with keypoints that see it), which costs what real play does.
 * **periodicity**: the config's estimator on the generated demo.
@@ -32,18 +35,10 @@ default size where the cost is linear in it:
 Prints one table: stage, seconds measured, what was measured, and the seconds scaled to the
 default run (play and training for the default durations and steps; one-off costs, such as the
 backend's build and the renderer's GL context, are not scaled).
-
-Measured on 2 CPU cores, quiet machine, 2026-12-17 (wiping, the defaults; scaled to the default run):
-play 80 s (robot) and 95 s (human) each in one process, physics (``mj_step``) 64-69 % of it,
-rendering 22-27 % (RGB and segmentation passes about equal), the Python control loop 4 %; keypoint
-training 425 s on 1 thread (3.5 steps/s), 259 s on 2 (5.8 steps/s), backward 59 % and forward 39 %
-of a step, pair sampling 1 %; play keypoints 14 s (1 thread) / 6 s (2); demo 1.4 s, imagined warm
-start 0.2 s, periodicity 0.05 s, ``import viptl.run.experiment`` 3.1 s.
 """
 
 from __future__ import annotations
 
-import argparse
 import functools
 import math
 import os
@@ -54,22 +49,18 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import numpy as np
+import torch
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
 
-import viptl  # noqa: E402,F401  (sets MUJOCO_GL before mujoco is imported)
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
-from hydra.utils import instantiate  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
-
-from viptl.backends.mujoco.backend import MujocoBackend  # noqa: E402
-from viptl.run.config import register_configs  # noqa: E402
-from viptl.data.play import PlayData  # noqa: E402
-from viptl.methods.imagined import WarmStartData  # noqa: E402
-from viptl.perception.detector import KeypointDetector  # noqa: E402
-from viptl.perception.transporter import Transporter, masked_reconstruction_loss, motion_weights  # noqa: E402
+from benchmarks.cli import BenchmarkParser
+from benchmarks.compose import ROOT, compose
+from viptl.backends.mujoco.backend import MujocoBackend
+from viptl.data.play import PlayData
+from viptl.methods.warm_start import WarmStartData
+from viptl.perception.detector import KeypointDetector
+from viptl.perception.transporter import Transporter, masked_reconstruction_loss
 
 
 def _timed(fn, timers: dict, key: str):
@@ -212,30 +203,44 @@ def stage_demo_and_play(cfg, args):
     return task, demo, plays
 
 
+def _sync(device: torch.device) -> None:
+    """Wait for the device's queued work, so that a CPU clock read after it times it (a no-op on the CPU)."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
 def train_loop(training, sampler, steps: int) -> dict[str, float]:
-    """The loop of ``TransporterTraining._train`` with a timer around each phase (CPU: no syncs needed)."""
+    """The loop of ``TransporterTraining._train`` on ``training.torch_device``, with a timer around each phase."""
     t: dict[str, float] = defaultdict(float)
+    device = training.torch_device
     torch.manual_seed(training.seed)
     rng = np.random.default_rng(training.seed)
-    model = Transporter(training.n_keypoints, training.sigma).train()
+    model = Transporter(training.n_keypoints, training.sigma).to(device).train()
     opt = torch.optim.Adam(model.parameters(), lr=training.lr, weight_decay=training.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(s, training.steps) / training.steps))
     )
     for _ in range(steps):
+        _sync(device)
         c0 = time.perf_counter()
-        source, target, mask = sampler.sample(training.batch_size, rng)
+        source, target, mask = (
+            None if x is None else x.to(device, non_blocking=True) for x in sampler.sample(training.batch_size, rng)
+        )
+        _sync(device)
         c1 = time.perf_counter()
-        weight = motion_weights(source, target, training.motion_weight) if training.motion_weight > 0 else None
         prediction = model(source, target)
+        _sync(device)
         c2 = time.perf_counter()
-        loss = masked_reconstruction_loss(prediction, target, mask, weight)
+        loss = masked_reconstruction_loss(prediction, target, mask)
+        _sync(device)
         c3 = time.perf_counter()
         opt.zero_grad(set_to_none=True)
         loss.backward()
+        _sync(device)
         c4 = time.perf_counter()
         opt.step()
         sched.step()
+        _sync(device)
         c5 = time.perf_counter()
         for key, dt in (("pair sampling", c1 - c0), ("forward", c2 - c1), ("loss", c3 - c2), ("backward", c4 - c3),
                         ("optimiser step", c5 - c4)):
@@ -246,8 +251,8 @@ def train_loop(training, sampler, steps: int) -> dict[str, float]:
 def stage_training(cfg, args, plays):
     training = instantiate(cfg.perception)
     default_steps = int(cfg.perception.steps)
-    print(f"\n[keypoint training: {training.image_size} px, batch {training.batch_size}, K={training.n_keypoints}; "
-          f"{args.train_steps} steps, scaled to {default_steps}]")
+    print(f"\n[keypoint training on {training.torch_device}: {training.image_size} px, batch {training.batch_size}, "
+          f"K={training.n_keypoints}; {args.train_steps} steps, scaled to {default_steps}]")
     start = time.perf_counter()
     sampler = training.sampler(plays)
     built = time.perf_counter() - start
@@ -277,14 +282,14 @@ def stage_play_keypoints(cfg, args, training, plays):
     robot = plays[0]
     n_default = int(round(float(cfg.play.duration_s) * float(cfg.play.fps)))
     model = Transporter(training.n_keypoints, training.sigma)
-    detector = KeypointDetector(model, training.image_size)
-    print(f"\n[play keypoints: {len(robot.video)} frames, scaled to {n_default}]")
+    detector = KeypointDetector(model, training.image_size, device=training.torch_device)
+    print(f"\n[play keypoints on {detector.device}: {len(robot.video)} frames, scaled to {n_default}]")
     previous = torch.get_num_threads()
     for threads in args.threads:
         torch.set_num_threads(threads)
         detector(robot.video.frames[:8])
         start = time.perf_counter()
-        kp = detector(robot.video.frames)
+        kp = detector(robot.video.frames)  # returns numpy arrays: the device's work is done
         wall = time.perf_counter() - start
         row(f"play keypoints, {threads} thread(s)", wall, f"{1e3 * wall / len(kp):.2f} ms/frame", wall * n_default / len(kp))
     torch.set_num_threads(previous)
@@ -317,8 +322,7 @@ def stage_imagined(cfg, detector, demo, args):
 
 
 def load_optimizer_cfg(option: str, overrides: list[str]):
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        return compose(config_name="config", overrides=[f"optimizer={option}", *overrides]).optimizer
+    return compose([f"optimizer={option}", *overrides]).optimizer
 
 
 def stage_imports() -> None:
@@ -330,15 +334,14 @@ def stage_imports() -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = BenchmarkParser(__doc__)
     parser.add_argument("--play-seconds", type=float, default=20.0, help="seconds of play per embodiment")
     parser.add_argument("--train-steps", type=int, default=30)
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch threads for training and inference")
-    parser.add_argument("overrides", nargs="*", help="config overrides, e.g. task=rope")
+    parser.add_device()
     args = parser.parse_args()
-    register_configs()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=list(args.overrides))
+    args.overrides = [f"perception.device={args.device}", *args.overrides]
+    cfg = compose(args.overrides)
     print(f"torch {torch.__version__}, {os.cpu_count()} CPUs, MUJOCO_GL={os.environ.get('MUJOCO_GL')}, "
           f"load average {os.getloadavg()[0]:.1f}")
     stage_imports()

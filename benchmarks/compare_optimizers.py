@@ -1,16 +1,18 @@
 """ViPTL against its baselines: best-so-far hidden score after 10, 25 and 50 trials, success, tracking.
 
-    python benchmarks/compare_optimizers.py                       # 3 tasks x 8 methods x seeds 0-2 (+ demo seeds 1, 2), 50 trials
-    python benchmarks/compare_optimizers.py --optimizers direct direct_2x mbil --demo-seeds   # the paper's other baselines
-    python benchmarks/compare_optimizers.py objective=trajectory --out outputs/benchmarks/compare_oracle
-    python benchmarks/compare_optimizers.py --tasks wiping --seeds 0 --trials 20
-    python benchmarks/compare_optimizers.py --report-only         # re-print the table from finished runs
+    python -m benchmarks.compare_optimizers                 # 3 tasks x 8 methods x seeds 0-2 (+ demo seeds 1, 2)
+    python -m benchmarks.compare_optimizers --optimizers direct direct_2x mbil --demo-seeds
+    python -m benchmarks.compare_optimizers objective=trajectory --out outputs/benchmarks/compare_oracle
+    python -m benchmarks.compare_optimizers --tasks wiping --seeds 0 --trials 20 --device cuda
+    python -m benchmarks.compare_optimizers --report-only   # re-print the table from finished runs
 
-Every run is ``python run.py task=T optimizer=O seed=S trials=N threads=1`` with the default
-(keypoint) objective unless an override says otherwise, in its own folder under ``--out``
-(default ``outputs/benchmarks/compare_optimizers``), ``--jobs`` at a time (one torch thread
-each). For the optimizers of ``--demo-seed-optimizers`` (viptl and viptl_paper) it adds one run
-per task and demo seed of ``--demo-seeds`` (1 and 2: demos of another speed and phase) with
+Figures: ``benchmarks/results/compare_optimizers.md``.
+
+Every run is ``python run.py task=T optimizer=O seed=S trials=N threads=1 perception.device=D``
+with the default (keypoint) objective unless an override says otherwise, in its own folder under
+``--out`` (default ``outputs/benchmarks/compare_optimizers``), ``--jobs`` at a time (one torch
+thread each). For the optimizers of ``--demo-seed-optimizers`` (viptl and viptl_paper) it adds one
+run per task and demo seed of ``--demo-seeds`` (1 and 2: demos of another speed and phase) with
 ``demo.seed=D`` at optimizer seed 0. Finished runs (a ``summary.json``) are not run again, so an
 interrupted benchmark resumes where it stopped. Runs go seed by seed, so a partial benchmark has
 whole seeds.
@@ -23,9 +25,10 @@ of the kept executions (mm: executed vs planned position), the median seconds pe
 "objective ~ score": the median over runs of Spearman's rank correlation between the objective and
 the hidden score over the trials each run made (near 1: the objective ranked what the method
 tried as the score does, so the search limits it; low: the objective does; "-" where every trial
-scored alike, e.g. Direct Imitation's). Targets, for every task: viptl >= 0.85 at trial 50 and >= 0.7 at trial 10 over its 5 runs
-(3 seeds + 2 demo seeds), the effect in >= 4 of 5, ahead of bo, turbo and random by >= 0.1 at
-trial 50; kept skills tracked within 10 mm. With ``objective=trajectory``: viptl >= 0.9 at 50.
+scored alike, e.g. Direct Imitation's). Targets, for every task: viptl >= 0.85 after 50 trials and
+>= 0.7 after 10 over its 5 runs (3 seeds + 2 demo seeds), the effect in >= 4 of 5, ahead of bo,
+turbo and random by >= 0.1 after 50 trials; kept skills tracked within 10 mm. With
+``objective=trajectory``: viptl >= 0.9 after 50.
 
 The methods are the options of ``conf/optimizer/``: the searches (viptl, viptl_paper, bo, turbo,
 random) and the paper's other baselines, Direct Imitation on the play data (direct) and on twice
@@ -36,7 +39,6 @@ is the distance between the executed and the commanded positions).
 
 from __future__ import annotations
 
-import argparse
 import os
 import subprocess
 import sys
@@ -47,10 +49,10 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import spearmanr
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from viptl.run.folder import read_trials  # noqa: E402
+from benchmarks.cli import BenchmarkParser, option_of
+from benchmarks.compose import ROOT
+from viptl.run.folder import read_trials
 
-ROOT = Path(__file__).resolve().parents[1]
 CHECKPOINTS = (10, 25, 50)
 
 
@@ -58,14 +60,16 @@ def run_dir(out: Path, task: str, optimizer: str, seed: int, demo_seed: int = 0)
     return out / task / (f"{optimizer}_seed{seed}" + (f"_demo{demo_seed}" if demo_seed else ""))
 
 
-def launch(out: Path, task: str, optimizer: str, seed: int, demo_seed: int, trials: int, overrides: list[str]) -> str:
+def launch(out: Path, task: str, optimizer: str, seed: int, demo_seed: int, trials: int, device: str,
+           overrides: list[str]) -> str:
     folder = run_dir(out, task, optimizer, seed, demo_seed)
     name = f"{task} {optimizer} seed {seed}" + (f" demo seed {demo_seed}" if demo_seed else "")
     if (folder / "summary.json").exists():
         return f"{name}: done before"
     folder.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "run.py", f"task={task}", f"optimizer={optimizer}", f"seed={seed}", f"trials={trials}",
-           "threads=1", f"hydra.run.dir={folder}", "resume=true", *([f"demo.seed={demo_seed}"] if demo_seed else []), *overrides]
+           "threads=1", f"perception.device={device}", f"hydra.run.dir={folder}", "resume=true",
+           *([f"demo.seed={demo_seed}"] if demo_seed else []), *overrides]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     started = time.perf_counter()
     with open(folder / "stdout.log", "a") as log:  # resume=true: an interrupted run goes on where it stopped
@@ -139,46 +143,28 @@ def table(out: Path, jobs: list[tuple[str, str, int, int]], trials: int) -> str:
     return "\n".join(lines)
 
 
-def check_options(flag: str, names: list[str], group: str) -> None:
-    """Exit with a clear message when ``names`` (given to ``flag``) are not options of ``conf/<group>/``.
-
-    ``--tasks`` and ``--optimizers`` take every word up to the next option, so config overrides
-    written right after them (``--tasks rope objective=trajectory``) would be read as names.
-    """
-    options = sorted(p.stem for p in (ROOT / "conf" / group).glob("*.yaml"))
-    overrides = [n for n in names if "=" in n]
-    if overrides:
-        raise SystemExit(f"{flag} got {' '.join(overrides)}, which look like config overrides: {flag} takes every word up to "
-                         f"the next option, so put overrides after another option or last after '--', e.g. "
-                         f"'{flag} {' '.join(n for n in names if '=' not in n) or options[0]} --out DIR {' '.join(overrides)}'")
-    unknown = [n for n in names if n not in options]
-    if unknown:
-        raise SystemExit(f"{flag}: {', '.join(unknown)} not an option of conf/{group}/ (options: {', '.join(options)})")
-
-
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--tasks", nargs="+", default=["wiping", "rope", "stirring"])
-    parser.add_argument("--optimizers", nargs="+", default=["viptl", "viptl_paper", "bo", "turbo", "random", "direct", "direct_2x", "mbil"],
+    parser = BenchmarkParser(__doc__)
+    parser.add_tasks()
+    parser.add_argument("--optimizers", nargs="+", type=option_of("optimizer"),
+                        default=["viptl", "viptl_paper", "bo", "turbo", "random", "direct", "direct_2x", "mbil"],
                         help="optimizer options (conf/optimizer/): the search methods and the paper's baselines")
-    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    parser.add_argument("--demo-seeds", nargs="*", type=int, default=[1, 2], help="extra demos (demo.seed), at optimizer seed 0")
-    parser.add_argument("--demo-seed-optimizers", nargs="*", default=["viptl", "viptl_paper"],
-                        help="the optimizers that also run on the extra demos")
-    parser.add_argument("--trials", type=int, default=50)
+    parser.add_seeds([0, 1, 2])
+    parser.add_argument("--demo-seeds", nargs="*", type=int, default=[1, 2],
+                        help="extra demos (demo.seed), at optimizer seed 0")
+    parser.add_argument("--demo-seed-optimizers", nargs="*", type=option_of("optimizer"),
+                        default=["viptl", "viptl_paper"], help="the optimizers that also run on the extra demos")
+    parser.add_trials(50)
+    parser.add_device()
     parser.add_argument("--jobs", type=int, default=2, help="runs at a time (one torch thread each)")
-    parser.add_argument("--out", type=Path, default=ROOT / "outputs" / "benchmarks" / "compare_optimizers")
+    parser.add_out(ROOT / "outputs" / "benchmarks" / "compare_optimizers", "run folders and table.md")
     parser.add_argument("--report-only", action="store_true", help="print the table of finished runs and exit")
-    parser.add_argument("overrides", nargs="*", help="config overrides for every run, e.g. objective=trajectory")
     args = parser.parse_args()
-    check_options("--tasks", args.tasks, "task")
-    check_options("--optimizers", args.optimizers, "optimizer")
-    check_options("--demo-seed-optimizers", args.demo_seed_optimizers, "optimizer")
 
     jobs = plan(args.tasks, args.optimizers, args.seeds, args.demo_seeds, args.demo_seed_optimizers)
     if not args.report_only:
         with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-            for line in pool.map(lambda j: launch(args.out, *j, args.trials, args.overrides), jobs):
+            for line in pool.map(lambda j: launch(args.out, *j, args.trials, args.device, args.overrides), jobs):
                 print(line, flush=True)
                 (args.out / "table.md").write_text(table(args.out, jobs, args.trials) + "\n")  # partial results as they come
     text = table(args.out, jobs, args.trials)
@@ -186,8 +172,9 @@ def main() -> None:
     print(text)
     (args.out / "table.md").parent.mkdir(parents=True, exist_ok=True)
     (args.out / "table.md").write_text(text + "\n")
-    print("\nTargets: viptl >= 0.85 at trial 50 and >= 0.7 at trial 10 on every task, success in >= 4 of 5 runs, ahead of "
-          f"bo, turbo and random by >= 0.1 at trial 50; max tracking <= 10 mm (oracle objective: >= 0.9). Table: {args.out / 'table.md'}")
+    print("\nTargets: viptl >= 0.85 after 50 trials and >= 0.7 after 10 on every task, success in >= 4 of 5 runs, "
+          "ahead of bo, turbo and random by >= 0.1 after 50 trials; max tracking <= 10 mm (oracle objective: >= 0.9). "
+          f"Table: {args.out / 'table.md'}")
 
 
 if __name__ == "__main__":

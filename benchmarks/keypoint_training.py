@@ -1,40 +1,34 @@
 """Keypoint-training speed per device: steps/s of the Transporter at the default config's settings.
 
-    python benchmarks/keypoint_training.py                      # the CPU, and CUDA when torch sees it
-    python benchmarks/keypoint_training.py --steps 100 perception.image_size=128 perception.batch_size=32
-    python benchmarks/keypoint_training.py --devices cpu perception.threads=1
+    python -m benchmarks.keypoint_training                      # the CPU
+    python -m benchmarks.keypoint_training --device cpu cuda    # the CPU and the GPU, one row each
+    python -m benchmarks.keypoint_training --steps 100 perception.image_size=128 perception.batch_size=32
+
+Figures: ``benchmarks/results/keypoint_training.md``.
 
 The settings are those of the composed config (``perception.image_size``, ``batch_size``,
-``n_keypoints``, ``sigma``, ``mask_agents``, ``motion_weight``, ``threads``; overrides given
-after the options change them), and the frames are synthetic play of the backend's frame size
-and rate, made here (a square gliding over a table, a masked agent blob wandering about, in the
-human's and the robot's video), so nothing is simulated or downloaded. What a step costs does not
-depend on what the frames show. Per device (``perception.device``), one short training of
-``--warmup`` steps warms it up (CUDA context, kernels, allocator), then a training of ``--steps``
-steps is timed with :class:`~viptl.perception.training.TransporterTraining`'s own clock (the
-optimisation loop, pair sampling included, without building the sampler); it prints steps/s and
-ms/step, and the seconds the default ``perception.steps`` would take at that rate.
+``n_keypoints``, ``sigma``, ``mask_agents``, ``threads``; Hydra overrides change them), and the
+frames are synthetic play of the backend's frame size and rate, made here (a square gliding over
+a table, a masked agent blob wandering about, in the human's and the robot's video), so nothing
+is simulated or downloaded. What a step costs does not depend on what the frames show. Per
+``--device`` (``perception.device``), one short training of ``--warmup`` steps warms it up (CUDA
+context, kernels, allocator), then a training of ``--steps`` steps is timed with
+:class:`~viptl.perception.training.TransporterTraining`'s own clock (the optimisation loop, pair
+sampling included, without building the sampler); it prints steps/s and ms/step, and the seconds
+the default ``perception.steps`` would take at that rate.
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
-from pathlib import Path
+import numpy as np
+import torch
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import viptl  # noqa: E402,F401  (sets MUJOCO_GL before mujoco is imported)
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
-from hydra.utils import instantiate  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
-
-from viptl.run.config import register_configs  # noqa: E402
-from viptl.data.play import PlayData  # noqa: E402
-from viptl.core.types import Video  # noqa: E402
+from benchmarks.cli import BenchmarkParser
+from benchmarks.compose import compose
+from viptl.core.types import Video
+from viptl.data.play import PlayData
 
 
 def synthetic_play(embodiment: str, n_frames: int, size: int, fps: float, seed: int) -> PlayData:
@@ -74,21 +68,16 @@ def measure(perception: dict, device: str, play: list[PlayData], steps: int, war
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = BenchmarkParser(__doc__)
     parser.add_argument("--steps", type=int, default=30, help="timed training steps per device")
     parser.add_argument("--warmup", type=int, default=3, help="steps of the untimed warm-up training per device")
-    parser.add_argument("--devices", nargs="+", default=None,
-                        help="perception.device values to time (default: cpu, and cuda when torch sees a GPU)")
+    parser.add_device(nargs="+")
     parser.add_argument("--frames", type=int, default=300, help="synthetic play frames per embodiment")
-    parser.add_argument("overrides", nargs="*", help="config overrides, e.g. perception.image_size=128")
     args = parser.parse_args()
     if args.steps < 1 or args.warmup < 0:
         parser.error("--steps must be >= 1 and --warmup >= 0")
-    devices = args.devices or ["cpu", *(["cuda"] if torch.cuda.is_available() else [])]
 
-    register_configs()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=args.overrides)
+    cfg = compose(args.overrides)
     perception = OmegaConf.to_container(cfg.perception, resolve=True)
     size, fps = int(cfg.backend.image_size), float(cfg.backend.fps)
     play = [synthetic_play(e, args.frames, size, fps, seed=k) for k, e in enumerate(perception["embodiments"])]
@@ -98,7 +87,7 @@ def main() -> None:
           f"{size} px; {args.steps} timed steps after {args.warmup} warm-up steps; torch {torch.__version__}")
     print(f"| device | what | steps/s | ms/step | {perception['steps']} steps (perception.steps), s |")
     print("|---|---|---|---|---|")
-    for device in devices:
+    for device in args.device:
         m = measure(perception, device, play, args.steps, args.warmup)
         print(f"| {m['device']} | {m['name']} | {m['steps_per_s']:.2f} | {m['ms_per_step']:.1f} | "
               f"{perception['steps'] * m['ms_per_step'] / 1000:.0f} |", flush=True)

@@ -1,10 +1,12 @@
 """Quality of the keypoint perception per task: invariance, tracking, objective fidelity, speed.
 
-    python benchmarks/keypoints.py                          # every task, the default config
-    python benchmarks/keypoints.py --tasks wiping --policies 20 perception.steps=500
+    python -m benchmarks.keypoints                          # every task, the default config
+    python -m benchmarks.keypoints --tasks wiping --policies 20 perception.steps=500 --device cuda
+
+Figures: ``benchmarks/results/keypoints.md``.
 
 Per task, with the keypoint model of the default config (trained on the play data, or loaded
-from the cache, exactly as ``run.py`` would):
+from the cache, exactly as ``run.py`` would, on ``--device``: ``perception.device``):
 
 * agent invariance: one motion executed twice, by the robot and by the human embodiment (the
   object moves identically, see the backend's tests); the mean normalised L1 distance
@@ -26,46 +28,34 @@ from the cache, exactly as ``run.py`` would):
   and the perturbed halves alone.
 * training seconds (from the cache's training report) and inference milliseconds per frame.
 
-It writes ``outputs/benchmarks/keypoints_<task>.png``: demo frames with their keypoints drawn
+It writes ``<--out>/keypoints_<task>.png`` (default ``outputs/benchmarks``): demo frames with their keypoints drawn
 (top) next to robot frames of the exemplary motion at the same fractions of progress (bottom).
 The exemplary trajectory is read here for evaluation only.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import cv2
+import mujoco
+import numpy as np
+from hydra.utils import instantiate
+from scipy.optimize import minimize
+from scipy.stats import spearmanr
 
-import viptl  # noqa: E402,F401  (sets MUJOCO_GL before mujoco is imported)
-import cv2  # noqa: E402
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
-from hydra.utils import instantiate  # noqa: E402
-from scipy.optimize import minimize  # noqa: E402
-from scipy.stats import spearmanr  # noqa: E402
-
-from viptl.artifacts.chain import Artifacts  # noqa: E402
-from viptl.run.config import register_configs  # noqa: E402
-from viptl.run.experiment import make_objective  # noqa: E402
-from viptl.score import Evaluator  # noqa: E402
-from viptl.policy.rhythmic import MotionLimits  # noqa: E402
-from viptl.objectives.keypoint import KeypointObjective, progress_indices  # noqa: E402
+from benchmarks.cli import BenchmarkParser
+from benchmarks.compose import ROOT, compose
+from viptl.artifacts.chain import Artifacts
+from viptl.objectives.keypoint import KeypointObjective, progress_indices
+from viptl.policy.limits import MotionLimits
+from viptl.run.assemble import make_objective
+from viptl.score import Evaluator
 
 COLOURS = [(255, 0, 0), (0, 200, 0), (0, 80, 255), (255, 200, 0), (255, 0, 255), (0, 220, 220), (255, 128, 0), (128, 0, 255),
            (255, 255, 255), (0, 0, 0)]
-
-
-def _cfg(task: str, overrides: list[str]):
-    register_configs()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        return compose(config_name="config", overrides=[f"task={task}", *overrides])
 
 
 def draw_keypoints(frame: np.ndarray, keypoints: np.ndarray, scale: int = 3) -> np.ndarray:
@@ -95,9 +85,7 @@ def exemplar_waypoints(task, demo, policy, evaluate: Evaluator, max_evaluations:
     second (the first is not representative where the exemplary motion eases in: stirring's
     circle grows from the tray centre over it, the rope's hand starts at rest), keeps the closer,
     and refines it by a bounded Powell search on the plan's score, 3,000 plans at most (about a
-    minute). Sampling the first period alone put the centre at scores 0.98 / 0.31 / -0.28
-    (wiping / rope / stirring; the projection: 0.99 / 0.93 / 0.87), so the perturbations around
-    it did not span the region an optimizer reaches on two tasks.
+    minute).
     """
     lo, hi = task.parameter_bounds
     period = task.period_s / demo.speed  # one period of the demo, seconds
@@ -124,7 +112,7 @@ def _spearman(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def measure(task_name: str, n_policies: int, overrides: list[str], out_dir: Path) -> dict:
-    cfg = _cfg(task_name, overrides)
+    cfg = compose([f"task={task_name}", *overrides])
     task = instantiate(cfg.task)
     factory = instantiate(cfg.backend)
 
@@ -150,7 +138,7 @@ def measure(task_name: str, n_policies: int, overrides: list[str], out_dir: Path
         # Agent invariance: the same motion by both embodiments.
         r = robot.execute(exemplary)
         h = human.execute(exemplary)
-        kr, kh = detector(r.frames, r.agent_masks), detector(h.frames, h.agent_masks)
+        kr, kh = detector(r.frames), detector(h.frames)
         out["invariance"] = _mean_l1(kr, kh)
         half = max(1, int(round(0.5 * task.period_s * robot.fps)))
         out["half_period_self"] = _mean_l1(kr[half:], kr[:-half])
@@ -160,20 +148,19 @@ def measure(task_name: str, n_policies: int, overrides: list[str], out_dir: Path
         out["moved_object"] = _mean_l1(kr, kr[:1])
         robot.reset()
         physics = robot.physics
-        frozen, frozen_masks = [], []
+        frozen = []
         for t in r.frame_times:
             physics.ee_position = exemplary.positions[min(int(round(t / exemplary.dt)), len(exemplary.positions) - 1)]
             mujoco.mj_forward(physics.model, physics.data)
-            rgb, mask = robot.render_frame()
+            rgb, _ = robot.render_frame()
             frozen.append(rgb)
-            frozen_masks.append(mask)
-        ks = detector(np.stack(frozen), np.stack(frozen_masks))
+        ks = detector(np.stack(frozen))
         out["agent_only"] = _mean_l1(ks, ks[:1])
 
         # Inference speed on the execution's frames.
         t0 = time.perf_counter()
         for _ in range(3):
-            detector(r.frames, r.agent_masks)
+            detector(r.frames)
         out["infer_ms"] = (time.perf_counter() - t0) * 1000 / (3 * len(r.frames))
 
         # Objective fidelity over random policies and perturbations of the exemplar.
@@ -199,7 +186,7 @@ def measure(task_name: str, n_policies: int, overrides: list[str], out_dir: Path
     # Picture: demo (top) and the robot's exemplary motion (bottom) at the same fractions of progress.
     idx_d = progress_indices(len(demo.video), 6)
     idx_r = progress_indices(len(r.frames), 6)
-    kd = detector(demo.video.frames, demo.video.agent_masks)
+    kd = detector(demo.video.frames)
     top = np.concatenate([draw_keypoints(demo.video.frames[i], kd[i]) for i in idx_d], axis=1)
     bottom = np.concatenate([draw_keypoints(r.frames[i], kr[i]) for i in idx_r], axis=1)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -210,16 +197,17 @@ def measure(task_name: str, n_policies: int, overrides: list[str], out_dir: Path
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--tasks", nargs="+", default=["wiping", "rope", "stirring"])
+    parser = BenchmarkParser(__doc__)
+    parser.add_tasks()
     parser.add_argument("--policies", type=int, default=50,
                         help="random policies, and as many exemplar perturbations, for the fidelity correlation")
-    parser.add_argument("--out", type=Path, default=ROOT / "outputs" / "benchmarks")
-    parser.add_argument("overrides", nargs="*", help="config overrides, e.g. perception.steps=500")
+    parser.add_device()
+    parser.add_out(ROOT / "outputs" / "benchmarks", "folder of the keypoint pictures")
     args = parser.parse_args()
+    overrides = [f"perception.device={args.device}", *args.overrides]
     rows = {}
     for task in args.tasks:
-        rows[task] = m = measure(task, args.policies, args.overrides, args.out)
+        rows[task] = m = measure(task, args.policies, overrides, args.out)
         print(f"{task}: {json.dumps(m)}", flush=True)
     print()
     print("| task | invariance (robot vs human) | same robot, half a period apart | tracking: object moved | "

@@ -1,8 +1,10 @@
 """Milliseconds per single-step MPC of the MBIL baseline (sample candidates, predict them, choose), one torch thread.
 
-    python benchmarks/mpc_step.py                                   # 5000 candidates, hidden 64 / 128 / 256
-    python benchmarks/mpc_step.py --hidden 128 --layers 3 --candidates 2000
-    python benchmarks/mpc_step.py --out benchmarks/results/mpc_step.md   # also append the table there
+    python -m benchmarks.mpc_step                                   # 5000 candidates, hidden 64 / 128 / 256
+    python -m benchmarks.mpc_step --hidden 128 --layers 3 --candidates 2000 perception.n_keypoints=8
+    python -m benchmarks.mpc_step --out benchmarks/results/mpc_step.md   # also append the table there
+
+Figures: ``benchmarks/results/mpc_step.md``.
 
 One MPC step is what the MBIL controller (:mod:`viptl.methods.mbil`) does at every decision:
 :func:`~viptl.methods.keypoint_dynamics.sample_actions` (``--candidates`` displacements in
@@ -18,7 +20,7 @@ step, then the forward pass on the actions alone, and the same L1 choice in nump
 keypoints change.
 
 K is the composed config's ``perception.n_keypoints``, and the workspace, step radius and control
-period come from the config too (overrides after the options change them). The model is fitted
+period come from the config too (Hydra overrides change them). The model is fitted
 for a few steps on synthetic transitions (what a step costs does not depend on the weights).
 ``torch.set_num_threads(--threads)`` (default 1, as a controller sharing the cores with the
 simulation would run). Each row: ``--warmup`` untimed steps, then ``--steps`` timed ones, each
@@ -30,23 +32,18 @@ row shared the cores and its times are inflated.
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
 from datetime import datetime
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import numpy as np
+import torch
 
-import viptl  # noqa: E402,F401  (sets MUJOCO_GL before mujoco is imported)
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
-
-from viptl.run.config import register_configs  # noqa: E402
-from viptl.methods.keypoint_dynamics import KeypointDynamics, Transitions, mpc_choose, sample_actions  # noqa: E402
+from benchmarks.cli import BenchmarkParser
+from benchmarks.compose import compose
+from viptl.methods.keypoint_dynamics import KeypointDynamics, Transitions, mpc_choose, sample_actions
 
 
 def synthetic(k: int, n: int, low: np.ndarray, high: np.ndarray, max_step: float, rng: np.random.Generator) -> Transitions:
@@ -95,7 +92,7 @@ def time_steps(model: KeypointDynamics, way: str, n_candidates: int, steps: int,
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = BenchmarkParser(__doc__)
     parser.add_argument("--candidates", type=int, default=5000, help="candidate actions per MPC step")
     parser.add_argument("--hidden", type=int, nargs="+", default=[64, 128, 256], help="hidden sizes, one row pair each")
     parser.add_argument("--layers", type=int, default=2, help="hidden layers")
@@ -103,15 +100,12 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=20, help="untimed MPC steps before each row")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=None, help="append the table to this markdown file")
-    parser.add_argument("overrides", nargs="*", help="config overrides, e.g. perception.n_keypoints=8")
+    parser.add_out(None, "markdown file the table is appended to")
     args = parser.parse_args()
     if args.candidates < 1 or args.steps < 1 or args.warmup < 0 or args.threads < 1:
         parser.error("--candidates, --steps and --threads must be >= 1 and --warmup >= 0")
 
-    register_configs()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=args.overrides)
+    cfg = compose(args.overrides)
     k = int(cfg.perception.n_keypoints)
     period = float(cfg.backend.control_dt)
     max_step = float(cfg.backend.max_speed) * period
@@ -151,8 +145,8 @@ def main() -> None:
         new = not args.out.exists()
         with open(args.out, "a") as f:
             if new:
-                f.write("# Single-step MPC time (benchmarks/mpc_step.py)\n")
-            command = " ".join(["python benchmarks/mpc_step.py", *sys.argv[1:]])
+                f.write("# Single-step MPC time (python -m benchmarks.mpc_step)\n")
+            command = " ".join(["python -m benchmarks.mpc_step", *sys.argv[1:]])
             f.write(f"\n## {command}\n\n" + "\n".join(lines) + "\n")
 
 

@@ -1,13 +1,16 @@
 """Is the objective or the search the limit? The objective along the segment from a run's kept skill to tau_E's.
 
-    python benchmarks/objective_line.py outputs/benchmarks/compare_optimizers/rope/viptl_seed0
-    python benchmarks/objective_line.py RUN [RUN ...] --steps 10 paths.cache_dir=/work/bench/cache
+    python -m benchmarks.objective_line outputs/benchmarks/compare_optimizers/rope/viptl_seed0
+    python -m benchmarks.objective_line RUN [RUN ...] --steps 10 paths.cache_dir=/work/bench/cache
+
+Figures: ``benchmarks/results/objective_line.md``.
 
 For each run folder this rebuilds the run's demo, objective and policy from its ``config.yaml``
-(dotlist overrides after the runs change them, e.g. the cache folder), and executes the skills
+(dotlist overrides change them, e.g. the cache folder, and ``--device`` sets
+``perception.device``, where the keypoint model runs), and executes the skills
 whose waypoints lie on the straight segment from the run's kept skill (``best_policy.npz``,
 alpha = 0) to the ceiling's (alpha = 1: one steady period of the demo's exemplary trajectory
-tau_E, as ``benchmarks/ceiling.py`` fits it), with the kept skill's onset and spin-up. Each is scored twice:
+tau_E, as :mod:`benchmarks.ceiling` fits it), with the kept skill's onset. Each is scored twice:
 the run's objective (what the method sees) and the hidden score (evaluation only: no method
 reads tau_E). Printed per run: both at every alpha, Spearman's rank correlation of the two along
 the segment, and the objective's gain from the kept skill to the ceiling's.
@@ -20,25 +23,20 @@ demonstrator's motion from the kept one and no search on it will find the former
 
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
+import numpy as np
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+from scipy.stats import spearmanr
 
-import viptl  # noqa: E402,F401  (sets MUJOCO_GL before mujoco is imported)
-import numpy as np  # noqa: E402
-from hydra.utils import instantiate  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
-from scipy.stats import spearmanr  # noqa: E402
-
-from ceiling import steady_waypoints  # noqa: E402
-from viptl.artifacts.chain import Artifacts, KeypointModelSource  # noqa: E402
-from viptl.run.experiment import make_objective  # noqa: E402
-from viptl.score import Evaluator  # noqa: E402
-from viptl.policy.rhythmic import MotionLimits, RhythmicSkill  # noqa: E402
+from benchmarks.ceiling import steady_waypoints
+from benchmarks.cli import BenchmarkParser
+from viptl.artifacts.chain import Artifacts, KeypointModelSource
+from viptl.policy.limits import MotionLimits
+from viptl.policy.skill import RhythmicSkill
+from viptl.run.assemble import make_objective
+from viptl.score import Evaluator
 
 
 def line(run: Path, overrides: list[str], steps: int) -> list[tuple[float, float, float]]:
@@ -64,19 +62,20 @@ def line(run: Path, overrides: list[str], steps: int) -> list[tuple[float, float
         policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits)
         for alpha in np.linspace(0.0, 1.0, steps + 1):
             waypoints = (1.0 - alpha) * kept.waypoints + alpha * ceiling
-            rollout = backend.execute(policy.fit(waypoints, onset=kept.onset, spin_up=kept.spin_up).trajectory())
+            rollout = backend.execute(policy.fit(waypoints, onset=kept.onset).trajectory())
             points.append((float(alpha), float(objective(rollout)), evaluate(rollout.ee_positions).score))
     return points
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("items", nargs="+", metavar="RUN | KEY=VALUE",
-                        help="run folders (config.yaml, best_policy.npz), and dotlist overrides of their configs, e.g. paths.cache_dir=DIR")
+    parser = BenchmarkParser(__doc__)
+    parser.add_argument("runs", nargs="+", type=Path, metavar="RUN",
+                        help="folders of finished runs (config.yaml, best_policy.npz)")
     parser.add_argument("--steps", type=int, default=10, help="segments between the kept skill and the ceiling's")
+    parser.add_device()
     args = parser.parse_args(argv)
-    overrides = [item for item in args.items if "=" in item]
-    runs = [Path(item) for item in args.items if "=" not in item]
+    overrides = [f"perception.device={args.device}", *args.overrides]
+    runs = args.runs
     if args.steps < 2:
         raise SystemExit(f"--steps must be >= 2 (points between the kept skill and the ceiling's), got {args.steps}.")
     print("| run | " + " | ".join(f"a={a:g}" for a in np.linspace(0, 1, args.steps + 1)) + " | objective ~ score | objective gain |")

@@ -1,16 +1,19 @@
 """Period counting on generated demos with known periods, or on annotated real videos.
 
-    python benchmarks/periodicity.py                        # 20 generated demos per task
-    python benchmarks/periodicity.py --tasks wiping --demos 5
-    python benchmarks/periodicity.py --videos ../shared/data/quva-dev
-    python benchmarks/periodicity.py --videos ../shared/data/quva-dev periodicity.flow_size=0
+    python -m benchmarks.periodicity                        # 20 generated demos per task
+    python -m benchmarks.periodicity --tasks wiping --demos 5 demo.jitter_m=0.01
+    python -m benchmarks.periodicity --videos ../shared/data/quva-dev
+    python -m benchmarks.periodicity --videos ../shared/data/quva-dev periodicity.flow_size=0
+
+Figures: ``benchmarks/results/periodicity.md``.
 
 Generated demos: for each task, ``--demos`` human demos with the default demo config but their own
 seed (so their own speed in ``demo.speed_range`` and phase in ``demo.phase_range``) and a number of
 periods cycling through 2 ... 6, generated once and kept in the artefact cache
 (``paths.cache_dir``) as ``run.py`` does. The benchmark prints the share of demos whose count is
 exact and the mean and largest relative error of the period length (true period: the task's
-``period_s`` at the demo's speed, ``period_s / speed * fps`` frames). Targets: exact count on >= 98 % of demos, period error <= 5 %.
+``period_s`` at the demo's speed, ``period_s / speed * fps`` frames). Targets: exact count on
+>= 98 % of demos, period error <= 5 %.
 
 Real videos (``--videos DIR``): every ``DIR/videos/*.mp4`` with ``DIR/annotations/<name>.npy``,
 the frame index at the end of each cycle (QUVA Repetition's format; the true count is its
@@ -21,34 +24,23 @@ then exact %, off-by-one accuracy (OBOA: |n - n*| <= 1), MAE = mean |n - n*| / n
 clip counts as n = 0) and the refusals, and the time of a 30 s clip at 30 fps (the longest clip
 looped to 900 frames). Targets: OBOA >= 0.85, MAE <= 0.15, at most one refusal.
 
-Timings use one OpenCV thread (set OMP_NUM_THREADS=1 too for one core). The estimator is the config's (``periodicity=selfsim``, the training-free default, unless
-overridden). The ground truth is read here only.
+Timings use one OpenCV thread (set OMP_NUM_THREADS=1 too for one core). The estimator is the
+config's (``periodicity=selfsim``, the training-free default, unless overridden). The ground truth
+is read here only.
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import numpy as np
+from hydra.utils import instantiate
 
-import viptl  # noqa: E402,F401  (sets MUJOCO_GL before mujoco is imported)
-import numpy as np  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
-from hydra.utils import instantiate  # noqa: E402
-
-from viptl.run.config import register_configs  # noqa: E402
+from benchmarks.cli import BenchmarkParser
+from benchmarks.compose import compose
 
 LONG_CLIP_FRAMES = 900  # 30 s at 30 fps
-
-
-def _cfg(overrides: list[str]):
-    register_configs()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        return compose(config_name="config", overrides=overrides)
 
 
 def _timed(estimator, frames: np.ndarray):
@@ -68,7 +60,7 @@ def measure(task_name: str, n_demos: int, overrides: list[str]) -> dict:
     exact, errors, refused, seconds = 0, [], 0, []
     for k in range(n_demos):
         n_periods = 2 + k % 5
-        cfg = _cfg([f"task={task_name}", f"demo.n_periods={n_periods}", f"demo.seed={100 + k}", *overrides])
+        cfg = compose([f"task={task_name}", f"demo.n_periods={n_periods}", f"demo.seed={100 + k}", *overrides])
         task = instantiate(cfg.task)
         estimator = instantiate(cfg.periodicity)  # periodicity=selfsim by default, as in run.py
         demo = Artifacts.from_config(cfg, task).demo()  # generated once, then read from the artefact cache
@@ -128,7 +120,7 @@ def summary(true_counts: list[int], counts: list[int | None]) -> dict:
 def real(folder: Path, overrides: list[str]) -> None:
     from viptl.data.video import read_video
 
-    cfg = _cfg(overrides)
+    cfg = compose(overrides)
     estimator = instantiate(cfg.periodicity)
     size = int(cfg.backend.image_size)
     print(f"{type(estimator).__name__} on {folder} (frames read as run.py reads demo.path: {size} px square)\n")
@@ -165,12 +157,12 @@ def real(folder: Path, overrides: list[str]) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--tasks", nargs="+", default=["wiping", "rope", "stirring"])
-    parser.add_argument("--demos", type=int, default=20)
+    parser = BenchmarkParser(__doc__)
+    parser.add_tasks()
+    parser.add_argument("--demos", type=int, default=20, help="generated demos per task")
     parser.add_argument("--videos", type=Path, default=None,
-                        help="a folder with videos/*.mp4 and annotations/*.npy (cycle ends), e.g. ../shared/data/quva-dev")
-    parser.add_argument("overrides", nargs="*", help="config overrides, e.g. demo.jitter_m=0.01 periodicity.flow_size=0")
+                        help="a folder with videos/*.mp4 and annotations/*.npy (cycle ends), "
+                             "e.g. ../shared/data/quva-dev")
     args = parser.parse_args()
     import cv2
 

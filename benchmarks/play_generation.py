@@ -1,7 +1,10 @@
 """Play data of both embodiments: generated one after the other vs in parallel processes.
 
-    python benchmarks/play_generation.py                          # every task, 60 s of play each
-    python benchmarks/play_generation.py --tasks wiping --seconds 600   # the default run's 10 min
+    python -m benchmarks.play_generation                          # every task, 60 s of play each
+    python -m benchmarks.play_generation --tasks wiping --seconds 600   # the default run's 10 min
+    python -m benchmarks.play_generation backend.image_size=64
+
+Figures: ``benchmarks/results/play_generation.md``.
 
 The cold start of ``python run.py`` generates the robot's and the human's play before it trains
 the keypoint model; the two are independent simulations, so the artefact chain generates them in
@@ -12,33 +15,23 @@ seconds of each, the speed-up, and whether the two caches hold identical frames.
 
 from __future__ import annotations
 
-import argparse
-import sys
 import tempfile
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import numpy as np
+from hydra.utils import instantiate
 
-import viptl  # noqa: E402,F401  (sets MUJOCO_GL before mujoco is imported)
-import numpy as np  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
-from hydra.utils import instantiate  # noqa: E402
-
-from viptl.artifacts.chain import Artifacts  # noqa: E402
-from viptl.run.config import register_configs  # noqa: E402
+from benchmarks.cli import BenchmarkParser
+from benchmarks.compose import compose
+from viptl.artifacts.chain import Artifacts
 
 
 def measure(task_name: str, seconds: float, workers: int, overrides: list[str]) -> dict:
-    register_configs()
     times, plays = {}, {}
     for n in (1, workers):
         with tempfile.TemporaryDirectory(prefix="viptl-play-") as cache:
-            with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-                cfg = compose(config_name="config", overrides=[
-                    f"task={task_name}", f"play.duration_s={seconds}", f"paths.cache_dir={cache}", f"workers={n}", *overrides,
-                ])
+            cfg = compose([f"task={task_name}", f"play.duration_s={seconds}", f"paths.cache_dir={cache}",
+                           f"workers={n}", *overrides])
             task = instantiate(cfg.task)
             started = time.perf_counter()
             plays[n] = Artifacts.from_config(cfg, task).plays(["robot", "human"])
@@ -48,11 +41,10 @@ def measure(task_name: str, seconds: float, workers: int, overrides: list[str]) 
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--tasks", nargs="+", default=["wiping", "rope", "stirring"])
+    parser = BenchmarkParser(__doc__)
+    parser.add_tasks()
     parser.add_argument("--seconds", type=float, default=60.0, help="seconds of play per embodiment")
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("overrides", nargs="*", help="config overrides, e.g. backend.image_size=64")
+    parser.add_argument("--workers", type=int, default=2, help="processes of the parallel build")
     args = parser.parse_args()
     print(f"| task | play s per embodiment | one after the other, s | {args.workers} processes, s | speed-up | identical |")
     print("|---|---|---|---|---|---|")

@@ -1,35 +1,34 @@
 """What ``logger=rerun`` costs: milliseconds per trial, file size, and reading the file back.
 
-    python benchmarks/recording.py                      # 50 trials, N_s = 40, 96 px camera, K = 8
-    python benchmarks/recording.py --trials 10 --image-size 32
+    python -m benchmarks.recording                      # 50 trials, N_s = 40, 96 px camera, K = 8
+    python -m benchmarks.recording --trials 10 --image-size 32
+
+Figures: ``benchmarks/results/recording.md``.
 
 Feeds :class:`viptl.recording.rerun_recorder.RerunRecorder` trials of the size a default run
 makes (n_rep = 4: N_s = 40 aligned frame pairs of a 96 px camera, 80 robot frames, K = 8
 keypoints, an 800-step end-effector path, 7 waypoints), with random pixels (JPEG's worst case
 for size) and with a smooth synthetic image (closer to the simulator's), and prints the mean ms
 per trial spent in the recorder, the file's size per trial, and the seconds
-:func:`viptl.recording.read.read_recording` takes to index the file. Compare the ms with a
-trial's ~2-5 s (README, Benchmarks).
+:func:`viptl.recording.read.read_recording` takes to index the file, to be compared with the
+seconds of a trial (``python -m benchmarks.simulation``). It composes no config, so it takes no
+Hydra overrides.
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from viptl.recording.base import RunStart  # noqa: E402
-from viptl.recording.read import read_recording  # noqa: E402
-from viptl.recording.rerun_recorder import RerunRecorder  # noqa: E402
-from viptl.run.folder import TrialRecord  # noqa: E402
-from viptl.core.types import Rollout, Video  # noqa: E402
+from benchmarks.cli import BenchmarkParser
+from viptl.core.types import Rollout, Video
+from viptl.recording.base import RunStart
+from viptl.recording.read import read_recording
+from viptl.recording.rerun_recorder import RerunRecorder
+from viptl.run.folder import TrialRecord
 
 
 def frames(kind: str, n: int, size: int, rng: np.random.Generator) -> np.ndarray:
@@ -81,7 +80,7 @@ def bench(kind: str, trials: int, size: int, n_samples: int, image_size: int) ->
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = BenchmarkParser(__doc__, overrides=False)
     parser.add_argument("--trials", type=int, default=50)
     parser.add_argument("--camera-size", type=int, default=96, help="side of the camera frames, pixels")
     parser.add_argument("--image-size", type=int, default=64, help="logger.image_size")

@@ -1,7 +1,9 @@
 """Simulation speed per task: physics, rendering, play-data generation and one trial.
 
-    python benchmarks/simulation.py                         # every task, 10 min of play per embodiment
-    python benchmarks/simulation.py --tasks rope --play-minutes 1
+    python -m benchmarks.simulation                         # every task, 10 min of play per embodiment
+    python -m benchmarks.simulation --tasks rope --play-minutes 1 backend.image_size=64
+
+Figures: ``benchmarks/results/simulation.md``.
 
 Prints, per task at the default settings of ``conf/``: physics steps per second (and the
 real-time factor), milliseconds to render one frame plus its agent mask at the default image
@@ -13,30 +15,17 @@ exemplary-length episode with rendering). Targets: one trial <= 5 s and ten minu
 
 from __future__ import annotations
 
-import argparse
 import os
-import sys
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from hydra.utils import instantiate
 
-import viptl  # noqa: E402,F401  (sets MUJOCO_GL before mujoco is imported)
-from hydra import compose, initialize_config_dir  # noqa: E402
-from hydra.utils import instantiate  # noqa: E402
-
-from viptl.run.config import register_configs  # noqa: E402
-
-
-def _cfg(task: str, overrides: list[str]):
-    register_configs()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        return compose(config_name="config", overrides=[f"task={task}", *overrides])
+from benchmarks.cli import BenchmarkParser
+from benchmarks.compose import compose
 
 
 def measure(task_name: str, play_minutes: float, overrides: list[str]) -> dict[str, float]:
-    cfg = _cfg(task_name, overrides)
+    cfg = compose([f"task={task_name}", *overrides])
     task = instantiate(cfg.task)
     factory = instantiate(cfg.backend)
     out: dict[str, float] = {}
@@ -72,10 +61,9 @@ def measure(task_name: str, play_minutes: float, overrides: list[str]) -> dict[s
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--tasks", nargs="+", default=sorted(p.stem for p in (ROOT / "conf" / "task").glob("*.yaml")))
+    parser = BenchmarkParser(__doc__)
+    parser.add_tasks()
     parser.add_argument("--play-minutes", type=float, default=10.0, help="minutes of play generated per embodiment")
-    parser.add_argument("overrides", nargs="*", help="config overrides, after --")
     args = parser.parse_args()
     scaled = " (scaled from %g min)" % args.play_minutes if args.play_minutes != 10 else ""
     print(f"{os.cpu_count()} CPUs; defaults of conf/ plus {args.overrides or 'no overrides'}")

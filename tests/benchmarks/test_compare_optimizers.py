@@ -1,19 +1,14 @@
-"""benchmarks/compare_optimizers.py's table, on run folders written here (no runs are launched)."""
+"""benchmarks.compare_optimizers' table, on run folders written here (no runs are launched)."""
 
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 
 import numpy as np
 import pytest
 
-from tests.conftest import ROOT
-
-_spec = importlib.util.spec_from_file_location("compare_optimizers", ROOT / "benchmarks" / "compare_optimizers.py")
-compare = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(compare)
+import benchmarks.compare_optimizers as compare
 
 
 def _write_run(folder, objective, score, success=1.0):
@@ -29,14 +24,6 @@ def _write_run(folder, objective, score, success=1.0):
         writer.writeheader()
         writer.writerows(rows)
     (folder / "summary.json").write_text(json.dumps({"trials": len(rows)}))
-
-
-def test_overrides_written_after_tasks_are_refused_not_run_as_tasks():
-    with pytest.raises(SystemExit, match=r"--tasks got paths.cache_dir=/c policy.approach=0.25, which look like config overrides"):
-        compare.check_options("--tasks", ["rope", "paths.cache_dir=/c", "policy.approach=0.25"], "task")
-    with pytest.raises(SystemExit, match=r"--optimizers: vipt not an option of conf/optimizer/ \(options: bo, direct"):
-        compare.check_options("--optimizers", ["viptl", "vipt"], "optimizer")
-    compare.check_options("--tasks", ["wiping", "rope", "stirring"], "task")  # the defaults pass
 
 
 def test_rank_correlation_of_objective_and_score():

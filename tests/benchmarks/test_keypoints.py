@@ -1,4 +1,4 @@
-"""benchmarks/keypoints.py's policy set: its perturbations are centred on a policy that imitates tau_E.
+"""benchmarks.keypoints' policy set: its perturbations are centred on a policy that imitates tau_E.
 
 No keypoint model is trained here: the centre and the set depend only on the task, the demo's
 speed and phase, and the policy.
@@ -13,10 +13,10 @@ import pytest
 from hydra.utils import instantiate
 
 from tests.conftest import ROOT, compose_config
-from viptl.data.demo import Demo
-from viptl.score import Evaluator
-from viptl.policy.rhythmic import MotionLimits
 from viptl.core.types import Video
+from viptl.data.demo import Demo
+from viptl.policy.limits import MotionLimits
+from viptl.score import Evaluator
 
 _spec = importlib.util.spec_from_file_location("keypoints_benchmark", ROOT / "benchmarks" / "keypoints.py")
 bench = importlib.util.module_from_spec(_spec)

@@ -1,22 +1,16 @@
-"""benchmarks/objective_line.py on a finished tiny run: alpha 0 is the kept skill, alpha 1 the ceiling's."""
+"""benchmarks.objective_line on a finished tiny run: alpha 0 is the kept skill, alpha 1 the ceiling's."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 
 import numpy as np
 import pytest
 
-from tests.conftest import ROOT, compose_config, tiny
+import benchmarks.objective_line as objective_line
+from tests.conftest import compose_config, tiny
 from viptl.run.experiment import run
 from viptl.run.folder import read_trials
-
-sys.path.insert(0, str(ROOT / "benchmarks"))
-_spec = importlib.util.spec_from_file_location("objective_line", ROOT / "benchmarks" / "objective_line.py")
-objective_line = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(objective_line)
 
 
 def test_the_segment_starts_at_the_kept_trial_and_ends_at_the_ceiling(tmp_path, one_torch_thread, capsys):
