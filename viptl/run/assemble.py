@@ -26,7 +26,7 @@ from viptl.data.video import write_video
 from viptl.methods.closed_loop import ClosedLoopController
 from viptl.periodicity.base import PeriodEstimate, single_period_clip
 from viptl.policy.onset import estimate_onset
-from viptl.policy.rhythmic import MotionLimits
+from viptl.policy.limits import MotionLimits
 from viptl.recording.base import RunStart
 from viptl.run.folder import RunFolder
 from viptl.run.inputs import MethodInputs
@@ -112,7 +112,7 @@ def assemble(cfg: DictConfig, task: Task, folder: RunFolder, play_workers: int |
         settings["approach"] = task.approach  # how this task's skills start, unless policy.approach says
     policy = policy_factory(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits,
                             **{k: v for k, v in settings.items() if v is not None})
-    bounds = policy.parameter_bounds(task.parameter_bounds)
+    bounds = np.array(task.parameter_bounds, dtype=float)  # (2, 3 L): the policy's parameters are the waypoints
     objective = make_objective(cfg, task, demo, keypoints, periods)
     factory = instantiate(cfg.optimizer)
     inputs = MethodInputs(
@@ -170,7 +170,7 @@ def demo_onset(policy_factory, demo: Demo, periods: PeriodEstimate, keypoints: K
     if not arguments.get("onset_from_demo", False):
         return None
     configured = float(arguments.get("onset", 0.0))
-    estimate = estimate_onset(keypoints.get()(demo.video.frames, demo.video.agent_masks), periods)
+    estimate = estimate_onset(keypoints.get()(demo.video.frames), periods)
     onset = configured if estimate.onset is None else estimate.onset
     folder.write_json("onset.json", {**estimate.record(), "onset_used_periods": onset})
     if estimate.onset is None:

@@ -168,7 +168,7 @@ SCHEMAS: dict[str, dict[str, type]] = {
 
 @dataclass
 class PathsConfig:
-    cache_dir: str = "outputs/cache"  # shared artefacts (demos, play data, keypoint models), keyed by their inputs (viptl/artifacts/chain.py)
+    cache_dir: str = "outputs/cache"  # shared artefacts (demos, play data, keypoint models), keyed by their inputs (viptl/artifacts/keys.py)
 
 
 @dataclass
