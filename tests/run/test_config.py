@@ -130,7 +130,7 @@ def test_every_option_composes_and_builds(group, option, tmp_path):
         ("foo=1", ConfigCompositionException),
         ("trials=abc", ConfigCompositionException),
         ("optimizer.n_inital=3", ConfigCompositionException),
-        ("optimizer.beta=high", ConfigCompositionException),
+        ("optimizer.candidate_scale=high", ConfigCompositionException),
         ("task.n_waypoints=7.5", ConfigCompositionException),
         ("task=nonexistent", ConfigCompositionException),
     ],

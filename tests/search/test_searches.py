@@ -163,7 +163,7 @@ def test_first_asks_are_exactly_the_initial_points():
     assert not np.any(np.all(np.isclose(rest[:, None, :], init[None]), axis=-1))
     assert opt.model is None  # still the initial design
     opt.ask()
-    assert opt.model is not None  # the sixth ask used the GP
+    assert opt.model is not None  # ask 6 used the GP
 
 
 def test_initial_phase_waits_for_a_first_observation(monkeypatch):

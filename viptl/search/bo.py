@@ -96,7 +96,7 @@ def fit_hyperparameters(
     """Maximises the exact marginal likelihood of ``model`` in place, deterministically.
 
     The fit starts from ``warm_state`` (the last fit's hyper-parameters; the optimum moves little
-    with one new point, which halves the L-BFGS work at d = 21) and runs under
+    with one new point, so L-BFGS needs fewer iterations) and runs under
     ``torch.random.fork_rng`` seeded from ``(seed, n_observed)``, because BoTorch's retries
     resample hyper-parameters from the global torch RNG. If fitting raises
     (``ModelFittingError``, or a ``RuntimeError``/``ValueError`` such as ``NotPSDError``), a
@@ -184,11 +184,10 @@ class BayesianOptimizer(Optimizer):
             observations arrived since the last successful fit, ``>= 1``;
             in between, the last fitted hyper-parameters are reused.
         fit_maxiter: Cap on the L-BFGS-B iterations of each hyper-parameter
-            fit, ``>= 1``; ``None`` (default, what every figure in the README
-            used) fits until scipy's convergence test. The fit is 90-96 % of
-            an ask: 100 makes an ask at 50 observations in 21-D about 5x
-            faster (``benchmarks/bo_proposal.py``), with slightly looser fits
-            and therefore other proposals.
+            fit, ``>= 1``; ``None`` (default) fits until scipy's convergence
+            test. The fit takes most of an ask's time: a cap makes asks faster
+            (``benchmarks/bo_proposal.py``), with looser fits and therefore
+            other proposals.
 
     Raises:
         ValueError: On invalid arguments (see above).
@@ -297,8 +296,8 @@ class BayesianOptimizer(Optimizer):
         """Builds the GP on all observations and fits its hyper-parameters.
 
         Hyper-parameters are refitted by maximising the exact marginal
-        likelihood (``fit_gpytorch_mll``, started from the last fit's values,
-        which halves the L-BFGS work at d = 21) when no fit exists yet or at least
+        likelihood (``fit_gpytorch_mll``, started from the last fit's values)
+        when no fit exists yet or at least
         ``refit_every`` observations arrived since the last successful fit;
         otherwise the last fitted hyper-parameters are loaded. If fitting
         raises (``ModelFittingError``, or a ``RuntimeError``/``ValueError`` such

@@ -27,7 +27,7 @@ trust region, plus the not yet evaluated seeds that lie inside it, plus ``n_seed
 Gaussian samples around the seeds (std ``seed_scale`` in unit-cube coordinates) projected into
 the trust region (pulling the search towards other good guesses): by Thompson sampling (the
 argmax of one joint GP posterior sample, TuRBO's rule, ``acquisition="thompson"``) or by the
-largest ``mean + beta * std`` (``acquisition="ucb"``, paper convention, greedier).
+model's prediction (``acquisition="mean"``, below).
 
 The model (``model``): ``"scalar"`` is TuRBO's GP on the objective value. ``"composite"`` models
 the objective's features instead (:class:`~viptl.search.composite.CompositeGP`: the N_s x K
@@ -41,7 +41,7 @@ model-based trust-region step, which explores only through the region's restarts
 far faster on an L1 composite than sampling does (a sample's optimum is a sharp valley that
 random candidates rarely hit).
 Without a form (an objective that is not an L1 distance) it falls back to the scalar GP, with a
-warning.
+warning; a scalar GP's ``mean`` proposal is the candidate of largest posterior mean.
 
 All lengths are in unit-cube coordinates (a fraction of each parameter's range): the trust
 region's box is ``centre +- length * w / 2`` with ``w`` the GP's ARD lengthscales normalised to
@@ -50,11 +50,10 @@ coordinate whose lengthscale exceeds it has no extent: the step keeps the centre
 Above 1 (unit cube) the kernel still correlates the coordinate's two ends by more than
 exp(-1/2): no feature responds to it across its whole range, so a move along it follows noise,
 and it is the region's widest side. So a parameter the objective does not see (the rope's
-heights under a top-down camera: lengthscales 1.3-7, against 0.2-0.9 for the plane's) stays where
-the warm start put it instead of drifting across the box. The composite model's lengthscales are
-fitted to the N_s x K x 2 features of every trial; a scalar GP's, from tens of values in 21
-dimensions, are mostly its prior's (above 1 for 13-16 of the 21 coordinates of a test problem
-that ignores 7 of them), so its region stays TuRBO's.
+heights under a top-down camera) stays where the warm start put it instead of drifting across the
+box. The composite model's lengthscales are fitted to the N_s x K x 2 features of every trial; a
+scalar GP's, from tens of values in 21 dimensions, are mostly its prior's, so its region stays
+TuRBO's.
 """
 
 from __future__ import annotations
@@ -79,9 +78,9 @@ logger = logging.getLogger(__name__)
 
 #: Two points closer than this in every unit-cube coordinate are the same point.
 SAME_POINT_TOL = 1e-9
-#: How a proposal is chosen among the candidates: one joint posterior sample's argmax (TuRBO), or
-#: the largest ``mean + beta * std``.
-ACQUISITIONS = ("thompson", "ucb", "mean")
+#: How a proposal is chosen: one joint posterior sample's argmax among the candidates (TuRBO), or
+#: the model's prediction (composite: the composed mean's maximiser; scalar: the largest mean).
+ACQUISITIONS = ("thompson", "mean")
 #: Starts (the candidates of best predicted value) of the ``mean`` acquisition's local optimisation.
 MEAN_STARTS = 8
 #: What the GP models: the objective's value, or its features composed into it.
@@ -114,10 +113,9 @@ class SeededTuRBO(TuRBO):
         n_candidates: perturbation candidates per Thompson sample, >= 1; None: min(100 d, 5000).
         n_seed_samples: Gaussian samples around the seeds added to the candidates, >= 0.
         seed_scale: their std, unit cube, > 0.
-        acquisition: "thompson" (argmax of one joint posterior sample, TuRBO), "ucb" (argmax of
-            ``mean + beta * std``, paper convention; with the composite model the composed mean)
-            or "mean" (composite model: the composed mean's maximiser in the region).
-        beta: UCB's exploration weight, >= 0 (unused by Thompson sampling).
+        acquisition: "thompson" (argmax of one joint posterior sample, TuRBO) or "mean" (composite
+            model: the composed mean's maximiser in the region; scalar GP: the candidate of largest
+            posterior mean).
         refit_every: refit the GP hyper-parameters every this many new observations, >= 1.
         model: "scalar" (a GP on the value) or "composite" (a GP on the objective's features,
             composed into the value through ``objective_form``; see the module doc).
@@ -145,7 +143,6 @@ class SeededTuRBO(TuRBO):
         n_seed_samples: int = 0,
         seed_scale: float = 0.05,
         acquisition: str = "thompson",
-        beta: float = 0.1,
         refit_every: int = 1,
         model: str = "scalar",
         objective_form: CompositeForm | None = None,
@@ -169,7 +166,6 @@ class SeededTuRBO(TuRBO):
         if acquisition not in ACQUISITIONS:
             raise ValueError(f"acquisition must be one of {ACQUISITIONS}; got {acquisition!r}")
         self.acquisition = acquisition
-        self.beta = real("beta", beta, 0.0, strict=False)
         if model not in MODELS:
             raise ValueError(f"model must be one of {MODELS}; got {model!r}")
         if model == "composite" and objective_form is None:
@@ -290,30 +286,26 @@ class SeededTuRBO(TuRBO):
         return super().lengthscales(model)
 
     def select_candidate(self, model: SingleTaskGP | CompositeGP, candidates: torch.Tensor) -> torch.Tensor:
-        """Thompson sampling (TuRBO) or the largest UCB ``mean + beta * std`` among ``candidates`` (n, d).
+        """The proposal (d,) unit cube, from ``candidates`` (n, d).
 
-        With a :class:`CompositeGP`: the candidate whose sampled features (Thompson) or predicted
-        features (``ucb``, which then has no exploration term: the composition of the mean) give the
-        largest ``objective_form.value``.
+        With a :class:`CompositeGP`: Thompson sampling takes the candidate whose sampled features give
+        the largest ``objective_form.value``; ``mean`` maximises the value of the predicted features in
+        the region, from the :data:`MEAN_STARTS` candidates predicted best. With a scalar GP: TuRBO's
+        Thompson sampling, or the candidate of largest posterior mean.
         """
         if isinstance(model, CompositeGP):
             if self.acquisition == "thompson":
-                features = model.sample(candidates, self._cand_gen)
-            else:
-                features = model.posterior_mean(candidates)
-            values = self.objective_form.value(features.numpy())
-            if self.acquisition != "mean":
+                values = self.objective_form.value(model.sample(candidates, self._cand_gen).numpy())
                 return candidates[int(np.argmax(values))].clone()
+            values = self.objective_form.value(model.posterior_mean(candidates).numpy())
             starts = candidates[torch.as_tensor(np.argsort(-values)[:MEAN_STARTS].copy())]
             low, high = self._region
             return model.maximise_mean(self.objective_form, starts, low, high)[0]
         if self.acquisition == "thompson":
             return super().select_candidate(model, candidates)
         with torch.no_grad():
-            posterior = model.posterior(candidates)
-            beta = 0.0 if self.acquisition == "mean" else self.beta  # a scalar GP's "mean": its largest mean
-            ucb = posterior.mean.reshape(-1) + beta * posterior.variance.clamp_min(0.0).sqrt().reshape(-1)
-        return candidates[int(torch.argmax(ucb))].clone()
+            mean = model.posterior(candidates).mean.reshape(-1)
+        return candidates[int(torch.argmax(mean))].clone()
 
     # ------------------------------------------------------------------ restarts
     def _seed_of(self, obs: int) -> int:

@@ -253,7 +253,7 @@ class TuRBO(Optimizer):
     propose identical sequences, and the global torch RNG is left untouched.
     The posterior sample uses an exact Cholesky factorisation
     (``gpytorch.settings.max_cholesky_size(inf)``, as BoTorch's TuRBO
-    tutorial), about 0.75 s per ask at ``n_candidates = 3500`` on one CPU thread.
+    tutorial).
 
     Attributes:
         state: The :class:`TrustRegionState` of the current restart.
