@@ -7,7 +7,6 @@ import pytest
 import torch
 
 from tests.search.helpers import HIGH, LOW
-from viptl.objectives.keypoint import progress_indices
 from viptl.methods.direct import DirectImitation, waypoints_from_prediction
 from viptl.methods.warm_start import DemoCycles, WarmStartData
 from viptl.perception.regressor import KeypointRegressor
@@ -89,46 +88,21 @@ def _data(n_frames=3000) -> tuple[WarmStartData, np.ndarray]:
     return WarmStartData(ee_positions=ee, episode=episode, play_keypoints=kp, clip_keypoints=camera(motion)), motion
 
 
-def _bounds(n_waypoints=7, extra=0):
-    low = np.concatenate([np.tile(LOW, n_waypoints), np.zeros(extra)])
-    high = np.concatenate([np.tile(HIGH, n_waypoints), np.ones(extra)])
-    return np.stack([low, high])
+def _bounds(n_waypoints=7):
+    return np.stack([np.tile(LOW, n_waypoints), np.tile(HIGH, n_waypoints)])
 
 
 def test_the_predicted_waypoints_are_the_demonstrated_positions_at_the_waypoint_phases():
     data, motion = _data()
-    direct = DirectImitation(_bounds(7, extra=1), seed=0, warm_start=data, candidate_suffix=np.array([0.25]))
+    direct = DirectImitation(_bounds(7), seed=0, warm_start=data)
     x = direct.ask()
-    assert x.shape == (22,) and x[-1] == 0.25  # the policy's own parameter keeps the policy's default
+    assert x.shape == (21,)
     expected = _loop(np.linspace(0, 1, 7))  # v_1 .. v_L at progress (i - 1) / (L - 1) of the clip
-    error = np.linalg.norm(x[:21].reshape(7, 3) - expected, axis=1)
+    error = np.linalg.norm(x.reshape(7, 3) - expected, axis=1)
     assert error.max() < 0.01, error
     report = direct.describe()
     assert report["validation_frames"] == 300 and report["train_frames"] == 2700  # the last of 10 episodes held out
     assert report["validation_rmse_m"] < 0.006
-
-
-def test_aligned_to_the_first_cycle_the_skill_starts_where_the_demonstrator_started():
-    """V_H* is a later cycle of a motion that drifts 3 cm along x per period (wiping's kind): with
-    align_first_cycle the waypoints move back by the drift between the first cycle and the clip,
-    a mean over whole cycles (the oscillation cancels); without it they stay on the clip."""
-    ee, kp, episode = play()
-    motion = _clip_motion()
-    drift = np.array([0.06, 0.0, 0.0])  # two periods of 3 cm
-    first = motion - drift
-    data = WarmStartData(ee_positions=ee, episode=episode, play_keypoints=kp, clip_keypoints=camera(motion),
-                         first_cycle_keypoints=camera(first))
-    plain = DirectImitation(_bounds(), seed=0, warm_start=data).ask().reshape(7, 3)
-    aligned_direct = DirectImitation(_bounds(), seed=0, warm_start=data, align_first_cycle=True)
-    aligned = aligned_direct.ask().reshape(7, 3)
-    expected = first[progress_indices(len(first), 7)]
-    assert np.linalg.norm(aligned - expected, axis=1).max() < 0.015
-    assert np.linalg.norm(plain - expected, axis=1).min() > 0.045  # the clip's place, two drifts ahead
-    np.testing.assert_allclose(aligned_direct.describe()["first_cycle_offset_m"], -drift, atol=0.01)
-    # Without a first cycle apart from the clip (V_H* is the first cycle) nothing moves.
-    same = WarmStartData(ee_positions=ee, episode=episode, play_keypoints=kp, clip_keypoints=camera(motion))
-    np.testing.assert_array_equal(DirectImitation(_bounds(), seed=0, warm_start=same, align_first_cycle=True).ask(),
-                                  DirectImitation(_bounds(), seed=0, warm_start=same).ask())
 
 
 def _eased_demo(period: float, n_periods: int, drift: np.ndarray, noise: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -147,24 +121,21 @@ def test_fitted_over_every_cycle_the_skill_is_the_demonstrated_motion_at_the_fir
     """waypoints_from=cycles: a demo of 4 periods of 19.4 frames (not a whole number), drifting 3 cm per
     period, eased in from rest over its first, with 3 mm of noise per frame. Fitted with the demo's onset,
     the waypoints are the motion's (loop + drift) at the first cycle's phases. Fitted as if there were
-    no ease, the first cycle pulls the loop in; the clip's waypoints aligned to the first cycle's mean
-    are pulled off it by the ease (that mean is not the loop's centre) and miss the phases by the
-    clip's whole-frame start."""
+    no ease, the first cycle pulls the loop in; the clip's waypoints lie two drifts ahead, on V_H*."""
     ee, kp, episode = play()
     period, drift = 19.4, np.array([0.03, 0.0, 0.0])
     hand, phase = _eased_demo(period, 4, drift, noise=0.003)
     start = int(round(2 * period))  # V_H*: the third cycle, from a whole frame
     clip = slice(start, start + int(round(period)))
-    first = slice(0, int(round(period)))
 
     def data(onset):
         return WarmStartData(ee_positions=ee, episode=episode, play_keypoints=kp, clip_keypoints=camera(hand[clip]),
-                             closing_keypoints=camera(hand[clip.stop:clip.stop + 1])[0], first_cycle_keypoints=camera(hand[first]),
+                             closing_keypoints=camera(hand[clip.stop:clip.stop + 1])[0],
                              demo_cycles=DemoCycles(camera(hand), period_frames=period, onset=onset))
 
     fitted = DirectImitation(_bounds(), seed=0, warm_start=data(1.0), waypoints_from="cycles")
     unaware = DirectImitation(_bounds(), seed=0, warm_start=data(0.0), waypoints_from="cycles")
-    clipped = DirectImitation(_bounds(), seed=0, warm_start=data(1.0), align_first_cycle=True)
+    clipped = DirectImitation(_bounds(), seed=0, warm_start=data(1.0))
     fractions = np.linspace(0.0, 1.0, 7)
     expected = (LOW + HIGH) / 2 - 1.5 * drift + fractions[:, None] * drift + _loop(fractions) - (LOW + HIGH) / 2
     error = np.linalg.norm(fitted.ask().reshape(7, 3) - expected, axis=1)
@@ -175,8 +146,6 @@ def test_fitted_over_every_cycle_the_skill_is_the_demonstrated_motion_at_the_fir
     report = fitted.describe()
     assert report["waypoints_from"] == "cycles" and report["fit_frames"] == len(hand) and report["fit_onset_periods"] == 1.0
     assert 0.003 < report["fit_rmse_m"] < 0.012  # the noise (sqrt(3) x 3 mm) and the network's error
-    with pytest.raises(ValueError, match="align_first_cycle=false"):
-        DirectImitation(_bounds(), seed=0, warm_start=data(1.0), waypoints_from="cycles", align_first_cycle=True)
     with pytest.raises(ValueError, match="waypoints_from must be one of"):
         DirectImitation(_bounds(), seed=0, warm_start=data(1.0), waypoints_from="cycle")
     bare = WarmStartData(ee_positions=ee, episode=episode, play_keypoints=kp, clip_keypoints=camera(hand[clip]))
@@ -242,6 +211,8 @@ def test_predictions_outside_the_box_are_clipped_to_the_waypoint_bounds():
     tight[1, 0::3] = LOW[0] + 0.01  # x may hardly move
     x = DirectImitation(tight, seed=0, warm_start=data, steps=200).ask()
     assert np.all(x >= tight[0]) and np.all(x <= tight[1])
+    with pytest.raises(ValueError, match=r"3 L \(L >= 3\) waypoint coordinates"):
+        DirectImitation(np.stack([np.zeros(22), np.ones(22)]), seed=0, warm_start=data)
 
 
 def test_data_scale_asks_the_source_for_that_many_stretches_of_play():

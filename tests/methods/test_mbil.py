@@ -8,7 +8,7 @@ import pytest
 from viptl.backends.base import Backend, Observation
 from viptl.methods.mbil import MBILController
 from viptl.methods.warm_start import WarmStartData
-from viptl.policy.rhythmic import MotionLimits
+from viptl.policy.limits import MotionLimits
 from viptl.core.types import Rollout
 
 LOW, HIGH = np.array([-0.2, -0.2, 0.4]), np.array([0.2, 0.2, 0.5])

@@ -111,7 +111,7 @@ def test_unevaluated_seeds_inside_the_region_are_thompson_candidates():
         ({"n_seed_samples": -1}, "n_seed_samples"),
         ({"seed_scale": 0.0}, "seed_scale"),
         ({"acquisition": "ei"}, "acquisition"),
-        ({"beta": -1.0}, "beta"),
+        ({"acquisition": "ucb"}, "acquisition"),
         ({"seeds": np.full((2, D), 2.0)}, "inside bounds"),
         ({"seeds": np.zeros((2, D + 1))}, "seeds"),
     ],
@@ -150,31 +150,29 @@ def test_viptl_records_its_warm_start_and_region(tmp_path):
     summary = opt.describe()
     assert summary["warm_start"]["segment_steps"] == 5 and summary["n_warm"] == 4
     assert summary["restarts"] == 0 and summary["restart_seeds"] == [opt.restart_order()[0]]
-    assert summary["warm_trials_per_scale"] == [3]  # the regressed skill, then 3 candidates
+    assert summary["model"] == "scalar" and summary["acquisition"] == "mean"  # no objective form: the scalar GP
     (path,) = opt.save_artifacts(tmp_path)
     with np.load(path) as saved:
-        assert int(saved["segment_steps"]) == 5 and int(saved["n_warm"]) == 3
+        assert int(saved["segment_steps"]) == 5 and int(saved["n_warm"]) == 3  # the regressed skill, then 3 candidates
 
 
 def test_the_first_warm_trial_is_the_regressed_skill(tmp_path):
-    """The play's keypoints are a linear function of the end effector's x, y: the network fitted to
-    them maps V_H*'s keypoints back to the positions the clip was recorded at, and the first trial
-    runs those at the waypoint phases; the imagined candidates follow in rank order."""
-    from viptl.objectives.keypoint import progress_indices
+    """The first trial is Direct Imitation's skill fitted over every cycle of the demo
+    (``waypoints_from="cycles"``, same network seed and steps); the imagined candidates follow in
+    rank order."""
+    from viptl.methods.direct import DirectImitation
 
     data = random_walk_play()
     opt = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=4,
-                         n_candidates=128, regressor_steps=1500, extra_segment_steps=[], regressed_phases=[],
-                         regressed_from="clip")
-    frame = int(np.flatnonzero((data.play_keypoints == data.clip_keypoints[0]).all(axis=(1, 2)))[0])
-    clip_positions = data.ee_positions[frame + np.arange(len(data.clip_keypoints))]
-    expected = clip_positions[progress_indices(len(clip_positions), 5)]
-    first = opt.ask().reshape(5, 3)
-    assert np.abs(first[:, :2] - expected[:, :2]).max() < 0.01  # metres; z is not seen by these keypoints
-    opt.tell(first.reshape(-1), -1.0)
+                         n_candidates=128, regressor_steps=200, regressed_phases=[])
+    direct = DirectImitation(WAYPOINT_BOUNDS, seed=0, warm_start=data, steps=200, waypoints_from="cycles")
+    first = opt.ask()
+    np.testing.assert_allclose(first, direct.ask())
+    opt.tell(first, -1.0)
     np.testing.assert_allclose(opt.ask(), opt.candidates.waypoints[0].reshape(-1))
     summary = opt.describe()
-    assert summary["regressed_seed"]["train_frames"] > 0 and summary["n_warm"] == 4
+    assert summary["regressed_seed"]["train_frames"] > 0 and summary["regressed_seed"]["waypoints_from"] == "cycles"
+    assert summary["n_warm"] == 4
     (path,) = opt.save_artifacts(tmp_path)
     with np.load(path) as saved:
         assert int(saved["n_warm"]) == 3  # imagined candidates among the warm trials
@@ -185,30 +183,11 @@ def test_the_first_warm_trial_is_the_regressed_skill(tmp_path):
         ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=opt.candidates, n_warm=4)
 
 
-def test_by_default_the_regressed_skill_is_fitted_over_every_cycle_of_the_demo():
-    """regressed_from=cycles (default): the first trial is Direct Imitation's skill with
-    waypoints_from=cycles (same network seed and steps); the clip's alignment does not apply to it."""
-    from viptl.methods.direct import DirectImitation
-
-    data = random_walk_play()
-    opt = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=2,
-                         n_candidates=128, regressor_steps=200, regressed_phases=[])
-    direct = DirectImitation(WAYPOINT_BOUNDS, seed=0, warm_start=data, steps=200, waypoints_from="cycles")
-    np.testing.assert_allclose(opt.ask(), direct.ask())
-    assert opt.describe()["regressed_seed"]["waypoints_from"] == "cycles"
-    clip = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=2,
-                          n_candidates=128, regressor_steps=200, regressed_phases=[], regressed_from="clip")
-    assert not np.allclose(clip.ask(), direct.ask())
-    for kwargs, match in (({"regressed_align": True}, "regressed_align=false"), ({"regressed_from": "frames"}, "regressed_from")):
-        with pytest.raises(ValueError, match=match):
-            ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=2, **kwargs)
-
-
 def test_the_regressed_skill_is_tried_at_shifted_phases_next():
     """regressed_phases: the warm trials after the regressed skill are it moved along its own motion by
     each shift, in order (checked against the motion's spline sampled at the shifted phases), then the
     imagined candidates; the list is cut to the warm trials there are."""
-    from viptl.policy.rhythmic import periodic_curve
+    from viptl.policy.waypoints import periodic_curve
 
     data = random_walk_play()
     opt = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=4,
@@ -232,34 +211,6 @@ def test_the_regressed_skill_is_tried_at_shifted_phases_next():
     assert short.describe()["regressed_seed"]["phases"] == [0.1]
     with pytest.raises(ValueError, match="regressed_phases"):
         ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=4, regressed_phases=[0.5])
-
-
-def test_warm_trials_alternate_between_time_scales(tmp_path):
-    """With extra_segment_steps, the candidates of each T_s are made as a run at that T_s alone would
-    make them, and the warm trials take the best of each in turn."""
-    data = random_walk_play()
-    opt = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=5, n_candidates=128,
-                         regressed_seed=False, extra_segment_steps=[8, 5])  # T_s = 5 is the first scale's: not repeated
-    (extra,) = opt.extra_candidates
-    alone = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, n_warm=5, n_candidates=128, regressed_seed=False,
-                           extra_segment_steps=[], imagined=ImaginedTrajectories(n_segments=4, segment_steps=8,
-                                                                                   n_imagined=200, n_top=12))
-    assert extra.segment_steps == 8
-    np.testing.assert_allclose(extra.waypoints, alone.candidates.waypoints)
-    first, second = (c.waypoints.reshape(len(c.waypoints), -1) for c in (opt.candidates, extra))
-    asked = [opt.ask() for _ in range(5)]
-    for x in asked:
-        opt.tell(x, -float(np.sum(x**2)))
-    np.testing.assert_allclose(np.stack(asked), np.stack([first[0], second[0], first[1], second[1], first[2]]))
-    assert opt.warm_trials_per_scale() == [3, 2] and opt.describe()["warm_start_extra"][0]["segment_steps"] == 8
-    paths = opt.save_artifacts(tmp_path)
-    assert [p.name for p in paths] == ["imagined_candidates.npz", "imagined_candidates_ts8.npz"]
-    with np.load(paths[1]) as saved:
-        assert int(saved["n_warm"]) == 2 and int(saved["segment_steps"]) == 8
-    with pytest.raises(ValueError, match="extra_segment_steps needs the robot play"):
-        ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=opt.candidates, n_warm=4, regressed_seed=False, extra_segment_steps=[10])
-    with pytest.raises(ValueError, match="extra_segment_steps"):
-        ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=4, extra_segment_steps=[1])
 
 
 def test_viptl_needs_its_warm_start():
@@ -288,15 +239,14 @@ def test_viptl_beats_random_search_and_its_warm_start_on_a_seeded_problem():
     idle core, ~55 s on a busy one).
 
     The GP refits every 10 trials and Thompson sampling draws 1000 candidates (defaults: every
-    trial, 2100 at d = 21), to keep the test short; with 512 the search stalls on seed 1. Measured with the defaults (refit every
-    trial) the paper's search reaches about the same (see the report in
-    :mod:`viptl.methods.viptl`): this test guards the search, not a ranking of the two.
+    trial, 2100 at d = 21), to keep the test short; with 512 the search stalls on seed 1. This test guards
+    the search, not a ranking against the paper's.
     """
     best, random_best = [], []
     for seed in BENCH_SEEDS:
         f, candidates, bounds = seeded_problem(seed)
-        opt = ViPTLOptimizer(bounds, seed=seed, warm_start=candidates, n_candidates=1000, refit_every=10, regressed_seed=False,
-                             extra_segment_steps=[])
+        opt = ViPTLOptimizer(bounds, seed=seed, warm_start=candidates, n_candidates=1000, refit_every=10,
+                             regressed_seed=False)
         run_optimizer(opt, f, BENCH_TRIALS)
         rs = RandomSearch(bounds, seed=seed)
         run_optimizer(rs, f, BENCH_TRIALS)
@@ -309,26 +259,20 @@ def test_viptl_beats_random_search_and_its_warm_start_on_a_seeded_problem():
     assert np.all(np.array(best) > np.array(warm))  # the search goes on after its warm start
 
 
-def test_candidate_points_spread_the_parameters_play_says_nothing_about():
-    from viptl.methods.imagined import ImaginedCandidates, candidate_points
+def test_the_search_points_are_the_candidates_waypoints_flattened():
+    from viptl.methods.imagined import ImaginedCandidates, imagine_for_bounds
 
     rng = np.random.default_rng(0)
     ready = ImaginedCandidates(
         waypoints=rng.uniform(LOW, HIGH, (12, 3, 3)), distances=np.arange(12.0), segments=np.zeros((12, 2), int),
         displacement=0.01, d_seg=0.002, n_imagined=50, n_dead_ends=0, segment_steps=3,
     )
-    bounds = np.concatenate([np.stack([np.tile(LOW, 3), np.tile(HIGH, 3)]), [[0.0], [0.8]]], axis=1)
-    candidates, points = candidate_points(bounds, ready, ImaginedTrajectories(), 0, "viptl", suffix=np.array([0.2]))
-    assert candidates is ready and points.shape == (12, 10)
-    np.testing.assert_array_equal(points[:, :9], ready.waypoints.reshape(12, 9))
-    assert points[0, 9] == 0.2  # the best candidate starts at the policy's value
-    onsets = points[1:, 9]
-    assert np.all((onsets >= 0) & (onsets <= 0.8)) and len(np.unique(onsets.round(6))) == 11
-    # Evenly spread: every fifth of the range holds some of the 11.
-    assert len(np.unique(np.floor(onsets / 0.16))) == 5
-    # Without trailing parameters the points are the waypoints.
-    _, plain = candidate_points(bounds[:, :9], ready, ImaginedTrajectories(), 0, "viptl")
-    np.testing.assert_array_equal(plain, ready.waypoints.reshape(12, 9))
+    bounds = np.stack([np.tile(LOW, 3), np.tile(HIGH, 3)])
+    assert imagine_for_bounds(bounds, ready, ImaginedTrajectories(), 0, "viptl") is ready
+    assert ready.points.shape == (12, 9) and ready.points.dtype == np.float64
+    np.testing.assert_array_equal(ready.points, ready.waypoints.reshape(12, 9))
+    with pytest.raises(ValueError, match=r"\(C, 4, 3\)"):
+        imagine_for_bounds(np.stack([np.tile(LOW, 4), np.tile(HIGH, 4)]), ready, ImaginedTrajectories(), 0, "viptl")
 
 
 def test_viptl_freezes_what_its_model_does_not_see_by_default():

@@ -14,6 +14,10 @@ Both trials end in a :class:`~viptl.core.types.Rollout` that the objective, the 
 effect and the recorder read the same way. What a controller learns from a trial
 (:attr:`Episode.data`, plain arrays) is saved in the run folder (``episodes/trial_NNNN.npz``),
 so a resumed run rebuilds the controller by replaying its updates (:mod:`viptl.run.resume`).
+
+Here: the :class:`ClosedLoopController` interface, the :class:`Episode` a trial returns, and the
+episode files (:func:`episode_path`, :func:`save_episode_data`, :func:`load_episode_data`).
+MBIL (:mod:`viptl.methods.mbil`) is the controller ``optimizer=`` selects.
 """
 
 from __future__ import annotations
@@ -47,7 +51,7 @@ class ClosedLoopController(abc.ABC):
     Subclasses take ``seed`` and, as the experiment provides them, the run-time arguments
     ``warm_start`` (:class:`~viptl.run.warm_start.WarmStartSource`), ``keypoints`` (the keypoint
     model's source), ``duration_s`` (seconds an episode lasts: the demo's periods at the policy's
-    period) and ``limits`` (:class:`~viptl.policy.rhythmic.MotionLimits`: speed bound and workspace).
+    period) and ``limits`` (:class:`~viptl.policy.limits.MotionLimits`: speed bound and workspace).
     """
 
     @abc.abstractmethod

@@ -3,7 +3,7 @@
 A :class:`~viptl.perception.regressor.KeypointRegressor` is trained on robot play to
 map a frame's keypoints to the end effector's position at that frame. Applied to the keypoints
 of the demo's single-period clip V_H* and the frame that closes its cycle
-(:attr:`~viptl.methods.imagined.WarmStartData.cycle_keypoints`: phase 0 to 1) it predicts
+(:attr:`~viptl.methods.warm_start.WarmStartData.cycle_keypoints`: phase 0 to 1) it predicts
 where the robot's end effector would be in each of those P + 1 frames; the predictions at
 progress fractions ``(i - 1) / (L - 1)``, i = 1..L, of the period become the rDMP's waypoints
 ``v_1 .. v_L`` (the same convention as the imagined candidates, :mod:`viptl.methods.imagined`),
@@ -12,16 +12,13 @@ clipped to the waypoint bounds, and the rDMP is fitted to them as for every othe
 ``waypoints_from="cycles"`` reads every cycle of the demo instead of V_H* alone: the network's
 predictions for all the demo's repeating frames, each at its phase from the period estimate, are
 fitted by least squares with the motion the policy executes
-(:func:`~viptl.policy.rhythmic.fit_waypoints`: the periodic spline through the drift-free
+(:func:`~viptl.policy.waypoints.fit_waypoints`: the periodic spline through the drift-free
 waypoints, a drift per period, and the ease-in over the onset read from the demo,
-:attr:`~viptl.methods.imagined.DemoCycles.onset`), so the waypoints are those of the first
-counted cycle. Measured against the clip's waypoints (the 2026-12-20 cache's keypoint models, 5
-runs per task, score of the executed skill): stirring 0.52-0.70 -> 0.90-0.91, wiping 0.75-0.89 ->
-0.89-0.93, the rope 0.12-0.42 -> 0.60-0.62. On the clip, one frame's prediction error at V_H*'s
-ends became a drift of about 1 cm per period (stirring), V_H*'s whole-frame start put it up to
-half a frame (0.03 period) late, ``align_first_cycle`` moved it to the first cycle's mean, which
-lies 1 cm off the motion's centre when that cycle is the ease-in, and the rope's later cycles,
-wound on the spool, are the ones its keypoints see worst; the fit has none of the four.
+:attr:`~viptl.methods.warm_start.DemoCycles.onset`), so the waypoints are those of the first
+counted cycle. The clip's waypoints rest on one period's frames: one frame's prediction error at
+V_H*'s ends becomes a drift per period, V_H*'s whole-frame start puts the skill up to half a frame
+late, and V_H* may be a later cycle (on the rope, wound on the spool, one its keypoints see worst);
+the fit over every cycle has none of these. ``optimizer=viptl``'s first warm trial is this fit.
 
 It does not learn between trials (the paper's variant is a fixed network): every ``ask`` returns
 the same point, so a run executes that one skill ``trials`` times and the report's curves are
@@ -48,7 +45,7 @@ from viptl.objectives.keypoint import interpolate_frames
 from viptl.search.base import Optimizer
 from viptl.methods.warm_start import WarmStartData
 from viptl.perception.regressor import KeypointRegressor
-from viptl.policy.rhythmic import fit_waypoints
+from viptl.policy.waypoints import fit_waypoints
 
 log = logging.getLogger(__name__)
 
@@ -70,11 +67,10 @@ class DirectImitation(Optimizer):
     """Executes the waypoints a keypoint -> position network predicts from the demo's clip; no search.
 
     Args:
-        bounds: (2, 3 L + e) search bounds (the waypoints' in metres, then ``e`` policy parameters).
+        bounds: (2, 3 L) bounds of the flattened waypoints ``[x1, y1, z1, x2, ...]``, metres (L >= 3).
         seed: seeds the network's initial weights and minibatches.
         warm_start: the run's :class:`~viptl.run.warm_start.WarmStartSource` (called with the number of
-            play sets), or :class:`~viptl.methods.imagined.WarmStartData` (tests).
-        candidate_suffix: (e,) values of the trailing policy parameters (the policy's defaults).
+            play sets), or :class:`~viptl.methods.warm_start.WarmStartData` (tests).
         data_scale: stretches of robot play to train on (1: the configured play; 2: the paper's 2x).
         hidden: width of the network's hidden layers.
         layers: number of hidden layers.
@@ -83,11 +79,6 @@ class DirectImitation(Optimizer):
         batch_size: frames per minibatch.
         weight_decay: Adam's L2 penalty.
         validation_fraction: fraction of the play's episodes held out to measure the error (0: none).
-        align_first_cycle: translate the waypoints by the mean predicted position over the demo's
-            first counted cycle minus that over V_H*, so that the skill starts where the
-            demonstrator's first period was even when V_H* is a later cycle of a motion that
-            drifts every period (wiping). The mean over whole cycles cancels the oscillation.
-            Only with ``waypoints_from="clip"``.
         waypoints_from: "clip" (the paper's: the predictions at V_H*'s frames, sampled at the L
             progress fractions) or "cycles" (the policy's motion fitted by least squares to the
             predictions over every cycle of the demo, at the first counted one; see the module doc).
@@ -101,7 +92,6 @@ class DirectImitation(Optimizer):
         bounds: np.ndarray,
         seed: int,
         warm_start: Callable[..., WarmStartData] | WarmStartData | None = None,
-        candidate_suffix: np.ndarray | None = None,
         data_scale: int = 1,
         hidden: int = 128,
         layers: int = 2,
@@ -110,7 +100,6 @@ class DirectImitation(Optimizer):
         batch_size: int = 256,
         weight_decay: float = 0.0,
         validation_fraction: float = 0.1,
-        align_first_cycle: bool = False,
         waypoints_from: str = "clip",
     ) -> None:
         super().__init__(bounds=bounds, seed=seed)
@@ -124,23 +113,15 @@ class DirectImitation(Optimizer):
             raise ValueError(f"optimizer.validation_fraction must lie in [0, 1), got {validation_fraction}.")
         if waypoints_from not in self.SOURCES:
             raise ValueError(f"optimizer.waypoints_from must be one of {list(self.SOURCES)}, got {waypoints_from!r}.")
-        if waypoints_from == "cycles" and align_first_cycle:
-            raise ValueError(
-                "optimizer.align_first_cycle moves the clip's waypoints (waypoints_from=clip); waypoints_from=cycles already "
-                "fits them at the first counted cycle: set optimizer.align_first_cycle=false."
-            )
-        self.suffix = np.zeros(0) if candidate_suffix is None else np.asarray(candidate_suffix, dtype=float).reshape(-1)
-        n_waypoint = self.dim - len(self.suffix)
-        if n_waypoint < 9 or n_waypoint % 3:
-            raise ValueError(f"optimizer=direct expects 3 L (L >= 3) waypoint coordinates first in the bounds, got {n_waypoint}.")
-        self.n_waypoints = n_waypoint // 3
+        if self.dim < 9 or self.dim % 3:
+            raise ValueError(f"optimizer=direct expects bounds of 3 L (L >= 3) waypoint coordinates, got {self.dim}.")
+        self.n_waypoints = self.dim // 3
         self._warm_start = warm_start
         self.data_scale = int(data_scale)
         self.network = dict(hidden=int(hidden), layers=int(layers), learning_rate=float(learning_rate),
                             batch_size=int(batch_size), weight_decay=float(weight_decay))
         self.steps = int(steps)
         self.validation_fraction = float(validation_fraction)
-        self.align_first_cycle = bool(align_first_cycle)
         self.waypoints_from = str(waypoints_from)
         self._point: np.ndarray | None = None
         self._report: dict = {}
@@ -153,7 +134,7 @@ class DirectImitation(Optimizer):
         return self._warm_start(self.data_scale)
 
     def predict_point(self) -> np.ndarray:
-        """Train the network and return the point (3 L + e,) it predicts (computed once)."""
+        """Train the network and return the point (3 L,) it predicts (computed once)."""
         if self._point is not None:
             return self._point
         started = time.perf_counter()
@@ -164,8 +145,8 @@ class DirectImitation(Optimizer):
         regressor = KeypointRegressor(data.play_keypoints.shape[1], seed=self.seed, **self.network)
         train_rmse = regressor.fit(data.play_keypoints[~held_out], data.ee_positions[~held_out], self.steps)
         val_rmse = regressor.rmse(data.play_keypoints[held_out], data.ee_positions[held_out]) if n_val else None
-        lo, hi = self.bounds[:, : 3 * self.n_waypoints].reshape(2, self.n_waypoints, 3)
-        offset, fit = np.zeros(3), {}
+        lo, hi = self.bounds.reshape(2, self.n_waypoints, 3)
+        fit = {}
         if self.waypoints_from == "cycles":
             cycles = data.demo_cycles
             if cycles is None:
@@ -178,12 +159,7 @@ class DirectImitation(Optimizer):
         else:
             predicted = regressor.predict(data.cycle_keypoints)  # V_H* and its closing frame: phase 0 to 1
             waypoints = waypoints_from_prediction(predicted, self.n_waypoints)
-            if self.align_first_cycle and data.first_cycle_keypoints is not None:
-                # Means over whole cycles (P frames each, the closing frame left out) cancel the oscillation.
-                clip_mean = predicted[: len(data.clip_keypoints)].mean(axis=0)
-                offset = regressor.predict(data.first_cycle_keypoints).mean(axis=0) - clip_mean
-        waypoints = np.clip(waypoints + offset, lo, hi)
-        self._point = np.concatenate([waypoints.reshape(-1), self.suffix])
+        self._point = np.clip(waypoints, lo, hi).reshape(-1)
         self._report = {
             "data_scale": self.data_scale,
             "play_frames": int(len(data.episode)),
@@ -194,7 +170,6 @@ class DirectImitation(Optimizer):
             "clip_frames": int(len(data.clip_keypoints)),
             "closing_frame": data.closing_keypoints is not None,
             "waypoints_from": self.waypoints_from,
-            "first_cycle_offset_m": offset.tolist(),
             **fit,
             "seconds": time.perf_counter() - started,
         }

@@ -15,7 +15,8 @@ frame, so the join frame is, in position, shown twice: N segments cover N * (T_s
 intervals, i.e. N * (T_s - 1) / fps_play seconds of robot motion, and the candidate's waypoints
 (at progress 0 .. 1 of the N * T_s imagined frames) span exactly that stretch. The candidate is
 executed as one rDMP period, so it should span one demo period of play: P = the estimated demo
-period in seconds x fps_play, in play frames (:attr:`WarmStartData.period_frames`). With
+period in seconds x fps_play, in play frames
+(:attr:`~viptl.methods.warm_start.WarmStartData.period_frames`). With
 ``segment_steps=None`` (the default) T_s = max(2, 1 + floor(P / N + 1/2)) (P / N rounded half
 up), so N * (T_s - 1) is within N / 2 frames of P (e.g. P = 20 frames, N = 10: T_s = 3, 20
 intervals = 2 s at 10 fps). ``segment_steps=10`` is the paper's literal setting (with N = 10:
@@ -33,6 +34,11 @@ through both videos, see :func:`viptl.objectives.keypoint.keypoint_distance`); t
 closest become initial candidates. A candidate's L waypoints are its end-effector positions at
 progress fractions ``(i - 1) / (L - 1)``, i = 1..L (where the rDMP places ``v_1 .. v_L`` in a
 period), clipped to the waypoint bounds.
+
+Here: :class:`ImaginedTrajectories` (how they are made and scored, from the run's
+:class:`~viptl.methods.warm_start.WarmStartData`), :class:`ImaginedCandidates` (the ``n_top``
+closest, best first, and what is saved of them) and :func:`imagine_for_bounds` (the candidates
+for a run's waypoint bounds, or ready ones checked against them).
 """
 
 from __future__ import annotations
@@ -54,8 +60,7 @@ from viptl.objectives.keypoint import progress_indices
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "ImaginedCandidates", "ImaginedTrajectories", "candidate_points", "displacement_scale", "imagine_for_bounds",
-    "segment_starts",
+    "ImaginedCandidates", "ImaginedTrajectories", "displacement_scale", "imagine_for_bounds", "segment_starts",
 ]
 
 
@@ -86,6 +91,11 @@ class ImaginedCandidates:
     segment_steps: int
     period_frames: float | None = None
     segment_steps_derived: bool = False
+
+    @property
+    def points(self) -> np.ndarray:
+        """(C, 3 L) float64 search points: each candidate's waypoints flattened ``[x1, y1, z1, x2, ...]``, metres."""
+        return self.waypoints.reshape(len(self.waypoints), -1).astype(float)
 
     @property
     def span_frames(self) -> int:
@@ -321,44 +331,6 @@ class ImaginedTrajectories:
             self.n_top, result.distances[0], result.distances[-1], float(np.median(dist)), time.perf_counter() - started,
         )
         return result
-
-
-#: The golden ratio's fractional part: ``frac(k * GOLDEN)`` spreads k = 1, 2, ... evenly over [0, 1).
-GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
-
-
-def candidate_points(
-    bounds: np.ndarray,
-    warm_start: "WarmStartData | ImaginedCandidates | Callable[[], WarmStartData] | None",
-    imagined: ImaginedTrajectories,
-    seed: int,
-    option: str,
-    suffix: np.ndarray | None = None,
-) -> tuple[ImaginedCandidates, np.ndarray]:
-    """The imagined candidates and the search points (C, 3 L + e) they give, best first.
-
-    The search vector is the flattened waypoints followed by ``e`` parameters the policy searches
-    besides them (its onset, periods), which imagined play says nothing about. The best candidate
-    gets ``suffix`` (e,) there (the policy's default values); candidate k >= 1 gets the k-th point
-    of the golden-ratio sequence ``frac(k * 0.618...)`` spread over those parameters' bounds (with
-    an offset per parameter), so the warm trials already vary them and a model of the trials
-    sees their effect.
-
-    Args:
-        bounds: (2, 3 L + e) search bounds; the first 3 L columns are the waypoints' (metres).
-        warm_start, imagined, seed, option: as for :func:`imagine_for_bounds`.
-        suffix: (e,) values of the trailing parameters, inside their bounds; None: e = 0.
-    """
-    suffix = np.zeros(0) if suffix is None else np.asarray(suffix, dtype=float).reshape(-1)
-    bounds = np.asarray(bounds, dtype=float)
-    n_waypoint = bounds.shape[-1] - len(suffix)
-    candidates = imagine_for_bounds(bounds[:, :n_waypoint], warm_start, imagined, seed, option)
-    flat = candidates.waypoints.reshape(len(candidates.waypoints), -1)
-    k = np.arange(len(flat))[:, None]
-    golden = (k * GOLDEN + np.arange(len(suffix))[None] / max(len(suffix), 1)) % 1.0
-    extra = bounds[0, n_waypoint:] + golden * (bounds[1, n_waypoint:] - bounds[0, n_waypoint:])
-    extra[0] = suffix
-    return candidates, np.concatenate([flat, extra], axis=1)
 
 
 def imagine_for_bounds(

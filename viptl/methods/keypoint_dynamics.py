@@ -140,10 +140,8 @@ class KeypointDynamics:
     Training loss: the mean absolute (L1) error of the standardised change (every output
     coordinate weighs the same after standardisation), the training-side twin of :meth:`error`,
     the L1 error in image fractions. L1 rather than MSE because detected keypoints jitter and now
-    and then jump to another part of the scene: on synthetic transitions with 0.002 of noise and 3 %
-    of frames whose keypoints jump at random, 300 steps of MSE left a held-out error of 0.012 (and
-    0.028 after 2000 steps: worse than predicting no motion, 0.010), L1 one of 0.0011; on clean
-    transitions the two were alike (0.00052 L1, 0.00058 MSE).
+    and then jump to another part of the scene: a squared loss chases those jumps (on a few percent
+    of jumping frames it ends worse than predicting no motion), the absolute loss ignores them.
 
     Deterministic given ``seed``: the initial weights and the minibatch draws come from the
     model's own ``torch.Generator`` (the global torch and numpy generators are neither used nor

@@ -43,7 +43,7 @@ from viptl.methods.closed_loop import ClosedLoopController, Episode
 from viptl.methods.keypoint_dynamics import KeypointDynamics, Transitions, mpc_choose, sample_actions
 from viptl.objectives.keypoint import progress_indices
 from viptl.methods.warm_start import WarmStartData
-from viptl.policy.rhythmic import MotionLimits
+from viptl.policy.limits import MotionLimits
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +56,7 @@ class MBILController(ClosedLoopController):
     Args:
         seed: seeds the model's weights and minibatches and the MPC's candidates.
         warm_start: the run's :class:`~viptl.run.warm_start.WarmStartSource` (robot play, its keypoints
-            and the demo's keypoints), or ready :class:`~viptl.methods.imagined.WarmStartData`
+            and the demo's keypoints), or ready :class:`~viptl.methods.warm_start.WarmStartData`
             plus ``demo_keypoints`` (tests).
         keypoints: the keypoint model's source (``get()`` -> detector), for the live frames.
         duration_s: seconds an episode lasts (the experiment passes n_rep x the policy's period).

@@ -26,7 +26,7 @@ import torch
 
 from viptl.core.checks import integer, real
 from viptl.search.bo import DTYPE, BayesianOptimizer
-from viptl.methods.imagined import ImaginedCandidates, ImaginedTrajectories, candidate_points
+from viptl.methods.imagined import ImaginedCandidates, ImaginedTrajectories, imagine_for_bounds
 from viptl.methods.warm_start import WarmStartData
 
 __all__ = ["ViPTLPaperOptimizer"]
@@ -36,8 +36,7 @@ class ViPTLPaperOptimizer(BayesianOptimizer):
     """BO whose first trials and candidate pools come from imagined trajectories (the paper's ViPTL).
 
     Args:
-        bounds: (2, 3 L + e) bounds of the flattened waypoints ``[x1, y1, z1, x2, ...]``, metres,
-            then of the ``e`` parameters the policy searches besides them (``candidate_suffix``).
+        bounds: (2, 3 L) bounds of the flattened waypoints ``[x1, y1, z1, x2, ...]``, metres.
         seed: non-negative seed (also seeds the imagined trajectories' segment draws).
         warm_start: the run's robot play and demo clip (:class:`WarmStartData`), a callable
             returning it (called once, here), or ready :class:`ImaginedCandidates`. Built by
@@ -49,8 +48,6 @@ class ViPTLPaperOptimizer(BayesianOptimizer):
         candidate_scale: their std, as a fraction of each bound's width (> 0).
         n_initial, beta, n_pool_random, n_pool_local, local_scale, local_top_k, refit_every, fit_maxiter,
         anchors: as for :class:`BayesianOptimizer` (``n_initial`` counts the warm trials).
-        candidate_suffix: (e,) values given to every candidate for the parameters after the
-            waypoints (the policy's onset when it is searched; given by the experiment).
 
     Attributes:
         candidates: the :class:`ImaginedCandidates` (best first).
@@ -77,7 +74,6 @@ class ViPTLPaperOptimizer(BayesianOptimizer):
         refit_every: int = 1,
         fit_maxiter: int | None = None,
         anchors: np.ndarray | None = None,
-        candidate_suffix: np.ndarray | None = None,
     ) -> None:
         self.n_warm = integer("n_warm", n_warm, 0)
         self.n_pool_candidates = integer("n_pool_candidates", n_pool_candidates, 0)
@@ -85,7 +81,8 @@ class ViPTLPaperOptimizer(BayesianOptimizer):
         imagined = imagined or ImaginedTrajectories(segment_steps=10)
         if self.n_warm > imagined.n_top:
             raise ValueError(f"n_warm ({self.n_warm}) cannot exceed the imagined candidates' n_top ({imagined.n_top}).")
-        self.candidates, flat = candidate_points(bounds, warm_start, imagined, seed, self.option, candidate_suffix)
+        self.candidates = imagine_for_bounds(bounds, warm_start, imagined, seed, self.option)
+        flat = self.candidates.points
         super().__init__(
             bounds=bounds, seed=seed, n_initial=n_initial, beta=beta, n_pool_random=n_pool_random,
             n_pool_local=n_pool_local, local_scale=local_scale, local_top_k=local_top_k, anchors=anchors,
