@@ -23,7 +23,7 @@ def view(ee: np.ndarray) -> np.ndarray:
 class Camera:
     """A 'keypoint model' that reads the end-effector position the fake frames carry."""
 
-    def __call__(self, frames: np.ndarray, masks: np.ndarray | None = None) -> np.ndarray:
+    def __call__(self, frames: np.ndarray) -> np.ndarray:
         return view(np.asarray(frames, dtype=float)[:, 0, 0, :])
 
 

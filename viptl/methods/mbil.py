@@ -182,7 +182,7 @@ class MBILController(ClosedLoopController):
         for j in range(n_decisions):
             if observation.frame is None:
                 raise RuntimeError("MBIL needs a camera frame at every decision: set backend.render=true.")
-            kp = detector(observation.frame[None], _masks(observation))[0]
+            kp = detector(observation.frame[None])[0]
             ee = observation.ee_position
             seen_kp.append(kp)
             seen_ee.append(ee)
@@ -194,7 +194,7 @@ class MBILController(ClosedLoopController):
             for i in range(1, substeps + 1):
                 observation = backend.step(ee + (goal - ee) * (i / substeps))
         if observation.frame is not None:
-            seen_kp.append(detector(observation.frame[None], _masks(observation))[0])
+            seen_kp.append(detector(observation.frame[None])[0])
             seen_ee.append(observation.ee_position)
         rollout = backend.end_episode()
         self._report["mpc_ms_median"] = 1000 * float(np.median(mpc_seconds))
@@ -202,8 +202,3 @@ class MBILController(ClosedLoopController):
 
     def describe(self) -> dict:
         return {k: (list(v) if isinstance(v, list) else v) for k, v in self._report.items()}
-
-
-def _masks(observation) -> np.ndarray | None:
-    """(1, H, W) the observation's agent mask for the keypoint model, or None when the backend gives none."""
-    return None if observation.agent_mask is None else observation.agent_mask[None]
