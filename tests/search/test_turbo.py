@@ -170,7 +170,7 @@ def test_initial_design_then_proposals_inside_trust_region_centred_on_best():
     init = np.stack(_run(opt, _f, n_init))
     assert opt.last_tr_bounds is None and opt.model is None  # still the initial design
     assert np.all((init >= BOUNDS[0]) & (init <= BOUNDS[1]))
-    # A (scrambled) Sobol design of 8 points is stratified: one point per eighth of every coordinate.
+    # A (scrambled) Sobol design of 8 points is stratified: one point in each 1/8 of every coordinate's range.
     bins = np.floor(opt.to_unit(init) * n_init).astype(int)
     for j in range(D):
         assert sorted(bins[:, j]) == list(range(n_init))
