@@ -68,9 +68,6 @@ class WarmStartData:
             times the play's frame rate; sub-frame precision), which sets T_s when
             ``segment_steps`` is derived. ``None``: the clip's length ``len(clip_keypoints)``,
             i.e. the clip is taken to be at the play's frame rate.
-        first_cycle_keypoints: (P, K, 2) keypoints of the demo's first counted cycle (as many
-            frames as the clip, from the repeating part's first frame), or None. V_H* may be a
-            later cycle; on a task whose motion drifts every period the two are apart.
         closing_keypoints: (K, 2) keypoints of the frame after V_H* (the next cycle's first), or
             None when V_H* ends the video. V_H*'s P frames span P - 1 frame intervals, a period less
             one frame; with the closing frame they span the whole period, from phase 0 to 1, as the
@@ -85,7 +82,6 @@ class WarmStartData:
     play_keypoints: np.ndarray
     clip_keypoints: np.ndarray
     period_frames: float | None = None
-    first_cycle_keypoints: np.ndarray | None = None
     closing_keypoints: np.ndarray | None = None
     demo_cycles: DemoCycles | None = None
 
@@ -107,11 +103,6 @@ class WarmStartData:
             raise ValueError(
                 f"closing_keypoints must be (K, 2) like one frame of the clip's {self.clip_keypoints.shape}, got "
                 f"{self.closing_keypoints.shape}."
-            )
-        if self.first_cycle_keypoints is not None and self.first_cycle_keypoints.shape[1:] != self.clip_keypoints.shape[1:]:
-            raise ValueError(
-                f"first_cycle_keypoints must be (P, K, 2) like the clip's {self.clip_keypoints.shape}, got "
-                f"{self.first_cycle_keypoints.shape}."
             )
         if self.demo_cycles is not None and self.demo_cycles.keypoints.shape[1:] != self.clip_keypoints.shape[1:]:
             raise ValueError(

@@ -16,7 +16,7 @@ class CompositeForm:
 
     An objective with this form exposes the features ``z`` (m,) of its last evaluation as
     ``last_features``, so an optimiser can model the m features instead of the one value
-    (``optimizer.model=composite``, :mod:`viptl.search.composite`).
+    (``optimizer=viptl``'s composite model, :mod:`viptl.search.composite`).
 
     Attributes:
         target: (m,) what the features are compared with.

@@ -62,7 +62,6 @@ class WarmStartSource:
             keypoints.append(self._artifacts.play_keypoints(detector, "robot", seed))
         frames = self._demo.video.frames
         cut = single_period_clip(len(frames), self._periods)
-        first = single_period_clip(len(frames), self._periods, start=self._periods.first_frame)
         whole = self.demo_keypoints()
         cycles = DemoCycles(whole, self._periods.period_frames, self._periods.first_frame, self._periods.stop_frame, self._onset)
         return WarmStartData(
@@ -71,7 +70,6 @@ class WarmStartSource:
             play_keypoints=np.concatenate(keypoints),
             clip_keypoints=whole[cut],
             period_frames=play_period_frames(self._periods, self._demo.video.fps, play.video.fps),
-            first_cycle_keypoints=whole[first] if first != cut else None,
             closing_keypoints=whole[cut.stop] if cut.stop < len(frames) else None,
             demo_cycles=cycles,
         )
