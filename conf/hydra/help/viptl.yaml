@@ -11,7 +11,7 @@ footer: |
     python run.py task=rope optimizer=turbo -m seed=0,1,2
     python run.py -m experiment=paper_sim          (3 tasks x 8 methods x seeds 0-2 = 72 runs)
     python run.py optimizer=bo objective=trajectory trials=20
-    python run.py optimizer=viptl_paper policy=rdmp_paper objective=keypoint_paper perception.mask_agents=false
+    python run.py optimizer=viptl_paper policy=rdmp_paper objective=keypoint_paper
                                                    (the paper's configuration)
     python run.py optimizer=random -m seed=0,1,2
     python run.py -m task=wiping,rope seed=0,1 hydra/launcher=joblib   (jobs in parallel processes)
