@@ -74,7 +74,9 @@ DEFAULT_SPECS = ["viptl", "viptl_paper", "bo", "turbo"]
 class Problem:
     """The synthetic composite objective of the module doc, on the 21-D waypoint box."""
 
-    def __init__(self, seed: int = 0, n_features: int = N_FEATURES, noise: float = 1e-3, n_candidates: int = 100) -> None:
+    def __init__(
+        self, seed: int = 0, n_features: int = N_FEATURES, noise: float = 1e-3, n_candidates: int = 100
+    ) -> None:
         self.low, self.high = np.tile(LOW, N_WAYPOINTS), np.tile(HIGH, N_WAYPOINTS)
         self.bounds = np.stack([self.low, self.high])
         d = len(self.low)
@@ -91,8 +93,13 @@ class Problem:
         order = np.argsort(-(values + 0.5 * values.std() * rng.normal(size=n_candidates)))
         self.candidates = ImaginedCandidates(
             waypoints=(self.low + units[order] * (self.high - self.low)).reshape(n_candidates, N_WAYPOINTS, 3),
-            distances=np.sort(-values), segments=np.zeros((n_candidates, 10), int), displacement=0.0, d_seg=0.0,
-            n_imagined=n_candidates, n_dead_ends=0, segment_steps=3,
+            distances=np.sort(-values),
+            segments=np.zeros((n_candidates, 10), int),
+            displacement=0.0,
+            d_seg=0.0,
+            n_imagined=n_candidates,
+            n_dead_ends=0,
+            segment_steps=3,
         )
 
     def features_unit(self, u: np.ndarray) -> np.ndarray:
@@ -161,8 +168,14 @@ def run(spec: str, threads: int, windows: list[int], asks: int, seed: int, profi
         buf = io.StringIO()
         pstats.Stats(profiler, stream=buf).sort_stats("cumulative").print_stats(45)
         stats = buf.getvalue()
-    return {"ask": ask_s, "fit": fit_by_n, "points": np.stack(points), "best": max(opt.Y), "profile": stats,
-            "type": type(opt).__name__}
+    return {
+        "ask": ask_s,
+        "fit": fit_by_n,
+        "points": np.stack(points),
+        "best": max(opt.Y),
+        "profile": stats,
+        "type": type(opt).__name__,
+    }
 
 
 def summary(values: list[float]) -> tuple[float, float, float]:
@@ -176,20 +189,30 @@ def main() -> None:
     parser.add_argument("--at", type=int, nargs="+", default=[10, 25, 50], help="observation counts n")
     parser.add_argument("--asks", type=int, default=10, help="successive asks (each followed by a tell) per n")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--profile", nargs="*", default=[], metavar="SPEC",
-                        help="cProfile these specs' asks at the last n (cumulative, top 45), first thread count only")
+    parser.add_argument(
+        "--profile",
+        nargs="*",
+        default=[],
+        metavar="SPEC",
+        help="cProfile these specs' asks at the last n (cumulative, top 45), first thread count only",
+    )
     args = parser.parse_args()
-    print(f"torch {torch.__version__}; {os.cpu_count()} CPUs; {args.asks} asks per n; seconds per ask "
-          "(median / p90 / max); fit = seconds of it in fit_model (median); load = 1-min load average before -> "
-          "after the row (above the thread count means other processes shared the cores)")
+    print(
+        f"torch {torch.__version__}; {os.cpu_count()} CPUs; {args.asks} asks per n; seconds per ask "
+        "(median / p90 / max); fit = seconds of it in fit_model (median); load = 1-min load average before -> "
+        "after the row (above the thread count means other processes shared the cores)"
+    )
     # The first asks of a process pay one-off costs (lazy imports and initialisation in torch, gpytorch
     # and BoTorch); a throwaway run up to the first model-based ask keeps them out of the tables.
     run(args.specs[0], args.threads[0], [min(args.at)], 1, args.seed)
     by_threads: dict[str, np.ndarray] = {}
     for threads in args.threads:
         print(f"\n### torch threads = {threads}\n")
-        print("| spec | class | " + " | ".join(f"n={n} ask s | n={n} fit s" for n in args.at)
-              + " | best value | same asks as default | same asks as first thread count | load |")
+        print(
+            "| spec | class | "
+            + " | ".join(f"n={n} ask s | n={n} fit s" for n in args.at)
+            + " | best value | same asks as default | same asks as first thread count | load |"
+        )
         print("|---|---|" + "---|---|" * len(args.at) + "---|---|---|---|")
         reference: dict[str, np.ndarray] = {}
         profiles = []
@@ -218,10 +241,19 @@ def main() -> None:
             across = "(reference)"
             if spec in by_threads:
                 diff = np.abs(by_threads[spec] - result["points"]).max(axis=1)
-                across = "yes" if not diff.any() else f"no (from ask {int(np.argmax(diff > 0)) + 1}, max |dx| {diff.max():.3g})"
+                across = (
+                    "yes"
+                    if not diff.any()
+                    else f"no (from ask {int(np.argmax(diff > 0)) + 1}, max |dx| {diff.max():.3g})"
+                )
             else:
                 by_threads[spec] = result["points"]
-            print(f"| {spec} | {result['type']} | " + " | ".join(cells) + f" | {result['best']:.5f} | {same} | {across} | {load} |", flush=True)
+            print(
+                f"| {spec} | {result['type']} | "
+                + " | ".join(cells)
+                + f" | {result['best']:.5f} | {same} | {across} | {load} |",
+                flush=True,
+            )
             if result["profile"]:
                 profiles.append((spec, result["profile"]))
         for spec, text in profiles:

@@ -35,8 +35,17 @@ def _job(args: tuple[str, int, int, str, str, str, list[str], str]) -> str:
 
     torch.set_num_threads(1)
     logging.basicConfig(level=logging.INFO, format=f"[{task} {optimizer} seed {seed}] %(message)s")
-    cfg = compose([f"optimizer={optimizer}", f"seed={seed}", f"trials={trials}", f"task={task}",
-                   f"objective={objective}", f"perception.device={device}", *extra])
+    cfg = compose(
+        [
+            f"optimizer={optimizer}",
+            f"seed={seed}",
+            f"trials={trials}",
+            f"task={task}",
+            f"objective={objective}",
+            f"perception.device={device}",
+            *extra,
+        ]
+    )
     out = Path(out_root) / task / f"{optimizer}_seed{seed}"
     run(cfg, output_dir=out)
     return str(out)
@@ -49,16 +58,24 @@ def main() -> None:
     parser.add_trials(50)
     parser.add_device()
     parser.add_out(ROOT / "outputs" / "benchmarks" / "bo_vs_random", "run folders")
-    parser.add_argument("--objective", default="trajectory", type=option_of("objective"),
-                        help="objective option of conf/objective/ (default: %(default)s, the oracle)")
+    parser.add_argument(
+        "--objective",
+        default="trajectory",
+        type=option_of("objective"),
+        help="objective option of conf/objective/ (default: %(default)s, the oracle)",
+    )
     parser.add_argument("--optimizers", nargs="+", default=["bo", "random"], type=option_of("optimizer"))
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="runs at a time")
     args = parser.parse_args()
 
     from viptl.run.folder import read_trials
 
-    jobs = [(o, s, args.trials, t, args.objective, args.device, args.overrides, str(args.out))
-            for t in args.tasks for o in args.optimizers for s in args.seeds]
+    jobs = [
+        (o, s, args.trials, t, args.objective, args.device, args.overrides, str(args.out))
+        for t in args.tasks
+        for o in args.optimizers
+        for s in args.seeds
+    ]
     with ProcessPoolExecutor(max_workers=args.workers, mp_context=get_context("spawn")) as pool:
         folders = list(pool.map(_job, jobs))
 
@@ -70,10 +87,12 @@ def main() -> None:
         results[(task, opt, seed)] = read_trials(Path(folder) / "trials.csv")
 
     for task in args.tasks:
-        print(f"\nBest score (best trial by objective) — task={task}, objective={args.objective}, "
-              f"{args.trials} trials")
-        header = (f"{'optimizer':<10}{'seed':>5}" + "".join(f"{'@' + str(c):>9}" for c in checkpoints)
-                  + f"{'s/trial':>10}{'s/propose':>11}")
+        print(f"\nBest score (best trial by objective) — task={task}, objective={args.objective}, {args.trials} trials")
+        header = (
+            f"{'optimizer':<10}{'seed':>5}"
+            + "".join(f"{'@' + str(c):>9}" for c in checkpoints)
+            + f"{'s/trial':>10}{'s/propose':>11}"
+        )
         print(header)
         print("-" * len(header))
         for (row_task, opt, seed), rows in results.items():
@@ -84,11 +103,15 @@ def main() -> None:
             per_ask = statistics.median(r["propose_seconds"] for r in rows[10:] or rows)
             print(f"{opt:<10}{seed:>5}{best_at}{per_trial:>10.2f}{per_ask:>11.3f}")
         if {"bo", "random"} <= set(args.optimizers):
-            wins = [results[(task, "bo", s)][-1]["best_score"] > results[(task, "random", s)][-1]["best_score"]
-                    for s in args.seeds]
+            wins = [
+                results[(task, "bo", s)][-1]["best_score"] > results[(task, "random", s)][-1]["best_score"]
+                for s in args.seeds
+            ]
             verdict = "met" if all(wins) else "MISSED"
-            print(f"\nTarget 'BO beats random search at trial {args.trials} on every seed': {verdict} "
-                  f"({sum(wins)}/{len(wins)} seeds)")
+            print(
+                f"\nTarget 'BO beats random search at trial {args.trials} on every seed': {verdict} "
+                f"({sum(wins)}/{len(wins)} seeds)"
+            )
     print("(s/propose: median seconds of one ask() after the initial design)")
 
 

@@ -42,8 +42,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--demo-seeds", nargs="+", type=int, default=[0, 1, 2], help="demo.seed values")
     parser.add_argument("--onsets", nargs="+", type=float, default=[0.0, 0.5, 1.0], help="policy.onset values, periods")
     args = parser.parse_args(argv)
-    print("| task | demo seed | " + " | ".join(f"onset {o:g}" for o in args.onsets)
-          + " | best | effect (best) | max tracking mm |")
+    print(
+        "| task | demo seed | "
+        + " | ".join(f"onset {o:g}" for o in args.onsets)
+        + " | best | effect (best) | max tracking mm |"
+    )
     print("|---" * (len(args.onsets) + 5) + "|")
     for task_name in args.tasks:
         for demo_seed in args.demo_seeds:
@@ -64,8 +67,11 @@ def main(argv: list[str] | None = None) -> None:
                     results.append((evaluate(rollout.ee_positions).score, effect, rollout.tracking_error))
             best = max(range(len(results)), key=lambda i: results[i][0])
             cells = " | ".join(f"{r[0]:.3f}" for r in results)
-            print(f"| {task_name} | {demo_seed} | {cells} | {results[best][0]:.3f} | {results[best][1]:.3g} | "
-                  f"{1000 * max(r[2] for r in results):.1f} |", flush=True)
+            print(
+                f"| {task_name} | {demo_seed} | {cells} | {results[best][0]:.3f} | {results[best][1]:.3g} | "
+                f"{1000 * max(r[2] for r in results):.1f} |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

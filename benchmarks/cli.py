@@ -69,8 +69,12 @@ class BenchmarkParser(argparse.ArgumentParser):
     def __init__(self, doc: str, overrides: bool = True) -> None:
         script = Path(sys.argv[0])
         prog = f"python -m benchmarks.{script.stem}" if script.parent == Path(__file__).parent else None
-        super().__init__(prog=prog, description=doc, formatter_class=argparse.RawDescriptionHelpFormatter,
-                         epilog=OVERRIDES_HELP if overrides else None)
+        super().__init__(
+            prog=prog,
+            description=doc,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+            epilog=OVERRIDES_HELP if overrides else None,
+        )
         self.takes_overrides = overrides
 
     def parse_args(self, args: Sequence[str] | None = None, namespace=None) -> argparse.Namespace:
@@ -85,13 +89,25 @@ class BenchmarkParser(argparse.ArgumentParser):
     def add_tasks(self, default: list[str] | None = None) -> None:
         """``--tasks``: options of ``conf/task/`` (default: every task)."""
         default = default or options("task")
-        self.add_argument("--tasks", nargs="+", type=option_of("task"), default=default, metavar="TASK",
-                          help=f"tasks of conf/task/ (default: {' '.join(default)})")
+        self.add_argument(
+            "--tasks",
+            nargs="+",
+            type=option_of("task"),
+            default=default,
+            metavar="TASK",
+            help=f"tasks of conf/task/ (default: {' '.join(default)})",
+        )
 
     def add_seeds(self, default: list[int], what: str = "optimizer seeds (seed=S)") -> None:
         """``--seeds``: integers."""
-        self.add_argument("--seeds", nargs="+", type=int, default=default, metavar="S",
-                          help=f"{what} (default: {' '.join(map(str, default))})")
+        self.add_argument(
+            "--seeds",
+            nargs="+",
+            type=int,
+            default=default,
+            metavar="S",
+            help=f"{what} (default: {' '.join(map(str, default))})",
+        )
 
     def add_trials(self, default: int) -> None:
         """``--trials``: trials per run."""
@@ -99,8 +115,12 @@ class BenchmarkParser(argparse.ArgumentParser):
 
     def add_device(self, nargs: str | None = None) -> None:
         """``--device``: where the keypoint model trains and runs (``perception.device``), default cpu."""
-        self.add_argument("--device", nargs=nargs, default=["cpu"] if nargs else "cpu",
-                          help="perception.device: cpu, cuda, cuda:N or auto (default: cpu)")
+        self.add_argument(
+            "--device",
+            nargs=nargs,
+            default=["cpu"] if nargs else "cpu",
+            help="perception.device: cpu, cuda, cuda:N or auto (default: cpu)",
+        )
 
     def add_out(self, default: Path | None, what: str) -> None:
         """``--out``: where the benchmark writes."""

@@ -63,8 +63,9 @@ def measure(cache: Path, folder: Path, overrides: list[str]) -> dict:
 
 def main() -> None:
     parser = BenchmarkParser(__doc__)
-    parser.add_argument("--compare", action="store_true",
-                        help="also run with workers=1 (play generated one embodiment after the other)")
+    parser.add_argument(
+        "--compare", action="store_true", help="also run with workers=1 (play generated one embodiment after the other)"
+    )
     parser.add_device()
     parser.add_out(ROOT / "benchmarks" / "results" / "cold_start.md", "markdown file the rows are appended to")
     args = parser.parse_args()
@@ -72,8 +73,10 @@ def main() -> None:
     variants = {"parallel play (default)": []}
     if args.compare:
         variants["workers=1"] = ["workers=1"]
-    header = ("| variant | run | wall, s | play, s | training, s | start to trial 1, s | trials, s | target |\n"
-              "|---|---|---|---|---|---|---|---|\n")
+    header = (
+        "| variant | run | wall, s | play, s | training, s | start to trial 1, s | trials, s | target |\n"
+        "|---|---|---|---|---|---|---|---|\n"
+    )
     new_file = not args.out.exists()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with open(args.out, "a") as f:
@@ -86,8 +89,10 @@ def main() -> None:
             for run, target in (("cold", 360), ("warm", 120)):
                 m = measure(Path(tmp) / "cache", Path(tmp) / run, [*overrides, *extra])
                 fmt = lambda v: "—" if v is None else f"{v:.0f}"  # noqa: E731
-                row = (f"| {name} | {run} | {m['wall_s']:.0f} | {fmt(m['play_s'])} | {fmt(m['training_s'])} | "
-                       f"{fmt(m['before_trials_s'])} | {fmt(m['trials_s'])} | ≤ {target} ({'met' if m['wall_s'] <= target else 'missed'}) |\n")
+                row = (
+                    f"| {name} | {run} | {m['wall_s']:.0f} | {fmt(m['play_s'])} | {fmt(m['training_s'])} | "
+                    f"{fmt(m['before_trials_s'])} | {fmt(m['trials_s'])} | ≤ {target} ({'met' if m['wall_s'] <= target else 'missed'}) |\n"
+                )
                 print(row, end="", flush=True)
                 with open(args.out, "a") as f:
                     f.write(row)

@@ -125,10 +125,19 @@ def backend_breakdown(backends: list[TimedBackend]) -> dict[str, float]:
     for b in backends:
         for k, v in b.timers.items():
             total[k] += v
-    renders = sum(total[k] for k in ("render: update_scene", "render: RGB pass", "render: segmentation pass",
-                                     "render: renderer creation (GL context, once per backend)"))
+    renders = sum(
+        total[k]
+        for k in (
+            "render: update_scene",
+            "render: RGB pass",
+            "render: segmentation pass",
+            "render: renderer creation (GL context, once per backend)",
+        )
+    )
     total["render: mask from segmentation + copies"] = total["render_frame"] - renders
-    total["control loop (Python, rest of execute)"] = total["execute"] - total["physics (mj_step)"] - total["render_frame"]
+    total["control loop (Python, rest of execute)"] = (
+        total["execute"] - total["physics (mj_step)"] - total["render_frame"]
+    )
     return total
 
 
@@ -142,8 +151,14 @@ def row(stage: str, seconds: float, what: str, scaled: float | None = None) -> N
 
 
 def profile_backend(label: str, timers: dict[str, float], wall: float, scale: float, frames: int) -> None:
-    keys = ["physics (mj_step)", "render: update_scene", "render: RGB pass", "render: segmentation pass",
-            "render: mask from segmentation + copies", "control loop (Python, rest of execute)"]
+    keys = [
+        "physics (mj_step)",
+        "render: update_scene",
+        "render: RGB pass",
+        "render: segmentation pass",
+        "render: mask from segmentation + copies",
+        "control loop (Python, rest of execute)",
+    ]
     for k in keys:
         share = 100 * timers[k] / wall if wall else 0.0
         calls = int(timers.get(k + " calls", 0)) or frames
@@ -182,12 +197,26 @@ def stage_demo_and_play(cfg, args):
         timers = backend_breakdown(backends)
         once = timers["render: renderer creation (GL context, once per backend)"]
         build = wall - timers["execute"] - traj_timers["trajectory"]
-        row(f"play {embodiment}", wall, f"{len(play.video)} frames at {play.video.fps:g} fps, "
+        row(
+            f"play {embodiment}",
+            wall,
+            f"{len(play.video)} frames at {play.video.fps:g} fps, "
             f"{len(play.video) / wall:.1f} frames/s; scaled: all but the backend's build and renderer creation",
-            (wall - once - build) * scale + once + build)
+            (wall - once - build) * scale + once + build,
+        )
         profile_backend(f"play {embodiment}", timers, wall, scale, len(play.video))
-        row(f"play {embodiment} / random trajectories (PCHIP)", traj_timers["trajectory"], "RandomPlay.trajectory", traj_timers["trajectory"] * scale)
-        row(f"play {embodiment} / backend build and the rest of generate", build, "scene compile, concatenation; not scaled", build)
+        row(
+            f"play {embodiment} / random trajectories (PCHIP)",
+            traj_timers["trajectory"],
+            "RandomPlay.trajectory",
+            traj_timers["trajectory"] * scale,
+        )
+        row(
+            f"play {embodiment} / backend build and the rest of generate",
+            build,
+            "scene compile, concatenation; not scaled",
+            build,
+        )
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / "play.npz"
             start = time.perf_counter()
@@ -242,8 +271,13 @@ def train_loop(training, sampler, steps: int) -> dict[str, float]:
         sched.step()
         _sync(device)
         c5 = time.perf_counter()
-        for key, dt in (("pair sampling", c1 - c0), ("forward", c2 - c1), ("loss", c3 - c2), ("backward", c4 - c3),
-                        ("optimiser step", c5 - c4)):
+        for key, dt in (
+            ("pair sampling", c1 - c0),
+            ("forward", c2 - c1),
+            ("loss", c3 - c2),
+            ("backward", c4 - c3),
+            ("optimiser step", c5 - c4),
+        ):
             t[key] += dt
     return t
 
@@ -251,29 +285,47 @@ def train_loop(training, sampler, steps: int) -> dict[str, float]:
 def stage_training(cfg, args, plays):
     training = instantiate(cfg.perception)
     default_steps = int(cfg.perception.steps)
-    print(f"\n[keypoint training on {training.torch_device}: {training.image_size} px, batch {training.batch_size}, "
-          f"K={training.n_keypoints}; {args.train_steps} steps, scaled to {default_steps}]")
+    print(
+        f"\n[keypoint training on {training.torch_device}: {training.image_size} px, batch {training.batch_size}, "
+        f"K={training.n_keypoints}; {args.train_steps} steps, scaled to {default_steps}]"
+    )
     start = time.perf_counter()
     sampler = training.sampler(plays)
     built = time.perf_counter() - start
     frames_default = sum(len(p.video) for p in plays) * float(cfg.play.duration_s) / args.play_seconds
-    row("training / sampler (resize frames and masks)", built, f"{len(sampler.frames)} frames",
-        built * frames_default / len(sampler.frames))
+    row(
+        "training / sampler (resize frames and masks)",
+        built,
+        f"{len(sampler.frames)} frames",
+        built * frames_default / len(sampler.frames),
+    )
     previous = torch.get_num_threads()
     for threads in args.threads:
         torch.set_num_threads(threads)
         train_loop(training, sampler, 3)  # warm-up (allocator, oneDNN primitives)
         phases = train_loop(training, sampler, args.train_steps)
         total = sum(phases.values())
-        row(f"training, {threads} thread(s)", total, f"{args.train_steps / total:.2f} steps/s, "
-            f"{1e3 * total / args.train_steps:.0f} ms/step", total * default_steps / args.train_steps)
+        row(
+            f"training, {threads} thread(s)",
+            total,
+            f"{args.train_steps / total:.2f} steps/s, {1e3 * total / args.train_steps:.0f} ms/step",
+            total * default_steps / args.train_steps,
+        )
         for key, v in phases.items():
-            row(f"training, {threads} thread(s) / {key}", v, f"{100 * v / total:.0f} %, {1e3 * v / args.train_steps:.1f} ms/step",
-                v * default_steps / args.train_steps)
+            row(
+                f"training, {threads} thread(s) / {key}",
+                v,
+                f"{100 * v / total:.0f} %, {1e3 * v / args.train_steps:.1f} ms/step",
+                v * default_steps / args.train_steps,
+            )
         check = instantiate(cfg.perception, steps=args.train_steps, threads=threads)
         _, report = check.train(plays, progress=False)
-        row(f"training, {threads} thread(s), TransporterTraining.train (check)", report.seconds,
-            f"{args.train_steps / report.seconds:.2f} steps/s", report.seconds * default_steps / args.train_steps)
+        row(
+            f"training, {threads} thread(s), TransporterTraining.train (check)",
+            report.seconds,
+            f"{args.train_steps / report.seconds:.2f} steps/s",
+            report.seconds * default_steps / args.train_steps,
+        )
     torch.set_num_threads(previous)
     return training
 
@@ -291,7 +343,12 @@ def stage_play_keypoints(cfg, args, training, plays):
         start = time.perf_counter()
         kp = detector(robot.video.frames)  # returns numpy arrays: the device's work is done
         wall = time.perf_counter() - start
-        row(f"play keypoints, {threads} thread(s)", wall, f"{1e3 * wall / len(kp):.2f} ms/frame", wall * n_default / len(kp))
+        row(
+            f"play keypoints, {threads} thread(s)",
+            wall,
+            f"{1e3 * wall / len(kp):.2f} ms/frame",
+            wall * n_default / len(kp),
+        )
     torch.set_num_threads(previous)
     return detector
 
@@ -306,8 +363,9 @@ def stage_imagined(cfg, detector, demo, args):
     ee = np.clip(np.cumsum(rng.normal(0, 0.01, (n, 3)), axis=0) * [1, 1, 0.2] + (low + high) / 2, low, high)
     kp = np.stack([(ee[:, :2] - low[:2]) / (high[:2] - low[:2])] * detector.n_keypoints, axis=1)
     clip = kp[100:120]
-    data = WarmStartData(ee_positions=ee, episode=np.arange(n) // episode_len, play_keypoints=kp, clip_keypoints=clip,
-                         period_frames=20.0)
+    data = WarmStartData(
+        ee_positions=ee, episode=np.arange(n) // episode_len, play_keypoints=kp, clip_keypoints=clip, period_frames=20.0
+    )
     for option in ("viptl", "viptl_paper"):
         imagined = instantiate(load_optimizer_cfg(option, args.overrides).imagined)
         start = time.perf_counter()
@@ -330,20 +388,28 @@ def stage_imports() -> None:
     for module in ("viptl.run.experiment",):
         start = time.perf_counter()
         subprocess.run([sys.executable, "-c", f"import {module}"], check=True, cwd=ROOT)
-        row(f"import {module} (fresh interpreter)", time.perf_counter() - start, "paid by run.py and by each play worker process")
+        row(
+            f"import {module} (fresh interpreter)",
+            time.perf_counter() - start,
+            "paid by run.py and by each play worker process",
+        )
 
 
 def main() -> None:
     parser = BenchmarkParser(__doc__)
     parser.add_argument("--play-seconds", type=float, default=20.0, help="seconds of play per embodiment")
     parser.add_argument("--train-steps", type=int, default=30)
-    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch threads for training and inference")
+    parser.add_argument(
+        "--threads", type=int, nargs="+", default=[1, 2], help="torch threads for training and inference"
+    )
     parser.add_device()
     args = parser.parse_args()
     args.overrides = [f"perception.device={args.device}", *args.overrides]
     cfg = compose(args.overrides)
-    print(f"torch {torch.__version__}, {os.cpu_count()} CPUs, MUJOCO_GL={os.environ.get('MUJOCO_GL')}, "
-          f"load average {os.getloadavg()[0]:.1f}")
+    print(
+        f"torch {torch.__version__}, {os.cpu_count()} CPUs, MUJOCO_GL={os.environ.get('MUJOCO_GL')}, "
+        f"load average {os.getloadavg()[0]:.1f}"
+    )
     stage_imports()
     torch.set_num_threads(1)
     _, demo, plays = stage_demo_and_play(cfg, args)

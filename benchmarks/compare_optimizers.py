@@ -60,16 +60,28 @@ def run_dir(out: Path, task: str, optimizer: str, seed: int, demo_seed: int = 0)
     return out / task / (f"{optimizer}_seed{seed}" + (f"_demo{demo_seed}" if demo_seed else ""))
 
 
-def launch(out: Path, task: str, optimizer: str, seed: int, demo_seed: int, trials: int, device: str,
-           overrides: list[str]) -> str:
+def launch(
+    out: Path, task: str, optimizer: str, seed: int, demo_seed: int, trials: int, device: str, overrides: list[str]
+) -> str:
     folder = run_dir(out, task, optimizer, seed, demo_seed)
     name = f"{task} {optimizer} seed {seed}" + (f" demo seed {demo_seed}" if demo_seed else "")
     if (folder / "summary.json").exists():
         return f"{name}: done before"
     folder.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, "run.py", f"task={task}", f"optimizer={optimizer}", f"seed={seed}", f"trials={trials}",
-           "threads=1", f"perception.device={device}", f"hydra.run.dir={folder}", "resume=true",
-           *([f"demo.seed={demo_seed}"] if demo_seed else []), *overrides]
+    cmd = [
+        sys.executable,
+        "run.py",
+        f"task={task}",
+        f"optimizer={optimizer}",
+        f"seed={seed}",
+        f"trials={trials}",
+        "threads=1",
+        f"perception.device={device}",
+        f"hydra.run.dir={folder}",
+        "resume=true",
+        *([f"demo.seed={demo_seed}"] if demo_seed else []),
+        *overrides,
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     started = time.perf_counter()
     with open(folder / "stdout.log", "a") as log:  # resume=true: an interrupted run goes on where it stopped
@@ -115,8 +127,11 @@ def plan(tasks, optimizers, seeds, demo_seeds, demo_seed_optimizers) -> list[tup
 
 def table(out: Path, jobs: list[tuple[str, str, int, int]], trials: int) -> str:
     checkpoints = [k for k in CHECKPOINTS if k <= trials] or [trials]
-    head = ("| task | optimizer | runs | " + " | ".join(f"score @{k}" for k in checkpoints)
-            + " | success | max tracking mm | s/trial | objective ~ score |")
+    head = (
+        "| task | optimizer | runs | "
+        + " | ".join(f"score @{k}" for k in checkpoints)
+        + " | success | max tracking mm | s/trial | objective ~ score |"
+    )
     lines = [head, "|" + "---|" * (7 + len(checkpoints))]
     groups: dict[tuple[str, str], list[tuple[int, int]]] = {}
     for task, optimizer, seed, demo_seed in jobs:
@@ -124,7 +139,11 @@ def table(out: Path, jobs: list[tuple[str, str, int, int]], trials: int) -> str:
     for (task, optimizer), members in groups.items():
         runs = [r for s, d in members if (r := read_run(run_dir(out, task, optimizer, s, d))) is not None]
         if not runs:
-            lines.append(f"| {task} | {optimizer} | 0 of {len(members)} | " + " | ".join("-" for _ in checkpoints) + " | - | - | - | - |")
+            lines.append(
+                f"| {task} | {optimizer} | 0 of {len(members)} | "
+                + " | ".join("-" for _ in checkpoints)
+                + " | - | - | - | - |"
+            )
             continue
         cells = []
         for k in checkpoints:
@@ -136,9 +155,13 @@ def table(out: Path, jobs: list[tuple[str, str, int, int]], trials: int) -> str:
         corr = [r["rank_corr"] for r in runs if np.isfinite(r["rank_corr"])]
         corr_cell = f"{np.median(corr):.2f}" if corr else "-"
         lines.append(
-            f"| {task} | {optimizer} | {len(runs)} of {len(members)} | " + " | ".join(cells)
+            f"| {task} | {optimizer} | {len(runs)} of {len(members)} | "
+            + " | ".join(cells)
             + f" | {int(sum(success))}/{len(success)} | {1000 * max(tracking):.1f} | {seconds:.1f} | {corr_cell} |"
-            if tracking else f"| {task} | {optimizer} | {len(runs)} of {len(members)} | " + " | ".join(cells) + f" | - | - | {seconds:.1f} | {corr_cell} |"
+            if tracking
+            else f"| {task} | {optimizer} | {len(runs)} of {len(members)} | "
+            + " | ".join(cells)
+            + f" | - | - | {seconds:.1f} | {corr_cell} |"
         )
     return "\n".join(lines)
 
@@ -146,14 +169,24 @@ def table(out: Path, jobs: list[tuple[str, str, int, int]], trials: int) -> str:
 def main() -> None:
     parser = BenchmarkParser(__doc__)
     parser.add_tasks()
-    parser.add_argument("--optimizers", nargs="+", type=option_of("optimizer"),
-                        default=["viptl", "viptl_paper", "bo", "turbo", "random", "direct", "direct_2x", "mbil"],
-                        help="optimizer options (conf/optimizer/): the search methods and the paper's baselines")
+    parser.add_argument(
+        "--optimizers",
+        nargs="+",
+        type=option_of("optimizer"),
+        default=["viptl", "viptl_paper", "bo", "turbo", "random", "direct", "direct_2x", "mbil"],
+        help="optimizer options (conf/optimizer/): the search methods and the paper's baselines",
+    )
     parser.add_seeds([0, 1, 2])
-    parser.add_argument("--demo-seeds", nargs="*", type=int, default=[1, 2],
-                        help="extra demos (demo.seed), at optimizer seed 0")
-    parser.add_argument("--demo-seed-optimizers", nargs="*", type=option_of("optimizer"),
-                        default=["viptl", "viptl_paper"], help="the optimizers that also run on the extra demos")
+    parser.add_argument(
+        "--demo-seeds", nargs="*", type=int, default=[1, 2], help="extra demos (demo.seed), at optimizer seed 0"
+    )
+    parser.add_argument(
+        "--demo-seed-optimizers",
+        nargs="*",
+        type=option_of("optimizer"),
+        default=["viptl", "viptl_paper"],
+        help="the optimizers that also run on the extra demos",
+    )
     parser.add_trials(50)
     parser.add_device()
     parser.add_argument("--jobs", type=int, default=2, help="runs at a time (one torch thread each)")
@@ -166,15 +199,19 @@ def main() -> None:
         with ThreadPoolExecutor(max_workers=args.jobs) as pool:
             for line in pool.map(lambda j: launch(args.out, *j, args.trials, args.device, args.overrides), jobs):
                 print(line, flush=True)
-                (args.out / "table.md").write_text(table(args.out, jobs, args.trials) + "\n")  # partial results as they come
+                (args.out / "table.md").write_text(
+                    table(args.out, jobs, args.trials) + "\n"
+                )  # partial results as they come
     text = table(args.out, jobs, args.trials)
     print()
     print(text)
     (args.out / "table.md").parent.mkdir(parents=True, exist_ok=True)
     (args.out / "table.md").write_text(text + "\n")
-    print("\nTargets: viptl >= 0.85 after 50 trials and >= 0.7 after 10 on every task, success in >= 4 of 5 runs, "
-          "ahead of bo, turbo and random by >= 0.1 after 50 trials; max tracking <= 10 mm (oracle objective: >= 0.9). "
-          f"Table: {args.out / 'table.md'}")
+    print(
+        "\nTargets: viptl >= 0.85 after 50 trials and >= 0.7 after 10 on every task, success in >= 4 of 5 runs, "
+        "ahead of bo, turbo and random by >= 0.1 after 50 trials; max tracking <= 10 mm (oracle objective: >= 0.9). "
+        f"Table: {args.out / 'table.md'}"
+    )
 
 
 if __name__ == "__main__":

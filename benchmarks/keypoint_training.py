@@ -63,8 +63,13 @@ def measure(perception: dict, device: str, play: list[PlayData], steps: int, war
         name = torch.cuda.get_device_name(training.torch_device)
     else:
         name = f"CPU, {training.threads or torch.get_num_threads()} torch thread(s)"
-    return {"device": str(training.torch_device), "name": name, "steps_per_s": steps / report.seconds,
-            "ms_per_step": 1000 * report.seconds / steps, "final_loss": report.final_loss}
+    return {
+        "device": str(training.torch_device),
+        "name": name,
+        "steps_per_s": steps / report.seconds,
+        "ms_per_step": 1000 * report.seconds / steps,
+        "final_loss": report.final_loss,
+    }
 
 
 def main() -> None:
@@ -82,15 +87,20 @@ def main() -> None:
     size, fps = int(cfg.backend.image_size), float(cfg.backend.fps)
     play = [synthetic_play(e, args.frames, size, fps, seed=k) for k, e in enumerate(perception["embodiments"])]
 
-    print(f"Keypoint training: {perception['image_size']} px, batch {perception['batch_size']}, "
-          f"{perception['n_keypoints']} keypoints, {'+'.join(perception['embodiments'])} play of {args.frames} frames at "
-          f"{size} px; {args.steps} timed steps after {args.warmup} warm-up steps; torch {torch.__version__}")
+    print(
+        f"Keypoint training: {perception['image_size']} px, batch {perception['batch_size']}, "
+        f"{perception['n_keypoints']} keypoints, {'+'.join(perception['embodiments'])} play of {args.frames} frames at "
+        f"{size} px; {args.steps} timed steps after {args.warmup} warm-up steps; torch {torch.__version__}"
+    )
     print(f"| device | what | steps/s | ms/step | {perception['steps']} steps (perception.steps), s |")
     print("|---|---|---|---|---|")
     for device in args.device:
         m = measure(perception, device, play, args.steps, args.warmup)
-        print(f"| {m['device']} | {m['name']} | {m['steps_per_s']:.2f} | {m['ms_per_step']:.1f} | "
-              f"{perception['steps'] * m['ms_per_step'] / 1000:.0f} |", flush=True)
+        print(
+            f"| {m['device']} | {m['name']} | {m['steps_per_s']:.2f} | {m['ms_per_step']:.1f} | "
+            f"{perception['steps'] * m['ms_per_step'] / 1000:.0f} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

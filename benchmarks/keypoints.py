@@ -54,8 +54,18 @@ from viptl.policy.limits import MotionLimits
 from viptl.run.assemble import make_objective
 from viptl.score import Evaluator
 
-COLOURS = [(255, 0, 0), (0, 200, 0), (0, 80, 255), (255, 200, 0), (255, 0, 255), (0, 220, 220), (255, 128, 0), (128, 0, 255),
-           (255, 255, 255), (0, 0, 0)]
+COLOURS = [
+    (255, 0, 0),
+    (0, 200, 0),
+    (0, 80, 255),
+    (255, 200, 0),
+    (255, 0, 255),
+    (0, 220, 220),
+    (255, 128, 0),
+    (128, 0, 255),
+    (255, 255, 255),
+    (0, 0, 0),
+]
 
 
 def draw_keypoints(frame: np.ndarray, keypoints: np.ndarray, scale: int = 3) -> np.ndarray:
@@ -90,11 +100,18 @@ def exemplar_waypoints(task, demo, policy, evaluate: Evaluator, max_evaluations:
     lo, hi = task.parameter_bounds
     period = task.period_s / demo.speed  # one period of the demo, seconds
     t = period * np.arange(task.n_waypoints) / (task.n_waypoints - 1)
-    starts = [task.waypoint_bounds.clip(task.exemplary_motion(demo.speed * t + demo.phase_s + k * task.period_s)).ravel()
-              for k in (0, 1)]
+    starts = [
+        task.waypoint_bounds.clip(task.exemplary_motion(demo.speed * t + demo.phase_s + k * task.period_s)).ravel()
+        for k in (0, 1)
+    ]
     start = max(starts, key=lambda x: _plan_score(policy, x, evaluate))
-    result = minimize(lambda x: -_plan_score(policy, np.clip(x, lo, hi), evaluate), start, method="Powell",
-                      bounds=list(zip(lo, hi)), options={"maxfev": max_evaluations, "xtol": 1e-4, "ftol": 1e-5})
+    result = minimize(
+        lambda x: -_plan_score(policy, np.clip(x, lo, hi), evaluate),
+        start,
+        method="Powell",
+        bounds=list(zip(lo, hi)),
+        options={"maxfev": max_evaluations, "xtol": 1e-4, "ftol": 1e-5},
+    )
     return np.clip(result.x, lo, hi)
 
 
@@ -128,13 +145,18 @@ def measure(task_name: str, n_policies: int, overrides: list[str], out_dir: Path
     objective = make_objective(cfg, task, demo, detector, periods)
     if not isinstance(objective, KeypointObjective):
         raise SystemExit(f"This benchmark measures the keypoint objective; got objective={cfg.objective._target_}.")
-    out: dict = {"train_s": training.get("seconds", float("nan")), "final_loss": training.get("final_loss", float("nan")),
-                 "load_s": load_s}
+    out: dict = {
+        "train_s": training.get("seconds", float("nan")),
+        "final_loss": training.get("final_loss", float("nan")),
+        "load_s": load_s,
+    }
 
     exemplary = task.exemplary_trajectory(0.01)
     with factory(task=task, embodiment="robot") as robot, factory(task=task, embodiment="human") as human:
         limits = MotionLimits(robot.max_speed, task.workspace.low, task.workspace.high, start=task.home)
-        policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits)
+        policy = instantiate(cfg.policy)(
+            n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits
+        )
         # Agent invariance: the same motion by both embodiments.
         r = robot.execute(exemplary)
         h = human.execute(exemplary)
@@ -199,8 +221,12 @@ def measure(task_name: str, n_policies: int, overrides: list[str], out_dir: Path
 def main() -> None:
     parser = BenchmarkParser(__doc__)
     parser.add_tasks()
-    parser.add_argument("--policies", type=int, default=50,
-                        help="random policies, and as many exemplar perturbations, for the fidelity correlation")
+    parser.add_argument(
+        "--policies",
+        type=int,
+        default=50,
+        help="random policies, and as many exemplar perturbations, for the fidelity correlation",
+    )
     parser.add_device()
     parser.add_out(ROOT / "outputs" / "benchmarks", "folder of the keypoint pictures")
     args = parser.parse_args()
@@ -210,14 +236,18 @@ def main() -> None:
         rows[task] = m = measure(task, args.policies, overrides, args.out)
         print(f"{task}: {json.dumps(m)}", flush=True)
     print()
-    print("| task | invariance (robot vs human) | same robot, half a period apart | tracking: object moved | "
-          "tracking: agent only | Spearman(-D, score) | (clipped score) | random only | perturbed only | "
-          "perturbations' centre (plan score) | train s | infer ms/frame |")
+    print(
+        "| task | invariance (robot vs human) | same robot, half a period apart | tracking: object moved | "
+        "tracking: agent only | Spearman(-D, score) | (clipped score) | random only | perturbed only | "
+        "perturbations' centre (plan score) | train s | infer ms/frame |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for task, m in rows.items():
-        print(f"| {task} | {m['invariance']:.4f} | {m['half_period_self']:.4f} | {m['moved_object']:.4f} | "
-              f"{m['agent_only']:.4f} | {m['spearman']:.3f} (n={m['policies']}) | {m['spearman_clipped']:.3f} | "
-              f"{m['spearman_random']:.3f} | {m['spearman_perturbed']:.3f} | {m['centre_plan_score']:.3f} | {m['train_s']:.0f} | {m['infer_ms']:.2f} |")
+        print(
+            f"| {task} | {m['invariance']:.4f} | {m['half_period_self']:.4f} | {m['moved_object']:.4f} | "
+            f"{m['agent_only']:.4f} | {m['spearman']:.3f} (n={m['policies']}) | {m['spearman_clipped']:.3f} | "
+            f"{m['spearman_random']:.3f} | {m['spearman_perturbed']:.3f} | {m['centre_plan_score']:.3f} | {m['train_s']:.0f} | {m['infer_ms']:.2f} |"
+        )
     print("\nDistances are mean |dx| + |dy| per keypoint in units of the image side. Target: Spearman >= 0.8.")
 
 

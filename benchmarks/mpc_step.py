@@ -46,7 +46,9 @@ from benchmarks.compose import compose
 from viptl.methods.keypoint_dynamics import KeypointDynamics, Transitions, mpc_choose, sample_actions
 
 
-def synthetic(k: int, n: int, low: np.ndarray, high: np.ndarray, max_step: float, rng: np.random.Generator) -> Transitions:
+def synthetic(
+    k: int, n: int, low: np.ndarray, high: np.ndarray, max_step: float, rng: np.random.Generator
+) -> Transitions:
     """``n`` transitions of keypoints moving linearly with the end effector."""
     kp = rng.uniform(0.2, 0.8, (n, k, 2))
     ee = rng.uniform(low, high, (n, 3))
@@ -65,8 +67,17 @@ def cpu_busy_s() -> float | None:
     return (user + nice + system + irq + softirq + steal) / os.sysconf("SC_CLK_TCK")
 
 
-def time_steps(model: KeypointDynamics, way: str, n_candidates: int, steps: int, warmup: int, max_step: float,
-               low: np.ndarray, high: np.ndarray, seed: int) -> dict[str, np.ndarray]:
+def time_steps(
+    model: KeypointDynamics,
+    way: str,
+    n_candidates: int,
+    steps: int,
+    warmup: int,
+    max_step: float,
+    low: np.ndarray,
+    high: np.ndarray,
+    seed: int,
+) -> dict[str, np.ndarray]:
     """Per-step seconds of the whole step and of its parts (sample, predict + choose)."""
     rng = np.random.default_rng(seed)
     k = model.n_keypoints
@@ -133,10 +144,14 @@ def main() -> None:
             busy0, own0, wall0 = cpu_busy_s(), time.process_time(), time.perf_counter()
             t = time_steps(model, way, args.candidates, args.steps, args.warmup, max_step, low, high, args.seed)
             busy1, own1, wall1 = cpu_busy_s(), time.process_time(), time.perf_counter()
-            others = "-" if busy0 is None else f"{100 * max(0.0, (busy1 - busy0) - (own1 - own0)) / (wall1 - wall0):.0f}"
+            others = (
+                "-" if busy0 is None else f"{100 * max(0.0, (busy1 - busy0) - (own1 - own0)) / (wall1 - wall0):.0f}"
+            )
             med, p95 = 1000 * np.median(t["total"]), 1000 * np.percentile(t["total"], 95)
-            row = (f"| {hidden} | {way} | {med:.2f} | {p95:.2f} | {1000 * np.median(t['sample']):.2f} | "
-                   f"{1000 * np.median(t['rest']):.2f} | {'yes' if p95 < 1000 * period else 'no'} | {others} |")
+            row = (
+                f"| {hidden} | {way} | {med:.2f} | {p95:.2f} | {1000 * np.median(t['sample']):.2f} | "
+                f"{1000 * np.median(t['rest']):.2f} | {'yes' if p95 < 1000 * period else 'no'} | {others} |"
+            )
             lines.append(row)
             print(row, flush=True)
 

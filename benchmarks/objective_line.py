@@ -59,7 +59,9 @@ def line(run: Path, overrides: list[str], steps: int) -> list[tuple[float, float
     points = []
     with instantiate(cfg.backend)(task=task) as backend:
         limits = MotionLimits(backend.max_speed, task.workspace.low, task.workspace.high, start=task.home)
-        policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits)
+        policy = instantiate(cfg.policy)(
+            n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits
+        )
         for alpha in np.linspace(0.0, 1.0, steps + 1):
             waypoints = (1.0 - alpha) * kept.waypoints + alpha * ceiling
             rollout = backend.execute(policy.fit(waypoints, onset=kept.onset).trajectory())
@@ -69,8 +71,9 @@ def line(run: Path, overrides: list[str], steps: int) -> list[tuple[float, float
 
 def main(argv: list[str] | None = None) -> None:
     parser = BenchmarkParser(__doc__)
-    parser.add_argument("runs", nargs="+", type=Path, metavar="RUN",
-                        help="folders of finished runs (config.yaml, best_policy.npz)")
+    parser.add_argument(
+        "runs", nargs="+", type=Path, metavar="RUN", help="folders of finished runs (config.yaml, best_policy.npz)"
+    )
     parser.add_argument("--steps", type=int, default=10, help="segments between the kept skill and the ceiling's")
     parser.add_device()
     args = parser.parse_args(argv)
@@ -78,7 +81,11 @@ def main(argv: list[str] | None = None) -> None:
     runs = args.runs
     if args.steps < 2:
         raise SystemExit(f"--steps must be >= 2 (points between the kept skill and the ceiling's), got {args.steps}.")
-    print("| run | " + " | ".join(f"a={a:g}" for a in np.linspace(0, 1, args.steps + 1)) + " | objective ~ score | objective gain |")
+    print(
+        "| run | "
+        + " | ".join(f"a={a:g}" for a in np.linspace(0, 1, args.steps + 1))
+        + " | objective ~ score | objective gain |"
+    )
     print("|---" * (args.steps + 4) + "|")
     for run in runs:
         points = line(run, overrides, args.steps)

@@ -75,12 +75,19 @@ def measure(task_name: str, n_demos: int, overrides: list[str]) -> dict:
             continue
         exact += est.n_periods == demo.true_periods
         errors.append(abs(est.period_frames - true_period) / true_period)
-        print(f"  {task_name} demo {k}: {n_periods} periods, speed {demo.speed:.2f}: counted {est.n_periods}, "
-              f"period {est.period_frames:.2f} vs {true_period:.2f} frames, {dt * 1000:.0f} ms", flush=True)
-    return {"demos": n_demos, "exact": exact / n_demos, "refused": refused,
-            "mean_err": float(np.mean(errors)) if errors else float("nan"),
-            "max_err": float(np.max(errors)) if errors else float("nan"),
-            "ms": 1000 * float(np.mean(seconds))}
+        print(
+            f"  {task_name} demo {k}: {n_periods} periods, speed {demo.speed:.2f}: counted {est.n_periods}, "
+            f"period {est.period_frames:.2f} vs {true_period:.2f} frames, {dt * 1000:.0f} ms",
+            flush=True,
+        )
+    return {
+        "demos": n_demos,
+        "exact": exact / n_demos,
+        "refused": refused,
+        "mean_err": float(np.mean(errors)) if errors else float("nan"),
+        "max_err": float(np.max(errors)) if errors else float("nan"),
+        "ms": 1000 * float(np.mean(seconds)),
+    }
 
 
 def simulated(tasks: list[str], n_demos: int, overrides: list[str]) -> None:
@@ -88,8 +95,10 @@ def simulated(tasks: list[str], n_demos: int, overrides: list[str]) -> None:
     print("\n| task | demos | exact count | refused | mean period error | max period error | ms per demo |")
     print("|---|---|---|---|---|---|---|")
     for task, m in rows.items():
-        print(f"| {task} | {m['demos']} | {m['exact']:.0%} | {m['refused']} | {m['mean_err']:.1%} | {m['max_err']:.1%} "
-              f"| {m['ms']:.0f} |")
+        print(
+            f"| {task} | {m['demos']} | {m['exact']:.0%} | {m['refused']} | {m['mean_err']:.1%} | {m['max_err']:.1%} "
+            f"| {m['ms']:.0f} |"
+        )
     print("\nTargets: exact count on >= 98 % of demos, period error <= 5 %.")
 
 
@@ -113,8 +122,13 @@ def summary(true_counts: list[int], counts: list[int | None]) -> dict:
     t = np.asarray(true_counts, dtype=float)
     c = np.asarray([0 if n is None else n for n in counts], dtype=float)
     ok = np.asarray([n is not None for n in counts])
-    return {"clips": len(t), "exact": float(np.mean(ok & (c == t))), "oboa": float(np.mean(ok & (np.abs(c - t) <= 1))),
-            "mae": float(np.mean(np.abs(c - t) / t)), "refused": int((~ok).sum())}
+    return {
+        "clips": len(t),
+        "exact": float(np.mean(ok & (c == t))),
+        "oboa": float(np.mean(ok & (np.abs(c - t) <= 1))),
+        "mae": float(np.mean(np.abs(c - t) / t)),
+        "refused": int((~ok).sum()),
+    }
 
 
 def real(folder: Path, overrides: list[str]) -> None:
@@ -139,20 +153,29 @@ def real(folder: Path, overrides: list[str]) -> None:
         if isinstance(est, str):
             counts.append(None)
             notes.append(f"{path.stem}: refused: {est}")
-            print(f"| {path.stem} | {len(video)} | {video.fps:.0f} | {len(ends)} | refused | - | {cycle:.1f} | - | {dt * 1000:.0f} |")
+            print(
+                f"| {path.stem} | {len(video)} | {video.fps:.0f} | {len(ends)} | refused | - | {cycle:.1f} | - | {dt * 1000:.0f} |"
+            )
             continue
         counts.append(est.n_periods)
-        print(f"| {path.stem} | {len(video)} | {video.fps:.0f} | {len(ends)} | {est.n_periods} | {est.period_frames:.1f} "
-              f"| {cycle:.1f} | {est.confidence:.2f} | {dt * 1000:.0f} |", flush=True)
+        print(
+            f"| {path.stem} | {len(video)} | {video.fps:.0f} | {len(ends)} | {est.n_periods} | {est.period_frames:.1f} "
+            f"| {cycle:.1f} | {est.confidence:.2f} | {dt * 1000:.0f} |",
+            flush=True,
+        )
     m = summary(true_counts, counts)
     for note in notes:
         print(note)
     looped = np.concatenate([longest] * int(np.ceil(LONG_CLIP_FRAMES / len(longest))))[:LONG_CLIP_FRAMES]
     _, long_dt = _timed(estimator, looped)
-    print(f"\n| clips | exact | OBOA | MAE | refused | mean ms per clip | max ms | {LONG_CLIP_FRAMES} frames (30 s at 30 fps) |")
+    print(
+        f"\n| clips | exact | OBOA | MAE | refused | mean ms per clip | max ms | {LONG_CLIP_FRAMES} frames (30 s at 30 fps) |"
+    )
     print("|---|---|---|---|---|---|---|---|")
-    print(f"| {m['clips']} | {m['exact']:.0%} | {m['oboa']:.2f} | {m['mae']:.3f} | {m['refused']} | "
-          f"{1000 * np.mean(seconds):.0f} | {1000 * np.max(seconds):.0f} | {long_dt:.2f} s |")
+    print(
+        f"| {m['clips']} | {m['exact']:.0%} | {m['oboa']:.2f} | {m['mae']:.3f} | {m['refused']} | "
+        f"{1000 * np.mean(seconds):.0f} | {1000 * np.max(seconds):.0f} | {long_dt:.2f} s |"
+    )
     print("\nTargets: OBOA >= 0.85, MAE <= 0.15, at most 1 clip refused; under 1 s for 900 frames.")
 
 
@@ -160,9 +183,12 @@ def main() -> None:
     parser = BenchmarkParser(__doc__)
     parser.add_tasks()
     parser.add_argument("--demos", type=int, default=20, help="generated demos per task")
-    parser.add_argument("--videos", type=Path, default=None,
-                        help="a folder with videos/*.mp4 and annotations/*.npy (cycle ends), "
-                             "e.g. ../shared/data/quva-dev")
+    parser.add_argument(
+        "--videos",
+        type=Path,
+        default=None,
+        help="a folder with videos/*.mp4 and annotations/*.npy (cycle ends), e.g. ../shared/data/quva-dev",
+    )
     args = parser.parse_args()
     import cv2
 

@@ -30,8 +30,15 @@ def measure(task_name: str, seconds: float, workers: int, overrides: list[str]) 
     times, plays = {}, {}
     for n in (1, workers):
         with tempfile.TemporaryDirectory(prefix="viptl-play-") as cache:
-            cfg = compose([f"task={task_name}", f"play.duration_s={seconds}", f"paths.cache_dir={cache}",
-                           f"workers={n}", *overrides])
+            cfg = compose(
+                [
+                    f"task={task_name}",
+                    f"play.duration_s={seconds}",
+                    f"paths.cache_dir={cache}",
+                    f"workers={n}",
+                    *overrides,
+                ]
+            )
             task = instantiate(cfg.task)
             started = time.perf_counter()
             plays[n] = Artifacts.from_config(cfg, task).plays(["robot", "human"])
@@ -46,11 +53,16 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=60.0, help="seconds of play per embodiment")
     parser.add_argument("--workers", type=int, default=2, help="processes of the parallel build")
     args = parser.parse_args()
-    print(f"| task | play s per embodiment | one after the other, s | {args.workers} processes, s | speed-up | identical |")
+    print(
+        f"| task | play s per embodiment | one after the other, s | {args.workers} processes, s | speed-up | identical |"
+    )
     print("|---|---|---|---|---|---|")
     for task in args.tasks:
         m = measure(task, args.seconds, args.workers, args.overrides)
-        print(f"| {task} | {args.seconds:g} | {m['serial_s']:.1f} | {m['parallel_s']:.1f} | {m['speedup']:.2f} | {m['identical']} |", flush=True)
+        print(
+            f"| {task} | {args.seconds:g} | {m['serial_s']:.1f} | {m['parallel_s']:.1f} | {m['speedup']:.2f} | {m['identical']} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

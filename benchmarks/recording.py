@@ -51,18 +51,41 @@ def bench(kind: str, trials: int, size: int, n_samples: int, image_size: int) ->
     k = 8
     with tempfile.TemporaryDirectory() as tmp:
         recorder = RerunRecorder(tmp, image_size=image_size)
-        recorder.start(RunStart(
-            info={"task": "wiping", "optimizer": "viptl", "objective": "keypoint", "seed": 0, "trials": trials},
-            demo=demo, demo_keypoints=rng.random((77, k, 2)), n_samples=n_samples, exemplary=rng.random((800, 3)),
-            waypoint_bounds=np.zeros((2, 21)), periodicity={"n_periods": 4},
-            play={"robot": {"frames": 6000}}, play_ee_positions=rng.random((6000, 3)),
-        ))
+        recorder.start(
+            RunStart(
+                info={"task": "wiping", "optimizer": "viptl", "objective": "keypoint", "seed": 0, "trials": trials},
+                demo=demo,
+                demo_keypoints=rng.random((77, k, 2)),
+                n_samples=n_samples,
+                exemplary=rng.random((800, 3)),
+                waypoint_bounds=np.zeros((2, 21)),
+                periodicity={"n_periods": 4},
+                play={"robot": {"frames": 6000}},
+                play_ee_positions=rng.random((6000, 3)),
+            )
+        )
         spent = []
         for trial in range(1, trials + 1):
-            rollout = Rollout(ee_positions=rng.random((800, 3)), dt=0.01, frames=robot_frames,
-                              agent_masks=np.zeros(robot_frames.shape[:3], bool), frame_times=np.arange(80) / 10.0)
-            record = TrialRecord(trial=trial, params=rng.random(21), objective=-rng.random(), score=rng.random(), distance=0.1,
-                                 best_trial=trial, best_objective=-0.1, best_score=0.5, seconds=2.0, propose_seconds=0.1, stable=True)
+            rollout = Rollout(
+                ee_positions=rng.random((800, 3)),
+                dt=0.01,
+                frames=robot_frames,
+                agent_masks=np.zeros(robot_frames.shape[:3], bool),
+                frame_times=np.arange(80) / 10.0,
+            )
+            record = TrialRecord(
+                trial=trial,
+                params=rng.random(21),
+                objective=-rng.random(),
+                score=rng.random(),
+                distance=0.1,
+                best_trial=trial,
+                best_objective=-0.1,
+                best_score=0.5,
+                seconds=2.0,
+                propose_seconds=0.1,
+                stable=True,
+            )
             t0 = time.perf_counter()
             recorder.trial(record, rng.random((7, 3)), rollout, rng.random((80, k, 2)))
             spent.append(time.perf_counter() - t0)
@@ -75,8 +98,13 @@ def bench(kind: str, trials: int, size: int, n_samples: int, image_size: int) ->
         contents = read_recording(path)
         read_s = time.perf_counter() - t0
     assert contents.trials == list(range(1, trials + 1))
-    return {"ms_per_trial": 1000 * float(np.mean(spent)), "close_s": close_s, "mb": size_mb, "kb_per_trial": 1000 * size_mb / trials,
-            "read_s": read_s}
+    return {
+        "ms_per_trial": 1000 * float(np.mean(spent)),
+        "close_s": close_s,
+        "mb": size_mb,
+        "kb_per_trial": 1000 * size_mb / trials,
+        "read_s": read_s,
+    }
 
 
 def main() -> None:
@@ -91,7 +119,9 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     for kind in ("smooth", "noise"):
         r = bench(kind, args.trials, args.camera_size, args.samples, args.image_size)
-        print(f"| {kind} | {r['ms_per_trial']:.1f} | {r['close_s']:.2f} | {r['mb']:.2f} | {r['kb_per_trial']:.0f} | {r['read_s']:.2f} |")
+        print(
+            f"| {kind} | {r['ms_per_trial']:.1f} | {r['close_s']:.2f} | {r['mb']:.2f} | {r['kb_per_trial']:.0f} | {r['read_s']:.2f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -67,7 +67,9 @@ def main() -> None:
     args = parser.parse_args()
     scaled = " (scaled from %g min)" % args.play_minutes if args.play_minutes != 10 else ""
     print(f"{os.cpu_count()} CPUs; defaults of conf/ plus {args.overrides or 'no overrides'}")
-    header = f"{'task':<10}{'steps/s':>9}{'RTF':>6}{'render ms':>11}{'trial s':>9}{'play robot s':>14}{'play human s':>14}"
+    header = (
+        f"{'task':<10}{'steps/s':>9}{'RTF':>6}{'render ms':>11}{'trial s':>9}{'play robot s':>14}{'play human s':>14}"
+    )
     print(header + "   (play: seconds per 10 min of play" + scaled + ")")
     print("-" * len(header))
     misses = []

@@ -25,7 +25,12 @@ def _imports(path: Path, modules: set[str]) -> set[str]:
     """The viptl modules ``path`` imports anywhere in its body (function-level imports included)."""
     found = set()
     for node in ast.walk(ast.parse(path.read_text())):
-        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "viptl" and node.level == 0:
+        if (
+            isinstance(node, ast.ImportFrom)
+            and node.module
+            and node.module.split(".")[0] == "viptl"
+            and node.level == 0
+        ):
             names = [f"{node.module}.{a.name}" for a in node.names]
             found |= {n for n in names if n in modules} or {node.module}
         elif isinstance(node, ast.Import):
@@ -62,7 +67,7 @@ def test_the_package_has_no_import_cycle():
         stack.append(node)
         for nxt in sorted(graph[node]):
             if state.get(nxt) == 1:
-                return stack[stack.index(nxt):] + [nxt]
+                return stack[stack.index(nxt) :] + [nxt]
             if nxt not in state and (cycle := visit(nxt)):
                 return cycle
         state[node] = 2
@@ -99,7 +104,9 @@ def test_the_top_level_holds_only_packages_and_a_few_modules():
 
 def test_code_configs_and_test_names_carry_no_dated_history():
     """Dates, session numbers and before/after scores belong to benchmarks/results/, not to code or test names."""
-    assert all(HISTORY.search(s) for s in ("on 2026-12-20", "the sixth session", "0.85 at trial 50", "0.90 against 0.852"))
+    assert all(
+        HISTORY.search(s) for s in ("on 2026-12-20", "the sixth session", "0.85 at trial 50", "0.90 against 0.852")
+    )
     offending = []
     for folder in ("viptl", "conf", "tests"):
         for path in sorted((ROOT / folder).rglob("*")):

@@ -8,18 +8,18 @@ import numpy as np
 import pytest
 from hydra.utils import instantiate
 
-from tests.conftest import TINY_BASE, compose_config, tiny
-from viptl.backends.mujoco import MujocoBackend
-from viptl.data.demo import Demo, DemoSource
+from tests.conftest import compose_config, tiny
 from viptl.artifacts.chain import Artifacts
+from viptl.backends.mujoco import MujocoBackend
+from viptl.core.types import Trajectory, Video
+from viptl.data.demo import Demo, DemoSource
 from viptl.data.video import write_video
 from viptl.run.experiment import run
-from viptl.score import Evaluator, resample, score_trajectory
 from viptl.run.folder import read_trials
+from viptl.score import Evaluator, resample, score_trajectory
 from viptl.tasks.rope import RopeTask
 from viptl.tasks.stirring import StirringTask
 from viptl.tasks.wiping import WipingTask
-from viptl.core.types import Trajectory, Video
 
 TASKS = (WipingTask, RopeTask, StirringTask)
 
@@ -63,7 +63,9 @@ def test_a_perfect_imitation_at_the_robots_own_pace_scores_near_one(task_cls):
 
 @pytest.mark.parametrize("task_name", ["wiping", "rope", "stirring"])
 def test_a_perfect_imitation_executed_by_the_simulated_robot_scores_near_one(tmp_path, task_name):
-    cfg = compose_config([f"task={task_name}", "backend.image_size=32", "demo.n_periods=3", "demo.seed=2"], cache_dir=tmp_path)
+    cfg = compose_config(
+        [f"task={task_name}", "backend.image_size=32", "demo.n_periods=3", "demo.seed=2"], cache_dir=tmp_path
+    )
     task = instantiate(cfg.task)
     demo = Artifacts.from_config(cfg, task).demo()
     assert demo.has_exemplary and demo.phase_s is not None
@@ -89,7 +91,10 @@ def test_a_demo_from_a_file_records_no_score(tmp_path):
     task = instantiate(cfg.task)
     video = write_video(tmp_path / "demo.mp4", Artifacts.from_config(cfg, task).demo().video)
     out = tmp_path / "run"
-    best = run(compose_config([*tiny("random"), f"demo.path={video}", "trials=3", "logger=none"], cache_dir=cache), output_dir=out)
+    best = run(
+        compose_config([*tiny("random"), f"demo.path={video}", "trials=3", "logger=none"], cache_dir=cache),
+        output_dir=out,
+    )
     assert best is None
     header = (out / "trials.csv").read_text().splitlines()[0].split(",")
     rows = [dict(zip(header, line.split(","))) for line in (out / "trials.csv").read_text().splitlines()[1:]]
@@ -99,8 +104,13 @@ def test_a_demo_from_a_file_records_no_score(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["best_score"] is None and summary["best_effect"] is not None
     with pytest.raises(ValueError, match="objective=keypoint"):
-        run(compose_config([*tiny("random"), f"demo.path={video}", "objective=trajectory", "trials=1", "logger=none"],
-                           cache_dir=cache), output_dir=tmp_path / "oracle")
+        run(
+            compose_config(
+                [*tiny("random"), f"demo.path={video}", "objective=trajectory", "trials=1", "logger=none"],
+                cache_dir=cache,
+            ),
+            output_dir=tmp_path / "oracle",
+        )
 
 
 def test_the_effect_column_is_task_effect_of_the_execution(tmp_path, monkeypatch):

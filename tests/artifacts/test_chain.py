@@ -1,7 +1,5 @@
 """The artefact chain: every cached artefact keyed by exactly its inputs; the keypoint model trained once and shared."""
 
-import viptl  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
-
 import functools
 import json
 
@@ -11,6 +9,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
+import viptl  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from tests.conftest import TINY_BASE, compose_config
 from viptl.artifacts.chain import Artifacts, KeypointModelSource
 from viptl.artifacts.keys import scene_identity
@@ -18,8 +17,14 @@ from viptl.artifacts.store import cache_key
 from viptl.perception.detector import KeypointDetector
 from viptl.perception.training import TransporterTraining
 
-BASE = [*TINY_BASE, "play.duration_s=2", "perception.steps=3", "perception.image_size=16", "perception.batch_size=2",
-        "perception.threads=1"]  # tiny model: one thread (several only stall on a busy machine)
+BASE = [
+    *TINY_BASE,
+    "play.duration_s=2",
+    "perception.steps=3",
+    "perception.image_size=16",
+    "perception.batch_size=2",
+    "perception.threads=1",
+]  # tiny model: one thread (several only stall on a busy machine)
 
 
 def _chain(cfg) -> Artifacts:
@@ -67,7 +72,9 @@ def env(tmp_path_factory):
 
     @functools.wraps(original)
     def counted(self, play, progress=True):
-        e.trainings.append({"n_keypoints": self.n_keypoints, "seed": self.seed, "embodiments": [p.embodiment for p in play]})
+        e.trainings.append(
+            {"n_keypoints": self.n_keypoints, "seed": self.seed, "embodiments": [p.embodiment for p in play]}
+        )
         return original(self, play, progress=False)
 
     with pytest.MonkeyPatch.context() as mp:
@@ -87,12 +94,26 @@ def first(env):
 def test_key_depends_on_play_and_perception_only():
     base = _key()
     # Everything that determines the model makes a new one...
-    for override in ("perception.n_keypoints=3", "perception.seed=1", "perception.sigma=0.2", "perception.mask_agents=false",
-                     "play.seed=1", "task.cloth_size=0.18", "backend.image_size=48"):
+    for override in (
+        "perception.n_keypoints=3",
+        "perception.seed=1",
+        "perception.sigma=0.2",
+        "perception.mask_agents=false",
+        "play.seed=1",
+        "task.cloth_size=0.18",
+        "backend.image_size=48",
+    ):
         assert _key(override) != base, override
     # ... while the seed, the optimizer, the objective, the budget, the demo and the trials' task
     # settings share it.
-    for override in ("seed=7", "optimizer=random", "objective=trajectory", "trials=3", "demo.seed=4", "task.period_s=2.5"):
+    for override in (
+        "seed=7",
+        "optimizer=random",
+        "objective=trajectory",
+        "trials=3",
+        "demo.seed=4",
+        "task.period_s=2.5",
+    ):
         assert _key(override) == base, override
     spec = _chain(compose_config(BASE)).keys.keypoint_model_spec(0)
     assert set(spec) == {"play", "perception"} and set(spec["play"]) == {"human", "robot"}
@@ -276,7 +297,9 @@ def test_plays_generated_in_parallel_processes_equal_those_made_in_one(tmp_path)
 
 def test_play_workers_must_be_positive(tmp_path):
     with pytest.raises(ValueError, match="play_workers"):
-        Artifacts.from_config(compose_config(BASE, cache_dir=tmp_path), instantiate(compose_config(BASE).task), play_workers=0)
+        Artifacts.from_config(
+            compose_config(BASE, cache_dir=tmp_path), instantiate(compose_config(BASE).task), play_workers=0
+        )
 
 
 def test_the_scene_hash_is_that_of_the_whole_scene_spec():
@@ -336,7 +359,9 @@ def test_candidates_choose_the_model_that_predicts_held_out_robot_play(env, monk
     assert "candidates" not in chain.keys.keypoint_model_spec(chain.model_seed)["perception"]
     assert chain.keypoint_model_path == single.keypoint_model_path
     assert chain.keys.all(chain.model_seed)["play_keypoints"] == single.keys.all(single.model_seed)["play_keypoints"]
-    np.testing.assert_array_equal(chain.play_keypoints(chain.keypoint_model()), single.play_keypoints(single.keypoint_model()))
+    np.testing.assert_array_equal(
+        chain.play_keypoints(chain.keypoint_model()), single.play_keypoints(single.keypoint_model())
+    )
     source = KeypointModelSource(chain)
     assert source.selection is None  # nothing loaded yet
     source.get()

@@ -68,7 +68,14 @@ def test_sidecar_records_kind_version_and_inputs(tmp_path):
     sidecar = json.loads(path.with_suffix(".json").read_text())
     # sha256(b"a"), from any SHA-256 table
     digest = "ca978112ca1bbdcafac231b39a23dc4da786eff8147c4e72b9807785afee48bb"
-    assert sidecar == {"kind": "play", "cache_version": CACHE_VERSION, "key": path.stem, "spec": {"x": 1}, "sha256": digest, "bytes": 1}
+    assert sidecar == {
+        "kind": "play",
+        "cache_version": CACHE_VERSION,
+        "key": path.stem,
+        "spec": {"x": 1},
+        "sha256": digest,
+        "bytes": 1,
+    }
 
 
 @pytest.mark.parametrize("damage", ["truncate", "flip", "replace"])
@@ -128,7 +135,9 @@ def test_a_full_disk_is_reported_and_leaves_the_cache_as_it_was(tmp_path):
 
     with pytest.raises(CacheDiskFull, match="no space left on the disk.*paths.cache_dir"):
         cache.get_or_create("play", {"x": 3}, build, suffix=".txt")
-    after = sorted((q.name, q.read_bytes()) for q in (tmp_path / "play").iterdir() if q.is_file() and q.suffix != ".lock")
+    after = sorted(
+        (q.name, q.read_bytes()) for q in (tmp_path / "play").iterdir() if q.is_file() and q.suffix != ".lock"
+    )
     assert after == [b for b in before if not b[0].endswith(".lock")] and kept.read_text() == "kept"
 
 

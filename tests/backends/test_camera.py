@@ -168,8 +168,9 @@ def expected_box_rect(image_size: int) -> tuple[float, float, float, float]:
     us, vs = [], []
     for xb in BOX_X:
         for yb in (-BOX_Y[0], -BOX_Y[1]):  # y_b = -y_d
-            u, v = project_point(np.array([xb, yb, BOX_HEIGHT]), BASE_TO_COLOR, **COLOR_K,
-                                 width=W, height=H, image_size=image_size)
+            u, v = project_point(
+                np.array([xb, yb, BOX_HEIGHT]), BASE_TO_COLOR, **COLOR_K, width=W, height=H, image_size=image_size
+            )
             us.append(u)
             vs.append(v)
     return min(us), max(us), min(vs), max(vs)
@@ -241,6 +242,7 @@ def test_read_replays_aligned_rgb_and_metric_depth(rs, recording):
     table = f.depth[outside]
     assert np.mean(table > 0) > 0.95  # a few holes where the colour camera sees behind the box
     np.testing.assert_allclose(table[table > 0], TABLE_Z, atol=units)
+
     # The box's extent in the aligned depth is the colour camera's view of it (about 20 x 16 px);
     # unaligned (the depth camera's fx = 385 and no 15 mm baseline) it would be about 13 x 10 px.
     def extent(box):
@@ -345,7 +347,9 @@ def test_project_point_hand_computed():
     # base (0.1, 0.05, 0.2) -> camera (0.1, -0.05, 0.8): u = 600 * 0.125 + 320 = 395, v = 240 - 600 * 0.0625 = 202.5;
     # crop 640 x 480 -> 480 x 480 at left 80: (315, 202.5); resize x 0.2 centre-aligned: ((315.5) * 0.2 - 0.5, (203) * 0.2 - 0.5)
     T = np.array([[1.0, 0, 0, 0], [0, -1.0, 0, 0], [0, 0, -1.0, 1.0], [0, 0, 0, 1.0]])
-    u, v = project_point(np.array([0.1, 0.05, 0.2]), T, 600.0, 600.0, 320.0, 240.0, width=640, height=480, image_size=96)
+    u, v = project_point(
+        np.array([0.1, 0.05, 0.2]), T, 600.0, 600.0, 320.0, 240.0, width=640, height=480, image_size=96
+    )
     assert (u, v) == pytest.approx((62.6, 40.1))
     with pytest.raises(ValueError, match="behind"):
         project_point(np.array([0.0, 0.0, 1.5]), T, 600.0, 600.0, 320.0, 240.0, width=640, height=480, image_size=96)
@@ -405,7 +409,11 @@ def test_robot_mask_against_a_per_pixel_table_on_a_sloped_table():
 def test_calibrate_table_averages_valid_readings():
     class FakeCamera:
         def __init__(self):
-            self.frames = [np.full((4, 4), 0.80, np.float32), np.full((4, 4), 0.82, np.float32), np.full((4, 4), 0.0, np.float32)]
+            self.frames = [
+                np.full((4, 4), 0.80, np.float32),
+                np.full((4, 4), 0.82, np.float32),
+                np.full((4, 4), 0.0, np.float32),
+            ]
             self.frames[1][0, 0] = 0.0
             self.i = 0
 

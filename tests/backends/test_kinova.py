@@ -9,10 +9,10 @@ from viptl.backends.base import control_reference
 from viptl.backends.kinova import KinovaBackend, UnsafeTrajectory, WatchdogError
 from viptl.backends.kinova.safety import SafetyLimits
 from viptl.backends.kinova.simulated import KinematicArm
+from viptl.core.types import Trajectory
 from viptl.tasks.rope import RopeTask
 from viptl.tasks.stirring import StirringTask
 from viptl.tasks.wiping import WipingTask
-from viptl.core.types import Trajectory
 
 TASKS = {"wiping": WipingTask, "rope": RopeTask, "stirring": StirringTask}
 
@@ -49,7 +49,9 @@ def test_fuzzed_trajectories_never_leave_the_box_nor_exceed_the_limits(seed):
     rng = np.random.default_rng(seed)
     box = SafetyLimits(task.workspace.low + 0.02, task.workspace.high - 0.02, max_speed=0.3, max_accel=3.0)
     arm = KinematicArm(start=task.home, latency_s=0.0, noise_m=0.0)
-    b = backend(task, arm, workspace_low=box.low.tolist(), workspace_high=box.high.tolist(), max_speed=0.3, max_accel=3.0)
+    b = backend(
+        task, arm, workspace_low=box.low.tolist(), workspace_high=box.high.tolist(), max_speed=0.3, max_accel=3.0
+    )
     inside = box.low + rng.uniform(0, 1, (80, 3)) * (box.high - box.low)
     kinds = {
         "random": inside,
@@ -177,15 +179,25 @@ def test_with_a_real_camera_the_agent_mask_is_what_stands_above_the_table(tmp_pa
             return (5.0, 5.0)
 
     task = WipingTask()
-    b = KinovaBackend(task, arm="sim", render=True, image_size=16, table_depth=0.8, _arm=KinematicArm(start=task.home, noise_m=0.0))
+    b = KinovaBackend(
+        task, arm="sim", render=True, image_size=16, table_depth=0.8, _arm=KinematicArm(start=task.home, noise_m=0.0)
+    )
     b._camera = Camera()
     rollout = b.execute(Trajectory(positions=np.tile(task.home, (101, 1)), dt=0.01))
     assert rollout.frames.shape == (11, 16, 16, 3) and rollout.agent_masks.shape == (11, 16, 16)  # 10 fps over 1 s
     assert rollout.agent_masks[0, 6, 6] and not rollout.agent_masks[0, 0, 15]
     # With the hand-eye calibration, only what is near the tool's projection is the robot.
     np.save(tmp_path / "extrinsics.npy", np.eye(4))
-    b = KinovaBackend(task, arm="sim", render=True, image_size=16, table_depth=0.8, camera_extrinsics=str(tmp_path / "extrinsics.npy"),
-                      robot_mask_radius_px=2.0, _arm=KinematicArm(start=task.home, noise_m=0.0))
+    b = KinovaBackend(
+        task,
+        arm="sim",
+        render=True,
+        image_size=16,
+        table_depth=0.8,
+        camera_extrinsics=str(tmp_path / "extrinsics.npy"),
+        robot_mask_radius_px=2.0,
+        _arm=KinematicArm(start=task.home, noise_m=0.0),
+    )
     b._camera = Camera()
     mask = b.execute(Trajectory(positions=np.tile(task.home, (11, 1)), dt=0.01)).agent_masks[0]
     assert mask[5, 5] and not mask[9, 9]  # (9, 9) is on the 'arm' but 5.7 px from the tool

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from viptl.backends.mujoco import MujocoBackend
-from viptl.tasks.wiping import WipingTask
 from viptl.core.types import Trajectory
+from viptl.tasks.wiping import WipingTask
 
 
 @pytest.fixture(scope="module")

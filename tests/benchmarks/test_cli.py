@@ -34,7 +34,9 @@ def test_defaults_are_every_task_and_no_overrides():
 
 def test_a_flag_value_with_an_equals_sign_is_written_with_equals_and_a_bare_double_dash_is_dropped():
     assert split_overrides(["--out=a=b", "--", "trials=3", "--device", "cuda"]) == (
-        ["--out=a=b", "--device", "cuda"], ["trials=3"])
+        ["--out=a=b", "--device", "cuda"],
+        ["trials=3"],
+    )
 
 
 def test_an_unknown_task_is_refused_naming_the_valid_ones(capsys):

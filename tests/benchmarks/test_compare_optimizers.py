@@ -17,8 +17,18 @@ def _write_run(folder, objective, score, success=1.0):
     rows, best = [], 0
     for k, (o, s) in enumerate(zip(objective, score)):
         best = k if o > objective[best] else best
-        rows.append({"trial": k + 1, "objective": o, "score": s, "best_trial": best + 1, "best_score": score[best],
-                     "seconds": 1.0, "success": success, "tracking_m": 0.002})
+        rows.append(
+            {
+                "trial": k + 1,
+                "objective": o,
+                "score": s,
+                "best_trial": best + 1,
+                "best_score": score[best],
+                "seconds": 1.0,
+                "success": success,
+                "tracking_m": 0.002,
+            }
+        )
     with open(folder / "trials.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()

@@ -28,10 +28,17 @@ def _setting(task_name: str):
     cfg = compose_config([f"task={task_name}"])
     task = instantiate(cfg.task)
     periods = 4
-    demo = Demo(video=Video(frames=np.zeros((2, 8, 8, 3), np.uint8), fps=10.0), source="test",
-                true_periods=periods, speed=1.04, phase_s=0.135)
+    demo = Demo(
+        video=Video(frames=np.zeros((2, 8, 8, 3), np.uint8), fps=10.0),
+        source="test",
+        true_periods=periods,
+        speed=1.04,
+        phase_s=0.135,
+    )
     limits = MotionLimits(0.5, task.workspace.low, task.workspace.high)
-    policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=periods, period_s=task.period_s, limits=limits)
+    policy = instantiate(cfg.policy)(
+        n_waypoints=task.n_waypoints, n_periods=periods, period_s=task.period_s, limits=limits
+    )
     return task, demo, policy, Evaluator.for_demo(task, demo, dt=0.01)
 
 
@@ -44,7 +51,9 @@ def test_the_perturbations_centre_imitates_an_exemplary_motion_that_eases_in():
     first_period = task.waypoint_bounds.clip(task.exemplary_motion(demo.speed * t + demo.phase_s)).ravel()
     assert bench._plan_score(policy, first_period, evaluate) < 0.2
 
-    second_period = task.waypoint_bounds.clip(task.exemplary_motion(demo.speed * t + demo.phase_s + task.period_s)).ravel()
+    second_period = task.waypoint_bounds.clip(
+        task.exemplary_motion(demo.speed * t + demo.phase_s + task.period_s)
+    ).ravel()
     centre = bench.exemplar_waypoints(task, demo, policy, evaluate, max_evaluations=60)
     lo, hi = task.parameter_bounds
     assert centre.shape == lo.shape and np.all(centre >= lo) and np.all(centre <= hi)

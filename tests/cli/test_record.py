@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from tests.conftest import TINY_BASE, compose_config, tiny
+from viptl.cli.record import film, main
 from viptl.data.play import PlayData
 from viptl.run.experiment import run
-from viptl.cli.record import film, main
 from viptl.run.folder import read_trials
 
 SIM = ["backend=kinova", "backend.arm=sim", *TINY_BASE]
@@ -23,10 +23,21 @@ def test_recorded_play_and_demo_drive_a_run_like_generated_ones(tmp_path, one_to
     assert main(["play", "--agent", "human", "--minutes", "0.05", "--out", str(human), *SIM, cache]) == 0
     assert main(["demo", "--out", str(demo), *SIM, cache]) == 0
     play = PlayData.load(robot)
-    assert play.embodiment == "robot" and play.ee_positions.shape == (len(play.video), 3) and len(play.video) == 31  # 3 s at 10 fps
+    assert (
+        play.embodiment == "robot" and play.ee_positions.shape == (len(play.video), 3) and len(play.video) == 31
+    )  # 3 s at 10 fps
     assert PlayData.load(human).ee_positions is None
-    overrides = [*(o for o in tiny("viptl") if not o.startswith("play.")), "backend=kinova", "backend.arm=sim", "play=recorded", f"play.robot={robot}", f"play.human={human}",
-                 f"demo.path={demo}", "trials=2", "optimizer.imagined.segment_steps=3"]
+    overrides = [
+        *(o for o in tiny("viptl") if not o.startswith("play.")),
+        "backend=kinova",
+        "backend.arm=sim",
+        "play=recorded",
+        f"play.robot={robot}",
+        f"play.human={human}",
+        f"demo.path={demo}",
+        "trials=2",
+        "optimizer.imagined.segment_steps=3",
+    ]
     run(compose_config(overrides, cache_dir=tmp_path / "cache"), output_dir=tmp_path / "run")
     rows = read_trials(tmp_path / "run" / "trials.csv")
     assert len(rows) == 2 and all(r["status"] == "ok" for r in rows)
@@ -36,8 +47,13 @@ def test_recorded_play_and_demo_drive_a_run_like_generated_ones(tmp_path, one_to
 
 def test_play_recorded_without_its_files_says_how_to_record_them(tmp_path):
     with pytest.raises(ValueError, match="viptl.cli.record play --agent human"):
-        run(compose_config([*(o for o in tiny("random") if not o.startswith("play.")), "play=recorded", "trials=1"], cache_dir=tmp_path / "c"),
-            output_dir=tmp_path / "run")
+        run(
+            compose_config(
+                [*(o for o in tiny("random") if not o.startswith("play.")), "play=recorded", "trials=1"],
+                cache_dir=tmp_path / "c",
+            ),
+            output_dir=tmp_path / "run",
+        )
     assert not (tmp_path / "run").exists() and not (tmp_path / "c").exists()  # refused at start-up
 
 

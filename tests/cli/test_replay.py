@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from tests.conftest import ROOT, compose_config, tiny
-from viptl.run.experiment import run
-from viptl.policy.skill import RhythmicSkill
 from viptl.cli.replay import main, parse_settings, replay
+from viptl.policy.skill import RhythmicSkill
+from viptl.run.experiment import run
 
 
 @pytest.fixture(scope="module")
@@ -55,10 +55,17 @@ def test_bad_replay_input_is_refused_with_what_to_do(run_dir, tmp_path, capsys):
 
 
 def test_python_m_viptl_replay_runs_as_documented(run_dir):
-    result = subprocess.run([sys.executable, "-m", "viptl.cli.replay", str(run_dir), "periods=2", "speed=2"],
-                            cwd=ROOT, capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        [sys.executable, "-m", "viptl.cli.replay", str(run_dir), "periods=2", "speed=2"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr[-2000:]
-    assert json.loads((run_dir / "replay_p2_a1_s2" / "replay.json").read_text())["duration_s"] == pytest.approx(0.5, abs=0.011)
+    assert json.loads((run_dir / "replay_p2_a1_s2" / "replay.json").read_text())["duration_s"] == pytest.approx(
+        0.5, abs=0.011
+    )
 
 
 def test_the_replay_is_recorded_for_rerun(run_dir):
@@ -68,12 +75,16 @@ def test_the_replay_is_recorded_for_rerun(run_dir):
     record = json.loads((out / "replay.json").read_text())
     rec = read_recording(out / "replay.rrd")
     assert {"/world/reference", "/world/executed", "/world/learned", "/world/waypoints", "/replay"} <= rec.static
-    assert rec.rows["/video/robot"] == rec.rows["/world/ee"] == rec.rows["/scalars/tracking_error_mm"] == record["frames"]
+    assert (
+        rec.rows["/video/robot"] == rec.rows["/world/ee"] == rec.rows["/scalars/tracking_error_mm"] == record["frames"]
+    )
     assert "| amplitude | 0.5 |" in rec.texts["/replay"]
 
 
 def test_a_run_without_recording_replays_without_one(tmp_path):
-    cfg = compose_config([*tiny("random"), "trials=1", "objective=trajectory", "logger=none"], cache_dir=tmp_path / "cache")
+    cfg = compose_config(
+        [*tiny("random"), "trials=1", "objective=trajectory", "logger=none"], cache_dir=tmp_path / "cache"
+    )
     run(cfg, output_dir=tmp_path / "run")
     out = replay(tmp_path / "run", periods=1)
     assert (out / "replay.json").exists() and not (out / "replay.rrd").exists()

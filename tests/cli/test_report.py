@@ -19,8 +19,10 @@ from viptl.cli.report import ReportError, RunResult, find_runs, main, summarise,
 from viptl.run.folder import RunFolder, TrialRecord
 
 TARGETS = {
-    "wiping": "viptl.tasks.wiping.WipingTask", "rope": "viptl.tasks.rope.RopeTask",
-    "viptl": "viptl.methods.viptl.ViPTLOptimizer", "bo": "viptl.search.bo.BayesianOptimizer",
+    "wiping": "viptl.tasks.wiping.WipingTask",
+    "rope": "viptl.tasks.rope.RopeTask",
+    "viptl": "viptl.methods.viptl.ViPTLOptimizer",
+    "bo": "viptl.search.bo.BayesianOptimizer",
     "turbo": "viptl.search.turbo.TuRBO",
     "keypoint": "viptl.objectives.keypoint.KeypointObjective",
     "trajectory": "viptl.objectives.trajectory.TrajectoryObjective",
@@ -33,35 +35,85 @@ def a_curve(seed: int, n: int = 12) -> np.ndarray:
     return 0.05 * np.arange(1, n + 1) + 0.1 * seed
 
 
-def make_run(folder: Path, *, task="wiping", optimizer="viptl", objective="keypoint", seed=0, trials=12,
-             best=(), seconds=1.0, status="complete", error=None, run_json=True, targets=None, success=None,
-             kept=None) -> Path:
+def make_run(
+    folder: Path,
+    *,
+    task="wiping",
+    optimizer="viptl",
+    objective="keypoint",
+    seed=0,
+    trials=12,
+    best=(),
+    seconds=1.0,
+    status="complete",
+    error=None,
+    run_json=True,
+    targets=None,
+    success=None,
+    kept=None,
+) -> Path:
     """Write a run folder as viptl.run.experiment.run does: config.yaml, trials.csv, run.json, summary.json.
 
     ``run_json=False``: a folder without run.json; its summary.json (when complete) names the task by
     its name and the optimizer and objective by their class names, as the run writes them.
     """
     targets = {**TARGETS, **(targets or {})}
-    cfg = {"task": {"_target_": targets[task], "n_waypoints": 1}, "optimizer": {"_target_": targets[optimizer], "beta": 0.1},
-           "objective": {"_target_": targets[objective]}, "paths": {"cache_dir": f"/cache/{folder.name}"},
-           "seed": seed, "trials": trials}
+    cfg = {
+        "task": {"_target_": targets[task], "n_waypoints": 1},
+        "optimizer": {"_target_": targets[optimizer], "beta": 0.1},
+        "objective": {"_target_": targets[objective]},
+        "paths": {"cache_dir": f"/cache/{folder.name}"},
+        "seed": seed,
+        "trials": trials,
+    }
     run = RunFolder(folder, n_params=3)
     OmegaConf.save(OmegaConf.create(cfg), folder / "config.yaml")
     for k, b in enumerate(best, start=1):
-        run.append(TrialRecord(trial=k, params=np.zeros(3), objective=-1.0, score=b, distance=None if b is None else 0.1,
-                               best_trial=k if kept is None else kept[k - 1], best_objective=-1.0,
-                               best_score=None if b is None else float(b), seconds=seconds, propose_seconds=0.01,
-                               stable=True, success=None if success is None else success[k - 1]))
+        run.append(
+            TrialRecord(
+                trial=k,
+                params=np.zeros(3),
+                objective=-1.0,
+                score=b,
+                distance=None if b is None else 0.1,
+                best_trial=k if kept is None else kept[k - 1],
+                best_objective=-1.0,
+                best_score=None if b is None else float(b),
+                seconds=seconds,
+                propose_seconds=0.01,
+                stable=True,
+                success=None if success is None else success[k - 1],
+            )
+        )
     if run_json:
-        run.write_json("run.json", {"status": status, "task": task, "optimizer": optimizer, "objective": objective,
-                                    "seed": seed, "trials": trials, "error": error,
-                                    "traceback": "Traceback ...\n" if error else None})
+        run.write_json(
+            "run.json",
+            {
+                "status": status,
+                "task": task,
+                "optimizer": optimizer,
+                "objective": objective,
+                "seed": seed,
+                "trials": trials,
+                "error": error,
+                "traceback": "Traceback ...\n" if error else None,
+            },
+        )
     if status == "complete" and (run_json or len(best) == trials):
-        class_name = {g: targets[name].rsplit(".", 1)[-1]
-                      for g, name in (("optimizer", optimizer), ("objective", objective))}
-        run.write_summary({"task": task, **class_name, "seed": seed, "trials": trials,
-                           "best_trial": len(best), "best_score": None if best[-1] is None else float(best[-1]),
-                           "seconds": 1.0})
+        class_name = {
+            g: targets[name].rsplit(".", 1)[-1] for g, name in (("optimizer", optimizer), ("objective", objective))
+        }
+        run.write_summary(
+            {
+                "task": task,
+                **class_name,
+                "seed": seed,
+                "trials": trials,
+                "best_trial": len(best),
+                "best_score": None if best[-1] is None else float(best[-1]),
+                "seconds": 1.0,
+            }
+        )
     return folder
 
 
@@ -79,13 +131,34 @@ def runs_dir(tmp_path_factory) -> Path:
     make_run(root / "failed", seed=7, best=[1.0] * 4, status="failed", error="ValueError: trials went wrong")
     make_run(root / "running", seed=8, trials=5, best=[1.0] * 3, status="running")
     make_run(root / "short", seed=9, trials=12, best=[1.0] * 11)
-    make_run(root / "rope" / "no_run_json_killed", task="rope", optimizer="turbo", seed=5, trials=5, best=[1.0] * 2,
-             run_json=False)
+    make_run(
+        root / "rope" / "no_run_json_killed",
+        task="rope",
+        optimizer="turbo",
+        seed=5,
+        trials=5,
+        best=[1.0] * 2,
+        run_json=False,
+    )
     # second task, folders without run.json: the names summary.json holds, as they are
-    make_run(root / "rope" / "no_run_json", task="rope", optimizer="turbo", objective="trajectory", trials=5,
-             best=[0.0, 0.1, 0.1, 0.3, 0.3], run_json=False)
-    make_run(root / "rope" / "no_run_json_custom", task="rope", optimizer="custom", trials=5, best=[0.5] * 5,
-             run_json=False, targets={"custom": "mylab.optim.FancyOptimizer"})
+    make_run(
+        root / "rope" / "no_run_json",
+        task="rope",
+        optimizer="turbo",
+        objective="trajectory",
+        trials=5,
+        best=[0.0, 0.1, 0.1, 0.3, 0.3],
+        run_json=False,
+    )
+    make_run(
+        root / "rope" / "no_run_json_custom",
+        task="rope",
+        optimizer="custom",
+        trials=5,
+        best=[0.5] * 5,
+        run_json=False,
+        targets={"custom": "mylab.optim.FancyOptimizer"},
+    )
     stale = root / "report" / "old"  # an earlier report folder is never read as runs
     stale.mkdir(parents=True)
     (stale / "trials.csv").write_text("trial,best_score,seconds\n1,1.0,1.0\n")
@@ -112,10 +185,19 @@ def test_find_runs_reads_status_names_and_trials(runs_dir):
     assert runs["short"].status == "incomplete" and "11 of 12" in runs["short"].error
     killed = runs["no_run_json_killed"]  # no summary.json either: the class names config.yaml's _target_ entries name
     assert (killed.status, killed.task, killed.optimizer, killed.objective) == (
-        "incomplete", "RopeTask", "TuRBO", "KeypointObjective")
+        "incomplete",
+        "RopeTask",
+        "TuRBO",
+        "KeypointObjective",
+    )
     plain = runs["no_run_json"]
     assert (plain.status, plain.task, plain.optimizer, plain.objective, plain.seed) == (
-        "complete", "rope", "TuRBO", "TrajectoryObjective", 0)
+        "complete",
+        "rope",
+        "TuRBO",
+        "TrajectoryObjective",
+        0,
+    )
     assert runs["no_run_json_custom"].optimizer == "FancyOptimizer"
     np.testing.assert_allclose(runs["1_wiping_viptl_seed1"].best_so_far, a_curve(1), atol=1e-6)
     assert runs["b0"].config["optimizer.beta"] == 0.1 and runs["b0"].config["paths.cache_dir"] == "/cache/b0"
@@ -124,8 +206,12 @@ def test_find_runs_reads_status_names_and_trials(runs_dir):
 def test_summary_means_over_complete_runs_only(runs_dir):
     summary = summarise(find_runs(runs_dir, exclude=runs_dir / "report"), runs_dir)
     groups = {(g.task, g.optimizer, g.objective): g for g in summary.groups}
-    assert list(groups) == [("rope", "FancyOptimizer", "KeypointObjective"), ("rope", "TuRBO", "TrajectoryObjective"),
-                            ("wiping", "bo", "keypoint"), ("wiping", "viptl", "keypoint")]
+    assert list(groups) == [
+        ("rope", "FancyOptimizer", "KeypointObjective"),
+        ("rope", "TuRBO", "TrajectoryObjective"),
+        ("wiping", "bo", "keypoint"),
+        ("wiping", "viptl", "keypoint"),
+    ]
     a = groups["wiping", "viptl", "keypoint"]
     assert a.seeds == [0, 1, 2]  # the failed (7), running (8) and short (9) runs are not averaged
     at10 = np.array([0.5, 0.6, 0.7])  # 0.05 * 10 + 0.1 * seed
@@ -151,8 +237,19 @@ def test_warnings_name_duplicate_seeds_and_config_differences(runs_dir):
 def test_config_warning_names_at_most_five_keys():
     def result(seed: int, offset: float) -> RunResult:
         config = {"seed": seed, "paths.cache_dir": str(seed), **{f"optimizer.k{i}": i + offset for i in range(7)}}
-        return RunResult(path=Path(f"r{seed}"), task="t", optimizer="o", objective="j", seed=seed, status="complete",
-                         trials_planned=2, trials_done=2, best_so_far=np.zeros(2), seconds=np.ones(2), config=config)
+        return RunResult(
+            path=Path(f"r{seed}"),
+            task="t",
+            optimizer="o",
+            objective="j",
+            seed=seed,
+            status="complete",
+            trials_planned=2,
+            trials_done=2,
+            best_so_far=np.zeros(2),
+            seconds=np.ones(2),
+            config=config,
+        )
 
     (warning,) = summarise([result(0, 0.0), result(1, 0.5)]).warnings
     assert "differ in optimizer.k0, optimizer.k1, optimizer.k2, optimizer.k3, optimizer.k4 and 2 more" in warning
@@ -164,7 +261,10 @@ def test_markdown_lists_the_table_warnings_and_runs_not_included(report):
     text = written["markdown"].read_text()
     assert written["markdown"] == out / "report.md"
     assert "| wiping | viptl | keypoint | 3 (0, 1, 2) | 0.600 ± 0.082 | — | — | 0.700 ± 0.082 | — | 2.00 |" in text
-    assert "| wiping | bo | keypoint | 3 (0, 1, 1) | 0.500 ± 0.294 | 0.300 ± 0.100 | — | 0.500 ± 0.294 | — | 0.50 |" in text
+    assert (
+        "| wiping | bo | keypoint | 3 (0, 1, 1) | 0.500 ± 0.294 | 0.300 ± 0.100 | — | 0.500 ± 0.294 | — | 0.50 |"
+        in text
+    )
     assert "| rope | TuRBO | TrajectoryObjective | 1 (0) | — | — | — | 0.300 ± 0.000 |" in text
     excluded = text.split("## Runs not included", 1)[1]
     assert "| failed | wiping | viptl | keypoint | 7 | failed | 4 / 12 | ValueError: trials went wrong |" in excluded
@@ -217,8 +317,13 @@ def test_python_m_viptl_report_writes_next_to_the_runs(tmp_path):
     for seed in (0, 1):
         make_run(tmp_path / "runs" / f"seed{seed}", seed=seed, best=a_curve(seed))
     for _ in range(2):  # the second time, the report folder from the first is already there
-        result = subprocess.run([sys.executable, "-m", "viptl.cli.report", str(tmp_path / "runs")],
-                                cwd=ROOT, capture_output=True, text=True, timeout=60)
+        result = subprocess.run(
+            [sys.executable, "-m", "viptl.cli.report", str(tmp_path / "runs")],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert result.returncode == 0, result.stderr
         assert "| wiping | viptl | keypoint | 2 (0, 1) | 0.550 ± 0.050 |" in result.stdout
     report = tmp_path / "runs" / "report"
@@ -273,18 +378,40 @@ def test_success_rate_of_the_kept_execution_and_absent_scores(tmp_path):
 
 
 def test_interrupted_runs_and_failed_trials_are_named_with_what_to_do(tmp_path):
-    make_run(tmp_path / "stopped", seed=1, best=[0.5] * 3, status="interrupted", error="KeyboardInterrupt: received SIGTERM")
+    make_run(
+        tmp_path / "stopped", seed=1, best=[0.5] * 3, status="interrupted", error="KeyboardInterrupt: received SIGTERM"
+    )
     folder = make_run(tmp_path / "ok", seed=2, trials=3, best=[0.5] * 3)
     run = RunFolder.reopen(folder, n_params=3)
     rows = (folder / "trials.csv").read_text().splitlines()
     (folder / "trials.csv").write_text("\n".join(rows[:-1]) + "\n")  # the last trial again, as a failure
-    run.append(TrialRecord(trial=3, params=np.zeros(3), objective=None, score=None, distance=None, best_trial=2,
-                           best_objective=-1.0, best_score=0.5, seconds=1.0, propose_seconds=0.01, stable=False,
-                           status="error", told=-1.0, error="ConnectionError: arm not responding"))
+    run.append(
+        TrialRecord(
+            trial=3,
+            params=np.zeros(3),
+            objective=None,
+            score=None,
+            distance=None,
+            best_trial=2,
+            best_objective=-1.0,
+            best_score=0.5,
+            seconds=1.0,
+            propose_seconds=0.01,
+            stable=False,
+            status="error",
+            told=-1.0,
+            error="ConnectionError: arm not responding",
+        )
+    )
     summary = summarise(find_runs(tmp_path), root=tmp_path)
     (stopped,) = summary.excluded
-    assert stopped.status == "interrupted" and stopped.error == f"KeyboardInterrupt: received SIGTERM; continue it with resume={tmp_path / 'stopped'}"
-    assert summary.warnings == ["wiping/viptl/keypoint: ok has 1 failed trial(s) of 3 (see the status and error columns of its trials.csv)"]
+    assert (
+        stopped.status == "interrupted"
+        and stopped.error == f"KeyboardInterrupt: received SIGTERM; continue it with resume={tmp_path / 'stopped'}"
+    )
+    assert summary.warnings == [
+        "wiping/viptl/keypoint: ok has 1 failed trial(s) of 3 (see the status and error columns of its trials.csv)"
+    ]
 
 
 def test_a_method_on_twice_the_play_is_its_own_group_however_it_was_chosen(tmp_path):
@@ -292,7 +419,9 @@ def test_a_method_on_twice_the_play_is_its_own_group_however_it_was_chosen(tmp_p
     targets = {"direct": "viptl.methods.direct.DirectImitation", "direct_2x": "viptl.methods.direct.DirectImitation"}
     make_run(tmp_path / "d1", optimizer="direct", best=[0.2] * 12, targets=targets)
     for name, option in (("d2_override", "direct"), ("d2_option", "direct_2x")):
-        folder = make_run(tmp_path / name, optimizer=option, seed=int(name == "d2_option"), best=[0.6] * 12, targets=targets)
+        folder = make_run(
+            tmp_path / name, optimizer=option, seed=int(name == "d2_option"), best=[0.6] * 12, targets=targets
+        )
         cfg = OmegaConf.load(folder / "config.yaml")
         cfg.optimizer.data_scale = 2
         OmegaConf.save(cfg, folder / "config.yaml")

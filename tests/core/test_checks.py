@@ -31,6 +31,12 @@ def test_real_and_positive():
         positive("x", 0.0)
     with pytest.raises(ValueError, match="x must be >= 1, got 0.5"):
         real("x", 0.5, 1.0)
-    for bad, message in ((math.nan, "finite"), (math.inf, "finite"), (True, "a number"), ("abc", "a number"), (None, "a number")):
+    for bad, message in (
+        (math.nan, "finite"),
+        (math.inf, "finite"),
+        (True, "a number"),
+        ("abc", "a number"),
+        (None, "a number"),
+    ):
         with pytest.raises(ValueError, match=f"x must be {message}"):
             real("x", bad)

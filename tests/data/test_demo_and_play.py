@@ -5,9 +5,9 @@ import pytest
 from hydra.utils import instantiate
 
 from tests.conftest import compose_config
+from viptl.artifacts.chain import Artifacts
 from viptl.data.demo import DemoSource
 from viptl.data.play import PlayData, RandomPlay
-from viptl.artifacts.chain import Artifacts
 from viptl.data.video import write_video
 from viptl.tasks.wiping import WipingTask
 
@@ -22,7 +22,9 @@ def test_human_trajectory_varies_speed_phase_and_jitter():
     assert traj.duration == pytest.approx(3 / speed, abs=0.01)
     # It is the exemplary motion at the demonstrator's speed, started somewhere in the first
     # quarter of the cycle, plus millimetres of jitter.
-    diffs = [np.abs(traj.positions - task.exemplary_motion(speed * traj.times + p)).max() for p in np.linspace(0, 0.25, 251)]
+    diffs = [
+        np.abs(traj.positions - task.exemplary_motion(speed * traj.times + p)).max() for p in np.linspace(0, 0.25, 251)
+    ]
     assert 1e-3 < min(diffs) < 4 * src.jitter_m
     other, _, speed2, _ = DemoSource(n_periods=3, seed=2).human_trajectory(task, np.random.default_rng(2))
     assert speed2 != speed
@@ -57,7 +59,9 @@ def test_demo_from_a_video_file(tmp_path):
     assert from_file.source == str(path) and from_file.true_periods is None
     assert from_file.video.frames.shape[1:] == (32, 32, 3)
     with pytest.raises(FileNotFoundError, match="demo.path"):
-        Artifacts.from_config(compose_config([*SMALL, f"demo.path={tmp_path}/missing.mp4"], cache_dir=tmp_path), task).demo()
+        Artifacts.from_config(
+            compose_config([*SMALL, f"demo.path={tmp_path}/missing.mp4"], cache_dir=tmp_path), task
+        ).demo()
 
 
 def test_play_trajectory_is_smooth_bounded_and_sweeps():

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from viptl.data.video import read_video, write_video
 from viptl.core.types import Video
+from viptl.data.video import read_video, write_video
 
 
 def _moving_square(n=12, size=40):

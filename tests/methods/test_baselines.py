@@ -29,18 +29,26 @@ def test_the_baselines_run_on_every_task_and_write_the_same_run_folder(method, t
     rows = read_trials(tmp_path / "trials.csv")
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert len(rows) == 3 and all(r["status"] == "ok" for r in rows)
-    assert all(0 <= r["score"] <= 1 and np.isfinite(r["effect"]) for r in rows)  # scored and effect measured like every method
+    assert all(
+        0 <= r["score"] <= 1 and np.isfinite(r["effect"]) for r in rows
+    )  # scored and effect measured like every method
     assert summary["best_score"] is not None and summary["best_success"] in (True, False)
     params = [[v for k, v in r.items() if k.startswith("w")] for r in rows]
     if method.startswith("direct"):
-        assert summary["optimizer"] == "DirectImitation" and summary["optimizer_state"]["data_scale"] == (2 if method == "direct_2x" else 1)
+        assert summary["optimizer"] == "DirectImitation" and summary["optimizer_state"]["data_scale"] == (
+            2 if method == "direct_2x" else 1
+        )
         assert len(params[0]) == 3 * (5 if task == "stirring" else 7)  # L waypoints of the task
         assert all(p == params[0] for p in params)  # a fixed network: the same skill at every trial
         assert (tmp_path / "best_policy.npz").exists()
         frames = summary["optimizer_state"]["play_frames"]
         assert frames == (2 if method == "direct_2x" else 1) * 21  # 2 s of play at 10 fps (+1), once or twice
     else:
-        assert summary["optimizer"] == "MBILController" and params == [[], [], []]  # closed loop: no searched parameters
+        assert summary["optimizer"] == "MBILController" and params == [
+            [],
+            [],
+            [],
+        ]  # closed loop: no searched parameters
         assert [p.name for p in sorted((tmp_path / "episodes").iterdir())] == [f"trial_000{k}.npz" for k in (1, 2, 3)]
         assert len(summary["optimizer_state"]["trial_error"]) == 3
         assert not (tmp_path / "best_policy.npz").exists()
@@ -65,7 +73,10 @@ def test_the_twentybn_objective_runs_with_a_saved_model(tmp_path, one_torch_thre
     from tests.objectives.test_twentybn import save_tiny_model
 
     model = save_tiny_model(tmp_path / "videomae")
-    run(compose_config([*tiny("random"), "objective=twentybn", f"objective.model_dir={model}", "trials=2"]), output_dir=tmp_path / "run")
+    run(
+        compose_config([*tiny("random"), "objective=twentybn", f"objective.model_dir={model}", "trials=2"]),
+        output_dir=tmp_path / "run",
+    )
     rows = read_trials(tmp_path / "run" / "trials.csv")
     assert len(rows) == 2 and all(-1 <= r["objective"] <= 1 and r["status"] == "ok" for r in rows)
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["objective"] == "VideoClassifierObjective"

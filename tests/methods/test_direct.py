@@ -15,11 +15,14 @@ from viptl.perception.regressor import KeypointRegressor
 def camera(ee: np.ndarray) -> np.ndarray:
     """(N, 3) metres -> (N, 3, 2) keypoints: a smooth, invertible, non-linear 'view' of the end effector (z included)."""
     u = (ee - LOW) / (HIGH - LOW)  # [0, 1]^3
-    return np.stack([
-        np.stack([u[:, 0], u[:, 1]], axis=1),
-        np.stack([0.5 * u[:, 0] + 0.4 * u[:, 2] ** 2, u[:, 1]], axis=1),
-        np.stack([np.sin(1.2 * u[:, 0]) * 0.8, 0.3 + 0.6 * u[:, 2]], axis=1),
-    ], axis=1)
+    return np.stack(
+        [
+            np.stack([u[:, 0], u[:, 1]], axis=1),
+            np.stack([0.5 * u[:, 0] + 0.4 * u[:, 2] ** 2, u[:, 1]], axis=1),
+            np.stack([np.sin(1.2 * u[:, 0]) * 0.8, 0.3 + 0.6 * u[:, 2]], axis=1),
+        ],
+        axis=1,
+    )
 
 
 def play(n_frames: int = 3000, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -105,7 +108,9 @@ def test_the_predicted_waypoints_are_the_demonstrated_positions_at_the_waypoint_
     assert report["validation_rmse_m"] < 0.006
 
 
-def _eased_demo(period: float, n_periods: int, drift: np.ndarray, noise: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def _eased_demo(
+    period: float, n_periods: int, drift: np.ndarray, noise: float, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """(F, 3) hand positions of a demo at ``period`` frames a period: the loop drifting by ``drift`` per
     period, grown from its centre over the first period by the quintic ease (a demonstrator starting
     from rest), plus N(0, noise^2) per coordinate and frame; and (F,) every frame's phase."""
@@ -129,9 +134,14 @@ def test_fitted_over_every_cycle_the_skill_is_the_demonstrated_motion_at_the_fir
     clip = slice(start, start + int(round(period)))
 
     def data(onset):
-        return WarmStartData(ee_positions=ee, episode=episode, play_keypoints=kp, clip_keypoints=camera(hand[clip]),
-                             closing_keypoints=camera(hand[clip.stop:clip.stop + 1])[0],
-                             demo_cycles=DemoCycles(camera(hand), period_frames=period, onset=onset))
+        return WarmStartData(
+            ee_positions=ee,
+            episode=episode,
+            play_keypoints=kp,
+            clip_keypoints=camera(hand[clip]),
+            closing_keypoints=camera(hand[clip.stop : clip.stop + 1])[0],
+            demo_cycles=DemoCycles(camera(hand), period_frames=period, onset=onset),
+        )
 
     fitted = DirectImitation(_bounds(), seed=0, warm_start=data(1.0), waypoints_from="cycles")
     unaware = DirectImitation(_bounds(), seed=0, warm_start=data(0.0), waypoints_from="cycles")
@@ -144,7 +154,11 @@ def test_fitted_over_every_cycle_the_skill_is_the_demonstrated_motion_at_the_fir
         other_error = np.linalg.norm(other.ask().reshape(7, 3) - expected, axis=1)
         assert other_error.mean() > 2 * error.mean(), (other_error, error)
     report = fitted.describe()
-    assert report["waypoints_from"] == "cycles" and report["fit_frames"] == len(hand) and report["fit_onset_periods"] == 1.0
+    assert (
+        report["waypoints_from"] == "cycles"
+        and report["fit_frames"] == len(hand)
+        and report["fit_onset_periods"] == 1.0
+    )
     assert 0.003 < report["fit_rmse_m"] < 0.012  # the noise (sqrt(3) x 3 mm) and the network's error
     with pytest.raises(ValueError, match="waypoints_from must be one of"):
         DirectImitation(_bounds(), seed=0, warm_start=data(1.0), waypoints_from="cycle")
@@ -159,13 +173,21 @@ def test_demo_cycles_place_every_frame_by_the_period_estimate():
     np.testing.assert_allclose(cycles.phases()[[0, 3, 23, 82]], [-0.15, 0.0, 1.0, 3.95])
     np.testing.assert_array_equal(cycles.repeating_frames(), np.arange(3, 83))
     np.testing.assert_array_equal(DemoCycles(kp, 20.0, 3, stop_frame=60).repeating_frames(), np.arange(3, 60))
-    for bad, match in (({"period_frames": 1.0}, "period_frames"), ({"period_frames": 20.0, "first_frame": 90}, "first_frame"),
-                       ({"period_frames": 20.0, "onset": -0.5}, "onset")):
+    for bad, match in (
+        ({"period_frames": 1.0}, "period_frames"),
+        ({"period_frames": 20.0, "first_frame": 90}, "first_frame"),
+        ({"period_frames": 20.0, "onset": -0.5}, "onset"),
+    ):
         with pytest.raises(ValueError, match=match):
             DemoCycles(kp, **bad)
     with pytest.raises(ValueError, match="demo_cycles.keypoints"):
-        WarmStartData(ee_positions=np.zeros((4, 3)), episode=np.zeros(4, int), play_keypoints=np.zeros((4, 3, 2)),
-                      clip_keypoints=np.zeros((2, 3, 2)), demo_cycles=DemoCycles(np.zeros((40, 2, 2)), 10.0))
+        WarmStartData(
+            ee_positions=np.zeros((4, 3)),
+            episode=np.zeros(4, int),
+            play_keypoints=np.zeros((4, 3, 2)),
+            clip_keypoints=np.zeros((2, 3, 2)),
+            demo_cycles=DemoCycles(np.zeros((40, 2, 2)), 10.0),
+        )
 
 
 def test_the_closing_frame_puts_the_waypoints_at_their_phases_of_the_whole_period():
@@ -178,8 +200,13 @@ def test_the_closing_frame_puts_the_waypoints_at_their_phases_of_the_whole_perio
     ee, kp, episode = play()
     period, loop = 20, _loop
     clip = loop(np.arange(period) / period)
-    closed = WarmStartData(ee_positions=ee, episode=episode, play_keypoints=kp, clip_keypoints=camera(clip),
-                           closing_keypoints=camera(loop(np.array([1.0])))[0])
+    closed = WarmStartData(
+        ee_positions=ee,
+        episode=episode,
+        play_keypoints=kp,
+        clip_keypoints=camera(clip),
+        closing_keypoints=camera(loop(np.array([1.0])))[0],
+    )
     open_ = WarmStartData(ee_positions=ee, episode=episode, play_keypoints=kp, clip_keypoints=camera(clip))
     expected = loop(np.linspace(0.0, 1.0, 7))
     with_closing = DirectImitation(_bounds(), seed=0, warm_start=closed).ask().reshape(7, 3)
@@ -188,8 +215,13 @@ def test_the_closing_frame_puts_the_waypoints_at_their_phases_of_the_whole_perio
     assert np.linalg.norm(without[-1] - expected[-1]) > 0.015
     assert closed.cycle_keypoints.shape == (period + 1, 3, 2) and open_.cycle_keypoints.shape == (period, 3, 2)
     with pytest.raises(ValueError, match="closing_keypoints must be"):
-        WarmStartData(ee_positions=ee, episode=episode, play_keypoints=kp, clip_keypoints=camera(clip),
-                      closing_keypoints=camera(clip[:2]))
+        WarmStartData(
+            ee_positions=ee,
+            episode=episode,
+            play_keypoints=kp,
+            clip_keypoints=camera(clip),
+            closing_keypoints=camera(clip[:2]),
+        )
 
 
 def test_it_does_not_search_the_same_point_is_asked_every_trial():

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from tests.search.helpers import HIGH, LOW, random_walk_play
-from viptl.objectives.keypoint import keypoint_distance, progress_indices
 from viptl.methods.imagined import ImaginedTrajectories, displacement_scale, segment_starts
-from viptl.methods.warm_start import WarmStartData
 from viptl.methods.viptl_paper import ViPTLPaperOptimizer
+from viptl.methods.warm_start import WarmStartData
+from viptl.objectives.keypoint import keypoint_distance, progress_indices
 from viptl.periodicity.base import PeriodEstimate
 from viptl.run.warm_start import play_period_frames
 
@@ -69,7 +69,9 @@ def test_imagine_keeps_the_closest_and_turns_them_into_waypoints():
     result = imagined.imagine(data, n_waypoints=5, low=LOW, high=HIGH, seed=3)
     # The same draws, scored independently: the result holds the 7 smallest distances, ascending.
     segments, *_ = imagined.stitch(data.ee_positions, data.episode, np.random.default_rng(3))
-    every = np.array([keypoint_distance(data.clip_keypoints, data.play_keypoints[f], 10) for f in imagined.frame_indices(segments)])
+    every = np.array(
+        [keypoint_distance(data.clip_keypoints, data.play_keypoints[f], 10) for f in imagined.frame_indices(segments)]
+    )
     np.testing.assert_allclose(result.distances, np.sort(every)[:7], rtol=1e-12)
     assert result.waypoints.shape == (7, 5, 3) and result.segments.shape == (7, 4)
     # Waypoint i is the end effector at progress (i - 1) / (L - 1) of the imagined trajectory.
@@ -86,12 +88,18 @@ def test_a_play_stretch_that_is_the_demo_is_found():
     planted = WarmStartData(data.ee_positions, data.episode, data.play_keypoints, clip)
     imagined = ImaginedTrajectories(n_segments=4, segment_steps=10, n_imagined=3000, n_top=3, d_seg_fraction=1.0)
     result = imagined.imagine(planted, n_waypoints=7, low=LOW, high=HIGH, seed=0)
-    random_level = np.median(imagined.distances(imagined.frame_indices(
-        imagined.stitch(data.ee_positions, data.episode, np.random.default_rng(9))[0]), planted))
+    random_level = np.median(
+        imagined.distances(
+            imagined.frame_indices(imagined.stitch(data.ee_positions, data.episode, np.random.default_rng(9))[0]),
+            planted,
+        )
+    )
     assert result.distances[0] < 0.25 * random_level
     true_waypoints = data.ee_positions[start + progress_indices(40, 7)]
-    assert np.abs(result.waypoints[0] - true_waypoints).sum(axis=1).mean() < 0.5 * np.abs(
-        data.ee_positions[progress_indices(400, 7)] - true_waypoints).sum(axis=1).mean() + 0.02
+    assert (
+        np.abs(result.waypoints[0] - true_waypoints).sum(axis=1).mean()
+        < 0.5 * np.abs(data.ee_positions[progress_indices(400, 7)] - true_waypoints).sum(axis=1).mean() + 0.02
+    )
 
 
 def test_bad_inputs_are_refused_with_what_to_change():
@@ -99,10 +107,13 @@ def test_bad_inputs_are_refused_with_what_to_change():
     # Episodes of one segment each: no play continues a segment, and nothing else starts within 1 nm.
     short = _play(episode_len=5)
     with pytest.raises(ValueError, match="d_seg_fraction"):
-        ImaginedTrajectories(n_segments=5, segment_steps=5, n_imagined=5, n_top=1, d_seg_fraction=1e-7, max_dead_ends=50).stitch(
-            short.ee_positions, short.episode, np.random.default_rng(0))
+        ImaginedTrajectories(
+            n_segments=5, segment_steps=5, n_imagined=5, n_top=1, d_seg_fraction=1e-7, max_dead_ends=50
+        ).stitch(short.ee_positions, short.episode, np.random.default_rng(0))
     with pytest.raises(ValueError, match="play.duration_s"):
-        ImaginedTrajectories(segment_steps=200).stitch(data.ee_positions[:150], np.zeros(150, int), np.random.default_rng(0))
+        ImaginedTrajectories(segment_steps=200).stitch(
+            data.ee_positions[:150], np.zeros(150, int), np.random.default_rng(0)
+        )
     with pytest.raises(ValueError, match="n_top"):
         ImaginedTrajectories(n_imagined=10, n_top=20)
     with pytest.raises(ValueError, match="segment_steps"):
@@ -112,7 +123,10 @@ def test_bad_inputs_are_refused_with_what_to_change():
 
 
 # ---------------------------------------------------------------------------- time scale
-@pytest.mark.parametrize("period, n_segments, expected", [(20, 10, 3), (40, 10, 5), (25, 10, 4), (24.9, 10, 3), (5, 10, 2), (3, 4, 2), (60, 4, 16)])
+@pytest.mark.parametrize(
+    "period, n_segments, expected",
+    [(20, 10, 3), (40, 10, 5), (25, 10, 4), (24.9, 10, 3), (5, 10, 2), (3, 4, 2), (60, 4, 16)],
+)
 def test_segment_steps_derived_from_the_period(period, n_segments, expected):
     """T_s = max(2, 1 + round half up(P / N)): N (T_s - 1) frame intervals are within N / 2 frames of P."""
     imagined = ImaginedTrajectories(n_segments=n_segments)
@@ -175,8 +189,12 @@ def test_bad_periods_are_refused():
 
 # ---------------------------------------------------------------------------- the optimizer
 BOUNDS = np.stack([np.tile(LOW, 5), np.tile(HIGH, 5)])
-SMALL = dict(n_pool_random=128, n_pool_local=64, n_pool_candidates=64, imagined=ImaginedTrajectories(
-    n_segments=4, segment_steps=5, n_imagined=200, n_top=12))
+SMALL = dict(
+    n_pool_random=128,
+    n_pool_local=64,
+    n_pool_candidates=64,
+    imagined=ImaginedTrajectories(n_segments=4, segment_steps=5, n_imagined=200, n_top=12),
+)
 
 
 def test_the_first_trials_are_the_best_candidates_in_order():
@@ -245,7 +263,9 @@ def test_imagined_videos_are_compared_with_the_whole_period_of_the_clip():
     phase = np.arange(period + 1) / period
     track = np.stack([0.5 + 0.3 * np.cos(2 * np.pi * phase), 0.5 + 0.3 * np.sin(2 * np.pi * phase)], axis=-1)[:, None]
     ee = np.zeros((period + 1, 3))
-    common = dict(ee_positions=ee, episode=np.zeros(period + 1, int), play_keypoints=track, clip_keypoints=track[:period])
+    common = dict(
+        ee_positions=ee, episode=np.zeros(period + 1, int), play_keypoints=track, clip_keypoints=track[:period]
+    )
     closed = WarmStartData(**common, closing_keypoints=track[period])
     unclosed = WarmStartData(**common)
     imagined = ImaginedTrajectories(samples_per_period=6)

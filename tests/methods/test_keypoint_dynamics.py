@@ -99,8 +99,13 @@ def test_concatenate_and_stored_copies():
     ],
 )
 def test_transitions_validation(change, message):
-    fields = {"keypoints": np.zeros((5, 4, 2)), "ee": np.zeros((5, 3)), "actions": np.zeros((5, 3)),
-              "next_keypoints": np.zeros((5, 4, 2)), **change}
+    fields = {
+        "keypoints": np.zeros((5, 4, 2)),
+        "ee": np.zeros((5, 3)),
+        "actions": np.zeros((5, 3)),
+        "next_keypoints": np.zeros((5, 4, 2)),
+        **change,
+    }
     with pytest.raises(ValueError, match=message):
         Transitions(**fields)
 
@@ -168,7 +173,9 @@ def test_hand_set_network_predicts_its_linear_map():
     b = (m_true @ mu_a - mu_y) / sd_y
     kp = np.full((K, 2), 0.5)
     actions = np.array([[0.0, 0, 0], [0.01, 0, 0], [0, -0.02, 0.005]])
-    before = model.predict(kp, np.zeros(3), actions)  # (builds the folded-weights cache, which the edit must invalidate)
+    before = model.predict(
+        kp, np.zeros(3), actions
+    )  # (builds the folded-weights cache, which the edit must invalidate)
     first, last = model.net[0], model.net[2]
     with torch.no_grad():
         first.weight.zero_()
@@ -238,11 +245,13 @@ def test_save_load_round_trip_predicts_and_trains_on_identically(tmp_path):
     model.save(tmp_path / "dynamics.pt")
     assert torch.load(tmp_path / "dynamics.pt", weights_only=True)["settings"]["layers"] == 3
     loaded = KeypointDynamics.load(tmp_path / "dynamics.pt")
-    np.testing.assert_array_equal(loaded.predict(new.keypoints, new.ee, new.actions),
-                                  model.predict(new.keypoints, new.ee, new.actions))
+    np.testing.assert_array_equal(
+        loaded.predict(new.keypoints, new.ee, new.actions), model.predict(new.keypoints, new.ee, new.actions)
+    )
     assert loaded.update(data, new, 20) == model.update(data, new, 20)  # same Adam state and minibatch draws
-    np.testing.assert_array_equal(loaded.predict(new.keypoints, new.ee, new.actions),
-                                  model.predict(new.keypoints, new.ee, new.actions))
+    np.testing.assert_array_equal(
+        loaded.predict(new.keypoints, new.ee, new.actions), model.predict(new.keypoints, new.ee, new.actions)
+    )
     with pytest.raises(FileNotFoundError):
         KeypointDynamics.load(tmp_path / "missing.pt")
     (tmp_path / "junk.pt").write_bytes(b"not a model")

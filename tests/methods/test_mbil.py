@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from viptl.backends.base import Backend, Observation
+from viptl.core.types import Rollout
 from viptl.methods.mbil import MBILController
 from viptl.methods.warm_start import WarmStartData
 from viptl.policy.limits import MotionLimits
-from viptl.core.types import Rollout
 
 LOW, HIGH = np.array([-0.2, -0.2, 0.4]), np.array([0.2, 0.2, 0.5])
 
@@ -57,9 +57,14 @@ class KinematicArm(Backend):
 
     def end_episode(self):
         n = len(self.log["frames"])
-        return Rollout(ee_positions=np.array(self.log["ee"]), dt=self.control_dt, frames=np.zeros((n, 4, 4, 3), np.uint8),
-                       agent_masks=np.zeros((n, 4, 4), bool), frame_times=np.arange(n) / self.fps,
-                       reference=np.array(self.log["targets"]))
+        return Rollout(
+            ee_positions=np.array(self.log["ee"]),
+            dt=self.control_dt,
+            frames=np.zeros((n, 4, 4, 3), np.uint8),
+            agent_masks=np.zeros((n, 4, 4), bool),
+            frame_times=np.arange(n) / self.fps,
+            reference=np.array(self.log["targets"]),
+        )
 
 
 def random_walk_play(n_frames=4000, seed=0) -> WarmStartData:
@@ -85,8 +90,15 @@ def controller(seed=0, **kwargs) -> MBILController:
     motion = demo_motion()
     settings = dict(n_candidates=2000, fit_steps=1500, update_steps=100)
     settings.update(kwargs)
-    return MBILController(seed=seed, warm_start=random_walk_play(), keypoints=Camera(), duration_s=4.0,
-                          limits=MotionLimits(0.5, LOW, HIGH), demo_keypoints=view(motion), **settings)
+    return MBILController(
+        seed=seed,
+        warm_start=random_walk_play(),
+        keypoints=Camera(),
+        duration_s=4.0,
+        limits=MotionLimits(0.5, LOW, HIGH),
+        demo_keypoints=view(motion),
+        **settings,
+    )
 
 
 def test_the_closed_loop_follows_the_demonstrated_keypoints():
@@ -133,8 +145,14 @@ def test_missing_inputs_and_a_backend_without_frames_are_refused():
     with pytest.raises(ValueError, match="needs the robot play"):
         MBILController(seed=0)
     with pytest.raises(ValueError, match="data_scale"):
-        MBILController(seed=0, warm_start=random_walk_play(400), keypoints=Camera(), duration_s=1.0,
-                       limits=MotionLimits(0.5, LOW, HIGH), data_scale=0)
+        MBILController(
+            seed=0,
+            warm_start=random_walk_play(400),
+            keypoints=Camera(),
+            duration_s=1.0,
+            limits=MotionLimits(0.5, LOW, HIGH),
+            data_scale=0,
+        )
 
     class Blind(KinematicArm):
         def _observe(self, k):

@@ -6,12 +6,19 @@ import numpy as np
 import pytest
 import torch
 
-from tests.search.helpers import HIGH, LOW, assert_deterministic_by_seed, random_walk_play, run_optimizer, seeded_problem
-from viptl.search.random_search import RandomSearch
+from tests.search.helpers import (
+    HIGH,
+    LOW,
+    assert_deterministic_by_seed,
+    random_walk_play,
+    run_optimizer,
+    seeded_problem,
+)
 from viptl.methods.imagined import ImaginedTrajectories
-from viptl.search.seeded_turbo import SeededTuRBO
 from viptl.methods.viptl import ViPTLOptimizer
 from viptl.methods.viptl_paper import ViPTLPaperOptimizer
+from viptl.search.random_search import RandomSearch
+from viptl.search.seeded_turbo import SeededTuRBO
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -61,9 +68,10 @@ def _collapse(opt: SeededTuRBO) -> list[np.ndarray]:
 def test_restarts_go_to_the_next_best_distinct_seed():
     # Seed 0 lies next to seed 1 (not distinct from it); 2 is far; 3 is far but unevaluated.
     seeds = np.array([[0.5, 0.5, 0.55], [0.5, 0.5, 0.5], [0.9, 0.1, 0.9], [0.1, 0.9, 0.1]])
-    opt = SeededTuRBO(UNIT, seed=1, seeds=seeds, n_warm=3, length_init=0.4, length_min=0.2, failure_tolerance=1,
-                      n_candidates=64)
-    for k, y in enumerate([1.0, 3.0, 0.5]):
+    opt = SeededTuRBO(
+        UNIT, seed=1, seeds=seeds, n_warm=3, length_init=0.4, length_min=0.2, failure_tolerance=1, n_candidates=64
+    )
+    for y in [1.0, 3.0, 0.5]:
         opt.tell(opt.ask(), y)
     assert opt.restart_order() == [1, 0, 2, 3]  # evaluated by value, then the rest by rank
     # 0.4 -> 0.2 -> 0.1 < length_min after two failures: restart. Seed 1 is the finished region, seed 0
@@ -124,13 +132,31 @@ def test_seeded_turbo_argument_validation(kwargs, match):
 
 # ----------------------------------------------------------------------------- the viptl options
 def _viptl(seed: int) -> ViPTLOptimizer:
-    return ViPTLOptimizer(WAYPOINT_BOUNDS, seed=seed, warm_start=random_walk_play(), imagined=SMALL_IMAGINED, n_warm=4,
-                          n_candidates=128, n_pool_candidates=32, regressor_steps=200, regressed_phases=[])
+    return ViPTLOptimizer(
+        WAYPOINT_BOUNDS,
+        seed=seed,
+        warm_start=random_walk_play(),
+        imagined=SMALL_IMAGINED,
+        n_warm=4,
+        n_candidates=128,
+        n_pool_candidates=32,
+        regressor_steps=200,
+        regressed_phases=[],
+    )
 
 
 def _paper(seed: int) -> ViPTLPaperOptimizer:
-    return ViPTLPaperOptimizer(WAYPOINT_BOUNDS, seed=seed, warm_start=random_walk_play(), imagined=SMALL_IMAGINED, n_warm=4,
-                               n_initial=4, n_pool_random=128, n_pool_local=64, n_pool_candidates=64)
+    return ViPTLPaperOptimizer(
+        WAYPOINT_BOUNDS,
+        seed=seed,
+        warm_start=random_walk_play(),
+        imagined=SMALL_IMAGINED,
+        n_warm=4,
+        n_initial=4,
+        n_pool_random=128,
+        n_pool_local=64,
+        n_pool_candidates=64,
+    )
 
 
 @pytest.mark.parametrize("make", [_viptl, _paper], ids=["viptl", "viptl_paper"])
@@ -163,8 +189,16 @@ def test_the_first_warm_trial_is_the_regressed_skill(tmp_path):
     from viptl.methods.direct import DirectImitation
 
     data = random_walk_play()
-    opt = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=4,
-                         n_candidates=128, regressor_steps=200, regressed_phases=[])
+    opt = ViPTLOptimizer(
+        WAYPOINT_BOUNDS,
+        seed=0,
+        warm_start=data,
+        imagined=SMALL_IMAGINED,
+        n_warm=4,
+        n_candidates=128,
+        regressor_steps=200,
+        regressed_phases=[],
+    )
     direct = DirectImitation(WAYPOINT_BOUNDS, seed=0, warm_start=data, steps=200, waypoints_from="cycles")
     first = opt.ask()
     np.testing.assert_allclose(first, direct.ask())
@@ -176,8 +210,15 @@ def test_the_first_warm_trial_is_the_regressed_skill(tmp_path):
     (path,) = opt.save_artifacts(tmp_path)
     with np.load(path) as saved:
         assert int(saved["n_warm"]) == 3  # imagined candidates among the warm trials
-    without = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=4,
-                             n_candidates=128, regressed_seed=False)
+    without = ViPTLOptimizer(
+        WAYPOINT_BOUNDS,
+        seed=0,
+        warm_start=data,
+        imagined=SMALL_IMAGINED,
+        n_warm=4,
+        n_candidates=128,
+        regressed_seed=False,
+    )
     np.testing.assert_allclose(without.ask(), opt.candidates.waypoints[0].reshape(-1))
     with pytest.raises(ValueError, match="regressed_seed=true needs the robot play"):
         ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=opt.candidates, n_warm=4)
@@ -190,27 +231,49 @@ def test_the_regressed_skill_is_tried_at_shifted_phases_next():
     from viptl.policy.waypoints import periodic_curve
 
     data = random_walk_play()
-    opt = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=4,
-                         n_candidates=128, regressor_steps=200, regressed_phases=[0.1, -0.2])
+    opt = ViPTLOptimizer(
+        WAYPOINT_BOUNDS,
+        seed=0,
+        warm_start=data,
+        imagined=SMALL_IMAGINED,
+        n_warm=4,
+        n_candidates=128,
+        regressor_steps=200,
+        regressed_phases=[0.1, -0.2],
+    )
     asked = [opt.ask() for _ in range(4)]
     for x in asked:
         opt.tell(x, -1.0)
     regressed = asked[0].reshape(5, 3)
     # The motion through the regressed waypoints, densely: drift-free loop + drift, one sample per 1/400 period.
     loop, shift = periodic_curve(regressed, 400)
+
     def motion(phase):
         return loop[int(round(phase * 400)) % 400] + phase * shift
+
     fractions = np.arange(5) / 4
     for x, delta in zip(asked[1:3], (0.1, -0.2)):
-        expected = np.clip(np.stack([motion(f + delta) for f in fractions]), WAYPOINT_BOUNDS[0, :3], WAYPOINT_BOUNDS[1, :3])
+        expected = np.clip(
+            np.stack([motion(f + delta) for f in fractions]), WAYPOINT_BOUNDS[0, :3], WAYPOINT_BOUNDS[1, :3]
+        )
         np.testing.assert_allclose(x.reshape(5, 3), expected, atol=1e-9)
     np.testing.assert_allclose(asked[3], opt.candidates.waypoints[0].reshape(-1))
     assert opt.describe()["regressed_seed"]["phases"] == [0.1, -0.2]
-    short = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=2,
-                           n_candidates=128, regressor_steps=200, regressed_phases=[0.1, -0.2])
+    short = ViPTLOptimizer(
+        WAYPOINT_BOUNDS,
+        seed=0,
+        warm_start=data,
+        imagined=SMALL_IMAGINED,
+        n_warm=2,
+        n_candidates=128,
+        regressor_steps=200,
+        regressed_phases=[0.1, -0.2],
+    )
     assert short.describe()["regressed_seed"]["phases"] == [0.1]
     with pytest.raises(ValueError, match="regressed_phases"):
-        ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=4, regressed_phases=[0.5])
+        ViPTLOptimizer(
+            WAYPOINT_BOUNDS, seed=0, warm_start=data, imagined=SMALL_IMAGINED, n_warm=4, regressed_phases=[0.5]
+        )
 
 
 def test_viptl_needs_its_warm_start():
@@ -245,16 +308,19 @@ def test_viptl_beats_random_search_and_its_warm_start_on_a_seeded_problem():
     best, random_best = [], []
     for seed in BENCH_SEEDS:
         f, candidates, bounds = seeded_problem(seed)
-        opt = ViPTLOptimizer(bounds, seed=seed, warm_start=candidates, n_candidates=1000, refit_every=10,
-                             regressed_seed=False)
+        opt = ViPTLOptimizer(
+            bounds, seed=seed, warm_start=candidates, n_candidates=1000, refit_every=10, regressed_seed=False
+        )
         run_optimizer(opt, f, BENCH_TRIALS)
         rs = RandomSearch(bounds, seed=seed)
         run_optimizer(rs, f, BENCH_TRIALS)
         best.append(opt.best[1])
         random_best.append(rs.best[1])
     warm = [_warm_best(s) for s in BENCH_SEEDS]
-    print(f"\nbest after {BENCH_TRIALS} trials: viptl {np.round(best, 4)}, best warm candidate {np.round(warm, 4)}, "
-          f"random {np.round(random_best, 4)}")
+    print(
+        f"\nbest after {BENCH_TRIALS} trials: viptl {np.round(best, 4)}, best warm candidate {np.round(warm, 4)}, "
+        f"random {np.round(random_best, 4)}"
+    )
     assert np.all(np.array(best) > 0.2 * np.array(random_best))  # regret 5x below random search's, every seed
     assert np.all(np.array(best) > np.array(warm))  # the search goes on after its warm start
 
@@ -264,8 +330,14 @@ def test_the_search_points_are_the_candidates_waypoints_flattened():
 
     rng = np.random.default_rng(0)
     ready = ImaginedCandidates(
-        waypoints=rng.uniform(LOW, HIGH, (12, 3, 3)), distances=np.arange(12.0), segments=np.zeros((12, 2), int),
-        displacement=0.01, d_seg=0.002, n_imagined=50, n_dead_ends=0, segment_steps=3,
+        waypoints=rng.uniform(LOW, HIGH, (12, 3, 3)),
+        distances=np.arange(12.0),
+        segments=np.zeros((12, 2), int),
+        displacement=0.01,
+        d_seg=0.002,
+        n_imagined=50,
+        n_dead_ends=0,
+        segment_steps=3,
     )
     bounds = np.stack([np.tile(LOW, 3), np.tile(HIGH, 3)])
     assert imagine_for_bounds(bounds, ready, ImaginedTrajectories(), 0, "viptl") is ready
@@ -279,8 +351,18 @@ def test_viptl_freezes_what_its_model_does_not_see_by_default():
     """optimizer=viptl's trust region freezes coordinates of lengthscale > 1 (composite model;
     tests/search/test_composite.py tests the rule); None restores TuRBO's region."""
     assert _viptl(0).freeze_lengthscale == 1.0
-    plain = ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=random_walk_play(), imagined=SMALL_IMAGINED, n_warm=4,
-                           regressor_steps=200, regressed_phases=[], freeze_lengthscale=None)
+    plain = ViPTLOptimizer(
+        WAYPOINT_BOUNDS,
+        seed=0,
+        warm_start=random_walk_play(),
+        imagined=SMALL_IMAGINED,
+        n_warm=4,
+        regressor_steps=200,
+        regressed_phases=[],
+        freeze_lengthscale=None,
+    )
     assert plain.freeze_lengthscale is None
-    with pytest.raises(ValueError, match=r"optimizer.freeze_lengthscale must be > 0, got 0.0"):  # before any warm-start work
+    with pytest.raises(
+        ValueError, match=r"optimizer.freeze_lengthscale must be > 0, got 0.0"
+    ):  # before any warm-start work
         ViPTLOptimizer(WAYPOINT_BOUNDS, seed=0, warm_start=None, freeze_lengthscale=0.0)

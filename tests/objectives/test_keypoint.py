@@ -1,14 +1,13 @@
 """The keypoint objective: progress and period alignment, the L1 keypoint distance, and the objective's value."""
 
-import viptl  # noqa: F401  (sets MUJOCO_GL before anything imports mujoco)
-
 import numpy as np
 import pytest
 
+import viptl  # noqa: F401  (sets MUJOCO_GL before anything imports mujoco)
+from viptl.core.types import Rollout, Video
 from viptl.data.demo import Demo
 from viptl.objectives.keypoint import KeypointObjective, keypoint_distance, progress_indices
 from viptl.tasks.wiping import WipingTask
-from viptl.core.types import Rollout, Video
 
 # ------------------------------------------------------------------------------ progress_indices
 
@@ -168,8 +167,11 @@ def _demo() -> Demo:
 def _rollout(frames: np.ndarray) -> Rollout:
     n = len(frames)
     return Rollout(
-        ee_positions=np.zeros((max(n, 1), 3)), dt=0.2, frames=frames,
-        agent_masks=np.zeros(frames.shape[:3], bool), frame_times=np.arange(n) * 0.2,
+        ee_positions=np.zeros((max(n, 1), 3)),
+        dt=0.2,
+        frames=frames,
+        agent_masks=np.zeros(frames.shape[:3], bool),
+        frame_times=np.arange(n) * 0.2,
     )
 
 
@@ -278,19 +280,29 @@ def test_period_alignment_matches_a_demo_whose_last_frame_falls_short_of_its_las
     # a period, on top of each video's nearest-frame rounding. The circle's points at the compared phases:
     fraction = np.arange(30) / 29
     demo_phase, robot_phase = np.rint(fraction * 143) / 48, np.rint(fraction * 150) / 50
-    point = lambda phase: 0.3 * np.stack([np.cos(2 * np.pi * phase), np.sin(2 * np.pi * phase)], axis=-1)
+
+    def point(phase):
+        return 0.3 * np.stack([np.cos(2 * np.pi * phase), np.sin(2 * np.pi * phase)], axis=-1)
+
     expected = np.abs(point(robot_phase) - point(demo_phase)).sum(axis=-1).mean()
     assert -by_progress(rollout) == pytest.approx(expected, rel=1e-6)
     assert expected > 10 * -by_period(rollout)
-    assert by_period.phases[-1] == pytest.approx(143 / 48) and by_period.robot_sample_times[-1] == pytest.approx(143 / 48)
+    assert by_period.phases[-1] == pytest.approx(143 / 48) and by_period.robot_sample_times[-1] == pytest.approx(
+        143 / 48
+    )
 
 
 def test_an_execution_shorter_than_the_demo_is_compared_as_it_ended_and_bad_times_are_refused():
     task = WipingTask(n_periods=2, period_s=1.0)
     demo_frames, demo_phases = _circling(21, 0.1, 0)  # 2 periods of 10 frames
     robot_frames, robot_phases = _circling(11, 0.1, 1000)  # only the first period
-    objective = KeypointObjective(task, Demo(video=Video(frames=demo_frames, fps=10.0), source="generated"),
-                                  PhaseDetector({**demo_phases, **robot_phases}), period_frames=10.0, alignment="period")
+    objective = KeypointObjective(
+        task,
+        Demo(video=Video(frames=demo_frames, fps=10.0), source="generated"),
+        PhaseDetector({**demo_phases, **robot_phases}),
+        period_frames=10.0,
+        alignment="period",
+    )
     rollout = _rollout(robot_frames)
     rollout.frame_times[:] = np.arange(11) / 10
     samples = objective.robot_samples(objective.detector(robot_frames), rollout.frame_times)
@@ -300,4 +312,9 @@ def test_an_execution_shorter_than_the_demo_is_compared_as_it_ended_and_bad_time
     with pytest.raises(ValueError, match="frame_times must be"):
         objective(rollout)
     with pytest.raises(ValueError, match="alignment must be 'period' or 'progress'"):
-        KeypointObjective(task, Demo(video=Video(frames=demo_frames, fps=10.0), source="generated"), objective.detector, alignment="phase")
+        KeypointObjective(
+            task,
+            Demo(video=Video(frames=demo_frames, fps=10.0), source="generated"),
+            objective.detector,
+            alignment="phase",
+        )

@@ -1,7 +1,5 @@
 """The video-classifier (twentybn) objective: clip sampling, the model folder's checks, the value, the config."""
 
-import viptl  # noqa: F401  (sets MUJOCO_GL before anything imports mujoco)
-
 import json
 import subprocess
 import sys
@@ -9,11 +7,12 @@ import sys
 import numpy as np
 import pytest
 
+import viptl  # noqa: F401  (sets MUJOCO_GL before anything imports mujoco)
 from tests.conftest import ROOT, compose_config
+from viptl.core.types import Rollout, Video
 from viptl.data.demo import Demo
 from viptl.objectives.twentybn import CHECKPOINTS, VideoClassifierObjective, check_model_dir, clip_indices
 from viptl.tasks.wiping import WipingTask
-from viptl.core.types import Rollout, Video
 
 pytest.importorskip("transformers")
 
@@ -43,16 +42,34 @@ def test_clip_indices_repeat_frames_of_a_short_video():
 def _tiny_videomae():
     from transformers import VideoMAEConfig, VideoMAEModel
 
-    config = VideoMAEConfig(image_size=32, patch_size=8, num_channels=3, num_frames=4, tubelet_size=2, hidden_size=32,
-                            num_hidden_layers=1, num_attention_heads=2, intermediate_size=64, use_mean_pooling=True)
+    config = VideoMAEConfig(
+        image_size=32,
+        patch_size=8,
+        num_channels=3,
+        num_frames=4,
+        tubelet_size=2,
+        hidden_size=32,
+        num_hidden_layers=1,
+        num_attention_heads=2,
+        intermediate_size=64,
+        use_mean_pooling=True,
+    )
     return VideoMAEModel(config)
 
 
 def _tiny_timesformer():
     from transformers import TimesformerConfig, TimesformerModel
 
-    config = TimesformerConfig(image_size=32, patch_size=8, num_channels=3, num_frames=4, hidden_size=32,
-                               num_hidden_layers=1, num_attention_heads=2, intermediate_size=64)
+    config = TimesformerConfig(
+        image_size=32,
+        patch_size=8,
+        num_channels=3,
+        num_frames=4,
+        hidden_size=32,
+        num_hidden_layers=1,
+        num_attention_heads=2,
+        intermediate_size=64,
+    )
     return TimesformerModel(config)
 
 
@@ -80,12 +97,19 @@ def _demo(frames: np.ndarray) -> Demo:
 
 def _rollout(frames: np.ndarray) -> Rollout:
     f = len(frames)
-    return Rollout(ee_positions=np.zeros((5, 3)), dt=0.1, frames=frames, agent_masks=np.zeros(frames.shape[:3], dtype=bool),
-                   frame_times=np.arange(f) / 10.0)
+    return Rollout(
+        ee_positions=np.zeros((5, 3)),
+        dt=0.1,
+        frames=frames,
+        agent_masks=np.zeros(frames.shape[:3], dtype=bool),
+        frame_times=np.arange(f) / 10.0,
+    )
 
 
 def _objective(model_dir, frames, **kwargs) -> VideoClassifierObjective:
-    return VideoClassifierObjective(task=WipingTask(), demo=_demo(frames), keypoints=None, n_rep=None, model_dir=str(model_dir), **kwargs)
+    return VideoClassifierObjective(
+        task=WipingTask(), demo=_demo(frames), keypoints=None, n_rep=None, model_dir=str(model_dir), **kwargs
+    )
 
 
 # ------------------------------------------------------------------------------------ the value
@@ -109,15 +133,19 @@ def test_a_classification_checkpoint_loads_into_the_bare_model(tmp_path, one_tor
     import torch
     from transformers import TimesformerForVideoClassification, VideoMAEForVideoClassification
 
-    for build, head_class, prefix in ((_tiny_videomae, VideoMAEForVideoClassification, "videomae"),
-                                      (_tiny_timesformer, TimesformerForVideoClassification, "timesformer")):
+    for build, head_class, prefix in (
+        (_tiny_videomae, VideoMAEForVideoClassification, "videomae"),
+        (_tiny_timesformer, TimesformerForVideoClassification, "timesformer"),
+    ):
         torch.manual_seed(0)
         config = build().config
         config.num_labels = 5
         classifier = head_class(config)
         classifier.save_pretrained(tmp_path / prefix)
         objective = _objective(tmp_path / prefix, _video(0), n_clips=1)
-        assert type(objective.model).__name__ == {"videomae": "VideoMAEModel", "timesformer": "TimesformerModel"}[prefix]
+        assert (
+            type(objective.model).__name__ == {"videomae": "VideoMAEModel", "timesformer": "TimesformerModel"}[prefix]
+        )
         saved, loaded = getattr(classifier, prefix).state_dict(), objective.model.state_dict()
         assert set(saved) == set(loaded) and all(torch.equal(saved[k], loaded[k]) for k in saved)
 
@@ -127,7 +155,9 @@ def test_the_folder_preprocessor_normalisation_is_used(model_dir, tmp_path, one_
 
     folder = tmp_path / "with_preprocessor"
     shutil.copytree(model_dir, folder)
-    (folder / "preprocessor_config.json").write_text(json.dumps({"image_mean": [0.5, 0.5, 0.5], "image_std": [0.5, 0.5, 0.5]}))
+    (folder / "preprocessor_config.json").write_text(
+        json.dumps({"image_mean": [0.5, 0.5, 0.5], "image_std": [0.5, 0.5, 0.5]})
+    )
     objective = _objective(folder, _video(0), n_clips=2)
     np.testing.assert_allclose(objective.mean, 0.5)
     np.testing.assert_allclose(objective.std, 0.5)
@@ -167,7 +197,9 @@ def test_without_transformers_the_check_says_what_to_install(tmp_path, monkeypat
 
     (tmp_path / "config.json").write_text(json.dumps({"model_type": "videomae"}))
     find_spec = importlib.util.find_spec
-    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "transformers" else find_spec(name, *a))
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "transformers" else find_spec(name, *a)
+    )
     with pytest.raises(ImportError, match=r'pip install -e "\.\[twentybn\]"'):
         check_model_dir(tmp_path)
 
@@ -175,7 +207,9 @@ def test_without_transformers_the_check_says_what_to_install(tmp_path, monkeypat
 def test_an_unsupported_model_type_is_refused(tmp_path):
     from transformers import BertConfig, BertModel
 
-    BertModel(BertConfig(hidden_size=8, num_hidden_layers=1, num_attention_heads=2, intermediate_size=16, vocab_size=16)).save_pretrained(tmp_path)
+    BertModel(
+        BertConfig(hidden_size=8, num_hidden_layers=1, num_attention_heads=2, intermediate_size=16, vocab_size=16)
+    ).save_pretrained(tmp_path)
     for build in (lambda: check_model_dir(tmp_path), lambda: _objective(tmp_path, _video(0))):
         with pytest.raises(ValueError, match="'bert'.*'videomae' and 'timesformer'"):
             build()
@@ -183,9 +217,11 @@ def test_an_unsupported_model_type_is_refused(tmp_path):
 
 def test_the_check_does_not_import_transformers(tmp_path):
     (tmp_path / "config.json").write_text(json.dumps({"model_type": "videomae"}))
-    code = ("import sys; from viptl.objectives.twentybn import check_model_dir; "
-            f"check_model_dir({str(tmp_path)!r}); "
-            "print('transformers' in sys.modules)")
+    code = (
+        "import sys; from viptl.objectives.twentybn import check_model_dir; "
+        f"check_model_dir({str(tmp_path)!r}); "
+        "print('transformers' in sys.modules)"
+    )
     result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "False"
@@ -208,10 +244,28 @@ def test_the_option_composes_with_a_model_dir_and_refuses_misspelt_keys():
 
 def test_run_py_without_a_model_dir_refuses_and_says_what_to_fetch(tmp_path):
     """Refused at start-up with the check's message: before the demo is made or anything is written."""
-    overrides = ["task.n_periods=2", "task.period_s=0.5", "backend.image_size=32", "backend.fps=10", "demo.n_periods=2",
-                 "periodicity.min_period_frames=3"]
-    result = subprocess.run([sys.executable, "run.py", "objective=twentybn", *overrides, f"paths.cache_dir={tmp_path / 'cache'}",
-                             f"hydra.run.dir={tmp_path / 'run'}"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    overrides = [
+        "task.n_periods=2",
+        "task.period_s=0.5",
+        "backend.image_size=32",
+        "backend.fps=10",
+        "demo.n_periods=2",
+        "periodicity.min_period_frames=3",
+    ]
+    result = subprocess.run(
+        [
+            sys.executable,
+            "run.py",
+            "objective=twentybn",
+            *overrides,
+            f"paths.cache_dir={tmp_path / 'cache'}",
+            f"hydra.run.dir={tmp_path / 'run'}",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert result.returncode != 0
     output = result.stderr + result.stdout
     assert "objective.model_dir" in output and CHECKPOINTS["videomae"] in output

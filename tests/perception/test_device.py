@@ -1,7 +1,5 @@
 """perception.device: which device the keypoint model trains and infers on, and what it does not change."""
 
-import viptl  # noqa: F401  (sets MUJOCO_GL before anything imports mujoco)
-
 import re
 
 import numpy as np
@@ -9,14 +7,15 @@ import pytest
 import torch
 from hydra.utils import instantiate
 
+import viptl  # noqa: F401  (sets MUJOCO_GL before anything imports mujoco)
 from tests.conftest import TINY_BASE, compose_config
 from viptl.artifacts.chain import Artifacts
+from viptl.core.types import Video
 from viptl.data.play import PlayData
 from viptl.perception.detector import KeypointDetector
 from viptl.perception.device import resolve_device
 from viptl.perception.training import TransporterTraining
 from viptl.perception.transporter import Transporter
-from viptl.core.types import Video
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -43,7 +42,9 @@ def test_auto_follows_what_torch_reports(monkeypatch):
     assert resolve_device("cuda") == torch.device("cuda")
     assert resolve_device("cuda:1") == torch.device("cuda", 1)
     assert resolve_device("cpu") == torch.device("cpu")  # cpu stays cpu even with a GPU
-    with pytest.raises(ValueError, match=r"perception.device=cuda:2 asks for CUDA device 2, but torch reports 2 CUDA device"):
+    with pytest.raises(
+        ValueError, match=r"perception.device=cuda:2 asks for CUDA device 2, but torch reports 2 CUDA device"
+    ):
         resolve_device("cuda:2")
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     assert resolve_device("auto") == torch.device("cpu")
@@ -63,7 +64,9 @@ def test_a_bad_device_is_refused_naming_the_allowed_values(bad):
 @no_cuda_here
 @pytest.mark.parametrize("name", ["cuda", "cuda:0", "cuda:1"])
 def test_cuda_without_cuda_is_refused_at_construction(name):
-    with pytest.raises(ValueError, match=rf"perception.device={name} asks for CUDA, but torch reports no CUDA device") as error:
+    with pytest.raises(
+        ValueError, match=rf"perception.device={name} asks for CUDA, but torch reports no CUDA device"
+    ) as error:
         TransporterTraining(device=name)
     assert "set perception.device=cpu or perception.device=auto" in str(error.value)
 
@@ -162,12 +165,21 @@ def _tiny_play() -> PlayData:
         ay, ax = rng.integers(0, 12, 2)
         frames[i, ay : ay + 3, ax : ax + 3] = (40, 220, 60)
         masks[i, ay : ay + 3, ax : ax + 3] = True
-    return PlayData(video=Video(frames=frames, fps=10.0, agent_masks=masks), embodiment="human", episode=np.repeat([0, 1], n // 2))
+    return PlayData(
+        video=Video(frames=frames, fps=10.0, agent_masks=masks), embodiment="human", episode=np.repeat([0, 1], n // 2)
+    )
 
 
 def _train(device: str):
     training = TransporterTraining(
-        n_keypoints=2, image_size=16, steps=4, batch_size=4, max_offset_s=0.3, embodiments=["human"], seed=0, device=device,
+        n_keypoints=2,
+        image_size=16,
+        steps=4,
+        batch_size=4,
+        max_offset_s=0.3,
+        embodiments=["human"],
+        seed=0,
+        device=device,
     )
     return training.train([_tiny_play()], progress=False)
 

@@ -56,8 +56,8 @@ def test_mask_source_names():
 
 
 def test_training_uses_skin_masks_for_human_play_without_masks():
-    from viptl.data.play import PlayData
     from viptl.core.types import Video
+    from viptl.data.play import PlayData
 
     frames = _frames()
     play = PlayData(video=Video(frames=frames, fps=10.0), embodiment="human", episode=np.zeros(3, dtype=int))

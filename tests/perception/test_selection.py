@@ -10,8 +10,10 @@ def _play(n_episodes=10, frames=60, seed=0):
     """Robot play: smooth random end-effector paths (m) in a 0.3 m box, one path per episode."""
     rng = np.random.default_rng(seed)
     t = np.linspace(0, 1, frames)[:, None]
-    paths = [rng.uniform(-0.15, 0.15, 3) + 0.1 * np.sin(2 * np.pi * (rng.uniform(0.5, 2, 3) * t + rng.uniform(0, 1, 3)))
-             for _ in range(n_episodes)]
+    paths = [
+        rng.uniform(-0.15, 0.15, 3) + 0.1 * np.sin(2 * np.pi * (rng.uniform(0.5, 2, 3) * t + rng.uniform(0, 1, 3)))
+        for _ in range(n_episodes)
+    ]
     return np.concatenate(paths), np.repeat(np.arange(n_episodes), frames)
 
 

@@ -1,17 +1,16 @@
 """Training the keypoint model: frame-pair sampling, mask resizing, validation, a short training, save/load."""
 
-import viptl  # noqa: F401  (sets MUJOCO_GL before anything imports mujoco)
-
 import numpy as np
 import pytest
 import torch
 
+import viptl  # noqa: F401  (sets MUJOCO_GL before anything imports mujoco)
+from viptl.core.types import Video
 from viptl.data.play import PlayData
 from viptl.perception.detector import KeypointDetector
 from viptl.perception.images import resize_frames, resize_masks
 from viptl.perception.training import FramePairSampler, TransporterTraining
 from viptl.perception.transporter import Transporter
-from viptl.core.types import Video
 
 S = 4  # side of the index-encoding frames
 
@@ -224,7 +223,14 @@ def synthetic_play():
 @pytest.fixture(scope="module")
 def trained(synthetic_play):
     training = TransporterTraining(
-        n_keypoints=3, image_size=SIZE, steps=100, batch_size=8, lr=2e-3, max_offset_s=0.5, embodiments=["human"], seed=0,
+        n_keypoints=3,
+        image_size=SIZE,
+        steps=100,
+        batch_size=8,
+        lr=2e-3,
+        max_offset_s=0.5,
+        embodiments=["human"],
+        seed=0,
         threads=1,
     )
     torch.set_num_threads(2)
@@ -267,7 +273,9 @@ def test_trained_detector_outputs_normalised_keypoints(trained, synthetic_play):
 
 def test_training_is_seeded(synthetic_play):
     def losses(seed):
-        training = TransporterTraining(n_keypoints=2, image_size=16, steps=3, batch_size=4, seed=seed, embodiments=["human"])
+        training = TransporterTraining(
+            n_keypoints=2, image_size=16, steps=3, batch_size=4, seed=seed, embodiments=["human"]
+        )
         return training.train([synthetic_play], progress=False)[1].losses
 
     np.testing.assert_array_equal(losses(0), losses(0))

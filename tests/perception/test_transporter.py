@@ -73,7 +73,6 @@ def test_gradients_reach_every_network():
 
 def _blobs(n, rng, size=32, side=6):
     """Dark-blue images with one bright square at a random place; returns images and its centres (px)."""
-    import numpy as np
 
     pos = rng.integers(2, size - side - 2, size=(n, 2))
     img = torch.zeros(n, 3, size, size)
@@ -110,4 +109,3 @@ def test_transport_learns_a_translated_blob():
         rebuilt = masked_reconstruction_loss(model(a, b), b, None)
         copied = masked_reconstruction_loss(a, b, None)
     assert rebuilt < 0.3 * copied, (rebuilt.item(), copied.item())  # a trained model reconstructs far better
-

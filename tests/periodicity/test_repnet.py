@@ -17,8 +17,15 @@ from viptl.periodicity.repnet import (
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 TINY = dict(
-    num_frames=16, image_size=32, embedding_dim=16, channels=(8, 16), d_model=32, n_heads=2, n_layers=1,
-    max_period=10, tsm_channels=4,
+    num_frames=16,
+    image_size=32,
+    embedding_dim=16,
+    channels=(8, 16),
+    d_model=32,
+    n_heads=2,
+    n_layers=1,
+    max_period=10,
+    tsm_channels=4,
 )
 
 
@@ -95,7 +102,9 @@ def test_missing_and_foreign_weights_are_refused(tmp_path):
         RepNetPeriodEstimator()
     with pytest.raises(ValueError, match="periodicity.weights_path"):
         RepNetPeriodEstimator("")
-    with pytest.raises(ValueError, match=r"No RepNet weights at .*nope\.pt.*local file.*save_repnet.*nothing is downloaded"):
+    with pytest.raises(
+        ValueError, match=r"No RepNet weights at .*nope\.pt.*local file.*save_repnet.*nothing is downloaded"
+    ):
         RepNetPeriodEstimator(str(tmp_path / "nope.pt"), num_frames=16)
 
     foreign = tmp_path / "foreign.pt"
@@ -111,8 +120,11 @@ def test_missing_and_foreign_weights_are_refused(tmp_path):
     good = {"format": "viptl-repnet", "version": 1, "config": model.config, "state_dict": model.state_dict()}
     for name, payload, message in [
         ("version", {**good, "version": 2}, "version 2.*reads version 1"),
-        ("missing", {**good, "config": {k: v for k, v in model.config.items() if k != "temperature"}},
-         r"missing keys \['temperature'\]"),
+        (
+            "missing",
+            {**good, "config": {k: v for k, v in model.config.items() if k != "temperature"}},
+            r"missing keys \['temperature'\]",
+        ),
         ("unknown", {**good, "config": {**model.config, "dropout": 0.1}}, r"unknown keys \['dropout'\]"),
         ("invalid", {**good, "config": {**model.config, "n_heads": 3}}, "invalid.*n_heads"),
         ("mismatch", {**good, "config": {**model.config, "d_model": 64}}, "do not match"),

@@ -14,23 +14,40 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 # Keys of the public port's pytorch_weights.pth (its convert_weights.py names every tensor), for
 # the blocks a 2 + 2 + 2-block model has; the full checkpoint has 3 + 4 + 3 blocks.
 PUBLIC_KEYS = [
-    "encoder.stem.conv.weight", "encoder.stem.conv.bias",
-    "encoder.stages.0.blocks.0.norm1.running_var", "encoder.stages.0.blocks.0.conv1.weight",
-    "encoder.stages.0.blocks.0.conv3.bias", "encoder.stages.0.blocks.0.downsample.conv.weight",
-    "encoder.stages.0.blocks.0.downsample.conv.bias", "encoder.stages.1.blocks.1.norm3.weight",
+    "encoder.stem.conv.weight",
+    "encoder.stem.conv.bias",
+    "encoder.stages.0.blocks.0.norm1.running_var",
+    "encoder.stages.0.blocks.0.conv1.weight",
+    "encoder.stages.0.blocks.0.conv3.bias",
+    "encoder.stages.0.blocks.0.downsample.conv.weight",
+    "encoder.stages.0.blocks.0.downsample.conv.bias",
+    "encoder.stages.1.blocks.1.norm3.weight",
     "encoder.stages.2.blocks.1.conv3.bias",
-    "temporal_conv.0.weight", "temporal_conv.0.bias", "temporal_conv.1.running_mean", "tsm_conv.0.weight",
-    "period_length_head.0.input_projection.weight", "period_length_head.0.pos_encoding",
+    "temporal_conv.0.weight",
+    "temporal_conv.0.bias",
+    "temporal_conv.1.running_mean",
+    "tsm_conv.0.weight",
+    "period_length_head.0.input_projection.weight",
+    "period_length_head.0.pos_encoding",
     "period_length_head.0.transformer_layer.self_attn.in_proj_weight",
     "period_length_head.0.transformer_layer.self_attn.out_proj.bias",
-    "period_length_head.0.transformer_layer.linear1.weight", "period_length_head.0.transformer_layer.norm2.bias",
-    "period_length_head.1.weight", "period_length_head.3.bias", "period_length_head.5.weight",
-    "periodicity_head.0.input_projection.bias", "periodicity_head.5.bias",
+    "period_length_head.0.transformer_layer.linear1.weight",
+    "period_length_head.0.transformer_layer.norm2.bias",
+    "period_length_head.1.weight",
+    "period_length_head.3.bias",
+    "period_length_head.5.weight",
+    "periodicity_head.0.input_projection.bias",
+    "periodicity_head.5.bias",
 ]
 
 TINY = dict(
-    num_frames=16, stem=8, stages=[[(8, 4, 16), (16, 4, 16)], [(16, 8, 32), (32, 8, 32)], [(32, 8, 32), (32, 8, 32)]],
-    embedding_dim=16, tsm_channels=4, d_model=16, max_period=8,
+    num_frames=16,
+    stem=8,
+    stages=[[(8, 4, 16), (16, 4, 16)], [(16, 8, 32), (32, 8, 32)], [(32, 8, 32), (32, 8, 32)]],
+    embedding_dim=16,
+    tsm_channels=4,
+    d_model=16,
+    max_period=8,
 )
 
 

@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from viptl.periodicity.selfsim import SelfSimilarityPeriodEstimator, autocorrelation, flow_features
 from viptl.periodicity.base import PeriodEstimate, single_period_clip
+from viptl.periodicity.selfsim import SelfSimilarityPeriodEstimator, autocorrelation, flow_features
 
 QUVA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "quva-dev"
 
@@ -24,7 +24,9 @@ def _signal(period: float, n_frames: int, noise: float = 0.0, drift: float = 0.0
     return x + noise * rng.standard_normal(x.shape)
 
 
-def _blob_video(xs, ys, size: int = 64, sigma: float = 4.0, background=None, noise: float = 2.0, seed: int = 0) -> np.ndarray:
+def _blob_video(
+    xs, ys, size: int = 64, sigma: float = 4.0, background=None, noise: float = 2.0, seed: int = 0
+) -> np.ndarray:
     """(F, size, size, 3) uint8 frames of a bright Gaussian blob at (xs[i], ys[i]) px, sensor noise in grey levels."""
     rng = np.random.default_rng(seed)
     yy, xx = np.mgrid[0:size, 0:size]
@@ -133,7 +135,9 @@ def test_camera_pan_over_a_periodic_scene():
         cx, cy = 60 + 14 * np.cos(2 * np.pi * i / period), 52 + 14 * np.sin(2 * np.pi * i / period)
         world = (scene + 150 * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / 32.0)).astype(np.float32)
         dx, dy = 20 + 8 * np.sin(2 * np.pi * i / 61) + 0.2 * i, 20 + 4 * np.sin(2 * np.pi * i / 37)
-        frames.append(cv2.warpAffine(world, np.float32([[1, 0, -dx], [0, 1, -dy]]), (size, size), flags=cv2.INTER_LINEAR))
+        frames.append(
+            cv2.warpAffine(world, np.float32([[1, 0, -dx], [0, 1, -dy]]), (size, size), flags=cv2.INTER_LINEAR)
+        )
     frames = np.clip(np.stack(frames), 0, 255).astype(np.uint8)[..., None].repeat(3, axis=-1)
     est = SelfSimilarityPeriodEstimator().estimate_frames(frames)
     assert est.n_periods == round(n / period)  # 8.7 -> 9

@@ -19,9 +19,7 @@ def _policy(n_periods: int = 3, **settings) -> RhythmicPolicy:
 def test_a_motion_too_fast_for_the_bound_is_shrunk_about_its_centre_to_the_bound(tmp_path):
     limits = MotionLimits(0.5, np.full(3, -1.0), np.full(3, 1.0))  # a box that does not bind
     free = _policy().fit(fast_waypoints())
-    skill = _policy(limits=limits, speed_margin=0.9).fit(
-        fast_waypoints()
-    )
+    skill = _policy(limits=limits, speed_margin=0.9).fit(fast_waypoints())
     y_free, y = free.trajectory().positions, skill.trajectory().positions
     speed = lambda p: np.linalg.norm(np.diff(p, axis=0), axis=1) / 0.01  # noqa: E731
     assert speed(y_free).max() > 1.0 and 0 < skill.scale < 1

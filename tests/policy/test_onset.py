@@ -33,8 +33,15 @@ def test_onset_from_ratio_clips_to_zero_and_the_maximum():
         onset_from_ratio(0.7, 0.0)
 
 
-def circling_tracks(onset: float, period: float = 20.0, n_periods: int = 4, lead: int = 0, n_keypoints: int = 3,
-                    noise: float = 0.0, seed: int = 0) -> np.ndarray:
+def circling_tracks(
+    onset: float,
+    period: float = 20.0,
+    n_periods: int = 4,
+    lead: int = 0,
+    n_keypoints: int = 3,
+    noise: float = 0.0,
+    seed: int = 0,
+) -> np.ndarray:
     """(F, K, 2) keypoints circling (each its own radius and centre), grown by the quintic ease over ``onset`` periods.
 
     A still keypoint is added (it moves in no cycle). ``lead`` still frames come first.
@@ -46,8 +53,13 @@ def circling_tracks(onset: float, period: float = 20.0, n_periods: int = 4, lead
     radii = 0.05 + 0.05 * np.arange(n_keypoints)
     centres = 0.2 + 0.2 * np.arange(n_keypoints)
     angle = 2 * np.pi * u
-    tracks = np.stack([np.stack([c + r * grow * np.cos(angle), c + r * grow * np.sin(angle)], axis=-1)
-                       for r, c in zip(radii, centres)], axis=1)
+    tracks = np.stack(
+        [
+            np.stack([c + r * grow * np.cos(angle), c + r * grow * np.sin(angle)], axis=-1)
+            for r, c in zip(radii, centres)
+        ],
+        axis=1,
+    )
     still = np.full((len(t), 1, 2), 0.5)
     tracks = np.concatenate([tracks, still], axis=1)
     tracks = np.concatenate([np.repeat(tracks[:1], lead, axis=0), tracks]) if lead else tracks

@@ -111,8 +111,9 @@ def test_rollout_matches_independent_ode_solution(dmp: RhythmicDMP) -> None:
             dz = dmp.alpha_z * (dmp.beta_z * (g - y) - z) + f
             return np.concatenate([z, dz, dmp.alpha_g * (target - g)]) / TAU
 
-        sol = solve_ivp(rhs, (k * period, (k + 1) * period), x, method="DOP853", rtol=1e-11, atol=1e-13,
-                        dense_output=True)
+        sol = solve_ivp(
+            rhs, (k * period, (k + 1) * period), x, method="DOP853", rtol=1e-11, atol=1e-13, dense_output=True
+        )
         mask = (result.t >= k * period) & (result.t <= (k + 1) * period)
         reference[mask] = sol.sol(result.t[mask]).T
         x = sol.y[:, -1]
@@ -254,8 +255,15 @@ def test_default_width_bounds_the_basis_ripple() -> None:
 def test_forcing_is_normalised_mixture() -> None:
     dmp = RhythmicDMP.from_dict(
         {
-            "n_basis": 8, "width": 5000.0, "alpha_z": 25.0, "beta_z": 6.25, "alpha_g": 2.0,
-            "tau": 1.0, "goal": np.zeros(2), "y0": np.zeros(2), "z0": np.zeros(2),
+            "n_basis": 8,
+            "width": 5000.0,
+            "alpha_z": 25.0,
+            "beta_z": 6.25,
+            "alpha_g": 2.0,
+            "tau": 1.0,
+            "goal": np.zeros(2),
+            "y0": np.zeros(2),
+            "z0": np.zeros(2),
             "weights": np.stack([np.full(8, 3.0), np.arange(8.0)], axis=1),
         }
     )

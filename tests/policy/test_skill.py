@@ -121,6 +121,7 @@ def test_load_refuses_another_format_version_with_what_to_do(skill: RhythmicSkil
     with pytest.raises(ValueError, match=refusal):
         RhythmicSkill.load(tmp_path / "older.npz")
 
+
 def test_skill_validation(skill: RhythmicSkill) -> None:
     with pytest.raises(ValueError, match="speed must be > 0"):
         skill.trajectory(speed=0.0)

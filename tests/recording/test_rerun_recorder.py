@@ -11,16 +11,31 @@ import pytest
 from rerun.chunk import RrdReader
 
 from tests.conftest import TINY, compose_config
-from viptl.run.experiment import run
+from viptl.core.types import Rollout, Video
 from viptl.objectives.keypoint import KeypointObjective, progress_indices
 from viptl.recording.base import RunStart
 from viptl.recording.read import read_recording
 from viptl.recording.rerun_recorder import RerunRecorder, box_edges
+from viptl.run.experiment import run
 from viptl.run.folder import TrialRecord, read_trials
-from viptl.core.types import Rollout, Video
 
-PER_TRIAL = ["/world/executed", "/world/waypoints", "/scalars/objective", "/scalars/score", "/scalars/best_score", "/log"]
-STATIC = ["/world/exemplary", "/world/waypoint_box", "/world/play", "/run", "/periodicity", "/play/robot", "/play/human"]
+PER_TRIAL = [
+    "/world/executed",
+    "/world/waypoints",
+    "/scalars/objective",
+    "/scalars/score",
+    "/scalars/best_score",
+    "/log",
+]
+STATIC = [
+    "/world/exemplary",
+    "/world/waypoint_box",
+    "/world/play",
+    "/run",
+    "/periodicity",
+    "/play/robot",
+    "/play/human",
+]
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +54,9 @@ def test_a_run_records_every_trial(recorded_run):
     assert set(STATIC) <= rec.static
     # The scalars are the run's own numbers (trials.csv holds them to 6 significant digits).
     for name in ("objective", "score", "best_score"):
-        np.testing.assert_allclose([rec.scalars[f"/scalars/{name}"][r["trial"]] for r in rows], [r[name] for r in rows], rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(
+            [rec.scalars[f"/scalars/{name}"][r["trial"]] for r in rows], [r[name] for r in rows], rtol=1e-5, atol=1e-6
+        )
     # The best path is logged exactly when the best trial changes.
     improved = [r["trial"] for r in rows if r["best_trial"] == r["trial"]]
     assert sorted(rec.trial_rows["/world/best"]) == improved
@@ -63,15 +80,22 @@ def test_the_recording_opens_with_the_sdk_store_and_holds_the_blueprint(recorded
 
 
 def test_the_reader_command_prints_the_trials(recorded_run):
-    out = subprocess.run([sys.executable, "-m", "viptl.recording.read", str(recorded_run / "recording.rrd")],
-                         capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-m", "viptl.recording.read", str(recorded_run / "recording.rrd")],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     assert "4 trials recorded" in out and "/world/executed" in out
 
 
-@pytest.mark.parametrize("module, not_loaded", [
-    ("viptl.recording.read", {"torch", "botorch", "mujoco", "viptl.recording.rerun_recorder"}),
-    ("viptl.recording.rerun_recorder", {"viptl.recording.read"}),
-])
+@pytest.mark.parametrize(
+    "module, not_loaded",
+    [
+        ("viptl.recording.read", {"torch", "botorch", "mujoco", "viptl.recording.rerun_recorder"}),
+        ("viptl.recording.rerun_recorder", {"viptl.recording.read"}),
+    ],
+)
 def test_the_reader_and_the_writer_import_only_what_they_need(module, not_loaded):
     """The reader loads no heavy library and not the writer; the writer does not load the reader."""
     code = f"import {module}, sys; loaded = set(sys.modules) & {not_loaded!r}; assert not loaded, loaded"
@@ -97,7 +121,10 @@ def test_a_failed_run_keeps_its_recording_and_says_why(tmp_path, monkeypatch):
 
     monkeypatch.setattr(KeypointObjective, "__call__", fails_on_the_third_trial)
     # A failed trial is recorded; with no failure tolerated, it also ends the run.
-    with pytest.raises(RuntimeError, match="1 consecutive trials failed.*trial 3: objective KeypointObjective: RuntimeError: camera unplugged"):
+    with pytest.raises(
+        RuntimeError,
+        match="1 consecutive trials failed.*trial 3: objective KeypointObjective: RuntimeError: camera unplugged",
+    ):
         run(compose_config([*TINY, "trials=5", "max_consecutive_failures=0"]), output_dir=tmp_path)
     status = json.loads((tmp_path / "run.json").read_text())
     assert status["status"] == "failed" and "camera unplugged" in status["error"]
@@ -119,16 +146,39 @@ def test_keypoints_are_drawn_in_the_pixels_of_the_logged_frame(by_phase, tmp_pat
     demo = Video(frames=rng.integers(0, 255, (30, 32, 32, 3), dtype=np.uint8), fps=10.0)
     demo_kp, robot_kp = rng.random((30, 3, 2)), rng.random((25, 3, 2))
     recorder = RerunRecorder(tmp_path, image_size=16)
-    recorder.start(RunStart(
-        info={"task": "wiping", "optimizer": "bo", "objective": "keypoint", "seed": 0}, demo=demo, demo_keypoints=demo_kp,
-        n_samples=5, exemplary=rng.random((50, 3)), waypoint_bounds=np.zeros((2, 6)), periodicity={"n_periods": 1},
-        demo_sample_frames=np.array([0.0, 6.4, 12.6, 20.2, 28.9]) if by_phase else None,
-        robot_sample_times=np.array([0.0, 0.52, 1.04, 1.56, 2.4]) if by_phase else None,
-    ))
-    rollout = Rollout(ee_positions=rng.random((40, 3)), dt=0.01, frames=rng.integers(0, 255, (25, 32, 32, 3), dtype=np.uint8),
-                      agent_masks=np.zeros((25, 32, 32), bool), frame_times=np.arange(25) / 10.0)
-    record = TrialRecord(trial=1, params=np.zeros(6), objective=-0.2, score=0.5, distance=0.1, best_trial=1,
-                         best_objective=-0.2, best_score=0.5, seconds=1.0, propose_seconds=0.0, stable=True)
+    recorder.start(
+        RunStart(
+            info={"task": "wiping", "optimizer": "bo", "objective": "keypoint", "seed": 0},
+            demo=demo,
+            demo_keypoints=demo_kp,
+            n_samples=5,
+            exemplary=rng.random((50, 3)),
+            waypoint_bounds=np.zeros((2, 6)),
+            periodicity={"n_periods": 1},
+            demo_sample_frames=np.array([0.0, 6.4, 12.6, 20.2, 28.9]) if by_phase else None,
+            robot_sample_times=np.array([0.0, 0.52, 1.04, 1.56, 2.4]) if by_phase else None,
+        )
+    )
+    rollout = Rollout(
+        ee_positions=rng.random((40, 3)),
+        dt=0.01,
+        frames=rng.integers(0, 255, (25, 32, 32, 3), dtype=np.uint8),
+        agent_masks=np.zeros((25, 32, 32), bool),
+        frame_times=np.arange(25) / 10.0,
+    )
+    record = TrialRecord(
+        trial=1,
+        params=np.zeros(6),
+        objective=-0.2,
+        score=0.5,
+        distance=0.1,
+        best_trial=1,
+        best_objective=-0.2,
+        best_score=0.5,
+        seconds=1.0,
+        propose_seconds=0.0,
+        stable=True,
+    )
     recorder.trial(record, np.zeros((2, 3)), rollout, robot_kp)
     recorder.close()
     recorder.close()  # closing twice is harmless
@@ -139,7 +189,9 @@ def test_keypoints_are_drawn_in_the_pixels_of_the_logged_frame(by_phase, tmp_pat
             batch = chunk.to_record_batch()
             for frame, pts in zip(batch.column("frame").to_pylist(), batch.column("Points2D:positions").to_pylist()):
                 logged[(str(chunk.entity_path), frame)] = np.array(pts)
-    demo_frames, robot_frames = ([0, 6, 13, 20, 29], [0, 5, 10, 16, 24]) if by_phase else (progress_indices(30, 5), progress_indices(25, 5))
+    demo_frames, robot_frames = (
+        ([0, 6, 13, 20, 29], [0, 5, 10, 16, 24]) if by_phase else (progress_indices(30, 5), progress_indices(25, 5))
+    )
     for i, (d, r) in enumerate(zip(demo_frames, robot_frames)):
         np.testing.assert_allclose(logged[("/video/demo/keypoints", i)], demo_kp[d] * 16, rtol=1e-6)
         np.testing.assert_allclose(logged[("/video/robot/keypoints", i)], robot_kp[r] * 16, rtol=1e-6)
@@ -152,8 +204,10 @@ def test_box_edges_are_the_twelve_edges_of_the_box():
     assert len(edges) == 12 and lengths == [1.0] * 4 + [2.0] * 4 + [3.0] * 4
 
 
-@pytest.mark.parametrize("bad, message", [({"image_size": 4}, "image_size"), ({"jpeg_quality": 0}, "jpeg_quality"),
-                                          ({"file": "run.mp4"}, ".rrd")])
+@pytest.mark.parametrize(
+    "bad, message",
+    [({"image_size": 4}, "image_size"), ({"jpeg_quality": 0}, "jpeg_quality"), ({"file": "run.mp4"}, ".rrd")],
+)
 def test_bad_logger_settings_are_refused(tmp_path, bad, message):
     with pytest.raises(ValueError, match=message):
         RerunRecorder(tmp_path, **bad)

@@ -109,9 +109,21 @@ CASES = [
     # the demo video
     ("video missing", ["demo.path={bad}/missing.mp4"], r"Demo video '.*missing\.mp4' does not exist; pass demo\.path="),
     ("video empty", ["demo.path={bad}/empty.mp4"], r"is empty \(0 bytes\): the copy or the recording did not finish"),
-    ("video corrupt", ["demo.path={bad}/corrupt.mp4"], r"could not be opened as a video by OpenCV: the file is corrupt, cut short"),
-    ("video truncated", ["demo.path={bad}/truncated.mp4"], r"could not be opened as a video by OpenCV: the file is corrupt, cut short"),
-    ("video still", ["demo.path={bad}/still.mp4"], r"does not change from frame to frame \(a still video\): there is no period to count"),
+    (
+        "video corrupt",
+        ["demo.path={bad}/corrupt.mp4"],
+        r"could not be opened as a video by OpenCV: the file is corrupt, cut short",
+    ),
+    (
+        "video truncated",
+        ["demo.path={bad}/truncated.mp4"],
+        r"could not be opened as a video by OpenCV: the file is corrupt, cut short",
+    ),
+    (
+        "video still",
+        ["demo.path={bad}/still.mp4"],
+        r"does not change from frame to frame \(a still video\): there is no period to count",
+    ),
     ("video too short", ["demo.path={bad}/short.mp4"], r"has 3 readable frames; a demonstration needs at least 8"),
     ("video is a folder", ["demo.path={bad}"], r"Demo video '.*bad' is a folder"),
     # unknown keys, one per group and at the root
@@ -127,20 +139,52 @@ CASES = [
     ("unknown key logger", ["logger.size=3"], r"Key 'size' not in 'RerunRecorderConfig'"),
     ("unknown key root", ["trial=3"], r"Key 'trial' not in 'ExperimentConfig'"),
     # wrong types, one per group and at the root
-    ("wrong type task", ["task.n_periods=four"], r"Value 'four' of type 'str' could not be converted to Integer\s+full_key: task\.n_periods"),
+    (
+        "wrong type task",
+        ["task.n_periods=four"],
+        r"Value 'four' of type 'str' could not be converted to Integer\s+full_key: task\.n_periods",
+    ),
     ("wrong type backend", ["backend.fps=fast"], r"could not be converted to Float\s+full_key: backend\.fps"),
     ("wrong type policy", ["policy.n_basis=many"], r"could not be converted to Integer\s+full_key: policy\.n_basis"),
-    ("wrong type objective", ["objective.samples_per_period=ten"], r"could not be converted to Integer\s+full_key: objective\.samples_per_period"),
-    ("wrong type optimizer", ["optimizer.candidate_scale=high"], r"could not be converted to Float\s+full_key: optimizer\.candidate_scale"),
+    (
+        "wrong type objective",
+        ["objective.samples_per_period=ten"],
+        r"could not be converted to Integer\s+full_key: objective\.samples_per_period",
+    ),
+    (
+        "wrong type optimizer",
+        ["optimizer.candidate_scale=high"],
+        r"could not be converted to Float\s+full_key: optimizer\.candidate_scale",
+    ),
     ("wrong type demo", ["demo.seed=first"], r"could not be converted to Integer\s+full_key: demo\.seed"),
     ("wrong type play", ["play.duration_s=long"], r"could not be converted to Float\s+full_key: play\.duration_s"),
-    ("wrong type perception", ["perception.steps=abc"], r"could not be converted to Integer\s+full_key: perception\.steps"),
-    ("wrong type periodicity", ["periodicity.min_periods=two"], r"could not be converted to Integer\s+full_key: periodicity\.min_periods"),
-    ("wrong type logger", ["logger.frames=maybe"], r"Value 'maybe' is not a valid bool \(type str\)\s+full_key: logger\.frames"),
-    ("wrong type trials", ["trials=abc"], r"Value 'abc' of type 'str' could not be converted to Integer\s+full_key: trials"),
+    (
+        "wrong type perception",
+        ["perception.steps=abc"],
+        r"could not be converted to Integer\s+full_key: perception\.steps",
+    ),
+    (
+        "wrong type periodicity",
+        ["periodicity.min_periods=two"],
+        r"could not be converted to Integer\s+full_key: periodicity\.min_periods",
+    ),
+    (
+        "wrong type logger",
+        ["logger.frames=maybe"],
+        r"Value 'maybe' is not a valid bool \(type str\)\s+full_key: logger\.frames",
+    ),
+    (
+        "wrong type trials",
+        ["trials=abc"],
+        r"Value 'abc' of type 'str' could not be converted to Integer\s+full_key: trials",
+    ),
     ("unknown option", ["optimizer=cmaes"], r"Could not find 'optimizer/cmaes'"),
     # values out of range
-    ("bounds low > high", ["task.waypoint_low=[0.3,-0.2,0.42]"], r"Box needs low < high on every axis, got low=\[0.3, -0.2, 0.42\] high=\[0.2, 0.2, 0.5\]"),
+    (
+        "bounds low > high",
+        ["task.waypoint_low=[0.3,-0.2,0.42]"],
+        r"Box needs low < high on every axis, got low=\[0.3, -0.2, 0.42\] high=\[0.2, 0.2, 0.5\]",
+    ),
     ("workspace low > high", ["task.workspace_low=[0.4,-0.25,0.415]"], r"Box needs low < high on every axis"),
     ("trials = 0", ["trials=0"], r"trials must be >= 1, got 0"),
     ("seed < 0", ["seed=-1"], r"seed must be an integer >= 0"),
@@ -151,12 +195,28 @@ CASES = [
     ("too few waypoints", ["task.n_waypoints=1"], r"needs at least 3 waypoints per period, got n_waypoints=1"),
     ("demo periods = 0", ["demo.n_periods=0"], r"must show at least 2 periods, got demo\.n_periods=0"),
     # folders
-    ("output under a file", ["hydra.run.dir={bad}/a_file/run"], r"hydra\.run\.dir=.*a_file/run: the run folder cannot be created or written \(\[Errno 20\] Not a directory"),
-    ("resume not a run", ["resume={bad}/not_a_run"], r"resume=.*not_a_run: is not a run folder \(no config\.yaml or trials\.csv\)"),
+    (
+        "output under a file",
+        ["hydra.run.dir={bad}/a_file/run"],
+        r"hydra\.run\.dir=.*a_file/run: the run folder cannot be created or written \(\[Errno 20\] Not a directory",
+    ),
+    (
+        "resume not a run",
+        ["resume={bad}/not_a_run"],
+        r"resume=.*not_a_run: is not a run folder \(no config\.yaml or trials\.csv\)",
+    ),
     ("resume missing folder", ["resume={bad}/gone"], r"resume=.*gone: no such folder"),
     ("resume a file", ["resume={bad}/a_file"], r"resume=.*a_file: not a folder"),
-    ("resume another config", ["resume={done}", "seed=4"], r"the config differs from the run's .* in 1 key\(s\):\n  seed: 0 -> 4"),
-    ("new run into a run", ["hydra.run.dir={done}"], r"done already holds a run with 2 trial\(s\)\. Continue it with resume="),
+    (
+        "resume another config",
+        ["resume={done}", "seed=4"],
+        r"the config differs from the run's .* in 1 key\(s\):\n  seed: 0 -> 4",
+    ),
+    (
+        "new run into a run",
+        ["hydra.run.dir={done}"],
+        r"done already holds a run with 2 trial\(s\)\. Continue it with resume=",
+    ),
 ]
 
 
@@ -171,20 +231,32 @@ def test_a_bad_input_is_refused_with_a_specific_message_and_loses_nothing(case, 
     code, output = run_py(*TINY, "trials=2", f"paths.cache_dir={world['cache']}", *overrides)
     assert code != 0, f"{name}: run.py accepted it:\n{output[-2000:]}"
     assert re.search(expected, output), f"{name}: the message does not say {expected!r}:\n{output[-3000:]}"
-    assert _kept(before, _snapshot(world["cache"], world["done"], world["bad"])), f"{name}: data already written changed"
+    assert _kept(before, _snapshot(world["cache"], world["done"], world["bad"])), (
+        f"{name}: data already written changed"
+    )
 
 
 def test_two_runs_writing_one_folder_at_once_the_second_is_refused(world):
     before = _snapshot(world["done"])
     with RunLock(world["done"]):  # as a running job holds it
-        code, output = run_py(*TINY, "trials=3", "logger=none", f"paths.cache_dir={world['cache']}", f"resume={world['done']}")
-    assert code != 0 and "is being written by pid" in output and "two runs cannot write one run folder at once" in output
+        code, output = run_py(
+            *TINY, "trials=3", "logger=none", f"paths.cache_dir={world['cache']}", f"resume={world['done']}"
+        )
+    assert (
+        code != 0 and "is being written by pid" in output and "two runs cannot write one run folder at once" in output
+    )
     assert _kept(before, _snapshot(world["done"]))
 
 
 def test_a_video_of_another_aspect_ratio_is_cropped_with_a_warning(world, tmp_path):
-    code, output = run_py(*TINY, "trials=1", "logger=none", f"paths.cache_dir={world['cache']}", f"demo.path={world['bad']}/wide.mp4",
-                          f"hydra.run.dir={tmp_path / 'run'}")
+    code, output = run_py(
+        *TINY,
+        "trials=1",
+        "logger=none",
+        f"paths.cache_dir={world['cache']}",
+        f"demo.path={world['bad']}/wide.mp4",
+        f"hydra.run.dir={tmp_path / 'run'}",
+    )
     assert code == 0, output[-3000:]
     assert "is 160x64: frames are centre-cropped to a square, so 60% of each frame (at the sides) is not seen" in output
 
@@ -198,7 +270,10 @@ def _copy_cache(world, tmp_path) -> Path:
     return copy
 
 
-@pytest.mark.parametrize("damage", ["truncated play data", "corrupt play data", "truncated keypoint model", "keypoint model of another shape"])
+@pytest.mark.parametrize(
+    "damage",
+    ["truncated play data", "corrupt play data", "truncated keypoint model", "keypoint model of another shape"],
+)
 def test_a_damaged_cache_file_is_rebuilt_with_a_warning_never_loaded(damage, world, tmp_path):
     cache = _copy_cache(world, tmp_path)
     kind = "play" if "play" in damage else "keypoints"
@@ -217,10 +292,15 @@ def test_a_damaged_cache_file_is_rebuilt_with_a_warning_never_loaded(damage, wor
         sidecar = json.loads(target.with_suffix(".json").read_text())
         sidecar.update(sha256=file_digest(target), bytes=target.stat().st_size)
         target.with_suffix(".json").write_text(json.dumps(sidecar))
-    code, output = run_py(*TINY, "trials=1", "logger=none", f"paths.cache_dir={cache}", f"hydra.run.dir={tmp_path / 'run'}")
+    code, output = run_py(
+        *TINY, "trials=1", "logger=none", f"paths.cache_dir={cache}", f"hydra.run.dir={tmp_path / 'run'}"
+    )
     assert code == 0, output[-3000:]
     if damage == "keypoint model of another shape":
-        assert "holds 3 keypoints at 16 px, but perception asks for" in output and "deleting it so that it is rebuilt" in output
+        assert (
+            "holds 3 keypoints at 16 px, but perception asks for" in output
+            and "deleting it so that it is rebuilt" in output
+        )
     else:
         assert f"{target} is damaged" in output and "it is not loaded, and is rebuilt" in output
     assert target.read_bytes() == data  # rebuilt: the same artefact, bit for bit
@@ -238,9 +318,15 @@ def test_a_full_cache_disk_is_reported_and_no_data_is_lost(world, tmp_path, monk
         raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(np, "savez_compressed", disk_full)
-    code, output = run_py(*TINY, "trials=1", "logger=none", f"paths.cache_dir={cache}", f"hydra.run.dir={tmp_path / 'run'}")
-    assert code != 0 and "no space left on the disk of" in output and "Free space there, or set paths.cache_dir=" in output
+    code, output = run_py(
+        *TINY, "trials=1", "logger=none", f"paths.cache_dir={cache}", f"hydra.run.dir={tmp_path / 'run'}"
+    )
+    assert (
+        code != 0 and "no space left on the disk of" in output and "Free space there, or set paths.cache_dir=" in output
+    )
     after = _snapshot(cache)
     assert {k: v for k, v in after.items() if k in before} == before  # nothing that was there changed
-    assert not [k for k in after if k not in before and (k.endswith(".npz") or k.endswith(".tmp"))]  # no partial file left
+    assert not [
+        k for k in after if k not in before and (k.endswith(".npz") or k.endswith(".tmp"))
+    ]  # no partial file left
     assert json.loads((tmp_path / "run" / "run.json").read_text())["status"] == "failed"

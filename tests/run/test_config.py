@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 
@@ -36,8 +37,8 @@ def test_every_group_has_options_and_a_schema():
 def _random_demo():
     import numpy as np
 
-    from viptl.data.demo import Demo
     from viptl.core.types import Video
+    from viptl.data.demo import Demo
 
     frames = np.random.default_rng(0).integers(0, 256, (12, 32, 32, 3), dtype=np.uint8)
     # As a generated demo (its exemplary trajectory known), so the oracle objective can be built too.
@@ -59,9 +60,16 @@ def _warm_start(task):
 
     rng = np.random.default_rng(0)
     n = 400
-    ee = task.play_region.low + np.cumsum(rng.normal(0, 0.002, (n, 3)), axis=0) % (task.play_region.high - task.play_region.low)
-    return WarmStartData(ee_positions=ee, episode=np.repeat(np.arange(4), n // 4), play_keypoints=rng.random((n, 3, 2)),
-                         clip_keypoints=rng.random((20, 3, 2)), demo_cycles=DemoCycles(rng.random((60, 3, 2)), period_frames=20.0))
+    ee = task.play_region.low + np.cumsum(rng.normal(0, 0.002, (n, 3)), axis=0) % (
+        task.play_region.high - task.play_region.low
+    )
+    return WarmStartData(
+        ee_positions=ee,
+        episode=np.repeat(np.arange(4), n // 4),
+        play_keypoints=rng.random((n, 3, 2)),
+        clip_keypoints=rng.random((20, 3, 2)),
+        demo_cycles=DemoCycles(rng.random((60, 3, 2)), period_frames=20.0),
+    )
 
 
 def _option_overrides(group: str, option: str, tmp_path) -> list[str]:
@@ -69,8 +77,10 @@ def _option_overrides(group: str, option: str, tmp_path) -> list[str]:
     if (group, option) == ("periodicity", "repnet"):
         from viptl.periodicity.repnet import RepNet, save_repnet
 
-        save_repnet(RepNet(num_frames=16, image_size=32, channels=(8,), embedding_dim=16, d_model=16, n_layers=1, max_period=8),
-                    tmp_path / "repnet.pt")
+        save_repnet(
+            RepNet(num_frames=16, image_size=32, channels=(8,), embedding_dim=16, d_model=16, n_layers=1, max_period=8),
+            tmp_path / "repnet.pt",
+        )
         return [f"periodicity.weights_path={tmp_path / 'repnet.pt'}", "periodicity.num_frames=16"]
     if (group, option) == ("periodicity", "fixed"):
         return ["periodicity.n_periods=3"]
@@ -86,23 +96,42 @@ def _option_overrides(group: str, option: str, tmp_path) -> list[str]:
 
 
 def _build_method(cfg, task):
-    """The optimizer group's method, given the run-time arguments it names (as the experiment does)."""
-    import inspect
-
+    """The optimizer group's method, given the run-time inputs it names (:class:`MethodInputs`, as the run does)."""
     from viptl.policy.limits import MotionLimits
+    from viptl.run.inputs import MethodInputs
 
     factory = instantiate(cfg.optimizer)
-    runtime = {
-        "bounds": lambda: task.parameter_bounds, "seed": lambda: 0, "warm_start": lambda: _warm_start(task),
-        "keypoints": _untrained_detector, "duration_s": lambda: task.n_periods * task.period_s,
-        "limits": lambda: MotionLimits(0.5, task.workspace.low, task.workspace.high),
-    }
-    return factory(**{k: make() for k, make in runtime.items() if k in inspect.signature(factory).parameters})
+    inputs = MethodInputs(
+        bounds=task.parameter_bounds,
+        seed=0,
+        warm_start=lambda: _warm_start(task),
+        objective_form=None,
+        keypoints=_untrained_detector(),
+        duration_s=task.n_periods * task.period_s,
+        limits=MotionLimits(0.5, task.workspace.low, task.workspace.high),
+    )
+    return factory(**inputs.for_factory(factory))
+
+
+def test_every_method_asks_only_for_declared_run_time_inputs():
+    """A method's constructor arguments are config keys, run-time inputs (MethodInputs) or Python-only arrays."""
+    import inspect
+
+    from hydra.utils import get_class
+
+    from viptl.run.config import SCHEMAS
+    from viptl.run.inputs import NAMES
+
+    for option, schema in SCHEMAS["optimizer"].items():
+        target = get_class(schema._target_)
+        params = set(inspect.signature(target).parameters) - {"self", "search"}
+        keys = {f.name for f in dataclasses.fields(schema)} - {"_target_", "_partial_"}
+        unknown = params - keys - set(NAMES) - {"anchors", "initial_points", "demo_keypoints"}
+        assert not unknown, f"optimizer={option} takes {sorted(unknown)}: neither keys nor declared run-time inputs"
 
 
 @pytest.mark.parametrize("group,option", [(g, o) for g in GROUPS for o in _options(g)])
 def test_every_option_composes_and_builds(group, option, tmp_path):
-    import inspect
 
     cfg = compose_config([f"{group}={option}", *_option_overrides(group, option, tmp_path)])
     assert OmegaConf.is_missing(cfg, "task") is False
@@ -110,8 +139,12 @@ def test_every_option_composes_and_builds(group, option, tmp_path):
     built = {
         "task": lambda: task,
         "backend": lambda: instantiate(cfg.backend)(task=task),
-        "policy": lambda: instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=task.n_periods, period_s=task.period_s),
-        "objective": lambda: instantiate(cfg.objective)(task=task, demo=_random_demo(), keypoints=_untrained_detector()),
+        "policy": lambda: instantiate(cfg.policy)(
+            n_waypoints=task.n_waypoints, n_periods=task.n_periods, period_s=task.period_s
+        ),
+        "objective": lambda: instantiate(cfg.objective)(
+            task=task, demo=_random_demo(), keypoints=_untrained_detector()
+        ),
         "optimizer": lambda: _build_method(cfg, task),
         "demo": lambda: instantiate(cfg.demo),
         "play": lambda: instantiate(cfg.play),

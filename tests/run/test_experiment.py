@@ -12,10 +12,10 @@ import pytest
 from omegaconf import OmegaConf
 
 from tests.conftest import ROOT, TINY, TINY_BASE, compose_config, tiny
-from viptl.run.experiment import run
-from viptl.policy.onset import OnsetEstimate, onset_from_ratio
 from viptl.policy.limits import MotionLimits
+from viptl.policy.onset import OnsetEstimate, onset_from_ratio
 from viptl.policy.skill import RhythmicSkill
+from viptl.run.experiment import run
 from viptl.run.folder import read_trials
 
 
@@ -85,18 +85,22 @@ def test_a_run_with_candidates_is_the_run_of_the_seed_it_keeps(tmp_path):
     assert len(list((tmp_path / "cache" / "keypoints").glob("*.pt"))) == 2  # the chosen model, reused
     alone = json.loads((tmp_path / "single" / "summary.json").read_text())
     assert alone["keypoint_selection"] is None and alone["keypoint_model"] == summary["keypoint_model"]
-    assert [r["objective"] for r in read_trials(tmp_path / "chosen" / "trials.csv")] == \
-        [r["objective"] for r in read_trials(tmp_path / "single" / "trials.csv")]
+    assert [r["objective"] for r in read_trials(tmp_path / "chosen" / "trials.csv")] == [
+        r["objective"] for r in read_trials(tmp_path / "single" / "trials.csv")
+    ]
 
 
-@pytest.mark.parametrize(("alignment", "optimizer"), [("period", "random"), ("progress", "random"), ("progress", "viptl")])
+@pytest.mark.parametrize(
+    ("alignment", "optimizer"), [("period", "random"), ("progress", "random"), ("progress", "viptl")]
+)
 def test_keypoint_objective_is_minus_the_keypoint_distance_to_the_demo(alignment, optimizer, tmp_path):
     """The default objective trains (or loads) the keypoint model and logs -D for every trial."""
     from viptl.artifacts.chain import Artifacts
     from viptl.objectives.keypoint import keypoint_distance
 
-    cfg = compose_config([*tiny(optimizer), "trials=2", "seed=1", f"objective.alignment={alignment}"],
-                         cache_dir=tmp_path / "cache")
+    cfg = compose_config(
+        [*tiny(optimizer), "trials=2", "seed=1", f"objective.alignment={alignment}"], cache_dir=tmp_path / "cache"
+    )
     assert cfg.objective._target_.endswith("KeypointObjective")
     run(cfg, output_dir=tmp_path / "run")
     rows = read_trials(tmp_path / "run" / "trials.csv")
@@ -115,7 +119,9 @@ def test_keypoint_objective_is_minus_the_keypoint_distance_to_the_demo(alignment
     with instantiate(cfg.backend)(task=task) as backend:
         # The run's policy respects the backend's speed bound and the workspace (policy.feasible).
         limits = MotionLimits(backend.max_speed, task.workspace.low, task.workspace.high)
-        policy = instantiate(cfg.policy)(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits)
+        policy = instantiate(cfg.policy)(
+            n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits
+        )
         onset = json.loads((tmp_path / "run" / "onset.json").read_text())["onset_used_periods"]
         rollout = backend.execute(policy.fit(policy.waypoints_from_params(x), onset=onset).trajectory())
     demo = Artifacts.from_config(cfg, task).demo()
@@ -125,8 +131,12 @@ def test_keypoint_objective_is_minus_the_keypoint_distance_to_the_demo(alignment
     else:  # equal phases over the periods the demo video shows, each video read at its own period
         period_frames = json.loads((tmp_path / "run" / "periodicity.json").read_text())["period_frames"]
         phases = np.linspace(0, min(n_rep, (len(demo_kp) - 1) / period_frames), 10 * n_rep)
+
         def at(track, x, xs):  # (N, K, 2): each coordinate interpolated at x along xs
-            return np.array([[np.interp(x, xs, track[:, k, c]) for c in range(2)] for k in range(track.shape[1])]).transpose(2, 0, 1)
+            return np.array(
+                [[np.interp(x, xs, track[:, k, c]) for c in range(2)] for k in range(track.shape[1])]
+            ).transpose(2, 0, 1)
+
         demo_samples = at(demo_kp, phases * period_frames, np.arange(len(demo_kp)))
         robot_samples = at(robot_kp, phases * task.period_s, rollout.frame_times)
         expected = -np.abs(demo_samples - robot_samples).sum(axis=-1).mean()
@@ -135,8 +145,10 @@ def test_keypoint_objective_is_minus_the_keypoint_distance_to_the_demo(alignment
 
 def test_a_given_period_count_drives_the_policy(tmp_path):
     selfsim_settings = [o for o in tiny("random") if not o.startswith("periodicity.")]
-    cfg = compose_config([*selfsim_settings, "trials=1", "objective=trajectory", "periodicity=fixed", "periodicity.n_periods=3"],
-                         cache_dir=tmp_path / "cache")
+    cfg = compose_config(
+        [*selfsim_settings, "trials=1", "objective=trajectory", "periodicity=fixed", "periodicity.n_periods=3"],
+        cache_dir=tmp_path / "cache",
+    )
     run(cfg, output_dir=tmp_path / "run")
     assert RhythmicSkill.load(tmp_path / "run" / "best_policy.npz").n_periods == 3
     assert json.loads((tmp_path / "run" / "periodicity.json").read_text())["n_periods"] == 3
@@ -146,8 +158,10 @@ def test_an_approach_makes_the_kept_skill_start_where_the_robot_stands(tmp_path)
     """policy.approach: the experiment gives the policy the task's home, and the kept skill starts there at rest."""
     from hydra.utils import instantiate
 
-    cfg = compose_config([*tiny("random"), "trials=1", "objective=trajectory", "policy.onset_from_demo=false",
-                          "policy.approach=0.25"], cache_dir=tmp_path / "cache")
+    cfg = compose_config(
+        [*tiny("random"), "trials=1", "objective=trajectory", "policy.onset_from_demo=false", "policy.approach=0.25"],
+        cache_dir=tmp_path / "cache",
+    )
     run(cfg, output_dir=tmp_path / "run")
     skill = RhythmicSkill.load(tmp_path / "run" / "best_policy.npz")
     home = instantiate(cfg.task).home
@@ -160,13 +174,17 @@ def test_an_approach_makes_the_kept_skill_start_where_the_robot_stands(tmp_path)
 
 
 def test_trajectory_objective_trains_no_keypoint_model_unless_the_policy_reads_the_onset(tmp_path):
-    cfg = compose_config([*tiny("random"), "trials=1", "objective=trajectory", "policy.onset_from_demo=false"],
-                         cache_dir=tmp_path / "cache")
+    cfg = compose_config(
+        [*tiny("random"), "trials=1", "objective=trajectory", "policy.onset_from_demo=false"],
+        cache_dir=tmp_path / "cache",
+    )
     run(cfg, output_dir=tmp_path / "run")
     assert not (tmp_path / "cache" / "keypoints").exists()
     # The default policy reads its onset from the demo's keypoint tracks: the model is trained for it.
-    run(compose_config([*tiny("random"), "trials=1", "objective=trajectory"], cache_dir=tmp_path / "cache"),
-        output_dir=tmp_path / "default")
+    run(
+        compose_config([*tiny("random"), "trials=1", "objective=trajectory"], cache_dir=tmp_path / "cache"),
+        output_dir=tmp_path / "default",
+    )
     assert (tmp_path / "cache" / "keypoints").exists() and (tmp_path / "default" / "onset.json").is_file()
 
 
@@ -182,7 +200,16 @@ def test_same_seed_same_trials(tmp_path):
 
 @pytest.mark.slow
 def test_run_py_sweep_makes_one_folder_per_seed(tmp_path):
-    cmd = [sys.executable, "run.py", "-m", "seed=0,1,2", "trials=1", *TINY, f"hydra.sweep.dir={tmp_path}", f"paths.cache_dir={tmp_path}/cache"]
+    cmd = [
+        sys.executable,
+        "run.py",
+        "-m",
+        "seed=0,1,2",
+        "trials=1",
+        *TINY,
+        f"hydra.sweep.dir={tmp_path}",
+        f"paths.cache_dir={tmp_path}/cache",
+    ]
     result = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
     folders = sorted(p for p in tmp_path.iterdir() if p.is_dir() and (p / "trials.csv").exists())
@@ -196,7 +223,13 @@ def test_run_py_sweep_makes_one_folder_per_seed(tmp_path):
     assert "done: best score" in result.stderr + result.stdout
 
 
-OPTIMIZER_CLASSES = {"viptl": "ViPTLOptimizer", "viptl_paper": "ViPTLPaperOptimizer", "bo": "BayesianOptimizer", "turbo": "TuRBO", "random": "RandomSearch"}
+OPTIMIZER_CLASSES = {
+    "viptl": "ViPTLOptimizer",
+    "viptl_paper": "ViPTLPaperOptimizer",
+    "bo": "BayesianOptimizer",
+    "turbo": "TuRBO",
+    "random": "RandomSearch",
+}
 
 
 @pytest.mark.parametrize("objective", ["keypoint", "trajectory"])
@@ -224,8 +257,18 @@ def test_every_optimizer_runs_with_every_objective_and_task(optimizer, task, obj
 @pytest.mark.slow
 def test_the_rope_turbo_sweep_of_the_issue_runs_as_written(tmp_path):
     """``python run.py task=rope optimizer=turbo -m seed=0,1,2`` (with tiny budgets appended)."""
-    cmd = [sys.executable, "run.py", "task=rope", "optimizer=turbo", "-m", "seed=0,1,2", "trials=2", *TINY_BASE,
-           f"hydra.sweep.dir={tmp_path}", f"paths.cache_dir={tmp_path}/cache"]
+    cmd = [
+        sys.executable,
+        "run.py",
+        "task=rope",
+        "optimizer=turbo",
+        "-m",
+        "seed=0,1,2",
+        "trials=2",
+        *TINY_BASE,
+        f"hydra.sweep.dir={tmp_path}",
+        f"paths.cache_dir={tmp_path}/cache",
+    ]
     result = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
     folders = sorted(p.name for p in tmp_path.iterdir() if (p / "summary.json").exists())
@@ -278,9 +321,15 @@ def test_the_policy_uses_the_demo_onset_or_keeps_its_own(estimated, used, tmp_pa
     """Whatever the demo's tracks give (the tiny keypoint model barely moves), the run uses it; None keeps policy.onset."""
     import viptl.run.assemble as assemble
 
-    monkeypatch.setattr(assemble, "estimate_onset", lambda tracks, periods: OnsetEstimate(
-        onset=estimated, ratio=None, excursions=[0.1], cycle_starts=[0]))
-    run(compose_config([*tiny("bo"), "trials=2", "policy.onset_from_demo=true", "policy.onset=0.4"]), output_dir=tmp_path)
+    monkeypatch.setattr(
+        assemble,
+        "estimate_onset",
+        lambda tracks, periods: OnsetEstimate(onset=estimated, ratio=None, excursions=[0.1], cycle_starts=[0]),
+    )
+    run(
+        compose_config([*tiny("bo"), "trials=2", "policy.onset_from_demo=true", "policy.onset=0.4"]),
+        output_dir=tmp_path,
+    )
     assert json.loads((tmp_path / "onset.json").read_text())["onset_used_periods"] == used
     # The skill starts from it; an ease-in too fast for the speed bound is lengthened (viptl.policy.limits).
     assert used <= RhythmicSkill.load(tmp_path / "best_policy.npz").onset <= 1.2 * used
@@ -302,7 +351,9 @@ def test_the_objectives_are_their_composite_forms(tmp_path):
         rollouts = [backend.execute(policy.skill_from_params(rng.uniform(lo, hi)).trajectory()) for _ in range(2)]
     for name in ("keypoint", "trajectory"):
         ocfg = compose_config([*tiny("random"), f"objective={name}"], cache_dir=tmp_path / "cache")
-        objective = instantiate(ocfg.objective)(task=task, demo=demo, keypoints=KeypointModelSource(Artifacts.from_config(ocfg, task)), n_rep=2)
+        objective = instantiate(ocfg.objective)(
+            task=task, demo=demo, keypoints=KeypointModelSource(Artifacts.from_config(ocfg, task)), n_rep=2
+        )
         for rollout in rollouts:
             value = objective(rollout)
             assert objective.form.value(objective.last_features) == pytest.approx(value, abs=1e-12)

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from tests.conftest import compose_config, tiny
-from viptl.run import failures
 from viptl.backends.mujoco.backend import MujocoBackend
-from viptl.run.experiment import run
 from viptl.objectives.keypoint import KeypointObjective
-from viptl.search.random_search import RandomSearch
+from viptl.run import failures
+from viptl.run.experiment import run
 from viptl.run.folder import read_features, read_trials
+from viptl.search.random_search import RandomSearch
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -100,8 +100,14 @@ def test_a_failure_before_any_success_is_not_told_and_the_next_point_is_proposed
 
 def test_more_consecutive_failures_than_allowed_stop_the_run_with_the_last_error(tmp_path, monkeypatch):
     _failing(monkeypatch, {2: "raise", 3: "nan", 4: "raise", 5: "diverge"})
-    with pytest.raises(failures.TooManyFailures, match=r"4 consecutive trials failed \(max_consecutive_failures=3\); the last, trial 5: the simulation diverged"):
-        run(compose_config([*tiny("random"), "trials=8", "max_consecutive_failures=3", "logger=none"]), output_dir=tmp_path)
+    with pytest.raises(
+        failures.TooManyFailures,
+        match=r"4 consecutive trials failed \(max_consecutive_failures=3\); the last, trial 5: the simulation diverged",
+    ):
+        run(
+            compose_config([*tiny("random"), "trials=8", "max_consecutive_failures=3", "logger=none"]),
+            output_dir=tmp_path,
+        )
     assert len(read_trials(tmp_path / "trials.csv")) == 5
     meta = json.loads((tmp_path / "run.json").read_text())
     assert meta["status"] == "failed" and "trial 5" in meta["error"]

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from tests.conftest import ROOT, TINY_BASE, compose_config, tiny
-from viptl.run.experiment import run
 from viptl.cli.replay import replay
+from viptl.run.experiment import run
 from viptl.run.folder import read_trials
 
 
@@ -23,7 +23,9 @@ def test_a_dry_run_writes_the_same_run_folder_and_recording_as_a_mujoco_run(tmp_
     same = lambda folder: sorted(p.name for p in folder.iterdir() if not p.name.startswith(".h"))  # noqa: E731
     assert same(kinova) == same(mujoco)
     rows = read_trials(kinova / "trials.csv")
-    assert len(rows) == 3 and all(r["status"] == "ok" and 0 <= r["score"] <= 1 and np.isfinite(r["effect"]) for r in rows)
+    assert len(rows) == 3 and all(
+        r["status"] == "ok" and 0 <= r["score"] <= 1 and np.isfinite(r["effect"]) for r in rows
+    )
     assert json.loads((kinova / "run.json").read_text())["status"] == "complete"
     assert (kinova / "recording.rrd").stat().st_size > 0
     # The same proposals (same seed and optimizer); the executions differ only by the loop (latency, 40 Hz).
@@ -37,8 +39,18 @@ def test_run_py_with_the_real_arm_and_no_driver_stops_at_start_up_with_the_insta
     if importlib.util.find_spec("kortex_api") is not None:
         pytest.skip("kortex_api is installed here: the refusal cannot be seen")
     result = subprocess.run(
-        [sys.executable, "run.py", "backend=kinova", *TINY_BASE, f"paths.cache_dir={tmp_path / 'cache'}", f"hydra.run.dir={tmp_path / 'run'}"],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
+        [
+            sys.executable,
+            "run.py",
+            "backend=kinova",
+            *TINY_BASE,
+            f"paths.cache_dir={tmp_path / 'cache'}",
+            f"hydra.run.dir={tmp_path / 'run'}",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     output = result.stdout + result.stderr
     assert result.returncode != 0 and "kortex_api" in output and "--no-deps" in output
@@ -52,5 +64,7 @@ def test_the_real_arm_refuses_to_generate_play_or_a_demo():
     with pytest.raises(ValueError, match="play=recorded"):
         KinovaBackend.check_inputs(cfg)
     with pytest.raises(ValueError, match="demo.path"):
-        KinovaBackend.check_inputs(compose_config(["backend=kinova", "play=recorded", "play.robot=r.npz", "play.human=h.npz"]))
+        KinovaBackend.check_inputs(
+            compose_config(["backend=kinova", "play=recorded", "play.robot=r.npz", "play.human=h.npz"])
+        )
     KinovaBackend.check_inputs(compose_config(["backend=kinova", "backend.arm=sim"]))  # the dry run generates them

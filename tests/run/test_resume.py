@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from tests.conftest import ROOT, TINY, compose_config, tiny
-from viptl.run.experiment import run
-from viptl.recording.read import read_recording
 from viptl.cli.report import read_run
+from viptl.recording.read import read_recording
+from viptl.run.experiment import run
 from viptl.run.folder import RunFolder, RunLock, TrialRecord, param_names, read_features, read_trials
 
 TIMING = ("seconds", "propose_seconds")
@@ -31,8 +31,20 @@ def _rows(folder: Path) -> list[dict]:
 
 
 def _record(trial: int, n: int = 3, **kw) -> TrialRecord:
-    values = dict(trial=trial, params=np.full(n, 0.1 * trial), objective=-1.0 / trial, score=0.5, distance=0.1, best_trial=trial,
-                  best_objective=-1.0 / trial, best_score=0.5, seconds=1.0, propose_seconds=0.1, stable=True, told=-1.0 / trial)
+    values = dict(
+        trial=trial,
+        params=np.full(n, 0.1 * trial),
+        objective=-1.0 / trial,
+        score=0.5,
+        distance=0.1,
+        best_trial=trial,
+        best_objective=-1.0 / trial,
+        best_score=0.5,
+        seconds=1.0,
+        propose_seconds=0.1,
+        stable=True,
+        told=-1.0 / trial,
+    )
     return TrialRecord(**{**values, **kw})
 
 
@@ -45,7 +57,11 @@ def test_rows_keep_full_precision_and_a_half_written_row_is_dropped(tmp_path):
     rows = read_trials(tmp_path / "trials.csv")
     assert [rows[0][c] for c in ("w1_x", "w1_y", "w1_z")] == x.tolist()  # bit for bit, not 6 digits
     assert rows[0]["objective"] == -1 / 3 and rows[0]["status"] == "ok"
-    assert rows[1]["status"] == "error" and rows[1]["error"] == "line one line two, with a comma" and np.isnan(rows[1]["objective"])
+    assert (
+        rows[1]["status"] == "error"
+        and rows[1]["error"] == "line one line two, with a comma"
+        and np.isnan(rows[1]["objective"])
+    )
     assert read_features(tmp_path / "features.jsonl")[0][1].tolist() == [1 / 3, 0.2]
 
     complete = (tmp_path / "trials.csv").read_bytes()
@@ -72,7 +88,10 @@ def test_a_folder_of_another_task_cannot_be_reopened(tmp_path):
 
 def test_one_process_at_a_time_writes_a_run_folder(tmp_path):
     with RunLock(tmp_path):
-        with pytest.raises(RuntimeError, match=f"{tmp_path} is being written by pid {os.getpid()}.*two runs cannot write one run folder"):
+        with pytest.raises(
+            RuntimeError,
+            match=f"{tmp_path} is being written by pid {os.getpid()}.*two runs cannot write one run folder",
+        ):
             run(compose_config([*tiny("random"), "trials=2"]), output_dir=tmp_path)
     assert not (tmp_path / "trials.csv").exists()  # the refused run wrote nothing
     with RunLock(tmp_path):  # released: the next one gets it
@@ -133,21 +152,47 @@ def test_more_trials_extend_a_complete_run_as_if_it_had_asked_for_them(finished,
 
 
 # ------------------------------------------------------------------------------- fault injection
-def _launch(folder: Path, cache: Path, trials: int, failpoint: str | None = None, after_rows: int | None = None,
-            delay_s: float = 0.0, stop_signal: int = signal.SIGKILL) -> int:
+def _launch(
+    folder: Path,
+    cache: Path,
+    trials: int,
+    failpoint: str | None = None,
+    after_rows: int | None = None,
+    delay_s: float = 0.0,
+    stop_signal: int = signal.SIGKILL,
+) -> int:
     """``python run.py`` on the tiny viptl run in ``folder`` (resume=true); its exit code.
 
     Killed at ``failpoint`` (``VIPTL_FAILPOINTS``), or with ``stop_signal`` ``delay_s`` after
     ``trials.csv`` has ``after_rows`` rows (0: as soon as the run folder is locked).
     """
-    cmd = [sys.executable, "run.py", *TINY, f"trials={trials}", "threads=1", f"paths.cache_dir={cache}",
-           f"hydra.run.dir={folder}", "resume=true"]
+    cmd = [
+        sys.executable,
+        "run.py",
+        *TINY,
+        f"trials={trials}",
+        "threads=1",
+        f"paths.cache_dir={cache}",
+        f"hydra.run.dir={folder}",
+        "resume=true",
+    ]
     env = {k: v for k, v in os.environ.items() if k != "VIPTL_FAILPOINTS"}
-    env.update(MUJOCO_GL=env.get("MUJOCO_GL", "egl"), OMP_NUM_THREADS="1", **({"VIPTL_FAILPOINTS": failpoint} if failpoint else {}))
+    env.update(
+        MUJOCO_GL=env.get("MUJOCO_GL", "egl"),
+        OMP_NUM_THREADS="1",
+        **({"VIPTL_FAILPOINTS": failpoint} if failpoint else {}),
+    )
     # Ctrl-C reaches the run as it would in a terminal, even when these tests run in the background
     # (where the shell makes children ignore SIGINT, and Python then never raises KeyboardInterrupt).
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    proc = subprocess.Popen(
+        cmd,
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     if after_rows is not None:
         deadline = time.monotonic() + 300
         while proc.poll() is None and time.monotonic() < deadline:
@@ -158,7 +203,11 @@ def _launch(folder: Path, cache: Path, trials: int, failpoint: str | None = None
             time.sleep(0.01)
     _, err = proc.communicate(timeout=600)
     # An uncaught KeyboardInterrupt (Ctrl-C, or SIGTERM, which the run turns into one) ends Python by SIGINT.
-    if proc.returncode == -signal.SIGINT and "KeyboardInterrupt" not in err or proc.returncode not in (0, -signal.SIGINT, -signal.SIGKILL):
+    if (
+        proc.returncode == -signal.SIGINT
+        and "KeyboardInterrupt" not in err
+        or proc.returncode not in (0, -signal.SIGINT, -signal.SIGKILL)
+    ):
         raise AssertionError(f"run.py exited {proc.returncode}:\n{err[-3000:]}")
     return proc.returncode
 
@@ -217,8 +266,18 @@ def test_a_run_killed_anywhere_resumes_to_the_run_that_was_never_killed(tmp_path
 
 def test_a_sweep_is_resumed_by_rerunning_it_into_its_folder_with_resume_true(tmp_path):
     sweep = tmp_path / "multirun"
-    common = [sys.executable, "run.py", "-m", *tiny("random"), "seed=0,1", "trials=3", "threads=1", "logger=none",
-              f"paths.cache_dir={tmp_path / 'cache'}", f"hydra.sweep.dir={sweep}"]
+    common = [
+        sys.executable,
+        "run.py",
+        "-m",
+        *tiny("random"),
+        "seed=0,1",
+        "trials=3",
+        "threads=1",
+        "logger=none",
+        f"paths.cache_dir={tmp_path / 'cache'}",
+        f"hydra.sweep.dir={sweep}",
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     subprocess.run(common, cwd=ROOT, env=env, check=True, capture_output=True)
     done, cut = sorted(p.parent for p in sweep.glob("*/run.json"))
@@ -238,7 +297,10 @@ def test_a_sweep_is_resumed_by_rerunning_it_into_its_folder_with_resume_true(tmp
     assert _rows(cut) == finished[cut] and json.loads((cut / "run.json").read_text())["status"] == "complete"
     # resume=<one folder> in a sweep is refused: it names one run.
     refused = subprocess.run([*common, f"resume={cut}"], cwd=ROOT, env=env, capture_output=True, text=True)
-    assert refused.returncode != 0 and "resume=<run folder> names one run, but this is a sweep" in refused.stdout + refused.stderr
+    assert (
+        refused.returncode != 0
+        and "resume=<run folder> names one run, but this is a sweep" in refused.stdout + refused.stderr
+    )
 
 
 def test_trials_csv_names_the_waypoint_coordinates_and_refuses_another_layout(tmp_path):

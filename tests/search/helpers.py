@@ -7,8 +7,8 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from viptl.search.base import Optimizer
 from viptl.methods.warm_start import DemoCycles, WarmStartData
+from viptl.search.base import Optimizer
 
 #: The waypoint box of the hand-made play data (metres).
 LOW, HIGH = np.array([-0.2, -0.2, 0.4]), np.array([0.2, 0.2, 0.5])
@@ -23,11 +23,19 @@ def random_walk_play(n_frames=600, episode_len=100, seed=0, period_frames=None) 
     rng = np.random.default_rng(seed)
     steps = rng.normal(0, 0.01, (n_frames, 3))
     ee = np.clip(np.cumsum(steps, axis=0) * [1, 1, 0.2] + (LOW + HIGH) / 2, LOW, HIGH)
-    kp = np.stack([(ee[:, :2] - LOW[:2]) / (HIGH[:2] - LOW[:2]), 1 - (ee[:, :2] - LOW[:2]) / (HIGH[:2] - LOW[:2])], axis=1)
+    kp = np.stack(
+        [(ee[:, :2] - LOW[:2]) / (HIGH[:2] - LOW[:2]), 1 - (ee[:, :2] - LOW[:2]) / (HIGH[:2] - LOW[:2])], axis=1
+    )
     start = rng.integers(0, n_frames - 30)
     clip = kp[start + np.arange(20)]
-    return WarmStartData(ee_positions=ee, episode=np.arange(n_frames) // episode_len, play_keypoints=kp, clip_keypoints=clip,
-                         period_frames=period_frames, demo_cycles=DemoCycles(kp[start:start + 30], period_frames=10.0))
+    return WarmStartData(
+        ee_positions=ee,
+        episode=np.arange(n_frames) // episode_len,
+        play_keypoints=kp,
+        clip_keypoints=clip,
+        period_frames=period_frames,
+        demo_cycles=DemoCycles(kp[start : start + 30], period_frames=10.0),
+    )
 
 
 def run_optimizer(opt: Optimizer, f: Callable[[np.ndarray], float], n: int) -> list[np.ndarray]:
@@ -40,7 +48,9 @@ def run_optimizer(opt: Optimizer, f: Callable[[np.ndarray], float], n: int) -> l
     return asks
 
 
-def assert_deterministic_by_seed(make: Callable[[int], Optimizer], f: Callable[[np.ndarray], float], n: int) -> Optimizer:
+def assert_deterministic_by_seed(
+    make: Callable[[int], Optimizer], f: Callable[[np.ndarray], float], n: int
+) -> Optimizer:
     """``make(seed)`` builds an optimizer: check that equal seeds give identical asks whatever the
     global torch RNG, that another seed gives others, and that the global RNG is left untouched.
 
@@ -60,7 +70,9 @@ def assert_deterministic_by_seed(make: Callable[[int], Optimizer], f: Callable[[
     return opt_b
 
 
-def seeded_problem(seed: int, n_waypoints: int = 7, n_candidates: int = 100, spread: float = 0.08, roughness: float = 0.03):
+def seeded_problem(
+    seed: int, n_waypoints: int = 7, n_candidates: int = 100, spread: float = 0.08, roughness: float = 0.03
+):
     """A 3 L-dimensional maximisation problem whose optimum lies near, not at, a ranked candidate set.
 
     ``f(x) = -|A (u - c)|^2 + roughness * r(u)`` with ``u`` the point in the unit cube of the waypoint
@@ -96,7 +108,13 @@ def seeded_problem(seed: int, n_waypoints: int = 7, n_candidates: int = 100, spr
     order = np.argsort(-(values + 0.5 * values.std() * rng.normal(size=n_candidates)))
     waypoints = (low + units[order] * (high - low)).reshape(n_candidates, n_waypoints, 3)
     candidates = ImaginedCandidates(
-        waypoints=waypoints, distances=np.linspace(0.1, 0.2, n_candidates), segments=np.zeros((n_candidates, 10), int),
-        displacement=0.0, d_seg=0.0, n_imagined=n_candidates, n_dead_ends=0, segment_steps=3,
+        waypoints=waypoints,
+        distances=np.linspace(0.1, 0.2, n_candidates),
+        segments=np.zeros((n_candidates, 10), int),
+        displacement=0.0,
+        d_seg=0.0,
+        n_imagined=n_candidates,
+        n_dead_ends=0,
+        segment_steps=3,
     )
     return (lambda x: f_unit((np.asarray(x) - low) / (high - low))), candidates, np.stack([low, high])

@@ -10,8 +10,8 @@ import pytest
 import torch
 
 from viptl.objectives.base import CompositeForm
-from viptl.search.random_search import RandomSearch
 from viptl.search.composite import CompositeGP
+from viptl.search.random_search import RandomSearch
 from viptl.search.seeded_turbo import SeededTuRBO
 
 D, M = 8, 30
@@ -81,8 +81,15 @@ def _seeded_run(f, rng, seed: int, n_trials: int, check=None, **options):
     form = CompositeForm(target=f(x_star), offset=0.0, weight=1.0 / M)
     seeds = np.clip(x_star + rng.normal(0, 0.2, (30, D)), 0, 1)
     seeds = seeds[np.argsort(-form.value(f(seeds)))]
-    opt = SeededTuRBO(bounds=np.stack([np.zeros(D), np.ones(D)]), seed=seed, seeds=seeds, n_warm=5, n_candidates=300,
-                      objective_form=form, **options)
+    opt = SeededTuRBO(
+        bounds=np.stack([np.zeros(D), np.ones(D)]),
+        seed=seed,
+        seeds=seeds,
+        n_warm=5,
+        n_candidates=300,
+        objective_form=form,
+        **options,
+    )
     for _ in range(n_trials):
         length, in_region = opt.state.length, not opt.in_initial_phase
         x = opt.ask()
@@ -201,8 +208,16 @@ def _recorded_run(seed: int, freeze: float | None = 1.0):
     records = []
 
     def record(opt, x, length):
-        records.append((opt.model.lengthscale.numpy().copy(), length, opt.last_tr_center.copy(), opt.last_tr_bounds.copy(),
-                        None if opt.last_frozen is None else opt.last_frozen.copy(), np.asarray(x).copy()))
+        records.append(
+            (
+                opt.model.lengthscale.numpy().copy(),
+                length,
+                opt.last_tr_center.copy(),
+                opt.last_tr_bounds.copy(),
+                None if opt.last_frozen is None else opt.last_frozen.copy(),
+                np.asarray(x).copy(),
+            )
+        )
 
     opt, form, f = _blind_run(seed, freeze=freeze, check=record)
     return opt, form, f, records

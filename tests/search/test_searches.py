@@ -11,7 +11,8 @@ import torch
 from botorch.exceptions.errors import ModelFittingError
 
 import viptl.search.bo as bo_module
-from tests.search.helpers import assert_deterministic_by_seed, run_optimizer as _run
+from tests.search.helpers import assert_deterministic_by_seed
+from tests.search.helpers import run_optimizer as _run
 from viptl.search.base import Optimizer
 from viptl.search.bo import BayesianOptimizer
 from viptl.search.random_search import RandomSearch
@@ -216,8 +217,13 @@ def test_candidate_pool_covers_incumbents_and_anchors():
     anchors = BOUNDS[0] + corners[10:] * (BOUNDS[1] - BOUNDS[0])
     n_rand, n_local, top_k, scale = 400, 600, 3, 0.1
     opt = BayesianOptimizer(
-        bounds=BOUNDS, seed=0, n_pool_random=n_rand, n_pool_local=n_local, local_scale=scale,
-        local_top_k=top_k, anchors=anchors,
+        bounds=BOUNDS,
+        seed=0,
+        n_pool_random=n_rand,
+        n_pool_local=n_local,
+        local_scale=scale,
+        local_top_k=top_k,
+        anchors=anchors,
     )
     for corner in corners[:10]:
         opt.tell(BOUNDS[0] + corner * (BOUNDS[1] - BOUNDS[0]), float(rng.normal()))
@@ -277,11 +283,20 @@ def test_fit_maxiter_caps_the_lbfgs_iterations_of_every_fit(cls, monkeypatch):
     monkeypatch.setattr(core, "minimize_with_timeout", counting)
     for cap in (None, 3):
         iterations.clear()
-        opt = cls(bounds=BOUNDS, seed=0, n_initial=4, fit_maxiter=cap, **({"n_pool_random": 64, "n_pool_local": 64} if cls is BayesianOptimizer else {}))
+        opt = cls(
+            bounds=BOUNDS,
+            seed=0,
+            n_initial=4,
+            fit_maxiter=cap,
+            **({"n_pool_random": 64, "n_pool_local": 64} if cls is BayesianOptimizer else {}),
+        )
         _run(opt, _sphere, 7)
         assert iterations, "no L-BFGS-B fit ran"
         if cap is None:
-            assert all(maxiter is None or maxiter > 3 for maxiter, _ in iterations) and max(nit for _, nit in iterations) > 3
+            assert (
+                all(maxiter is None or maxiter > 3 for maxiter, _ in iterations)
+                and max(nit for _, nit in iterations) > 3
+            )
         else:
             assert all(maxiter == 3 and nit <= 3 for maxiter, nit in iterations)
 
@@ -320,7 +335,9 @@ def test_bo_beats_random_search_on_a_smooth_function():
         regret["bo"].append(-bo.best[1])
         regret["random"].append(-rs.best[1])
     bo_mean, rs_mean = np.mean(regret["bo"]), np.mean(regret["random"])
-    print(f"\nregret after {trials} trials, d={d}: BO {np.round(regret['bo'], 3)} (mean {bo_mean:.3f}), "
-          f"random {np.round(regret['random'], 3)} (mean {rs_mean:.3f})")
+    print(
+        f"\nregret after {trials} trials, d={d}: BO {np.round(regret['bo'], 3)} (mean {bo_mean:.3f}), "
+        f"random {np.round(regret['random'], 3)} (mean {rs_mean:.3f})"
+    )
     assert all(b < r for b, r in zip(regret["bo"], regret["random"]))
     assert bo_mean < 0.25 * rs_mean

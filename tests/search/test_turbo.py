@@ -13,7 +13,8 @@ from botorch.exceptions.errors import ModelFittingError
 
 import viptl.search.bo as bo_module
 import viptl.search.turbo as turbo_module
-from tests.search.helpers import assert_deterministic_by_seed, run_optimizer as _run
+from tests.search.helpers import assert_deterministic_by_seed
+from tests.search.helpers import run_optimizer as _run
 from viptl.search.random_search import RandomSearch
 from viptl.search.turbo import TrustRegionState, TuRBO
 
@@ -36,14 +37,18 @@ def _f(x: np.ndarray) -> float:
 
 def _assert_state(st: TrustRegionState, length: float, succ: int, fail: int, best: float) -> None:
     assert (st.length, st.success_counter, st.failure_counter, st.best_value) == (
-        pytest.approx(length, abs=0, rel=1e-15), succ, fail, best
+        pytest.approx(length, abs=0, rel=1e-15),
+        succ,
+        fail,
+        best,
     )
 
 
 # ----------------------------------------------------------------------------- TrustRegionState
 def test_trust_region_state_hand_computed_sequence():
-    st = TrustRegionState(dim=2, length_init=0.8, length_min=0.1, length_max=1.6,
-                          success_tolerance=3, failure_tolerance=2)
+    st = TrustRegionState(
+        dim=2, length_init=0.8, length_min=0.1, length_max=1.6, success_tolerance=3, failure_tolerance=2
+    )
     _assert_state(st, 0.8, 0, 0, -math.inf)
     assert not st.restart_needed and st.n_restarts == 0
 
@@ -230,8 +235,9 @@ def test_candidates_without_a_drawn_coordinate_get_exactly_one(monkeypatch):
 
 def test_forced_restart_starts_a_new_design_and_forgets_old_data(caplog):
     n_init = 4
-    opt = TuRBO(bounds=BOUNDS, seed=2, n_initial=n_init, length_init=0.8, length_min=0.5,
-                failure_tolerance=1, n_candidates=200)
+    opt = TuRBO(
+        bounds=BOUNDS, seed=2, n_initial=n_init, length_init=0.8, length_min=0.5, failure_tolerance=1, n_candidates=200
+    )
     first = np.stack(_run(opt, _f, n_init))
     global_best = opt.best
     x = opt.ask()
@@ -308,6 +314,8 @@ def test_turbo_beats_random_search_on_a_smooth_function():
         opt = TuRBO(bounds=bounds, seed=seed, n_initial=8)
         _run(opt, f, trials)
         turbo_regret.append(-opt.best[1])
-    print(f"\nregret after {trials} trials, d={d}: TuRBO {np.round(turbo_regret, 4)}, "
-          f"random median {median:.4f} (of {np.round(sorted(random_regret), 3)})")
+    print(
+        f"\nregret after {trials} trials, d={d}: TuRBO {np.round(turbo_regret, 4)}, "
+        f"random median {median:.4f} (of {np.round(sorted(random_regret), 3)})"
+    )
     assert all(r < 0.25 * median for r in turbo_regret)

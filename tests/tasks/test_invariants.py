@@ -15,8 +15,8 @@ from hydra.utils import instantiate
 
 from tests.conftest import CONF, compose_config
 from viptl.backends.mujoco import MujocoBackend
-from viptl.data.play import RandomPlay
 from viptl.core.types import Trajectory
+from viptl.data.play import RandomPlay
 
 TASKS = sorted(p.stem for p in (CONF / "task").glob("*.yaml"))
 

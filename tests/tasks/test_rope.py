@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from viptl.backends.mujoco import MujocoBackend
-from viptl.tasks.rope import TABLE_TOP_Z, RopeTask, wrap_angle
 from viptl.core.types import Trajectory
+from viptl.tasks.rope import TABLE_TOP_Z, RopeTask, wrap_angle
 
 
 @pytest.fixture(scope="module")

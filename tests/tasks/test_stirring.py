@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from viptl.backends.mujoco import MujocoBackend
-from viptl.tasks.stirring import FLOOR_Z, SPOON_HEAD_RADIUS, StirringTask, mixing_index
 from viptl.core.types import Trajectory
+from viptl.tasks.stirring import FLOOR_Z, SPOON_HEAD_RADIUS, StirringTask, mixing_index
 
 N_PERIODS, PERIOD_S = 2, 2.0  # two circles: enough to mix well above the threshold
 
@@ -143,7 +143,6 @@ def test_agent_mask_covers_neither_grains_nor_spoon(task, robot, human, embodime
     assert agent_seen >= 1, "the agent is out of view in every pose: the test checks nothing"
 
 
-
 # ------------------------------------------------------------------------------- mixing index
 def test_mixing_index_separated_random_and_interleaved():
     xs, ys = np.meshgrid(np.arange(20) * 0.012, np.arange(10) * 0.012, indexing="ij")
@@ -175,6 +174,8 @@ def test_a_workspace_reaching_the_walls_is_refused():
     with pytest.raises(ValueError, match="tray walls"):
         StirringTask(workspace_low=(-0.1, -0.178, 0.561))
     with pytest.raises(ValueError, match="tray floor"):
-        StirringTask(workspace_low=(-0.068, -0.178, 0.5), waypoint_low=(-0.065, -0.175, 0.55), play_low=(-0.06, -0.17, 0.55))
+        StirringTask(
+            workspace_low=(-0.068, -0.178, 0.5), waypoint_low=(-0.065, -0.175, 0.55), play_low=(-0.06, -0.17, 0.55)
+        )
     with pytest.raises(ValueError, match="holds at most"):
         StirringTask(n_grains=1000)

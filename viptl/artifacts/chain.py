@@ -86,7 +86,9 @@ class Artifacts:
             cfg.paths.cache_dir,
             task,
             play_workers=play_workers if play_workers is not None else cfg.get("workers"),
-            **{key: OmegaConf.to_container(cfg[key], resolve=True) for key in ("backend", "demo", "play", "perception")},
+            **{
+                key: OmegaConf.to_container(cfg[key], resolve=True) for key in ("backend", "demo", "play", "perception")
+            },
         )
 
     @property
@@ -169,17 +171,35 @@ class Artifacts:
             play = self.plays(training.embodiments)
             log.info(
                 "keypoint model: training %d keypoints at %d px for %d steps on %s play (%s frames), seed %d",
-                training.n_keypoints, training.image_size, training.steps, "+".join(training.embodiments),
-                "+".join(str(len(p.video)) for p in play), seed,
+                training.n_keypoints,
+                training.image_size,
+                training.steps,
+                "+".join(training.embodiments),
+                "+".join(str(len(p.video)) for p in play),
+                seed,
             )
             detector, report = training.train(play)
             detector.save(tmp)
-            report_path.write_text(json.dumps(
-                {"seconds": report.seconds, "steps": report.steps, "first_loss": report.first_loss, "final_loss": report.final_loss,
-                 "threads": report.threads, "device": str(training.torch_device), "torch": torch.__version__},
-                indent=2,
-            ))
-            log.info("keypoint model: trained in %.0f s, loss %.5f -> %.5f", report.seconds, report.first_loss, report.final_loss)
+            report_path.write_text(
+                json.dumps(
+                    {
+                        "seconds": report.seconds,
+                        "steps": report.steps,
+                        "first_loss": report.first_loss,
+                        "final_loss": report.final_loss,
+                        "threads": report.threads,
+                        "device": str(training.torch_device),
+                        "torch": torch.__version__,
+                    },
+                    indent=2,
+                )
+            )
+            log.info(
+                "keypoint model: trained in %.0f s, loss %.5f -> %.5f",
+                report.seconds,
+                report.first_loss,
+                report.final_loss,
+            )
 
         path = self.cache.get_or_create("keypoints", spec, build, suffix=".pt")
         detector, problem = _load_model(path, training)
@@ -204,12 +224,15 @@ class Artifacts:
         def build(tmp):
             play = self.play("robot")
             if play.ee_positions is None:
-                raise ValueError("perception.candidates > 1 chooses by the robot play's end-effector positions, but the robot play has none.")
+                raise ValueError(
+                    "perception.candidates > 1 chooses by the robot play's end-effector positions, but the robot play has none."
+                )
             keypoints = [self.play_keypoints(self.keypoint_model(s), "robot", model_seed=s) for s in seeds]
             selection = select_model(seeds, keypoints, play.ee_positions, play.episode, **SELECTION_RULE)
             log.info(
                 "keypoint model selection: held-out robot-play RMSE %s; keeping perception.seed=%d",
-                ", ".join(f"seed {s} {e * 1000:.1f} mm" for s, e in zip(selection.seeds, selection.rmse_m)), selection.seed,
+                ", ".join(f"seed {s} {e * 1000:.1f} mm" for s, e in zip(selection.seeds, selection.rmse_m)),
+                selection.seed,
             )
             with open(tmp, "wb") as f:
                 np.savez(f, seeds=np.asarray(selection.seeds), rmse_m=np.asarray(selection.rmse_m))
@@ -218,8 +241,13 @@ class Artifacts:
             self._selection = Selection(tuple(int(s) for s in data["seeds"]), tuple(float(e) for e in data["rmse_m"]))
         return self._selection
 
-    def play_keypoints(self, detector: KeypointDetector, embodiment: str = "robot", seed: int | None = None,
-                       model_seed: int | None = None) -> np.ndarray:
+    def play_keypoints(
+        self,
+        detector: KeypointDetector,
+        embodiment: str = "robot",
+        seed: int | None = None,
+        model_seed: int | None = None,
+    ) -> np.ndarray:
         """(F, K, 2) keypoints in [0, 1] of every frame of ``embodiment``'s play, computed once and cached.
 
         ``detector`` must be :meth:`keypoint_model` of ``model_seed`` (None: the run's model; the

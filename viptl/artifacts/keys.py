@@ -180,8 +180,12 @@ class ArtifactKeys:
             "backend": self._backend_settings(),
             "demo": plain_settings(self.demo, ("path",)),
             "reference_sha256": _sha256(np.ascontiguousarray(reference.positions.round(12)).tobytes()),
-            "reference": {"n_periods": n_periods, "speed": round(speed, 12), "phase_s": round(phase, 12),
-                          "dt": reference.dt},
+            "reference": {
+                "n_periods": n_periods,
+                "speed": round(speed, 12),
+                "phase_s": round(phase, 12),
+                "dt": reference.dt,
+            },
             "format": DEMO_FORMAT,
         }
 

@@ -123,8 +123,12 @@ class ArtifactCache:
                     build(tmp)
                     failpoint("cache_build")
                     sidecar = {
-                        "kind": kind, "cache_version": CACHE_VERSION, "key": target.stem, "spec": spec,
-                        "sha256": file_digest(tmp), "bytes": tmp.stat().st_size,
+                        "kind": kind,
+                        "cache_version": CACHE_VERSION,
+                        "key": target.stem,
+                        "spec": spec,
+                        "sha256": file_digest(tmp),
+                        "bytes": tmp.stat().st_size,
                     }
                     _write_sidecar(target.with_suffix(".json"), sidecar)
                     os.replace(tmp, target)
@@ -160,12 +164,17 @@ class ArtifactCache:
         try:
             sidecar = json.loads(side.read_text())
         except (OSError, ValueError):
-            log.warning("cache: %s has no readable sidecar %s, so it cannot be checked; rebuilding it", target, side.name)
+            log.warning(
+                "cache: %s has no readable sidecar %s, so it cannot be checked; rebuilding it", target, side.name
+            )
             return False
         if sidecar.get("bytes") != stat.st_size or file_digest(target) != sidecar.get("sha256"):
             log.warning(
                 "cache: %s is damaged (%d bytes, its sidecar records %s and another checksum: cut short or changed); "
-                "it is not loaded, and is rebuilt", target, stat.st_size, sidecar.get("bytes"),
+                "it is not loaded, and is rebuilt",
+                target,
+                stat.st_size,
+                sidecar.get("bytes"),
             )
             return False
         _verified[target] = (stat.st_mtime_ns, stat.st_size)
@@ -187,5 +196,8 @@ class ArtifactCache:
         if stale:
             log.warning(
                 "cache: ignoring %d artefact(s) in %s written by another cache version (this is version %d); "
-                "they are never read and can be deleted", len(stale), folder, CACHE_VERSION,
+                "they are never read and can be deleted",
+                len(stale),
+                folder,
+                CACHE_VERSION,
             )

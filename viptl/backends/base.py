@@ -66,8 +66,9 @@ class EpisodeLog:
         frame_time = len(self.frame_times) * (1.0 / self.fps)
         return frame_time if self.step == int(np.round(frame_time / self.control_dt)) else None
 
-    def record(self, position: np.ndarray, frame: tuple[np.ndarray, np.ndarray] | None = None,
-               frame_time: float | None = None) -> Observation:
+    def record(
+        self, position: np.ndarray, frame: tuple[np.ndarray, np.ndarray] | None = None, frame_time: float | None = None
+    ) -> Observation:
         """Add this step's position (and its (rgb, mask) frame taken at ``frame_time``); its observation."""
         position = np.array(position, dtype=float)
         self.positions.append(position)

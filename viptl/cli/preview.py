@@ -20,8 +20,8 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
 from viptl.artifacts.chain import Artifacts
-from viptl.run.config import register_configs
 from viptl.core.types import Video
+from viptl.run.config import register_configs
 
 CONF = Path(__file__).resolve().parents[2] / "conf"
 TILE = 128
@@ -63,8 +63,9 @@ def contact_sheet(overrides: list[str], n_columns: int = 8) -> tuple[np.ndarray,
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(prog="python -m viptl.cli.preview", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m viptl.cli.preview", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("overrides", nargs="*", help="config overrides, as for run.py (task=rope ...)")
     parser.add_argument("--out", default="outputs/preview", help="folder of the PNGs")
     parser.add_argument("--columns", type=int, default=8)

@@ -40,7 +40,8 @@ CONF = Path(__file__).resolve().parents[2] / "conf"  # the repository's conf/, a
 
 def compose(overrides: list[str]):
     """The run.py config with ``overrides`` (Hydra's compose API on ``conf/``)."""
-    from hydra import compose as hydra_compose, initialize_config_dir
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
 
     from viptl.run.config import register_configs
 
@@ -76,11 +77,11 @@ def film(camera, seconds: float, fps: float, clock=time.monotonic, sleep=time.sl
 
 
 def record_demo(cfg, out: Path, seconds: float) -> Path:
-    from viptl.artifacts.chain import Artifacts
-    from viptl.data.video import write_video
     from hydra.utils import instantiate
 
+    from viptl.artifacts.chain import Artifacts
     from viptl.core.types import Video
+    from viptl.data.video import write_video
 
     if _real(cfg):
         with _camera(cfg) as camera:
@@ -98,8 +99,8 @@ def record_play(cfg, out: Path, agent: str, minutes: float) -> Path:
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
-    from viptl.data.play import PlayData
     from viptl.core.types import Video
+    from viptl.data.play import PlayData
 
     if agent not in ("robot", "human"):
         raise ValueError(f"--agent must be robot or human, got {agent!r}.")
@@ -110,8 +111,11 @@ def record_play(cfg, out: Path, agent: str, minutes: float) -> Path:
         with _camera(cfg) as camera:
             log.info("play (human): recording %.1f min; interact with the objects at random", minutes)
             frames = film(camera, 60.0 * minutes, float(cfg.backend.fps))
-        play = PlayData(video=Video(frames=frames, fps=float(cfg.backend.fps)), embodiment="human",
-                        episode=np.zeros(len(frames), dtype=np.int32))
+        play = PlayData(
+            video=Video(frames=frames, fps=float(cfg.backend.fps)),
+            embodiment="human",
+            episode=np.zeros(len(frames), dtype=np.int32),
+        )
     else:
         settings = OmegaConf.to_container(cfg.play, resolve=True)
         if "duration_s" not in settings:
@@ -145,7 +149,9 @@ def main(argv: list[str] | None = None) -> int:
     table = sub.add_parser("table", help="the empty table's depth, for the robot mask (backend.table_depth)")
     table.add_argument("--frames", type=int, default=30)
     for p in (demo, play, table):
-        p.add_argument("--out", type=Path, default=None, help="the file to write (default: outputs/recordings/<what>_<time>)")
+        p.add_argument(
+            "--out", type=Path, default=None, help="the file to write (default: outputs/recordings/<what>_<time>)"
+        )
         p.add_argument("overrides", nargs="*", help="config overrides, e.g. backend=kinova task=rope")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="[%(asctime)s][%(name)s][%(levelname)s] - %(message)s")

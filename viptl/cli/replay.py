@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 
 import viptl  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
+from viptl.core.types import Video
 from viptl.data.video import write_video
 from viptl.policy.skill import RhythmicSkill
-from viptl.core.types import Video
 
 log = logging.getLogger(__name__)
 
@@ -42,7 +42,9 @@ def parse_settings(args: list[str]) -> dict:
         try:
             out[key] = SETTINGS[key](value)
         except ValueError as err:
-            raise ValueError(f"{key} must be {'an integer' if SETTINGS[key] is int else 'a number'}, got '{value}'.") from err
+            raise ValueError(
+                f"{key} must be {'an integer' if SETTINGS[key] is int else 'a number'}, got '{value}'."
+            ) from err
     if out.get("periods", 1) < 1:
         raise ValueError(f"periods must be >= 1, got {out['periods']}.")
     if out.get("amplitude", 1.0) < 0 or out.get("speed", 1.0) <= 0:
@@ -63,7 +65,11 @@ def replay(run_dir: str | Path, periods: int | None = None, amplitude: float = 1
     from omegaconf import OmegaConf
 
     run_dir = Path(run_dir)
-    if (run_dir / "config.yaml").is_file() and (run_dir / "episodes").is_dir() and not (run_dir / "best_policy.npz").exists():
+    if (
+        (run_dir / "config.yaml").is_file()
+        and (run_dir / "episodes").is_dir()
+        and not (run_dir / "best_policy.npz").exists()
+    ):
         raise ValueError(
             f"{run_dir} is a closed-loop controller's run (optimizer=mbil): it learned no skill to replay, only its "
             "executions (recording.rrd, trials.csv; episodes/ holds what it observed). Replay works on policy-search runs."
@@ -84,26 +90,47 @@ def replay(run_dir: str | Path, periods: int | None = None, amplitude: float = 1
     out.mkdir(exist_ok=True)
     if len(rollout.frames):
         write_video(out / "replay.mp4", Video(frames=rollout.frames, fps=backend.fps))
-    np.savez_compressed(out / "trajectory.npz", reference=trajectory.positions, executed=rollout.ee_positions, dt=trajectory.dt)
+    np.savez_compressed(
+        out / "trajectory.npz", reference=trajectory.positions, executed=rollout.ee_positions, dt=trajectory.dt
+    )
     path_m = float(np.linalg.norm(np.diff(rollout.ee_positions, axis=0), axis=1).sum())
     outside = float(np.abs(task.workspace.clip(trajectory.positions) - trajectory.positions).max())
     if outside > 1e-6:
-        log.warning("replay: the scaled reference leaves the task's workspace by up to %.1f mm; the backend keeps "
-                    "the end effector inside it, so the executed motion is clipped there", outside * 1000)
+        log.warning(
+            "replay: the scaled reference leaves the task's workspace by up to %.1f mm; the backend keeps "
+            "the end effector inside it, so the executed motion is clipped there",
+            outside * 1000,
+        )
     record = {
-        "run": str(run_dir), "periods": periods, "amplitude": amplitude, "speed": speed,
-        "period_s": skill.period_s / speed, "duration_s": trajectory.duration, "stable": rollout.stable,
-        "frames": len(rollout.frames), "executed_path_m": path_m, "reference_outside_workspace_m": outside,
+        "run": str(run_dir),
+        "periods": periods,
+        "amplitude": amplitude,
+        "speed": speed,
+        "period_s": skill.period_s / speed,
+        "duration_s": trajectory.duration,
+        "stable": rollout.stable,
+        "frames": len(rollout.frames),
+        "executed_path_m": path_m,
+        "reference_outside_workspace_m": outside,
         "max_tracking_error_m": _max_error(rollout.ee_positions, trajectory.positions),
     }
     (out / "replay.json").write_text(json.dumps(record, indent=2))
-    if cfg.get("logger", {}).get("_target_", "").endswith("RerunRecorder"):  # the run's logger=none records nothing here either
+    if (
+        cfg.get("logger", {}).get("_target_", "").endswith("RerunRecorder")
+    ):  # the run's logger=none records nothing here either
         from viptl.recording.rerun_recorder import record_replay
 
         learned = skill.trajectory()
         record_replay(
-            out / "replay.rrd", trajectory.positions, rollout.ee_positions, trajectory.dt, rollout.frames, rollout.frame_times,
-            learned.positions, skill.waypoints, record,
+            out / "replay.rrd",
+            trajectory.positions,
+            rollout.ee_positions,
+            trajectory.dt,
+            rollout.frames,
+            rollout.frame_times,
+            learned.positions,
+            skill.waypoints,
+            record,
         )
     log.info("replay: %d periods x %.2f s, amplitude %g -> %s", periods, record["period_s"], amplitude, out)
     return out

@@ -133,8 +133,9 @@ def find_runs(root: str | Path, exclude: str | Path | None = None) -> list[RunRe
         raise ReportError(f"{root} {problem}: give an outputs or multirun folder; {RUN_FOLDER_HELP}.")
     skip = Path(exclude).resolve() if exclude is not None else None
     skip = None if skip == root.resolve() else skip  # --out <dir> itself: nothing to skip
-    folders = [p.parent for p in sorted(root.rglob("trials.csv"))
-               if skip is None or not p.resolve().is_relative_to(skip)]
+    folders = [
+        p.parent for p in sorted(root.rglob("trials.csv")) if skip is None or not p.resolve().is_relative_to(skip)
+    ]
     if not folders:
         raise ReportError(f"No run folders below {root}: {RUN_FOLDER_HELP} (one per run).")
     return [read_run(folder) for folder in folders]
@@ -159,12 +160,23 @@ def read_run(folder: Path) -> RunResult:
         error = f"{error or 'interrupted'}; continue it with resume={folder}"
     elif status not in ("complete", "failed"):
         gone = _gone(meta)
-        status, error = "incomplete", (f"{gone}; continue it with resume={folder}" if gone and gone != STILL_RUNNING else gone or error)
+        status, error = (
+            "incomplete",
+            (f"{gone}; continue it with resume={folder}" if gone and gone != STILL_RUNNING else gone or error),
+        )
     return RunResult(
-        path=folder, seed=None if seed is None else int(seed), status=status,
-        trials_planned=None if planned is None else int(planned), trials_done=len(best),
-        best_so_far=best, seconds=seconds, error=error, config=config, kept_success=kept_success,
-        failed_trials=failed_trials, **names,
+        path=folder,
+        seed=None if seed is None else int(seed),
+        status=status,
+        trials_planned=None if planned is None else int(planned),
+        trials_done=len(best),
+        best_so_far=best,
+        seconds=seconds,
+        error=error,
+        config=config,
+        kept_success=kept_success,
+        failed_trials=failed_trials,
+        **names,
     )
 
 
@@ -272,8 +284,16 @@ def _summarise_group(key: tuple[str, str, str], runs: list[RunResult]) -> GroupS
     kept = np.array([r.kept_success[-1] if len(r.kept_success) else np.nan for r in runs])
     known = kept[np.isfinite(kept)]
     seconds = np.concatenate([r.seconds for r in runs])
-    return GroupSummary(*key, runs=runs, mean=mean, std=std, count=count, final=final,
-                        median_seconds=float(np.median(seconds)), success=(int(known.sum()), len(known)))
+    return GroupSummary(
+        *key,
+        runs=runs,
+        mean=mean,
+        std=std,
+        count=count,
+        final=final,
+        median_seconds=float(np.median(seconds)),
+        success=(int(known.sum()), len(known)),
+    )
 
 
 def _group_warnings(key: tuple[str, str, str], runs: list[RunResult], root: Path | None) -> list[str]:
@@ -282,7 +302,9 @@ def _group_warnings(key: tuple[str, str, str], runs: list[RunResult], root: Path
     seeds = [r.seed for r in runs]
     for r in runs:
         if r.failed_trials:
-            out.append(f"{name}: {_relative(r.path, root)} has {r.failed_trials} failed trial(s) of {r.trials_done} (see the status and error columns of its trials.csv)")
+            out.append(
+                f"{name}: {_relative(r.path, root)} has {r.failed_trials} failed trial(s) of {r.trials_done} (see the status and error columns of its trials.csv)"
+            )
     for seed in sorted({s for s in seeds if seeds.count(s) > 1}, key=str):
         paths = ", ".join(_relative(r.path, root) for r in runs if r.seed == seed)
         out.append(f"{name}: seed {seed} appears {seeds.count(seed)} times ({paths}); all are averaged")
@@ -290,8 +312,10 @@ def _group_warnings(key: tuple[str, str, str], runs: list[RunResult], root: Path
     differing = [k for k in keys if len({repr(r.config.get(k, "<missing>")) for r in runs}) > 1]
     if differing:
         more = f" and {len(differing) - 5} more" if len(differing) > 5 else ""
-        out.append(f"{name}: the runs' configs differ in {', '.join(differing[:5])}{more} "
-                   "(besides seed and paths): check that no ablation is mixed in")
+        out.append(
+            f"{name}: the runs' configs differ in {', '.join(differing[:5])}{more} "
+            "(besides seed and paths): check that no ablation is mixed in"
+        )
     return out
 
 
@@ -320,35 +344,66 @@ def _write(root: Path, out: str | Path | None) -> tuple[Summary, dict[str, Path]
 
 def markdown_table(groups: list[GroupSummary]) -> str:
     """The results table, one row per group."""
-    head = ["task", "optimizer", "objective", "seeds", *(f"score @{k}" for k in CHECKPOINTS), "final", "success",
-            "s/trial"]
+    head = [
+        "task",
+        "optimizer",
+        "objective",
+        "seeds",
+        *(f"score @{k}" for k in CHECKPOINTS),
+        "final",
+        "success",
+        "s/trial",
+    ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for g in groups:
-        cells = [g.task, g.optimizer, g.objective, f"{len(g.runs)} ({', '.join(map(str, g.seeds))})",
-                 *(_mean_std(g.at(k)) for k in CHECKPOINTS), _mean_std(g.final), g.success_rate,
-                 f"{g.median_seconds:.2f}"]
+        cells = [
+            g.task,
+            g.optimizer,
+            g.objective,
+            f"{len(g.runs)} ({', '.join(map(str, g.seeds))})",
+            *(_mean_std(g.at(k)) for k in CHECKPOINTS),
+            _mean_std(g.final),
+            g.success_rate,
+            f"{g.median_seconds:.2f}",
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
 def markdown(root: Path, runs: list[RunResult], summary: Summary, written: dict[str, Path]) -> str:
     n_in = sum(len(g.runs) for g in summary.groups)
-    text = [f"# Run comparison: {root}", "",
-            f"{len(runs)} run folders: {n_in} complete and included, {len(summary.excluded)} not included.", "",
-            "Score: best-so-far evaluation score (0..1) of the best trial by objective so far, mean ± std "
-            "(population) over the runs that reached the trial; final = each run's last trial; "
-            "\"absent\" = the runs' demo has no exemplary trajectory (a video file), so nothing was scored; "
-            "success = runs whose kept execution achieved the task's effect (task.effect above its threshold); "
-            "s/trial = median wall seconds per trial.", "",
-            markdown_table(summary.groups) if summary.groups else "No complete runs.", "", "## Figures", ""]
+    text = [
+        f"# Run comparison: {root}",
+        "",
+        f"{len(runs)} run folders: {n_in} complete and included, {len(summary.excluded)} not included.",
+        "",
+        "Score: best-so-far evaluation score (0..1) of the best trial by objective so far, mean ± std "
+        "(population) over the runs that reached the trial; final = each run's last trial; "
+        '"absent" = the runs\' demo has no exemplary trajectory (a video file), so nothing was scored; '
+        "success = runs whose kept execution achieved the task's effect (task.effect above its threshold); "
+        "s/trial = median wall seconds per trial.",
+        "",
+        markdown_table(summary.groups) if summary.groups else "No complete runs.",
+        "",
+        "## Figures",
+        "",
+    ]
     text += [f"![{task}]({path.name})" for task, path in written.items() if path.suffix == ".png"] or ["None."]
     text += ["", "## Warnings", ""] + ([f"- {w}" for w in summary.warnings] or ["None."])
     text += ["", "## Runs not included", ""]
     if summary.excluded:
         text += ["| run | task | optimizer | objective | seed | status | trials | error / note |", "|" + "---|" * 8]
         for r in summary.excluded:
-            cells = [_relative(r.path, root), r.task, r.optimizer, r.objective, str(_first(r.seed, "?")), r.status,
-                     f"{r.trials_done} / {r.trials_planned if r.trials_planned is not None else '?'}", r.error or ""]
+            cells = [
+                _relative(r.path, root),
+                r.task,
+                r.optimizer,
+                r.objective,
+                str(_first(r.seed, "?")),
+                r.status,
+                f"{r.trials_done} / {r.trials_planned if r.trials_planned is not None else '?'}",
+                r.error or "",
+            ]
             text.append("| " + " | ".join(c.replace("|", "\\|").replace("\n", " ") for c in cells) + " |")
     else:
         text.append("None: every run folder is complete and included.")
@@ -365,8 +420,18 @@ def write_csv(summary: Summary, path: Path) -> None:
         writer.writerow(header)
         for g in summary.groups:
             at = [v for k in CHECKPOINTS for v in (g.at(k) or ("", ""))]
-            writer.writerow([g.task, g.optimizer, g.objective, len(g.runs), ";".join(map(str, g.seeds)),
-                             *(_number(v) for v in [*at, *g.final]), *g.success, _number(g.median_seconds)])
+            writer.writerow(
+                [
+                    g.task,
+                    g.optimizer,
+                    g.objective,
+                    len(g.runs),
+                    ";".join(map(str, g.seeds)),
+                    *(_number(v) for v in [*at, *g.final]),
+                    *g.success,
+                    _number(g.median_seconds),
+                ]
+            )
 
 
 def plot_task(task: str, groups: list[GroupSummary], out: Path, colours: dict) -> Path:
@@ -382,9 +447,16 @@ def plot_task(task: str, groups: list[GroupSummary], out: Path, colours: dict) -
         trials = np.arange(1, len(g.mean) + 1)
         colour, style = colours[(g.optimizer, g.objective)]
         ax.plot(trials, g.mean, color=colour, lw=1.8, ls=style, label=f"{g.optimizer} ({g.objective}), n={len(g.runs)}")
-        ax.fill_between(trials, np.clip(g.mean - g.std, 0, 1), np.clip(g.mean + g.std, 0, 1), color=colour, alpha=0.2, lw=0)
-    ax.set(title=task, xlabel="trial", ylabel="score of the best trial so far (by objective)", ylim=(-0.02, 1.02),
-           xlim=(1, max(len(g.mean) for g in groups)))
+        ax.fill_between(
+            trials, np.clip(g.mean - g.std, 0, 1), np.clip(g.mean + g.std, 0, 1), color=colour, alpha=0.2, lw=0
+        )
+    ax.set(
+        title=task,
+        xlabel="trial",
+        ylabel="score of the best trial so far (by objective)",
+        ylim=(-0.02, 1.02),
+        xlim=(1, max(len(g.mean) for g in groups)),
+    )
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)

@@ -15,7 +15,7 @@ from typing import Any
 
 def integer(name: str, value: Any, minimum: int | None = None) -> int:
     """``value`` as an int, refusing bools, floats (even 2.0) and values below ``minimum``."""
-    if hasattr(value, "ndim") and getattr(value, "ndim") == 0:  # a 0-d array
+    if hasattr(value, "ndim") and value.ndim == 0:  # a 0-d array
         value = value.item()
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise ValueError(f"{name} must be an integer, got {value!r}")

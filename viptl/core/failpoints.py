@@ -31,7 +31,9 @@ def _armed() -> dict[str, int]:
     for item in filter(None, (s.strip() for s in spec.split(","))):
         name, _, count = item.partition(":")
         if name not in POINTS or not count.isdigit() or int(count) < 1:
-            raise ValueError(f"{ENV}={spec!r}: each item must be <point>:<n> with n >= 1 and point one of {', '.join(POINTS)}.")
+            raise ValueError(
+                f"{ENV}={spec!r}: each item must be <point>:<n> with n >= 1 and point one of {', '.join(POINTS)}."
+            )
         armed[name] = int(count)
     return armed
 

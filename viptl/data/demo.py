@@ -18,9 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from viptl.backends.base import Backend
+from viptl.core.types import Trajectory, Video
 from viptl.data.video import MIN_FRAMES, read_video
 from viptl.tasks.base import Task
-from viptl.core.types import Trajectory, Video
 
 log = logging.getLogger(__name__)
 
@@ -182,6 +182,10 @@ class DemoSource:
         video = Video(frames=rollout.frames, fps=backend.fps, agent_masks=rollout.agent_masks)
         log.info(
             "demo: generated, %d periods at speed %.2f from phase %.3f, %d frames at %.1f fps",
-            n_periods, speed, phase / task.period_s, len(video), video.fps,
+            n_periods,
+            speed,
+            phase / task.period_s,
+            len(video),
+            video.fps,
         )
         return Demo(video=video, source="generated", true_periods=n_periods, speed=speed, phase_s=phase)

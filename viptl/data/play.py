@@ -19,8 +19,8 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 
 from viptl.backends.base import Backend
-from viptl.tasks.base import Task
 from viptl.core.types import Trajectory, Video
+from viptl.tasks.base import Task
 
 log = logging.getLogger(__name__)
 
@@ -62,8 +62,11 @@ class PlayData:
     @classmethod
     def load(cls, path: str | Path) -> "PlayData":
         with np.load(path, allow_pickle=False) as data:
-            masks = (np.unpackbits(data["masks"], axis=-1, count=int(data["mask_width"])).astype(bool)
-                     if "masks" in data.files else None)
+            masks = (
+                np.unpackbits(data["masks"], axis=-1, count=int(data["mask_width"])).astype(bool)
+                if "masks" in data.files
+                else None
+            )
             video = Video(frames=data["frames"], fps=float(data["fps"]), agent_masks=masks)
             ee = data["ee_positions"] if "ee_positions" in data.files else None
             return cls(video=video, embodiment=str(data["embodiment"]), episode=data["episode"], ee_positions=ee)
@@ -136,7 +139,9 @@ class RandomPlay:
         p[2] = low[2] + (high[2] - low[2]) * rng.uniform() ** self.low_bias
         return p
 
-    def trajectory(self, task: Task, duration_s: float, max_speed: float, rng: np.random.Generator, dt: float = 0.01) -> Trajectory:
+    def trajectory(
+        self, task: Task, duration_s: float, max_speed: float, rng: np.random.Generator, dt: float = 0.01
+    ) -> Trajectory:
         """A smooth random end-effector reference of ``duration_s`` seconds through the play region.
 
         Via-points are joined by a shape-preserving cubic (PCHIP: no overshoot outside the
@@ -154,7 +159,11 @@ class RandomPlay:
                 start = self._point(task, rng)
                 start[2] = region.low[2]
                 end = start.copy()
-                start[axis], end[axis] = (region.low[axis], region.high[axis]) if rng.uniform() < 0.5 else (region.high[axis], region.low[axis])
+                start[axis], end[axis] = (
+                    (region.low[axis], region.high[axis])
+                    if rng.uniform() < 0.5
+                    else (region.high[axis], region.low[axis])
+                )
                 new = [start, end]
             else:
                 new = [self._point(task, rng)]
@@ -189,7 +198,11 @@ class RandomPlay:
                 episode.append(np.full(len(rollout.frames), k, dtype=np.int32))
                 log.info(
                     "play (%s): episode %d/%d, %.0f s of play in %.0f s",
-                    embodiment, k + 1, n_episodes, (k + 1) * self.episode_s, time.perf_counter() - started,
+                    embodiment,
+                    k + 1,
+                    n_episodes,
+                    (k + 1) * self.episode_s,
+                    time.perf_counter() - started,
                 )
         video = Video(frames=np.concatenate(frames), fps=self.fps, agent_masks=np.concatenate(masks))
         return PlayData(

@@ -37,7 +37,9 @@ class RecordedPlay:
             )
         path = Path(path).expanduser()
         if not path.is_file():
-            raise FileNotFoundError(f"play.{embodiment}={path} does not exist (record it with python -m viptl.cli.record play).")
+            raise FileNotFoundError(
+                f"play.{embodiment}={path} does not exist (record it with python -m viptl.cli.record play)."
+            )
         return path
 
     @staticmethod
@@ -61,9 +63,13 @@ class RecordedPlay:
         try:
             play = PlayData.load(path)
         except Exception as err:  # noqa: BLE001 - not a play file
-            raise ValueError(f"{path} is not a play recording of python -m viptl.cli.record ({type(err).__name__}: {err}).") from err
+            raise ValueError(
+                f"{path} is not a play recording of python -m viptl.cli.record ({type(err).__name__}: {err})."
+            ) from err
         if play.embodiment != embodiment:
             raise ValueError(f"{path} holds the {play.embodiment}'s play, but play.{embodiment} names it.")
         if embodiment == "robot" and play.ee_positions is None:
-            raise ValueError(f"{path} has no end-effector positions: robot play is recorded with them (viptl.cli.record play --agent robot).")
+            raise ValueError(
+                f"{path} has no end-effector positions: robot play is recorded with them (viptl.cli.record play --agent robot)."
+            )
         return play

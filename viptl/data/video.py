@@ -52,7 +52,11 @@ def read_video(path: str | os.PathLike, image_size: int, min_frames: int = MIN_F
         if width and height and max(width, height) / min(width, height) > 4 / 3 + 1e-6:
             log.warning(
                 "'%s' is %dx%d: frames are centre-cropped to a square, so %.0f%% of each frame (at the %s) is not seen; "
-                "frame the motion in the centre", path, width, height, 100 * (1 - min(width, height) / max(width, height)),
+                "frame the motion in the centre",
+                path,
+                width,
+                height,
+                100 * (1 - min(width, height) / max(width, height)),
                 "sides" if width > height else "top and bottom",
             )
         frames = []

@@ -41,11 +41,11 @@ from collections.abc import Callable
 
 import numpy as np
 
-from viptl.objectives.keypoint import interpolate_frames
-from viptl.search.base import Optimizer
 from viptl.methods.warm_start import WarmStartData
+from viptl.objectives.keypoint import interpolate_frames
 from viptl.perception.regressor import KeypointRegressor
 from viptl.policy.waypoints import fit_waypoints
+from viptl.search.base import Optimizer
 
 log = logging.getLogger(__name__)
 
@@ -104,9 +104,13 @@ class DirectImitation(Optimizer):
     ) -> None:
         super().__init__(bounds=bounds, seed=seed)
         if warm_start is None:
-            raise ValueError("optimizer=direct needs the robot play and the demo (viptl.run.experiment.run passes them).")
+            raise ValueError(
+                "optimizer=direct needs the robot play and the demo (viptl.run.experiment.run passes them)."
+            )
         if int(data_scale) != data_scale or data_scale < 1:
-            raise ValueError(f"optimizer.data_scale must be an integer >= 1 (stretches of robot play), got {data_scale}.")
+            raise ValueError(
+                f"optimizer.data_scale must be an integer >= 1 (stretches of robot play), got {data_scale}."
+            )
         if steps < 1:
             raise ValueError(f"optimizer.steps must be >= 1, got {steps}.")
         if not 0.0 <= validation_fraction < 1.0:
@@ -118,8 +122,13 @@ class DirectImitation(Optimizer):
         self.n_waypoints = self.dim // 3
         self._warm_start = warm_start
         self.data_scale = int(data_scale)
-        self.network = dict(hidden=int(hidden), layers=int(layers), learning_rate=float(learning_rate),
-                            batch_size=int(batch_size), weight_decay=float(weight_decay))
+        self.network = dict(
+            hidden=int(hidden),
+            layers=int(layers),
+            learning_rate=float(learning_rate),
+            batch_size=int(batch_size),
+            weight_decay=float(weight_decay),
+        )
         self.steps = int(steps)
         self.validation_fraction = float(validation_fraction)
         self.waypoints_from = str(waypoints_from)
@@ -141,7 +150,9 @@ class DirectImitation(Optimizer):
         data = self._data()
         episodes = np.unique(data.episode)
         n_val = int(np.floor(self.validation_fraction * len(episodes)))
-        held_out = np.isin(data.episode, episodes[len(episodes) - n_val:]) if n_val else np.zeros(len(data.episode), bool)
+        held_out = (
+            np.isin(data.episode, episodes[len(episodes) - n_val :]) if n_val else np.zeros(len(data.episode), bool)
+        )
         regressor = KeypointRegressor(data.play_keypoints.shape[1], seed=self.seed, **self.network)
         train_rmse = regressor.fit(data.play_keypoints[~held_out], data.ee_positions[~held_out], self.steps)
         val_rmse = regressor.rmse(data.play_keypoints[held_out], data.ee_positions[held_out]) if n_val else None
@@ -150,11 +161,17 @@ class DirectImitation(Optimizer):
         if self.waypoints_from == "cycles":
             cycles = data.demo_cycles
             if cycles is None:
-                raise ValueError("optimizer.waypoints_from=cycles needs the whole demo's keypoints (WarmStartData.demo_cycles); "
-                                 "set optimizer.waypoints_from=clip to read V_H* alone.")
+                raise ValueError(
+                    "optimizer.waypoints_from=cycles needs the whole demo's keypoints (WarmStartData.demo_cycles); "
+                    "set optimizer.waypoints_from=clip to read V_H* alone."
+                )
             frames = cycles.repeating_frames()
-            waypoints, fit_rmse = fit_waypoints(regressor.predict(cycles.keypoints[frames]), cycles.phases()[frames],
-                                                self.n_waypoints, onset=cycles.onset)
+            waypoints, fit_rmse = fit_waypoints(
+                regressor.predict(cycles.keypoints[frames]),
+                cycles.phases()[frames],
+                self.n_waypoints,
+                onset=cycles.onset,
+            )
             fit = {"fit_frames": int(len(frames)), "fit_onset_periods": cycles.onset, "fit_rmse_m": fit_rmse}
         else:
             predicted = regressor.predict(data.cycle_keypoints)  # V_H* and its closing frame: phase 0 to 1
@@ -175,7 +192,10 @@ class DirectImitation(Optimizer):
         }
         log.info(
             "direct imitation: trained on %d frames of robot play (%dx) in %.1f s; RMSE %.1f mm (train), %s (held-out episodes)",
-            self._report["train_frames"], self.data_scale, self._report["seconds"], train_rmse * 1000,
+            self._report["train_frames"],
+            self.data_scale,
+            self._report["seconds"],
+            train_rmse * 1000,
             "n/a" if val_rmse is None else f"{val_rmse * 1000:.1f} mm",
         )
         return self._point

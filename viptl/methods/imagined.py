@@ -60,7 +60,11 @@ from viptl.objectives.keypoint import progress_indices
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "ImaginedCandidates", "ImaginedTrajectories", "displacement_scale", "imagine_for_bounds", "segment_starts",
+    "ImaginedCandidates",
+    "ImaginedTrajectories",
+    "displacement_scale",
+    "imagine_for_bounds",
+    "segment_starts",
 ]
 
 
@@ -125,10 +129,15 @@ class ImaginedCandidates:
         trials ran)."""
         path = Path(path)
         np.savez_compressed(
-            path, waypoints=self.waypoints, distances=self.distances, segments=self.segments,
-            segment_steps=np.array(self.segment_steps), span_frames=np.array(self.span_frames),
+            path,
+            waypoints=self.waypoints,
+            distances=self.distances,
+            segments=self.segments,
+            segment_steps=np.array(self.segment_steps),
+            span_frames=np.array(self.span_frames),
             period_frames=np.array(np.nan if self.period_frames is None else self.period_frames),
-            segment_steps_derived=np.array(self.segment_steps_derived), n_warm=np.array(n_warm),
+            segment_steps_derived=np.array(self.segment_steps_derived),
+            n_warm=np.array(n_warm),
         )
         return path
 
@@ -176,8 +185,11 @@ class ImaginedTrajectories:
         max_dead_ends: int = 100_000,
     ) -> None:
         checks = [
-            ("n_segments", n_segments, 1), ("n_imagined", n_imagined, 1), ("n_top", n_top, 1),
-            ("samples_per_period", samples_per_period, 2), ("max_dead_ends", max_dead_ends, 0),
+            ("n_segments", n_segments, 1),
+            ("n_imagined", n_imagined, 1),
+            ("n_top", n_top, 1),
+            ("samples_per_period", samples_per_period, 2),
+            ("max_dead_ends", max_dead_ends, 0),
         ]
         if segment_steps is not None:
             checks.append(("segment_steps", segment_steps, 2))
@@ -229,7 +241,9 @@ class ImaginedTrajectories:
             )
         return self.segment_steps
 
-    def stitch(self, ee_positions: np.ndarray, episode: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, float, float, int]:
+    def stitch(
+        self, ee_positions: np.ndarray, episode: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, float, float, int]:
         """Draw ``n_imagined`` segment sequences (``segment_steps`` must be set: see :meth:`at_time_scale`).
 
         Returns:
@@ -306,7 +320,8 @@ class ImaginedTrajectories:
         if derived and data.period_frames is None:
             log.warning(
                 "imagined trajectories: no demo period in play frames was given; deriving T_s from the clip's "
-                "length (%d frames), i.e. assuming the demo and the play have the same frame rate", len(data.clip_keypoints),
+                "length (%d frames), i.e. assuming the demo and the play have the same frame rate",
+                len(data.clip_keypoints),
             )
         fixed = self.at_time_scale(period)
         rng = np.random.default_rng(seed)
@@ -318,17 +333,35 @@ class ImaginedTrajectories:
         waypoint_frames = chosen[:, progress_indices(chosen.shape[1], n_waypoints)]  # (C, L)
         waypoints = np.clip(data.ee_positions[waypoint_frames], low, high)
         result = ImaginedCandidates(
-            waypoints=waypoints, distances=dist[order], segments=segments[order], displacement=displacement,
-            d_seg=d_seg, n_imagined=self.n_imagined, n_dead_ends=dead_ends, segment_steps=fixed.segment_steps,
-            period_frames=period, segment_steps_derived=derived,
+            waypoints=waypoints,
+            distances=dist[order],
+            segments=segments[order],
+            displacement=displacement,
+            d_seg=d_seg,
+            n_imagined=self.n_imagined,
+            n_dead_ends=dead_ends,
+            segment_steps=fixed.segment_steps,
+            period_frames=period,
+            segment_steps_derived=derived,
         )
         log.info(
             "imagined trajectories: %d from %d segments of T_s=%d frames (%s; a candidate spans %d play frame intervals, "
             "demo period %.1f play frames; λ_disp %.1f mm, d_seg %.1f mm, %d dead ends); "
             "top %d: D %.4f .. %.4f (median of all %.4f), %.1f s",
-            self.n_imagined, self.n_segments, fixed.segment_steps, "derived from the demo period" if derived else "set",
-            result.span_frames, period, displacement * 1000, d_seg * 1000, dead_ends,
-            self.n_top, result.distances[0], result.distances[-1], float(np.median(dist)), time.perf_counter() - started,
+            self.n_imagined,
+            self.n_segments,
+            fixed.segment_steps,
+            "derived from the demo period" if derived else "set",
+            result.span_frames,
+            period,
+            displacement * 1000,
+            d_seg * 1000,
+            dead_ends,
+            self.n_top,
+            result.distances[0],
+            result.distances[-1],
+            float(np.median(dist)),
+            time.perf_counter() - started,
         )
         return result
 

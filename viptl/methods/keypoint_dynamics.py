@@ -125,7 +125,9 @@ class Transitions:
         ks = {p.n_keypoints for p in parts}
         if len(ks) != 1:
             raise ValueError(f"Transitions with different keypoint counts cannot be concatenated: {sorted(ks)}.")
-        return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("keypoints", "ee", "actions", "next_keypoints")))
+        return cls(
+            *(np.concatenate([getattr(p, f) for p in parts]) for f in ("keypoints", "ee", "actions", "next_keypoints"))
+        )
 
 
 class KeypointDynamics:
@@ -170,7 +172,9 @@ class KeypointDynamics:
     ) -> None:
         if int(n_keypoints) < 1 or int(hidden) < 1 or int(layers) < 1 or int(batch_size) < 1:
             raise ValueError("n_keypoints, hidden, layers and batch_size must all be >= 1.")
-        if not (learning_rate > 0 and math.isfinite(learning_rate)) or not (weight_decay >= 0 and math.isfinite(weight_decay)):
+        if not (learning_rate > 0 and math.isfinite(learning_rate)) or not (
+            weight_decay >= 0 and math.isfinite(weight_decay)
+        ):
             raise ValueError("learning_rate must be > 0 and weight_decay >= 0 (both finite).")
         self.n_keypoints = int(n_keypoints)
         self.hidden = int(hidden)
@@ -318,7 +322,9 @@ class KeypointDynamics:
         if not self.fitted:
             raise RuntimeError("The keypoint dynamics has not been fitted (call fit, or load a saved model).")
 
-    def _folded(self) -> tuple[torch.Tensor, torch.Tensor, list[tuple[torch.Tensor, torch.Tensor]], torch.Tensor, torch.Tensor]:
+    def _folded(
+        self,
+    ) -> tuple[torch.Tensor, torch.Tensor, list[tuple[torch.Tensor, torch.Tensor]], torch.Tensor, torch.Tensor]:
         """The network with the standardisation folded in, as transposed float32 weights: (W1ᵀ, b1, [(Wᵀ, b)...], Wlᵀ, bl).
 
         ``relu(x @ W1ᵀ + b1)`` on raw inputs x equals the first layer on standardised inputs, and
@@ -344,8 +350,14 @@ class KeypointDynamics:
         return self._fold
 
     @staticmethod
-    def _forward(x: torch.Tensor, w_first_t: torch.Tensor, b_first: torch.Tensor,
-                 middle: list[tuple[torch.Tensor, torch.Tensor]], w_last_t: torch.Tensor, b_last: torch.Tensor) -> torch.Tensor:
+    def _forward(
+        x: torch.Tensor,
+        w_first_t: torch.Tensor,
+        b_first: torch.Tensor,
+        middle: list[tuple[torch.Tensor, torch.Tensor]],
+        w_last_t: torch.Tensor,
+        b_last: torch.Tensor,
+    ) -> torch.Tensor:
         """One pass of the folded network: a matrix product per layer, ReLUs in place (no autograd, no extra buffers)."""
         h = torch.addmm(b_first, x, w_first_t).relu_()
         for w_t, b in middle:
@@ -443,12 +455,21 @@ class KeypointDynamics:
         payload = {
             "format": FORMAT_VERSION,
             "settings": {
-                "n_keypoints": self.n_keypoints, "hidden": self.hidden, "layers": self.layers,
-                "learning_rate": self.learning_rate, "batch_size": self.batch_size,
-                "weight_decay": self.weight_decay, "seed": self.seed,
+                "n_keypoints": self.n_keypoints,
+                "hidden": self.hidden,
+                "layers": self.layers,
+                "learning_rate": self.learning_rate,
+                "batch_size": self.batch_size,
+                "weight_decay": self.weight_decay,
+                "seed": self.seed,
             },
             "state_dict": {k: v.detach().clone() for k, v in self.net.state_dict().items()},
-            "normalisation": {"in_mean": self.in_mean, "in_std": self.in_std, "out_mean": self.out_mean, "out_std": self.out_std},
+            "normalisation": {
+                "in_mean": self.in_mean,
+                "in_std": self.in_std,
+                "out_mean": self.out_mean,
+                "out_std": self.out_std,
+            },
             "optimizer": self.optimizer.state_dict(),
             "generator": self.generator.get_state(),
         }
@@ -478,7 +499,9 @@ class KeypointDynamics:
         return model
 
 
-def sample_actions(rng: np.random.Generator, n: int, max_step: float, ee: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+def sample_actions(
+    rng: np.random.Generator, n: int, max_step: float, ee: np.ndarray, low: np.ndarray, high: np.ndarray
+) -> np.ndarray:
     """(n, 3) random displacements, uniform in the ball of radius max_step (metres), such that ee + action stays inside [low, high] (clip the resulting target and return target - ee). Include the zero action as candidate 0.
 
     A ball rather than a box: the step bound is then the same in every direction, as a speed

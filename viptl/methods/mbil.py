@@ -41,8 +41,8 @@ import numpy as np
 from viptl.backends.base import Backend
 from viptl.methods.closed_loop import ClosedLoopController, Episode
 from viptl.methods.keypoint_dynamics import KeypointDynamics, Transitions, mpc_choose, sample_actions
-from viptl.objectives.keypoint import progress_indices
 from viptl.methods.warm_start import WarmStartData
+from viptl.objectives.keypoint import progress_indices
 from viptl.policy.limits import MotionLimits
 
 log = logging.getLogger(__name__)
@@ -95,15 +95,23 @@ class MBILController(ClosedLoopController):
         reach: float = 1.0,
     ) -> None:
         if warm_start is None or keypoints is None or duration_s is None or limits is None:
-            raise ValueError("optimizer=mbil needs the robot play, the keypoint model, the episode duration and the motion "
-                             "limits (viptl.run.experiment.run passes them).")
+            raise ValueError(
+                "optimizer=mbil needs the robot play, the keypoint model, the episode duration and the motion "
+                "limits (viptl.run.experiment.run passes them)."
+            )
         if n_candidates < 1 or fit_steps < 1 or update_steps < 0:
-            raise ValueError(f"Need optimizer.n_candidates >= 1, fit_steps >= 1, update_steps >= 0; got {n_candidates}, "
-                             f"{fit_steps}, {update_steps}.")
+            raise ValueError(
+                f"Need optimizer.n_candidates >= 1, fit_steps >= 1, update_steps >= 0; got {n_candidates}, "
+                f"{fit_steps}, {update_steps}."
+            )
         if int(data_scale) != data_scale or data_scale < 1:
-            raise ValueError(f"optimizer.data_scale must be an integer >= 1 (stretches of robot play), got {data_scale}.")
+            raise ValueError(
+                f"optimizer.data_scale must be an integer >= 1 (stretches of robot play), got {data_scale}."
+            )
         if not 0.0 <= new_fraction <= 1.0 or not reach > 0:
-            raise ValueError(f"Need 0 <= optimizer.new_fraction <= 1 and optimizer.reach > 0; got {new_fraction}, {reach}.")
+            raise ValueError(
+                f"Need 0 <= optimizer.new_fraction <= 1 and optimizer.reach > 0; got {new_fraction}, {reach}."
+            )
         if not duration_s > 0:
             raise ValueError(f"duration_s must be positive, got {duration_s}.")
         self.seed = int(seed)
@@ -114,7 +122,9 @@ class MBILController(ClosedLoopController):
         self._demo_keypoints = demo_keypoints
         self.n_candidates = int(n_candidates)
         self.data_scale = int(data_scale)
-        self.network = dict(hidden=int(hidden), layers=int(layers), learning_rate=float(learning_rate), batch_size=int(batch_size))
+        self.network = dict(
+            hidden=int(hidden), layers=int(layers), learning_rate=float(learning_rate), batch_size=int(batch_size)
+        )
         self.fit_steps, self.update_steps = int(fit_steps), int(update_steps)
         self.new_fraction, self.reach = float(new_fraction), float(reach)
         self.model: KeypointDynamics | None = None
@@ -143,12 +153,19 @@ class MBILController(ClosedLoopController):
         nearest = int(np.argmin(np.abs(data.play_keypoints - self._demo_keypoints[0]).sum(-1).mean(-1)))
         self._start = np.clip(data.ee_positions[nearest], self.limits.low, self.limits.high)
         self._report.update(
-            play_transitions=len(self._play), fit_loss=loss, play_error=self.model.error(self._play),
-            start=self._start.tolist(), seconds=time.perf_counter() - started, data_scale=self.data_scale,
+            play_transitions=len(self._play),
+            fit_loss=loss,
+            play_error=self.model.error(self._play),
+            start=self._start.tolist(),
+            seconds=time.perf_counter() - started,
+            data_scale=self.data_scale,
         )
         log.info(
             "mbil: dynamics model trained on %d play transitions in %.1f s (mean |error| %.4f of the image); start at %s m",
-            len(self._play), self._report["seconds"], self._report["play_error"], np.round(self._start, 3).tolist(),
+            len(self._play),
+            self._report["seconds"],
+            self._report["play_error"],
+            np.round(self._start, 3).tolist(),
         )
 
     def update(self, data: dict[str, np.ndarray], trial: int) -> None:
@@ -170,8 +187,10 @@ class MBILController(ClosedLoopController):
         frame_dt = 1.0 / backend.fps
         substeps = frame_dt / backend.control_dt
         if abs(substeps - round(substeps)) > 1e-6:
-            raise ValueError(f"MBIL decides once per camera frame: 1 / fps ({frame_dt} s) must be a multiple of control_dt "
-                             f"({backend.control_dt} s).")
+            raise ValueError(
+                f"MBIL decides once per camera frame: 1 / fps ({frame_dt} s) must be a multiple of control_dt "
+                f"({backend.control_dt} s)."
+            )
         substeps = int(round(substeps))
         n_decisions = max(1, int(round(self.duration_s * backend.fps)))
         targets = self._demo_keypoints[progress_indices(len(self._demo_keypoints), n_decisions + 1)]

@@ -135,7 +135,9 @@ class ViPTLOptimizer(SeededTuRBO):
             raise ValueError(f"n_warm ({n_warm}) cannot exceed the imagined candidates' n_top ({imagined.n_top}).")
         phases = [float(d) for d in regressed_phases]
         if not all(np.isfinite(d) and 0.0 < abs(d) < 0.5 for d in phases):  # before the warm start's work
-            raise ValueError(f"optimizer.regressed_phases must be phase shifts in periods, 0 < |d| < 0.5, got {phases}.")
+            raise ValueError(
+                f"optimizer.regressed_phases must be phase shifts in periods, 0 < |d| < 0.5, got {phases}."
+            )
         if freeze_lengthscale is not None:  # before the warm start's work
             freeze_lengthscale = real("optimizer.freeze_lengthscale", freeze_lengthscale, 0.0, strict=True)
         if callable(warm_start):
@@ -162,9 +164,17 @@ class ViPTLOptimizer(SeededTuRBO):
         #: Warm trials that ran imagined candidates (the others ran the regressed skill and its shifts).
         self.n_imagined_warm = n_warm - n_regressed
         super().__init__(
-            bounds=bounds, seed=seed, seeds=seeds, n_warm=n_warm, n_seed_samples=n_pool_candidates,
-            seed_scale=candidate_scale, objective_form=objective_form, model="composite", acquisition="mean",
-            freeze_lengthscale=freeze_lengthscale, **search,
+            bounds=bounds,
+            seed=seed,
+            seeds=seeds,
+            n_warm=n_warm,
+            n_seed_samples=n_pool_candidates,
+            seed_scale=candidate_scale,
+            objective_form=objective_form,
+            model="composite",
+            acquisition="mean",
+            freeze_lengthscale=freeze_lengthscale,
+            **search,
         )
 
     def save_artifacts(self, folder: Path) -> list[Path]:

@@ -25,9 +25,9 @@ import numpy as np
 import torch
 
 from viptl.core.checks import integer, real
-from viptl.search.bo import DTYPE, BayesianOptimizer
 from viptl.methods.imagined import ImaginedCandidates, ImaginedTrajectories, imagine_for_bounds
 from viptl.methods.warm_start import WarmStartData
+from viptl.search.bo import DTYPE, BayesianOptimizer
 
 __all__ = ["ViPTLPaperOptimizer"]
 
@@ -84,9 +84,18 @@ class ViPTLPaperOptimizer(BayesianOptimizer):
         self.candidates = imagine_for_bounds(bounds, warm_start, imagined, seed, self.option)
         flat = self.candidates.points
         super().__init__(
-            bounds=bounds, seed=seed, n_initial=n_initial, beta=beta, n_pool_random=n_pool_random,
-            n_pool_local=n_pool_local, local_scale=local_scale, local_top_k=local_top_k, anchors=anchors,
-            initial_points=flat[: self.n_warm] if self.n_warm else None, refit_every=refit_every, fit_maxiter=fit_maxiter,
+            bounds=bounds,
+            seed=seed,
+            n_initial=n_initial,
+            beta=beta,
+            n_pool_random=n_pool_random,
+            n_pool_local=n_pool_local,
+            local_scale=local_scale,
+            local_top_k=local_top_k,
+            anchors=anchors,
+            initial_points=flat[: self.n_warm] if self.n_warm else None,
+            refit_every=refit_every,
+            fit_maxiter=fit_maxiter,
         )
         self._candidates_unit = torch.as_tensor(self.to_unit(flat), dtype=DTYPE)
 

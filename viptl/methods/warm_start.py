@@ -36,7 +36,9 @@ class DemoCycles:
         if self.keypoints.ndim != 3 or self.keypoints.shape[2] != 2:
             raise ValueError(f"DemoCycles.keypoints must be (F_H, K, 2), got {self.keypoints.shape}.")
         if not (math.isfinite(self.period_frames) and self.period_frames >= 2):
-            raise ValueError(f"DemoCycles.period_frames must be a number of demo frames >= 2, got {self.period_frames!r}.")
+            raise ValueError(
+                f"DemoCycles.period_frames must be a number of demo frames >= 2, got {self.period_frames!r}."
+            )
         stop = len(self.keypoints) if self.stop_frame is None else self.stop_frame
         if not 0 <= self.first_frame < stop <= len(self.keypoints):
             raise ValueError(
@@ -94,7 +96,11 @@ class WarmStartData:
                 f"Robot play arrays disagree: {f} positions, {self.episode.shape} episode ids, "
                 f"{len(self.play_keypoints)} keypoint frames."
             )
-        if self.play_keypoints.ndim != 3 or self.clip_keypoints.ndim != 3 or self.play_keypoints.shape[1:] != self.clip_keypoints.shape[1:]:
+        if (
+            self.play_keypoints.ndim != 3
+            or self.clip_keypoints.ndim != 3
+            or self.play_keypoints.shape[1:] != self.clip_keypoints.shape[1:]
+        ):
             raise ValueError(
                 f"Keypoints must be (F, K, 2) with the same K for play and clip, got {self.play_keypoints.shape} "
                 f"and {self.clip_keypoints.shape}."

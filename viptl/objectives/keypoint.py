@@ -25,11 +25,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from viptl.core.types import Rollout
 from viptl.data.demo import Demo
 from viptl.objectives.base import CompositeForm, Objective
 from viptl.perception.detector import KeypointDetector
 from viptl.tasks.base import Task
-from viptl.core.types import Rollout
 
 
 def progress_indices(n_frames: int, n_samples: int) -> np.ndarray:
@@ -81,8 +81,16 @@ class KeypointObjective(Objective):
             frame fraction); see the module docstring.
     """
 
-    def __init__(self, task: Task, demo: Demo, keypoints, samples_per_period: int = 10, n_rep: int | None = None,
-                 period_frames: float | None = None, alignment: str = "period") -> None:
+    def __init__(
+        self,
+        task: Task,
+        demo: Demo,
+        keypoints,
+        samples_per_period: int = 10,
+        n_rep: int | None = None,
+        period_frames: float | None = None,
+        alignment: str = "period",
+    ) -> None:
         if samples_per_period < 1:
             raise ValueError(f"objective.samples_per_period must be >= 1, got {samples_per_period}.")
         if n_rep is not None and n_rep < 1:
@@ -108,7 +116,9 @@ class KeypointObjective(Objective):
         else:
             demo_samples = self.demo_keypoints[progress_indices(len(self.demo_keypoints), self.n_samples)]
         # D = sum |robot - demo| / (N_s K) over the sampled coordinates: the features are the robot's.
-        self.form = CompositeForm(target=demo_samples.reshape(-1), offset=0.0, weight=1.0 / (self.n_samples * demo_samples.shape[1]))
+        self.form = CompositeForm(
+            target=demo_samples.reshape(-1), offset=0.0, weight=1.0 / (self.n_samples * demo_samples.shape[1])
+        )
 
     def __call__(self, rollout: Rollout) -> float:
         if len(rollout.frames) == 0:
@@ -138,7 +148,9 @@ class KeypointObjective(Objective):
             return keypoints[progress_indices(len(keypoints), self.n_samples)]
         times = np.asarray(frame_times, dtype=float)
         if times.shape != (len(keypoints),) or (len(times) > 1 and np.any(np.diff(times) <= 0)):
-            raise ValueError(f"The rollout's frame_times must be ({len(keypoints)},) increasing seconds, got shape {times.shape}.")
+            raise ValueError(
+                f"The rollout's frame_times must be ({len(keypoints)},) increasing seconds, got shape {times.shape}."
+            )
         # Fractional frame of each sample's time (its phase x the period the robot runs at), past the
         # last frame clamped to it: an execution shorter than the demo's periods is compared as it ended.
         position = np.interp(self.phases * self.task.period_s, times, np.arange(len(times)), right=len(times) - 1)

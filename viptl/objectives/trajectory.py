@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from viptl.score import Evaluator, resample
-from viptl.objectives.base import CompositeForm, Objective
-from viptl.tasks.base import Task
 from viptl.core.types import Rollout
+from viptl.objectives.base import CompositeForm, Objective
+from viptl.score import Evaluator, resample
+from viptl.tasks.base import Task
 
 
 class TrajectoryObjective(Objective):
@@ -27,7 +27,9 @@ class TrajectoryObjective(Objective):
         keypoints, n_rep: unused (every objective is given them; this one reads no video).
     """
 
-    def __init__(self, task: Task, demo=None, keypoints: object = None, n_rep: int | None = None, dt: float = 0.01) -> None:
+    def __init__(
+        self, task: Task, demo=None, keypoints: object = None, n_rep: int | None = None, dt: float = 0.01
+    ) -> None:
         if dt <= 0:
             raise ValueError(f"dt must be positive (seconds), got {dt}.")
         if demo is None or not demo.has_exemplary:

@@ -34,15 +34,18 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from viptl.core.types import Rollout
 from viptl.data.demo import Demo
 from viptl.objectives.base import Objective
 from viptl.tasks.base import Task
-from viptl.core.types import Rollout
 
 #: ``model_type`` of the saved config -> the ``transformers`` class that loads it.
 SUPPORTED_MODELS = {"videomae": "VideoMAEModel", "timesformer": "TimesformerModel"}
 #: Checkpoints fine-tuned on Something-Something-V2, by the class that loads them.
-CHECKPOINTS = {"videomae": "MCG-NJU/videomae-base-finetuned-ssv2", "timesformer": "facebook/timesformer-base-finetuned-ssv2"}
+CHECKPOINTS = {
+    "videomae": "MCG-NJU/videomae-base-finetuned-ssv2",
+    "timesformer": "facebook/timesformer-base-finetuned-ssv2",
+}
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
@@ -69,7 +72,9 @@ def check_model_dir(model_dir: str | Path | None) -> None:
         ImportError: ``transformers`` is not installed.
     """
     if model_dir is None or not str(model_dir).strip():
-        raise ValueError(f"objective=twentybn needs a local video classifier: objective.model_dir is not set. {_HOW_TO_FETCH}")
+        raise ValueError(
+            f"objective=twentybn needs a local video classifier: objective.model_dir is not set. {_HOW_TO_FETCH}"
+        )
     folder = Path(model_dir).expanduser()
     if not folder.is_dir():
         raise FileNotFoundError(f"objective.model_dir={model_dir}: no such folder. {_HOW_TO_FETCH}")

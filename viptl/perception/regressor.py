@@ -31,8 +31,14 @@ class KeypointRegressor:
     """
 
     def __init__(
-        self, n_keypoints: int, hidden: int = 128, layers: int = 2, learning_rate: float = 1e-3, batch_size: int = 256,
-        weight_decay: float = 0.0, seed: int = 0,
+        self,
+        n_keypoints: int,
+        hidden: int = 128,
+        layers: int = 2,
+        learning_rate: float = 1e-3,
+        batch_size: int = 256,
+        weight_decay: float = 0.0,
+        seed: int = 0,
     ) -> None:
         if n_keypoints < 1 or hidden < 1 or layers < 1 or batch_size < 1:
             raise ValueError(

@@ -39,7 +39,9 @@ class Selection:
 
     def __post_init__(self) -> None:
         if not self.seeds or len(self.seeds) != len(self.rmse_m):
-            raise ValueError(f"A selection needs one error per candidate seed, got {len(self.seeds)} seeds and {len(self.rmse_m)} errors.")
+            raise ValueError(
+                f"A selection needs one error per candidate seed, got {len(self.seeds)} seeds and {len(self.rmse_m)} errors."
+            )
 
     @property
     def index(self) -> int:
@@ -69,11 +71,17 @@ def held_out_split(episode: np.ndarray, validation_fraction: float) -> np.ndarra
     if len(episodes) < 2:
         raise ValueError(f"Holding out play episodes needs at least 2 of them, the robot play has {len(episodes)}.")
     n_val = min(len(episodes) - 1, max(1, int(np.floor(validation_fraction * len(episodes)))))
-    return np.isin(episode, episodes[len(episodes) - n_val:])
+    return np.isin(episode, episodes[len(episodes) - n_val :])
 
 
-def position_error(keypoints: np.ndarray, ee_positions: np.ndarray, episode: np.ndarray,
-                   validation_fraction: float = VALIDATION_FRACTION, steps: int = NETWORK_STEPS, seed: int = 0) -> float:
+def position_error(
+    keypoints: np.ndarray,
+    ee_positions: np.ndarray,
+    episode: np.ndarray,
+    validation_fraction: float = VALIDATION_FRACTION,
+    steps: int = NETWORK_STEPS,
+    seed: int = 0,
+) -> float:
     """Held-out RMSE (m) of a keypoint->end-effector network trained on the other episodes.
 
     Args:
@@ -96,8 +104,14 @@ def position_error(keypoints: np.ndarray, ee_positions: np.ndarray, episode: np.
     return regressor.rmse(keypoints[held_out], ee_positions[held_out])
 
 
-def select_model(seeds: Sequence[int], keypoints: Sequence[np.ndarray], ee_positions: np.ndarray, episode: np.ndarray,
-                 validation_fraction: float = VALIDATION_FRACTION, steps: int = NETWORK_STEPS) -> Selection:
+def select_model(
+    seeds: Sequence[int],
+    keypoints: Sequence[np.ndarray],
+    ee_positions: np.ndarray,
+    episode: np.ndarray,
+    validation_fraction: float = VALIDATION_FRACTION,
+    steps: int = NETWORK_STEPS,
+) -> Selection:
     """The candidate whose keypoints best predict held-out robot play (see the module docstring).
 
     Args:
@@ -106,6 +120,8 @@ def select_model(seeds: Sequence[int], keypoints: Sequence[np.ndarray], ee_posit
         ee_positions, episode, validation_fraction, steps: as for :func:`position_error`.
     """
     if len(seeds) != len(keypoints) or not seeds:
-        raise ValueError(f"Need the robot play's keypoints of every candidate: {len(seeds)} seeds, {len(keypoints)} keypoint sets.")
+        raise ValueError(
+            f"Need the robot play's keypoints of every candidate: {len(seeds)} seeds, {len(keypoints)} keypoint sets."
+        )
     errors = tuple(position_error(k, ee_positions, episode, validation_fraction, steps) for k in keypoints)
     return Selection(tuple(int(s) for s in seeds), errors)

@@ -70,7 +70,9 @@ class FramePairSampler:
         if len(self._sources) == 0:
             raise ValueError("Play data has no episode with two frames or more: cannot form frame pairs.")
 
-    def sample(self, batch_size: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    def sample(
+        self, batch_size: int, rng: np.random.Generator
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """source (B, 3, S, S), target (B, 3, S, S) float in [0, 1], and the union of their masks (B, S, S)
         (None without masks)."""
         a = rng.choice(self._sources, size=batch_size)
@@ -150,7 +152,9 @@ class TransporterTraining:
             raise ValueError(f"perception.max_offset_s must be positive (seconds), got {max_offset_s}.")
         unknown = set(embodiments) - {"human", "robot"}
         if not embodiments or unknown:
-            raise ValueError(f"perception.embodiments must be a non-empty subset of ['human', 'robot'], got {list(embodiments)}.")
+            raise ValueError(
+                f"perception.embodiments must be a non-empty subset of ['human', 'robot'], got {list(embodiments)}."
+            )
         if human_masks not in ("recorded", "skin", "mediapipe"):
             raise ValueError(f"perception.human_masks must be 'recorded', 'skin' or 'mediapipe', got {human_masks!r}.")
         if human_masks == "mediapipe" and not hand_model_path:
@@ -172,10 +176,14 @@ class TransporterTraining:
         self.embodiments = tuple(embodiments)
         self.seed = int(seed)
         if int(candidates) != candidates or candidates < 1:
-            raise ValueError(f"perception.candidates must be an integer >= 1 (keypoint models to choose from), got {candidates!r}.")
+            raise ValueError(
+                f"perception.candidates must be an integer >= 1 (keypoint models to choose from), got {candidates!r}."
+            )
         self.candidates = int(candidates)
         if threads is not None and (int(threads) != threads or threads < 1):
-            raise ValueError(f"perception.threads must be an integer >= 1 (torch CPU threads while training) or null, got {threads!r}.")
+            raise ValueError(
+                f"perception.threads must be an integer >= 1 (torch CPU threads while training) or null, got {threads!r}."
+            )
         self.threads = None if threads is None else int(threads)
         self.device = device
         self.torch_device = resolve_device(device)  # validates; raises if CUDA is asked for and absent
@@ -250,10 +258,15 @@ class TransporterTraining:
             sched.step()
             losses[step] = loss.detach()
             if step % 20 == 0 and progress:
-                bar.set_postfix(loss=f"{losses[max(0, step - 19):step + 1].mean().item():.5f}")
+                bar.set_postfix(loss=f"{losses[max(0, step - 19) : step + 1].mean().item():.5f}")
             if (step + 1) % max(1, self.steps // 10) == 0:
-                log.info("keypoint model: step %d/%d, loss %.5f, %.0f s", step + 1, self.steps,
-                         losses[max(0, step - 49):step + 1].mean().item(), time.perf_counter() - started)
+                log.info(
+                    "keypoint model: step %d/%d, loss %.5f, %.0f s",
+                    step + 1,
+                    self.steps,
+                    losses[max(0, step - 49) : step + 1].mean().item(),
+                    time.perf_counter() - started,
+                )
         losses = losses.cpu().numpy().astype(np.float64)
         bar.close()
         model.eval()

@@ -90,9 +90,13 @@ class Transporter(nn.Module):
         self.encoder = _conv_stack(3)
         self.keypoint_net = nn.Sequential(_conv_stack(3), nn.Conv2d(32, n_keypoints, 1))
         self.decoder = nn.Sequential(
-            nn.Conv2d(32, 32, 3, padding=1), nn.BatchNorm2d(32), nn.ReLU(),
+            nn.Conv2d(32, 32, 3, padding=1),
+            nn.BatchNorm2d(32),
+            nn.ReLU(),
             nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False),
-            nn.Conv2d(32, 16, 3, padding=1), nn.BatchNorm2d(16), nn.ReLU(),
+            nn.Conv2d(32, 16, 3, padding=1),
+            nn.BatchNorm2d(16),
+            nn.ReLU(),
             nn.Conv2d(16, 3, 7, padding=3),
         )
 

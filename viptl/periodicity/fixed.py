@@ -21,9 +21,7 @@ class FixedPeriods:
 
     def __init__(self, n_periods: int) -> None:
         if isinstance(n_periods, bool) or not isinstance(n_periods, (int, np.integer)) or n_periods < 2:
-            raise ValueError(
-                f"periodicity.n_periods must be an integer >= 2 (the demo's periods), got {n_periods!r}."
-            )
+            raise ValueError(f"periodicity.n_periods must be an integer >= 2 (the demo's periods), got {n_periods!r}.")
         self.n_periods = int(n_periods)
 
     def estimate_frames(self, frames: np.ndarray) -> PeriodEstimate:
@@ -31,4 +29,9 @@ class FixedPeriods:
         n = len(frames)
         if n < 2 * self.n_periods:
             raise ValueError(f"The demo has {n} frames: too few for {self.n_periods} periods of at least 2 frames.")
-        return PeriodEstimate(period_frames=n / self.n_periods, n_periods=self.n_periods, periods_exact=float(self.n_periods), confidence=1.0)
+        return PeriodEstimate(
+            period_frames=n / self.n_periods,
+            n_periods=self.n_periods,
+            periods_exact=float(self.n_periods),
+            confidence=1.0,
+        )

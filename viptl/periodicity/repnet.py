@@ -134,7 +134,9 @@ class RepNet(nn.Module):
         if image_size < 8:
             raise ValueError(f"RepNet image_size must be >= 8 pixels, got {image_size}.")
         if not channels or min(channels) < 1:
-            raise ValueError(f"RepNet channels must be a non-empty list of positive channel counts, got {list(channels)}.")
+            raise ValueError(
+                f"RepNet channels must be a non-empty list of positive channel counts, got {list(channels)}."
+            )
         if d_model % n_heads != 0:
             raise ValueError(f"RepNet n_heads ({n_heads}) must divide d_model ({d_model}).")
         if not MIN_PERIOD <= max_period <= num_frames:
@@ -144,8 +146,12 @@ class RepNet(nn.Module):
             )
         if temperature <= 0:
             raise ValueError(f"RepNet temperature must be > 0, got {temperature}.")
-        for name, value in (("embedding_dim", embedding_dim), ("n_layers", n_layers), ("tsm_channels", tsm_channels),
-                            ("temporal_dilation", temporal_dilation)):
+        for name, value in (
+            ("embedding_dim", embedding_dim),
+            ("n_layers", n_layers),
+            ("tsm_channels", tsm_channels),
+            ("temporal_dilation", temporal_dilation),
+        ):
             if value < 1:
                 raise ValueError(f"RepNet {name} must be >= 1, got {value}.")
         self.num_frames = int(num_frames)
@@ -169,7 +175,11 @@ class RepNet(nn.Module):
         d = self.temporal_dilation
         self.temporal_conv = nn.Sequential(
             nn.Conv3d(
-                channels[-1], self.embedding_dim, kernel_size=3, padding=(d, 1, 1), dilation=(d, 1, 1),
+                channels[-1],
+                self.embedding_dim,
+                kernel_size=3,
+                padding=(d, 1, 1),
+                dilation=(d, 1, 1),
                 padding_mode="replicate",
             ),
             nn.BatchNorm3d(self.embedding_dim),
@@ -185,7 +195,9 @@ class RepNet(nn.Module):
         self.period_head = nn.Sequential(
             nn.Linear(self.d_model, self.d_model), nn.ReLU(), nn.Linear(self.d_model, self.max_period)
         )
-        self.periodicity_head = nn.Sequential(nn.Linear(self.d_model, self.d_model), nn.ReLU(), nn.Linear(self.d_model, 1))
+        self.periodicity_head = nn.Sequential(
+            nn.Linear(self.d_model, self.d_model), nn.ReLU(), nn.Linear(self.d_model, 1)
+        )
 
     @property
     def config(self) -> dict[str, Any]:
@@ -275,7 +287,9 @@ def load_repnet(path: str | Path) -> nn.Module:
         )
     config = payload.get("config")
     if not isinstance(config, dict):
-        raise ValueError(f"{path} holds no RepNet config (the architecture's settings); save the model again with save_repnet.")
+        raise ValueError(
+            f"{path} holds no RepNet config (the architecture's settings); save the model again with save_repnet."
+        )
     missing = [k for k in CONFIG_KEYS if k not in config]
     unknown = sorted(set(config) - set(CONFIG_KEYS))
     if missing or unknown:
@@ -397,7 +411,9 @@ class RepNetPeriodEstimator:
                 f"{MIN_PERIOD} frames. Use a longer video."
             )
         if not (frames != frames[:1]).any():
-            raise ValueError("The demo does not change from frame to frame (a still video): there is no period to count.")
+            raise ValueError(
+                "The demo does not change from frame to frame (a still video): there is no period to count."
+            )
         periods, probability, stride = self.predict(frames)
         periodic = (probability > self.periodicity_threshold) & (periods >= MIN_PERIOD)
         if not periodic.any():

@@ -38,8 +38,13 @@ from torch import nn
 IMAGE_SIZE = 112
 N_HEADS = 4
 BN_EPS = 1.001e-5
-SIGNATURE_KEYS = ("encoder.stem.conv.weight", "temporal_conv.0.weight", "tsm_conv.0.weight",
-                  "period_length_head.0.input_projection.weight", "periodicity_head.0.input_projection.weight")
+SIGNATURE_KEYS = (
+    "encoder.stem.conv.weight",
+    "temporal_conv.0.weight",
+    "tsm_conv.0.weight",
+    "period_length_head.0.input_projection.weight",
+    "periodicity_head.0.input_projection.weight",
+)
 
 
 def is_public_checkpoint(payload: object) -> bool:
@@ -132,8 +137,14 @@ class _TransformerLayer(nn.Module):
         self.input_projection = nn.Linear(in_features, d_model)
         self.pos_encoding = nn.Parameter(torch.zeros(1, num_frames, 1))
         self.transformer_layer = nn.TransformerEncoderLayer(
-            d_model, N_HEADS, dim_feedforward=d_model, dropout=0.0, activation="relu", layer_norm_eps=1e-6,
-            batch_first=True, norm_first=True,
+            d_model,
+            N_HEADS,
+            dim_feedforward=d_model,
+            dropout=0.0,
+            activation="relu",
+            layer_norm_eps=1e-6,
+            batch_first=True,
+            norm_first=True,
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -142,8 +153,12 @@ class _TransformerLayer(nn.Module):
 
 def _head(in_features: int, d_model: int, num_frames: int, out_features: int) -> nn.Sequential:
     return nn.Sequential(
-        _TransformerLayer(in_features, d_model, num_frames), nn.Linear(d_model, d_model), nn.ReLU(),
-        nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, out_features),
+        _TransformerLayer(in_features, d_model, num_frames),
+        nn.Linear(d_model, d_model),
+        nn.ReLU(),
+        nn.Linear(d_model, d_model),
+        nn.ReLU(),
+        nn.Linear(d_model, out_features),
     )
 
 
@@ -163,8 +178,17 @@ class PublicRepNet(nn.Module):
 
     image_size = IMAGE_SIZE
 
-    def __init__(self, num_frames: int, stem: int, stages: list[list[tuple[int, int, int]]], embedding_dim: int,
-                 tsm_channels: int, d_model: int, max_period: int, temperature: float = 13.544) -> None:
+    def __init__(
+        self,
+        num_frames: int,
+        stem: int,
+        stages: list[list[tuple[int, int, int]]],
+        embedding_dim: int,
+        tsm_channels: int,
+        d_model: int,
+        max_period: int,
+        temperature: float = 13.544,
+    ) -> None:
         super().__init__()
         self.num_frames = int(num_frames)
         self.max_period = int(max_period)

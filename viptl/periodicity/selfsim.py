@@ -48,7 +48,6 @@ import numpy as np
 
 from viptl.periodicity.base import PeriodEstimate
 
-
 # Changes under these floors are sensor noise, not motion: on still clips with sensor noise of 1-6
 # grey levels the thumbnails change by < 0.1 grey level and the residual flow is < 0.02 px per frame.
 GREY_FLOOR = 0.25 / 255  # RMS change of the grey thumbnails, in [0, 1] grey units
@@ -61,7 +60,9 @@ def _grey(frames: np.ndarray, side: int) -> np.ndarray:
     h, w = frames.shape[1:3]
     scale = side / max(h, w)
     size = (max(8, int(round(w * scale))), max(8, int(round(h * scale))))
-    return np.stack([cv2.resize(cv2.cvtColor(f, cv2.COLOR_RGB2GRAY), size, interpolation=cv2.INTER_AREA) for f in frames])
+    return np.stack(
+        [cv2.resize(cv2.cvtColor(f, cv2.COLOR_RGB2GRAY), size, interpolation=cv2.INTER_AREA) for f in frames]
+    )
 
 
 def _check_frames(frames: np.ndarray) -> np.ndarray:
@@ -89,7 +90,9 @@ def _pool(field: np.ndarray, grid: int) -> np.ndarray:
     return np.stack(cells).reshape(len(field), -1)
 
 
-def flow_features(frames: np.ndarray, size: int = 48, grids: tuple[int, ...] = (4, 8), compensate: bool = True) -> np.ndarray:
+def flow_features(
+    frames: np.ndarray, size: int = 48, grids: tuple[int, ...] = (4, 8), compensate: bool = True
+) -> np.ndarray:
     """(F, 2 * sum(g*g)) motion features of (F, H, W, 3) frames: dense optical flow into each frame.
 
     Farneback flow (px per frame) between consecutive grey frames of ``size`` px (longer side);
@@ -99,9 +102,9 @@ def flow_features(frames: np.ndarray, size: int = 48, grids: tuple[int, ...] = (
     """
     frames = _check_frames(frames)
     grey = _grey(frames, size)
-    flow = np.stack([
-        cv2.calcOpticalFlowFarneback(a, b, None, 0.5, 2, 7, 2, 5, 1.1, 0) for a, b in zip(grey[:-1], grey[1:])
-    ])
+    flow = np.stack(
+        [cv2.calcOpticalFlowFarneback(a, b, None, 0.5, 2, 7, 2, 5, 1.1, 0) for a, b in zip(grey[:-1], grey[1:])]
+    )
     if compensate:
         flow = flow - np.median(flow.reshape(len(flow), -1, 2), axis=1)[:, None, None, :]
     flow = np.concatenate([flow[:1], flow])
@@ -149,7 +152,8 @@ def _peaks(ac: np.ndarray, lo: int, hi: int, prominence: float) -> list[int]:
     run_min = np.minimum.accumulate(ac)
     hi = min(hi, len(ac) - 2)
     return [
-        lag for lag in range(max(lo, 1), hi + 1)
+        lag
+        for lag in range(max(lo, 1), hi + 1)
         if ac[lag] >= ac[lag - 1] and ac[lag] >= ac[lag + 1] and ac[lag] > 0 and ac[lag] - run_min[lag] >= prominence
     ]
 
@@ -313,7 +317,9 @@ class SelfSimilarityPeriodEstimator:
                 chosen = i
         return chosen, float(ac[chosen])
 
-    def _window_period(self, sources: dict, lo: int, hi: int, max_lag: int, drift_window: float | None = None) -> tuple[int, float] | None:
+    def _window_period(
+        self, sources: dict, lo: int, hi: int, max_lag: int, drift_window: float | None = None
+    ) -> tuple[int, float] | None:
         """The period in frames [lo, hi), reconciled across sources: a period that another source sees 2 or 3 times in one wins.
 
         With ``drift_window`` other than the configured one, a source's period counts only where its
@@ -341,7 +347,12 @@ class SelfSimilarityPeriodEstimator:
         for other, other_value, other_ac in found[1:]:
             ratio = lag / other
             m = round(ratio)
-            if m in (2, 3) and abs(ratio - m) < 0.12 * m and other_value >= 0.6 * value and _near(other_ac, lag)[1] >= 0.5 * other_value:
+            if (
+                m in (2, 3)
+                and abs(ratio - m) < 0.12 * m
+                and other_value >= 0.6 * value
+                and _near(other_ac, lag)[1] >= 0.5 * other_value
+            ):
                 lag, value = other, other_value
         return lag, value
 
@@ -350,7 +361,9 @@ class SelfSimilarityPeriodEstimator:
         max_lag = n // self.min_periods
         sources = {k: v for k, v in sources.items() if self._moving(v[0], v[1], max_lag)}
         if not sources:
-            raise ValueError("The demo does not change from frame to frame (a still video): there is no period to count.")
+            raise ValueError(
+                "The demo does not change from frame to frame (a still video): there is no period to count."
+            )
 
         # Global period: the whole clip, and three overlapping halves (sharper when the period drifts).
         candidates = [self._window_period(sources, 0, n, max_lag)]
@@ -398,8 +411,13 @@ class SelfSimilarityPeriodEstimator:
             )
         start = self._representative_start(corr, period, first, stop, _cycle_starts(local, first, stop))
         return PeriodEstimate(
-            period_frames=period, n_periods=count, periods_exact=exact, confidence=float(confidence),
-            start_frame=start, first_frame=int(first), stop_frame=int(stop),
+            period_frames=period,
+            n_periods=count,
+            periods_exact=exact,
+            confidence=float(confidence),
+            start_frame=start,
+            first_frame=int(first),
+            stop_frame=int(stop),
         )
 
     def _local_periods(self, corr: _WindowedCorrelation, period0: float) -> np.ndarray:
@@ -465,7 +483,9 @@ class SelfSimilarityPeriodEstimator:
                 if ok.any():
                     match[idx[ok]] = np.maximum(match[idx[ok]], corr(int(lag), a[ok], b[ok]))
         width = max(1, int(round(np.median(local))))
-        smooth = np.convolve(np.pad(match, (width // 2, width - 1 - width // 2), mode="edge"), np.ones(width) / width, mode="valid")
+        smooth = np.convolve(
+            np.pad(match, (width // 2, width - 1 - width // 2), mode="edge"), np.ones(width) / width, mode="valid"
+        )
         keep = moving.copy()
         # Telling a lead-in from a partial cycle takes a period more than the minimum.
         if self.trim_ratio > 0 and moving.any() and n >= (self.min_periods + 1) * np.median(local):

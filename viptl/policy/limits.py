@@ -29,7 +29,12 @@ if TYPE_CHECKING:
     from viptl.policy.skill import RhythmicSkill
 
 __all__ = [
-    "ONSET_SPEED_ALLOWANCE", "MotionLimits", "feasible_scale", "lengthen_approach", "lengthen_onset", "peak_speed",
+    "ONSET_SPEED_ALLOWANCE",
+    "MotionLimits",
+    "feasible_scale",
+    "lengthen_approach",
+    "lengthen_onset",
+    "peak_speed",
 ]
 
 ONSET_SPEED_ALLOWANCE = 1.25

@@ -86,8 +86,12 @@ class OnsetEstimate:
 
     def record(self) -> dict:
         """A JSON-ready dict of the estimate."""
-        return {"onset_periods": self.onset, "first_cycle_ratio": self.ratio,
-                "cycle_excursions": self.excursions, "cycle_starts": self.cycle_starts}
+        return {
+            "onset_periods": self.onset,
+            "first_cycle_ratio": self.ratio,
+            "cycle_excursions": self.excursions,
+            "cycle_starts": self.cycle_starts,
+        }
 
 
 def estimate_onset(keypoints: np.ndarray, periods: PeriodEstimate) -> OnsetEstimate:
@@ -116,12 +120,15 @@ def estimate_onset(keypoints: np.ndarray, periods: PeriodEstimate) -> OnsetEstim
     if length < 2:
         raise ValueError(f"A period of {periods.period_frames:g} frames is too short to measure an excursion over.")
     stop = len(keypoints) if periods.stop_frame is None else min(int(periods.stop_frame), len(keypoints))
-    starts = [s for s in (int(periods.first_frame + round(c * periods.period_frames)) for c in range(periods.n_periods))
-              if s + length <= stop]
+    starts = [
+        s
+        for s in (int(periods.first_frame + round(c * periods.period_frames)) for c in range(periods.n_periods))
+        if s + length <= stop
+    ]
     flat = keypoints.reshape(len(keypoints), -1)
     excursions = []
     for s in starts:
-        cycle = flat[s:s + length]
+        cycle = flat[s : s + length]
         excursions.append(float(np.abs(cycle - cycle.mean(axis=0)).sum(axis=1).mean()))
     if len(starts) < 2:
         return OnsetEstimate(onset=None, ratio=None, excursions=excursions, cycle_starts=starts)

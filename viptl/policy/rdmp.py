@@ -410,8 +410,7 @@ class RhythmicDMP:
         n_out = int(round(total_time / dt)) + 1
         if n_out < 2:
             raise ValueError(
-                f"dt = {dt:g} s is longer than the rollout ({total_time:g} s); "
-                "nothing would be sampled after t = 0"
+                f"dt = {dt:g} s is longer than the rollout ({total_time:g} s); nothing would be sampled after t = 0"
             )
         phase_step_out = dt / tau
         n_sub = max(1, math.ceil(phase_step_out / MAX_PHASE_STEP - 1e-9))

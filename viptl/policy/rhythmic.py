@@ -100,17 +100,14 @@ class RhythmicPolicy:
         self.dt = positive("dt", dt)
         if self.dt >= self.n_periods * self.period_s:
             raise ValueError(
-                f"dt = {self.dt:g} s must be shorter than the trajectory "
-                f"({self.n_periods} x {self.period_s:g} s)"
+                f"dt = {self.dt:g} s must be shorter than the trajectory ({self.n_periods} x {self.period_s:g} s)"
             )
         self.n_basis = integer("n_basis", n_basis)
         self.alpha_z = positive("alpha_z", alpha_z)
         self.alpha_g = positive("alpha_g", alpha_g)
         self.samples_per_period = integer("samples_per_period", samples_per_period)
         # Build a DMP once so invalid n_basis / width are reported here, not on the first fit.
-        self.width = RhythmicDMP(
-            n_basis=self.n_basis, width=width, alpha_z=self.alpha_z, alpha_g=self.alpha_g
-        ).width
+        self.width = RhythmicDMP(n_basis=self.n_basis, width=width, alpha_z=self.alpha_z, alpha_g=self.alpha_g).width
         if not 0.0 < speed_margin <= 1.0:
             raise ValueError(
                 f"policy.speed_margin must lie in (0, 1] (a fraction of the speed bound), got {speed_margin}"
@@ -128,8 +125,7 @@ class RhythmicPolicy:
         self.approach = float(approach)
         if self.samples_per_period < max(2 * self.n_basis, 8):
             raise ValueError(
-                f"samples_per_period must be >= {max(2 * self.n_basis, 8)} (2 * n_basis), "
-                f"got {self.samples_per_period}"
+                f"samples_per_period must be >= {max(2 * self.n_basis, 8)} (2 * n_basis), got {self.samples_per_period}"
             )
 
     @property

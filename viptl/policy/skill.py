@@ -162,14 +162,21 @@ class RhythmicSkill:
         if not outside.any():
             return result
         return RDMPRollout(
-            t=result.t, y=np.clip(result.y, self.box_low, self.box_high), dy=np.where(outside, 0.0, result.dy),
-            ddy=np.where(outside, 0.0, result.ddy), goal=result.goal,
+            t=result.t,
+            y=np.clip(result.y, self.box_low, self.box_high),
+            dy=np.where(outside, 0.0, result.dy),
+            ddy=np.where(outside, 0.0, result.ddy),
+            goal=result.goal,
         )
 
     def _eased(self, n_periods: int, base: float, speed: float, tau: float, amplitude: float) -> RDMPRollout:
         """The rDMP's rollout with the onset's ease-in applied (module doc), before any projection."""
         full = self.dmp.rollout(
-            n_periods, self.dt, tau=tau, amplitude=amplitude * self.scale, goal_shift=self.scale * self.shift,
+            n_periods,
+            self.dt,
+            tau=tau,
+            amplitude=amplitude * self.scale,
+            goal_shift=self.scale * self.shift,
             first_shift_period=0,
         )
         if self.onset == 0.0:
@@ -293,9 +300,7 @@ class RhythmicSkill:
                 path = candidate
         with np.load(path, allow_pickle=False) as data:
             contents: dict[str, Any] = {key: data[key] for key in data.files}
-        required = (
-            "format_version", "waypoints", "shift", "period_s", "n_periods", "dt", "scale", "onset", "approach"
-        )
+        required = ("format_version", "waypoints", "shift", "period_s", "n_periods", "dt", "scale", "onset", "approach")
         missing = [key for key in required if key not in contents]
         if missing:
             raise ValueError(f"{path} is not a saved RhythmicSkill (missing {missing})")
@@ -305,9 +310,7 @@ class RhythmicSkill:
                 f"{path} is a skill file of format version {version}; this viptl reads version "
                 f"{FORMAT_VERSION} only: fit the skill again from its waypoints (RhythmicPolicy.fit) and save it"
             )
-        dmp_params = {
-            key[len(_DMP_PREFIX) :]: value for key, value in contents.items() if key.startswith(_DMP_PREFIX)
-        }
+        dmp_params = {key[len(_DMP_PREFIX) :]: value for key, value in contents.items() if key.startswith(_DMP_PREFIX)}
         return cls(
             dmp=RhythmicDMP.from_dict(dmp_params),
             waypoints=contents["waypoints"],

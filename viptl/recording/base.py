@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from viptl.run.folder import TrialRecord
 from viptl.core.types import Rollout, Video
+from viptl.run.folder import TrialRecord
 
 
 @dataclass(frozen=True)
@@ -66,7 +66,13 @@ class Recorder(abc.ABC):
         """Record the run's inputs, before the first trial."""
 
     @abc.abstractmethod
-    def trial(self, record: TrialRecord, waypoints: np.ndarray | None, rollout: Rollout | None, robot_keypoints: np.ndarray | None) -> None:
+    def trial(
+        self,
+        record: TrialRecord,
+        waypoints: np.ndarray | None,
+        rollout: Rollout | None,
+        robot_keypoints: np.ndarray | None,
+    ) -> None:
         """Record one finished trial (a failed one too: ``record.status``, ``record.error``).
 
         Args:
@@ -97,13 +103,21 @@ class Recorder(abc.ABC):
 class NullRecorder(Recorder):
     """``logger=none``: records nothing."""
 
-    def __init__(self, folder: str | Path | None = None, resumed: bool = False, recording_id: str | None = None) -> None:
+    def __init__(
+        self, folder: str | Path | None = None, resumed: bool = False, recording_id: str | None = None
+    ) -> None:
         self.path = None
 
     def start(self, run: RunStart) -> None:
         pass
 
-    def trial(self, record: TrialRecord, waypoints: np.ndarray | None, rollout: Rollout | None, robot_keypoints: np.ndarray | None) -> None:
+    def trial(
+        self,
+        record: TrialRecord,
+        waypoints: np.ndarray | None,
+        rollout: Rollout | None,
+        robot_keypoints: np.ndarray | None,
+    ) -> None:
         pass
 
     def close(self) -> None:

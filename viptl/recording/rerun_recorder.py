@@ -148,7 +148,12 @@ class RerunRecorder(Recorder):
                     path.unlink()
         self.path = segment_path(self._first, 1 + max((n for n, _ in self._earlier), default=0))
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.image_size, self.jpeg_quality, self.frames, self.max_play_points = int(image_size), int(jpeg_quality), bool(frames), int(max_play_points)
+        self.image_size, self.jpeg_quality, self.frames, self.max_play_points = (
+            int(image_size),
+            int(jpeg_quality),
+            bool(frames),
+            int(max_play_points),
+        )
         self._stream: rr.RecordingStream | None = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
         self._stream.save(self.path, default_blueprint=blueprint())
         self._run: RunStart | None = None
@@ -160,17 +165,31 @@ class RerunRecorder(Recorder):
     def start(self, run: RunStart) -> None:
         self._run = run
         info = run.info
-        self._stream.send_recording_name(f"{info.get('task')} / {info.get('optimizer')} / {info.get('objective')} / seed {info.get('seed')}")
+        self._stream.send_recording_name(
+            f"{info.get('task')} / {info.get('optimizer')} / {info.get('objective')} / seed {info.get('seed')}"
+        )
         self._log("run", rr.TextDocument(markdown_table(info), media_type="text/markdown"), static=True)
-        self._log("periodicity", rr.TextDocument(markdown_table(run.periodicity), media_type="text/markdown"), static=True)
+        self._log(
+            "periodicity", rr.TextDocument(markdown_table(run.periodicity), media_type="text/markdown"), static=True
+        )
         for embodiment, summary in run.play.items():
-            self._log(f"play/{embodiment}", rr.TextDocument(markdown_table(summary), media_type="text/markdown"), static=True)
+            self._log(
+                f"play/{embodiment}", rr.TextDocument(markdown_table(summary), media_type="text/markdown"), static=True
+            )
         if not run.play:
             self._log("play/none", rr.TextDocument("This run used no play data."), static=True)
         if run.exemplary is not None:  # a demo read from a file has none
-            self._log("world/exemplary", rr.LineStrips3D([run.exemplary], colors=[EXEMPLARY], radii=0.002, labels=["exemplary"]), static=True)
+            self._log(
+                "world/exemplary",
+                rr.LineStrips3D([run.exemplary], colors=[EXEMPLARY], radii=0.002, labels=["exemplary"]),
+                static=True,
+            )
         low, high = (np.asarray(b, float).reshape(-1, 3) for b in run.waypoint_bounds)
-        self._log("world/waypoint_box", rr.LineStrips3D(box_edges(low.min(0), high.max(0)), colors=[(200, 200, 200)], radii=0.0007), static=True)
+        self._log(
+            "world/waypoint_box",
+            rr.LineStrips3D(box_edges(low.min(0), high.max(0)), colors=[(200, 200, 200)], radii=0.0007),
+            static=True,
+        )
         if run.play_ee_positions is not None and len(run.play_ee_positions):
             step = max(1, int(np.ceil(len(run.play_ee_positions) / self.max_play_points)))
             self._log("world/play", rr.Points3D(run.play_ee_positions[::step], colors=[PLAY], radii=0.001), static=True)
@@ -179,7 +198,13 @@ class RerunRecorder(Recorder):
         else:  # the nearest frames to the objective's samples
             self._demo_idx = np.clip(np.rint(run.demo_sample_frames).astype(int), 0, len(run.demo) - 1)
 
-    def trial(self, record: TrialRecord, waypoints: np.ndarray | None, rollout: Rollout | None, robot_keypoints: np.ndarray | None) -> None:
+    def trial(
+        self,
+        record: TrialRecord,
+        waypoints: np.ndarray | None,
+        rollout: Rollout | None,
+        robot_keypoints: np.ndarray | None,
+    ) -> None:
         if self._run is None:
             raise RuntimeError("RerunRecorder.trial() before start().")
         n_samples, k = self._run.n_samples, record.trial
@@ -187,11 +212,20 @@ class RerunRecorder(Recorder):
         self._stream.set_time(FRAME, sequence=(k - 1) * n_samples)
         points = None if waypoints is None else np.asarray(waypoints).reshape(-1, 3)
         if rollout is not None:
-            self._log("world/executed", rr.LineStrips3D([rollout.ee_positions], colors=[EXECUTED], radii=0.002, labels=[f"trial {k}"]))
+            self._log(
+                "world/executed",
+                rr.LineStrips3D([rollout.ee_positions], colors=[EXECUTED], radii=0.002, labels=[f"trial {k}"]),
+            )
             if record.best_trial == k:
-                self._log("world/best", rr.LineStrips3D([rollout.ee_positions], colors=[BEST], radii=0.0025, labels=[f"best: trial {k}"]))
+                self._log(
+                    "world/best",
+                    rr.LineStrips3D([rollout.ee_positions], colors=[BEST], radii=0.0025, labels=[f"best: trial {k}"]),
+                )
         if waypoints is not None:  # a closed-loop controller's trial has none
-            self._log("world/waypoints", rr.Points3D(points, colors=[WAYPOINT], radii=0.006, labels=[f"w{i + 1}" for i in range(len(points))]))
+            self._log(
+                "world/waypoints",
+                rr.Points3D(points, colors=[WAYPOINT], radii=0.006, labels=[f"w{i + 1}" for i in range(len(points))]),
+            )
         for name in ("objective", "score", "best_score", "best_objective", "seconds", "effect", "tracking_m"):
             value = getattr(record, name)
             if value is not None and np.isfinite(value):  # no score without tau_E, no effect without object state
@@ -207,16 +241,25 @@ class RerunRecorder(Recorder):
         if run.robot_sample_times is None:
             robot_idx = progress_indices(len(rollout.frames), run.n_samples)
         else:  # the frames nearest in time to the objective's samples
-            robot_idx = np.abs(np.asarray(rollout.frame_times)[None, :] - run.robot_sample_times[:, None]).argmin(axis=1)
-        tracks = {"demo": (run.demo.frames, self._demo_idx, run.demo_keypoints), "robot": (rollout.frames, robot_idx, robot_keypoints)}
+            robot_idx = np.abs(np.asarray(rollout.frame_times)[None, :] - run.robot_sample_times[:, None]).argmin(
+                axis=1
+            )
+        tracks = {
+            "demo": (run.demo.frames, self._demo_idx, run.demo_keypoints),
+            "robot": (rollout.frames, robot_idx, robot_keypoints),
+        }
         for i in range(run.n_samples):
             self._stream.set_time(FRAME, sequence=(k - 1) * run.n_samples + i)
             for name, (frames, idx, keypoints) in tracks.items():
                 self._log(f"video/{name}", encode_frame(frames[idx[i]], size, self.jpeg_quality))
                 if keypoints is not None:
                     k_ids = np.arange(keypoints.shape[1])
-                    self._log(f"video/{name}/keypoints", rr.Points2D(keypoints[idx[i]] * size, colors=keypoint_colours(len(k_ids)),
-                                                                     radii=1.5, keypoint_ids=k_ids))
+                    self._log(
+                        f"video/{name}/keypoints",
+                        rr.Points2D(
+                            keypoints[idx[i]] * size, colors=keypoint_colours(len(k_ids)), radii=1.5, keypoint_ids=k_ids
+                        ),
+                    )
 
     def recorded_trials(self) -> set[int]:
         recorded: set[int] = set()
@@ -260,21 +303,40 @@ def record_replay(
     """
     path = Path(path)
     stream = rr.RecordingStream(APPLICATION_ID)
-    stream.save(path, default_blueprint=rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial2DView(origin="video", name="camera"),
-            rrb.Vertical(rrb.Spatial3DView(origin="world", name="end-effector paths (m)"),
-                         rrb.TimeSeriesView(origin="scalars", name="tracking error (mm)")),
-            rrb.TextDocumentView(origin="replay", name="settings"),
+    stream.save(
+        path,
+        default_blueprint=rrb.Blueprint(
+            rrb.Horizontal(
+                rrb.Spatial2DView(origin="video", name="camera"),
+                rrb.Vertical(
+                    rrb.Spatial3DView(origin="world", name="end-effector paths (m)"),
+                    rrb.TimeSeriesView(origin="scalars", name="tracking error (mm)"),
+                ),
+                rrb.TextDocumentView(origin="replay", name="settings"),
+            ),
+            rrb.TimePanel(timeline="time"),
         ),
-        rrb.TimePanel(timeline="time"),
-    ))
-    stream.send_recording_name(f"replay: {settings.get('periods')} periods, amplitude {settings.get('amplitude')}, speed {settings.get('speed')}")
+    )
+    stream.send_recording_name(
+        f"replay: {settings.get('periods')} periods, amplitude {settings.get('amplitude')}, speed {settings.get('speed')}"
+    )
     stream.log("replay", rr.TextDocument(markdown_table(settings), media_type="text/markdown"), static=True)
-    stream.log("world/reference", rr.LineStrips3D([reference], colors=[EXEMPLARY], radii=0.0015, labels=["replayed reference"]), static=True)
-    stream.log("world/executed", rr.LineStrips3D([executed], colors=[EXECUTED], radii=0.002, labels=["executed"]), static=True)
-    stream.log("world/learned", rr.LineStrips3D([learned], colors=[BEST], radii=0.001, labels=["as learned"]), static=True)
-    stream.log("world/waypoints", rr.Points3D(np.asarray(waypoints).reshape(-1, 3), colors=[WAYPOINT], radii=0.006), static=True)
+    stream.log(
+        "world/reference",
+        rr.LineStrips3D([reference], colors=[EXEMPLARY], radii=0.0015, labels=["replayed reference"]),
+        static=True,
+    )
+    stream.log(
+        "world/executed", rr.LineStrips3D([executed], colors=[EXECUTED], radii=0.002, labels=["executed"]), static=True
+    )
+    stream.log(
+        "world/learned", rr.LineStrips3D([learned], colors=[BEST], radii=0.001, labels=["as learned"]), static=True
+    )
+    stream.log(
+        "world/waypoints",
+        rr.Points3D(np.asarray(waypoints).reshape(-1, 3), colors=[WAYPOINT], radii=0.006),
+        static=True,
+    )
     n = min(len(reference), len(executed))
     error_mm = 1000.0 * np.linalg.norm(executed[:n] - reference[:n], axis=1)
     for t, frame in zip(frame_times, frames):

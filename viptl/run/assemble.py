@@ -25,8 +25,8 @@ from viptl.data.play import play_summary
 from viptl.data.video import write_video
 from viptl.methods.closed_loop import ClosedLoopController
 from viptl.periodicity.base import PeriodEstimate, single_period_clip
-from viptl.policy.onset import estimate_onset
 from viptl.policy.limits import MotionLimits
+from viptl.policy.onset import estimate_onset
 from viptl.recording.base import RunStart
 from viptl.run.folder import RunFolder
 from viptl.run.inputs import MethodInputs
@@ -90,7 +90,9 @@ def assemble(cfg: DictConfig, task: Task, folder: RunFolder, play_workers: int |
     artifacts = Artifacts.from_config(cfg, task, play_workers=play_workers)
     demo = artifacts.demo()
     write_video(folder.root / "demo.mp4", demo.video)
-    log.info("demo: %s, %d frames at %.1f fps (%.1f s)", demo.source, len(demo.video), demo.video.fps, demo.video.duration_s)
+    log.info(
+        "demo: %s, %d frames at %.1f fps (%.1f s)", demo.source, len(demo.video), demo.video.fps, demo.video.duration_s
+    )
     periods = estimator.estimate_frames(demo.video.frames)
     periodicity = periodicity_record(periods, demo, type(estimator).__name__)
     folder.write_json("periodicity.json", periodicity)
@@ -98,8 +100,13 @@ def assemble(cfg: DictConfig, task: Task, folder: RunFolder, play_workers: int |
     write_video(folder.root / "demo_period.mp4", Video(frames=demo.video.frames[clip], fps=demo.video.fps))
     log.info(
         "periodicity (%s): n_rep=%d periods of %.2f frames (%.2f s), confidence %.2f; single-period clip = frames %d-%d",
-        periodicity["estimator"], periods.n_periods, periods.period_frames, periodicity["period_s"], periods.confidence,
-        clip.start, clip.stop - 1,
+        periodicity["estimator"],
+        periods.n_periods,
+        periods.period_frames,
+        periodicity["period_s"],
+        periods.confidence,
+        clip.start,
+        clip.stop - 1,
     )
     n_rep = periods.n_periods
     backend = instantiate(cfg.backend)(task=task)
@@ -110,8 +117,13 @@ def assemble(cfg: DictConfig, task: Task, folder: RunFolder, play_workers: int |
     settings = {"onset": demo_onset(policy_factory, demo, periods, keypoints, folder)}
     if policy_factory.keywords.get("approach") is None:
         settings["approach"] = task.approach  # how this task's skills start, unless policy.approach says
-    policy = policy_factory(n_waypoints=task.n_waypoints, n_periods=n_rep, period_s=task.period_s, limits=limits,
-                            **{k: v for k, v in settings.items() if v is not None})
+    policy = policy_factory(
+        n_waypoints=task.n_waypoints,
+        n_periods=n_rep,
+        period_s=task.period_s,
+        limits=limits,
+        **{k: v for k, v in settings.items() if v is not None},
+    )
     bounds = np.array(task.parameter_bounds, dtype=float)  # (2, 3 L): the policy's parameters are the waypoints
     objective = make_objective(cfg, task, demo, keypoints, periods)
     factory = instantiate(cfg.optimizer)
@@ -129,15 +141,35 @@ def assemble(cfg: DictConfig, task: Task, folder: RunFolder, play_workers: int |
     method.save_artifacts(folder.root)
     log.info(
         "task=%s (L=%d, %d periods of %.2f s, %d parameters) backend=%s objective=%s optimizer=%s seed=%d trials=%d",
-        task.name, task.n_waypoints, n_rep, task.period_s, 0 if isinstance(method, ClosedLoopController) else bounds.shape[1],
-        cfg.backend._target_.rsplit(".", 1)[-1], type(objective).__name__, type(method).__name__, cfg.seed, cfg.trials,
+        task.name,
+        task.n_waypoints,
+        n_rep,
+        task.period_s,
+        0 if isinstance(method, ClosedLoopController) else bounds.shape[1],
+        cfg.backend._target_.rsplit(".", 1)[-1],
+        type(objective).__name__,
+        type(method).__name__,
+        cfg.seed,
+        cfg.trials,
     )
     evaluate = Evaluator.for_demo(task, demo, policy.dt)
     if not evaluate.available:
-        log.info("the demo (%s) has no exemplary trajectory: executions are not scored (score cells stay empty)", demo.source)
+        log.info(
+            "the demo (%s) has no exemplary trajectory: executions are not scored (score cells stay empty)", demo.source
+        )
     return Components(
-        task=task, artifacts=artifacts, demo=demo, periods=periods, periodicity=periodicity, backend=backend,
-        policy=policy, bounds=bounds, objective=objective, method=method, evaluate=evaluate, keypoints=keypoints,
+        task=task,
+        artifacts=artifacts,
+        demo=demo,
+        periods=periods,
+        periodicity=periodicity,
+        backend=backend,
+        policy=policy,
+        bounds=bounds,
+        objective=objective,
+        method=method,
+        evaluate=evaluate,
+        keypoints=keypoints,
         reads_play="warm_start" in given,
     )
 
@@ -159,8 +191,9 @@ def make_objective(cfg: DictConfig, task: Task, demo: Demo, keypoints: KeypointM
     return factory(task=task, demo=demo, keypoints=keypoints, n_rep=periods.n_periods, **extra)
 
 
-def demo_onset(policy_factory, demo: Demo, periods: PeriodEstimate, keypoints: KeypointModelSource,
-               folder: RunFolder) -> float | None:
+def demo_onset(
+    policy_factory, demo: Demo, periods: PeriodEstimate, keypoints: KeypointModelSource, folder: RunFolder
+) -> float | None:
     """The policy's onset (periods) read from the demo when ``policy.onset_from_demo``, else None.
 
     Reads the demo's keypoint tracks (:func:`viptl.policy.onset.estimate_onset`), writes
@@ -174,11 +207,18 @@ def demo_onset(policy_factory, demo: Demo, periods: PeriodEstimate, keypoints: K
     onset = configured if estimate.onset is None else estimate.onset
     folder.write_json("onset.json", {**estimate.record(), "onset_used_periods": onset})
     if estimate.onset is None:
-        log.warning("policy.onset_from_demo: the demo has too few moving cycles (%d) to read an onset from; "
-                    "policy.onset=%g is used", len(estimate.cycle_starts), configured)
+        log.warning(
+            "policy.onset_from_demo: the demo has too few moving cycles (%d) to read an onset from; "
+            "policy.onset=%g is used",
+            len(estimate.cycle_starts),
+            configured,
+        )
     else:
-        log.info("policy onset from the demo: %.3f periods (first cycle's keypoint excursion %.2f of the later cycles')",
-                 onset, estimate.ratio if estimate.ratio is not None else float("nan"))
+        log.info(
+            "policy onset from the demo: %.3f periods (first cycle's keypoint excursion %.2f of the later cycles')",
+            onset,
+            estimate.ratio if estimate.ratio is not None else float("nan"),
+        )
     return onset
 
 
@@ -192,7 +232,10 @@ def periodicity_record(periods: PeriodEstimate, demo: Demo, estimator: str) -> d
         "periods_exact": periods.periods_exact,
         "confidence": periods.confidence,
         "period_start_frame": periods.start_frame,  # the single-period clip (demo_period.mp4) starts here
-        "repeating_frames": [periods.first_frame, len(demo.video) if periods.stop_frame is None else periods.stop_frame],
+        "repeating_frames": [
+            periods.first_frame,
+            len(demo.video) if periods.stop_frame is None else periods.stop_frame,
+        ],
         "demo_frames": len(demo.video),
         "true_periods": demo.true_periods,  # ground truth of a generated demo, for the record only
     }
@@ -211,9 +254,15 @@ def recording_start(components: Components, identity: dict) -> RunStart:
     objective = components.objective
     n_samples = objective.n_samples or max(2, 10 * components.periods.n_periods)
     return RunStart(
-        info=identity, demo=components.demo.video, demo_keypoints=objective.demo_keypoints, n_samples=n_samples,
-        exemplary=components.evaluate.exemplary, waypoint_bounds=components.task.parameter_bounds,
-        periodicity=components.periodicity, play=play, play_ee_positions=play_ee,
+        info=identity,
+        demo=components.demo.video,
+        demo_keypoints=objective.demo_keypoints,
+        n_samples=n_samples,
+        exemplary=components.evaluate.exemplary,
+        waypoint_bounds=components.task.parameter_bounds,
+        periodicity=components.periodicity,
+        play=play,
+        play_ee_positions=play_ee,
         demo_sample_frames=getattr(objective, "demo_sample_frames", None),
         robot_sample_times=getattr(objective, "robot_sample_times", None),
     )

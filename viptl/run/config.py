@@ -26,30 +26,30 @@ from omegaconf import MISSING, OmegaConf
 
 from viptl.backends.kinova import KinovaBackend
 from viptl.backends.mujoco import MujocoBackend
-from viptl.methods.mbil import MBILController
 from viptl.data.demo import DemoSource
 from viptl.data.play import RandomPlay
 from viptl.data.recorded_play import RecordedPlay
+from viptl.methods.direct import DirectImitation
+from viptl.methods.imagined import ImaginedTrajectories
+from viptl.methods.mbil import MBILController
+from viptl.methods.viptl import ViPTLOptimizer
+from viptl.methods.viptl_paper import ViPTLPaperOptimizer
 from viptl.objectives.keypoint import KeypointObjective
 from viptl.objectives.trajectory import TrajectoryObjective
 from viptl.objectives.twentybn import VideoClassifierObjective
-from viptl.search.bo import BayesianOptimizer
-from viptl.methods.direct import DirectImitation
-from viptl.methods.imagined import ImaginedTrajectories
-from viptl.search.random_search import RandomSearch
-from viptl.search.seeded_turbo import SeededTuRBO
-from viptl.search.turbo import TuRBO
-from viptl.methods.viptl import ViPTLOptimizer
-from viptl.methods.viptl_paper import ViPTLPaperOptimizer
 from viptl.perception.training import TransporterTraining
-from viptl.periodicity.selfsim import SelfSimilarityPeriodEstimator
 from viptl.periodicity.fixed import FixedPeriods
 from viptl.periodicity.repnet import RepNetPeriodEstimator
+from viptl.periodicity.selfsim import SelfSimilarityPeriodEstimator
 from viptl.policy.rhythmic import RhythmicPolicy
 from viptl.recording.base import NullRecorder
 from viptl.recording.rerun_recorder import RerunRecorder
 from viptl.run.inputs import NAMES as METHOD_INPUTS
 from viptl.run.resume import hydra_output_subdir, hydra_run_dir
+from viptl.search.bo import BayesianOptimizer
+from viptl.search.random_search import RandomSearch
+from viptl.search.seeded_turbo import SeededTuRBO
+from viptl.search.turbo import TuRBO
 from viptl.tasks.rope import RopeTask
 from viptl.tasks.stirring import StirringTask
 from viptl.tasks.wiping import WipingTask
@@ -64,7 +64,9 @@ class _Builds(BuildsFn):
     """
 
     @classmethod
-    def _sanitized_type(cls, type_: Any, *, primitive_only: bool = False, wrap_optional: bool = False, nested: bool = False) -> Any:
+    def _sanitized_type(
+        cls, type_: Any, *, primitive_only: bool = False, wrap_optional: bool = False, nested: bool = False
+    ) -> Any:
         origin = get_origin(type_)
         if isinstance(type_, types.UnionType):
             type_ = Union[get_args(type_)]
@@ -121,7 +123,16 @@ ImaginedTrajectoriesConfig = _schema(ImaginedTrajectories)
 _TrustRegionSettings = _schema(
     SeededTuRBO,
     partial=True,
-    runtime=(*_OPTIMIZER_RUNTIME, "seeds", "n_seed_samples", "seed_scale", "n_warm", "model", "acquisition", "freeze_lengthscale"),
+    runtime=(
+        *_OPTIMIZER_RUNTIME,
+        "seeds",
+        "n_seed_samples",
+        "seed_scale",
+        "n_warm",
+        "model",
+        "acquisition",
+        "freeze_lengthscale",
+    ),
 )
 
 SCHEMAS: dict[str, dict[str, type]] = {
@@ -134,7 +145,9 @@ SCHEMAS: dict[str, dict[str, type]] = {
         "mujoco": _schema(MujocoBackend, partial=True, runtime=("task",)),
         "kinova": _schema(KinovaBackend, partial=True, runtime=("task", "_arm")),
     },
-    "policy": {"rdmp": _schema(RhythmicPolicy, partial=True, runtime=("n_waypoints", "n_periods", "period_s", "limits"))},
+    "policy": {
+        "rdmp": _schema(RhythmicPolicy, partial=True, runtime=("n_waypoints", "n_periods", "period_s", "limits"))
+    },
     "objective": {
         "keypoint": _schema(KeypointObjective, partial=True, runtime=(*_OBJECTIVE_RUNTIME, "period_frames")),
         "trajectory": _schema(TrajectoryObjective, partial=True, runtime=_OBJECTIVE_RUNTIME),
@@ -142,9 +155,15 @@ SCHEMAS: dict[str, dict[str, type]] = {
     },
     "optimizer": {
         "viptl": _schema(
-            ViPTLOptimizer, partial=True, runtime=_OPTIMIZER_RUNTIME, bases=(_TrustRegionSettings,), imagined=ImaginedTrajectoriesConfig,
+            ViPTLOptimizer,
+            partial=True,
+            runtime=_OPTIMIZER_RUNTIME,
+            bases=(_TrustRegionSettings,),
+            imagined=ImaginedTrajectoriesConfig,
         ),
-        "viptl_paper": _schema(ViPTLPaperOptimizer, partial=True, runtime=_OPTIMIZER_RUNTIME, imagined=ImaginedTrajectoriesConfig),
+        "viptl_paper": _schema(
+            ViPTLPaperOptimizer, partial=True, runtime=_OPTIMIZER_RUNTIME, imagined=ImaginedTrajectoriesConfig
+        ),
         "bo": _schema(BayesianOptimizer, partial=True, runtime=_OPTIMIZER_RUNTIME),
         "turbo": _schema(TuRBO, partial=True, runtime=_OPTIMIZER_RUNTIME),
         "random": _schema(RandomSearch, partial=True, runtime=_OPTIMIZER_RUNTIME),
@@ -189,9 +208,15 @@ class ExperimentConfig:
     seed: int = 0
     trials: int = 50
     threads: Optional[int] = None  # torch CPU threads of the run (GP fits, keypoints); None: torch's default
-    workers: Optional[int] = None  # processes generating missing play data at once; None: one per core (1 under a parallel launcher's share)
-    resume: Any = None  # continue an interrupted run: a run folder's path, or true (this job's folder if it holds a run; sweeps)
-    max_consecutive_failures: int = 5  # failed trials in a row that a run tolerates (viptl/run/failures.py); one more stops it
+    workers: Optional[int] = (
+        None  # processes generating missing play data at once; None: one per core (1 under a parallel launcher's share)
+    )
+    resume: Any = (
+        None  # continue an interrupted run: a run folder's path, or true (this job's folder if it holds a run; sweeps)
+    )
+    max_consecutive_failures: int = (
+        5  # failed trials in a row that a run tolerates (viptl/run/failures.py); one more stops it
+    )
 
 
 def option_name(group: str, target: str) -> str:

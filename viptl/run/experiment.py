@@ -17,6 +17,7 @@ import os
 import signal
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -47,21 +48,67 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float | None:
         output_dir: the run folder; defaults to ``cfg.resume`` when that names one, else Hydra's
             output directory for this job.
     """
+    check_config(cfg)
+    failure_limit = failures.FailureCount(cfg.max_consecutive_failures)
+    request = resume_request(cfg.resume)
+    output_dir = _output_dir(request, output_dir)
+    with RunLock(output_dir):
+        previous = _previous_run(cfg, output_dir, request)
+        if previous is not None and previous.done:
+            log.info(
+                "resume: %s is complete (%d of %d trials); nothing to run", output_dir, len(previous.rows), cfg.trials
+            )
+            return previous.best_score
+        threads = torch_threads(cfg)
+        if threads is not None:
+            torch.set_num_threads(threads)
+        np.random.seed(cfg.seed)
+        torch.manual_seed(cfg.seed)
+
+        task = instantiate(cfg.task)
+        folder = _open_folder(cfg, output_dir, previous, n_params=0 if is_closed_loop(cfg) else 3 * task.n_waypoints)
+        identity = run_identity(cfg)
+        rows = [] if previous is None else previous.rows
+        status = RunStatus(folder, identity, resumed_at=None if previous is None else len(rows) + 1)
+        try:
+            with _sigterm_as_interrupt():
+                best = _run(cfg, task, folder, identity, threads, status, rows, failure_limit)
+        except KeyboardInterrupt as err:
+            status.interrupted(err)
+            log.warning(
+                "interrupted: every finished trial is in %s; continue with resume=%s", folder.trials_path, folder.root
+            )
+            raise
+        except BaseException as err:
+            status.failed(err)
+            raise
+        status.complete()
+        return best
+
+
+def check_config(cfg: DictConfig) -> None:
+    """Refuse a config that cannot run, before any folder is written: bad root keys, and what the
+    components check themselves (missing weights, drivers or recordings)."""
     if cfg.trials < 1:
         raise ValueError(f"trials must be >= 1, got {cfg.trials}.")
     if cfg.seed < 0:
         raise ValueError(f"seed must be an integer >= 0 (it seeds numpy, torch and the optimizer), got {cfg.seed}.")
     if cfg.workers is not None and cfg.workers < 1:
-        raise ValueError(f"workers must be >= 1 (processes generating play data) or null for one per core, got {cfg.workers}.")
-    failure_limit = failures.FailureCount(cfg.max_consecutive_failures)
-    for group in ("objective", "backend", "play"):  # e.g. missing weights, driver or recordings: before any folder
+        raise ValueError(
+            f"workers must be >= 1 (processes generating play data) or null for one per core, got {cfg.workers}."
+        )
+    failures.FailureCount(cfg.max_consecutive_failures)  # checks the limit
+    for group in ("objective", "backend", "play"):
         check = getattr(get_class(cfg[group]._target_), "check_config", None)
         if check is not None:
             check(cfg[group])
     inputs = getattr(get_class(cfg.backend._target_), "check_inputs", None)  # a real robot needs recorded data
     if inputs is not None:
         inputs(cfg)
-    request = resume_request(cfg.resume)
+
+
+def _output_dir(request, output_dir: str | Path | None) -> Path:
+    """The run folder: ``output_dir``, else the folder ``resume=`` names, else Hydra's for this job."""
     hydra = _hydra()
     if isinstance(request, Path):
         if hydra is not None and str(hydra.mode) == "RunMode.MULTIRUN":
@@ -75,50 +122,40 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float | None:
         if hydra is None:
             raise ValueError("run(cfg) outside `python run.py` needs output_dir (the run folder to write).")
         output_dir = hydra.runtime.output_dir
-    output_dir = Path(output_dir)
-    with RunLock(output_dir):
-        previous = _previous_run(cfg, output_dir, request)
-        if previous is not None and previous["done"]:
-            log.info("resume: %s is complete (%d of %d trials); nothing to run", output_dir, len(previous["rows"]), cfg.trials)
-            return previous["best_score"]
-        threads = torch_threads(cfg)
-        if threads is not None:
-            torch.set_num_threads(threads)
-        np.random.seed(cfg.seed)
-        torch.manual_seed(cfg.seed)
-
-        task = instantiate(cfg.task)
-        n_params = 0 if is_closed_loop(cfg) else 3 * task.n_waypoints  # a controller's rows have no parameters
-        if previous is None:
-            folder = RunFolder(output_dir, n_params=n_params)
-            folder.write_config(cfg)
-        else:
-            folder = RunFolder.reopen(output_dir, n_params=n_params)
-            if folder.dropped_lines:
-                log.warning("resume: dropped %d half-written line(s) at the end of %s", folder.dropped_lines, folder.trials_path)
-            if previous["trials_changed"]:
-                saved = OmegaConf.load(output_dir / "config.yaml")
-                saved.trials = int(cfg.trials)
-                folder.write_config(saved)
-            folder.summary_path.unlink(missing_ok=True)  # rewritten when the run completes
-        identity = run_identity(cfg)
-        rows = [] if previous is None else previous["rows"]
-        status = RunStatus(folder, identity, resumed_at=None if previous is None else len(rows) + 1)
-        try:
-            with _sigterm_as_interrupt():
-                best = _run(cfg, task, folder, identity, threads, status, rows, failure_limit)
-        except KeyboardInterrupt as err:
-            status.interrupted(err)
-            log.warning("interrupted: every finished trial is in %s; continue with resume=%s", folder.trials_path, folder.root)
-            raise
-        except BaseException as err:
-            status.failed(err)
-            raise
-        status.complete()
-        return best
+    return Path(output_dir)
 
 
-def _previous_run(cfg: DictConfig, folder: Path, request) -> dict | None:
+def _open_folder(cfg: DictConfig, output_dir: Path, previous: PreviousRun | None, n_params: int) -> RunFolder:
+    """A new run folder with the config written, or the previous run's reopened (its half-written tail cut)."""
+    if previous is None:
+        folder = RunFolder(output_dir, n_params=n_params)
+        folder.write_config(cfg)
+        return folder
+    folder = RunFolder.reopen(output_dir, n_params=n_params)
+    if folder.dropped_lines:
+        log.warning(
+            "resume: dropped %d half-written line(s) at the end of %s", folder.dropped_lines, folder.trials_path
+        )
+    if previous.trials_changed:
+        saved = OmegaConf.load(output_dir / "config.yaml")
+        saved.trials = int(cfg.trials)
+        folder.write_config(saved)
+    folder.summary_path.unlink(missing_ok=True)  # rewritten when the run completes
+    return folder
+
+
+@dataclass(frozen=True)
+class PreviousRun:
+    """The run a resume continues: its ``trials.csv`` rows, whether it is complete, its best score,
+    and whether ``trials`` changed (the saved config is updated then)."""
+
+    rows: list[dict]
+    done: bool
+    best_score: float | None
+    trials_changed: bool
+
+
+def _previous_run(cfg: DictConfig, folder: Path, request) -> PreviousRun | None:
     """The run already in ``folder`` that this one continues (None: start a new one); refusals as errors.
 
     Raises:
@@ -131,7 +168,11 @@ def _previous_run(cfg: DictConfig, folder: Path, request) -> dict | None:
     record = read_run_record(folder)
     rows = read_trials(folder / "trials.csv") if (folder / "trials.csv").is_file() else []
     if not rows:  # it stopped before its first trial: nothing to continue, nothing to lose
-        log.warning("%s holds a run (%s) that finished no trial; starting this one afresh there", folder, record.get("status", "unknown status"))
+        log.warning(
+            "%s holds a run (%s) that finished no trial; starting this one afresh there",
+            folder,
+            record.get("status", "unknown status"),
+        )
         return None
     if request is None:
         raise FileExistsError(
@@ -139,7 +180,9 @@ def _previous_run(cfg: DictConfig, folder: Path, request) -> dict | None:
             f"Continue it with resume={folder} (or resume=true), or give this run another folder (hydra.run.dir=...)."
         )
     if not (folder / "config.yaml").is_file():
-        raise ValueError(f"resume: {folder} has trials but no config.yaml, so its config cannot be checked; start a new run.")
+        raise ValueError(
+            f"resume: {folder} has trials but no config.yaml, so its config cannot be checked; start a new run."
+        )
     saved = saved_config(folder)
     differences = config_differences(saved, OmegaConf.to_container(cfg, resolve=True))
     if differences:
@@ -149,14 +192,16 @@ def _previous_run(cfg: DictConfig, folder: Path, request) -> dict | None:
             + "\nA run is continued only with its own config (trials may change). Drop those overrides, or start a new run."
         )
     if len(rows) > cfg.trials:
-        raise ValueError(f"resume: {folder} already has {len(rows)} trials, more than trials={cfg.trials}; ask for at least {len(rows)}.")
+        raise ValueError(
+            f"resume: {folder} already has {len(rows)} trials, more than trials={cfg.trials}; ask for at least {len(rows)}."
+        )
     best = Best.of_rows(rows)
-    return {
-        "done": record.get("status") == "complete" and len(rows) == cfg.trials,
-        "rows": rows,
-        "best_score": None if best is None else best.score,
-        "trials_changed": saved.get("trials") != cfg.trials,
-    }
+    return PreviousRun(
+        rows=rows,
+        done=record.get("status") == "complete" and len(rows) == cfg.trials,
+        best_score=None if best is None else best.score,
+        trials_changed=saved.get("trials") != cfg.trials,
+    )
 
 
 @contextlib.contextmanager
@@ -176,8 +221,16 @@ def _sigterm_as_interrupt():
         signal.signal(signal.SIGTERM, previous)
 
 
-def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict, threads: int | None, status: RunStatus,
-         previous_rows: list[dict], failure_limit: failures.FailureCount) -> float | None:
+def _run(
+    cfg: DictConfig,
+    task,
+    folder: RunFolder,
+    identity: dict,
+    threads: int | None,
+    status: RunStatus,
+    previous_rows: list[dict],
+    failure_limit: failures.FailureCount,
+) -> float | None:
     # Play data of the two embodiments are generated in parallel: one process per core, or per
     # torch thread of this job's share when a launcher runs jobs side by side (``threads``).
     components = assemble(cfg, task, folder, play_workers=cfg.workers if cfg.workers is not None else threads)
@@ -189,19 +242,25 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict, threads: int 
         replayed = strategy.resume(previous_rows, best)
         log.info(
             "resume: replayed %d trials into %s in %.1f s (%s); continuing at trial %d of %d",
-            replayed.trials, type(components.method).__name__, time.perf_counter() - started,
+            replayed.trials,
+            type(components.method).__name__,
+            time.perf_counter() - started,
             "bit-identical" if replayed.identical else f"max deviation {replayed.max_deviation:.3g}",
-            len(previous_rows) + 1, cfg.trials,
+            len(previous_rows) + 1,
+            cfg.trials,
         )
-    recorder = instantiate(cfg.logger)(folder=folder.root, resumed=bool(previous_rows) or status.resumed, recording_id=status.run_id)
+    recorder = instantiate(cfg.logger)(
+        folder=folder.root, resumed=bool(previous_rows) or status.resumed, recording_id=status.run_id
+    )
     started = time.perf_counter()
     with components.backend, recorder:
         if recorder.path is not None:
             recorder.start(recording_start(components, identity))
             log.info("recording to %s (open with: rerun %s)", recorder.path, recorder.path)
             record_missing_trials(recorder, previous_rows, strategy.columns, task.n_waypoints)
-        best = run_trials(components, strategy, folder, recorder, range(len(previous_rows) + 1, cfg.trials + 1), best,
-                          failure_limit)
+        best = run_trials(
+            components, strategy, folder, recorder, range(len(previous_rows) + 1, cfg.trials + 1), best, failure_limit
+        )
     total_s = time.perf_counter() - started
     rows = read_trials(folder.trials_path)
     folder.write_summary(summary(components, cfg, best, rows, total_s, len(status.resumes), recorder.path))
@@ -210,7 +269,13 @@ def _run(cfg: DictConfig, task, folder: RunFolder, identity: dict, threads: int 
         return None
     log.info(
         "done: best score %s at trial %d/%d (objective %.4f, effect %s), %.0f s; run folder %s",
-        _fmt(best.score), best.trial, cfg.trials, best.objective, _fmt(best.effect), total_s, folder.root,
+        _fmt(best.score),
+        best.trial,
+        cfg.trials,
+        best.objective,
+        _fmt(best.effect),
+        total_s,
+        folder.root,
     )
     return best.score
 
@@ -229,7 +294,9 @@ def torch_threads(cfg: DictConfig) -> int | None:
     """
     if cfg.threads is not None:
         if cfg.threads < 1:
-            raise ValueError(f"threads must be >= 1 (torch CPU threads) or null for torch's default, got {cfg.threads}.")
+            raise ValueError(
+                f"threads must be >= 1 (torch CPU threads) or null for torch's default, got {cfg.threads}."
+            )
         return int(cfg.threads)
     hydra = _hydra()
     launcher = None if hydra is None else hydra.launcher
@@ -264,7 +331,8 @@ def run_identity(cfg: DictConfig) -> dict:
     """
     hydra = _hydra()
     choices = {} if hydra is None else dict(hydra.runtime.choices)
-    out = {g: choices.get(g) or option_name(g, cfg[g]._target_) for g in ("task", "optimizer", "objective", "periodicity", "logger")}
+    out = {
+        g: choices.get(g) or option_name(g, cfg[g]._target_)
+        for g in ("task", "optimizer", "objective", "periodicity", "logger")
+    }
     return {**out, "seed": int(cfg.seed), "trials": int(cfg.trials)}
-
-

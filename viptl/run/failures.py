@@ -21,12 +21,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from viptl.backends.base import Backend
+from viptl.core.types import Rollout, Trajectory
 from viptl.methods.closed_loop import ClosedLoopController
 from viptl.objectives.base import Objective
 from viptl.search.base import Optimizer
-from viptl.core.types import Rollout, Trajectory
 
-DIVERGENCE_WARNINGS = frozenset({"bad_qacc", "bad_qvel", "bad_qpos", "non_finite_qpos", "huge_position", "huge_velocity"})
+DIVERGENCE_WARNINGS = frozenset(
+    {"bad_qacc", "bad_qvel", "bad_qpos", "non_finite_qpos", "huge_position", "huge_velocity"}
+)
 """Simulator warnings after which an execution is a failed trial (``contact_full`` and
 ``constraint_full`` only drop contacts and are recorded in ``stable``)."""
 
@@ -58,7 +60,9 @@ def execute(backend: Backend, objective: Objective, trajectory: Trajectory) -> O
     return evaluate(rollout, objective)
 
 
-def run_episode(controller: ClosedLoopController, backend: Backend, objective: Objective, trial: int) -> tuple[Outcome, dict | None]:
+def run_episode(
+    controller: ClosedLoopController, backend: Backend, objective: Objective, trial: int
+) -> tuple[Outcome, dict | None]:
     """Let ``controller`` run trial ``trial`` on ``backend`` and evaluate ``objective``, as :func:`execute` does.
 
     Returns the outcome and the episode's data for the controller's update: None when the
@@ -68,7 +72,9 @@ def run_episode(controller: ClosedLoopController, backend: Backend, objective: O
     try:
         episode = controller.run_episode(backend, trial)
     except Exception as err:  # noqa: BLE001 - a controller or backend failure is a recorded trial
-        return Outcome(None, None, "error", f"controller {type(controller).__name__}: {type(err).__name__}: {err}"), None
+        return Outcome(
+            None, None, "error", f"controller {type(controller).__name__}: {type(err).__name__}: {err}"
+        ), None
     outcome = evaluate(episode.rollout, objective)
     return outcome, (None if outcome.status == "diverged" else episode.data)
 

@@ -34,10 +34,9 @@ import os
 import socket
 import traceback
 import uuid
-from datetime import datetime, timezone
 from dataclasses import asdict, dataclass
+from datetime import datetime, timezone
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
@@ -101,8 +100,23 @@ def trial_columns(n_params: int) -> list[str]:
     return (
         ["trial"]
         + param_names(n_params)
-        + ["objective", "score", "distance", "best_trial", "best_objective", "best_score", "seconds", "propose_seconds",
-           "stable", "effect", "success", "tracking_m", "status", "told", "error"]
+        + [
+            "objective",
+            "score",
+            "distance",
+            "best_trial",
+            "best_objective",
+            "best_score",
+            "seconds",
+            "propose_seconds",
+            "stable",
+            "effect",
+            "success",
+            "tracking_m",
+            "status",
+            "told",
+            "error",
+        ]
     )
 
 
@@ -151,8 +165,14 @@ class RunFolder:
             raise ValueError(f"{folder.trials_path} is missing: {root} is not a run folder that can be resumed.")
         header = next(csv.reader(io.StringIO(folder.trials_path.read_text().split("\n", 1)[0])), [])
         if header != folder._columns:
-            first = next((i for i, (a, b) in enumerate(zip(header, folder._columns)) if a != b), min(len(header), len(folder._columns)))
-            theirs, ours = header[first] if first < len(header) else "(none)", folder._columns[first] if first < len(folder._columns) else "(none)"
+            first = next(
+                (i for i, (a, b) in enumerate(zip(header, folder._columns)) if a != b),
+                min(len(header), len(folder._columns)),
+            )
+            theirs, ours = (
+                header[first] if first < len(header) else "(none)",
+                folder._columns[first] if first < len(folder._columns) else "(none)",
+            )
             raise ValueError(
                 f"{folder.trials_path} has {len(header)} columns, this run writes {len(folder._columns)}; column "
                 f"{first + 1} is {theirs!r} there and {ours!r} here: it was written by another task or policy "
@@ -182,11 +202,23 @@ class RunFolder:
         row = (
             [record.trial]
             + [_exact(v) for v in params]
-            + [_exact(record.objective), _cell(record.score), _cell(record.distance), _int_cell(record.best_trial),
-               _exact(record.best_objective), _cell(record.best_score), f"{record.seconds:.4g}",
-               f"{record.propose_seconds:.4g}", int(record.stable), _cell(record.effect),
-               "" if record.success is None else int(record.success), _cell(record.tracking_m),
-               record.status, _exact(record.told), _one_line(record.error)]
+            + [
+                _exact(record.objective),
+                _cell(record.score),
+                _cell(record.distance),
+                _int_cell(record.best_trial),
+                _exact(record.best_objective),
+                _cell(record.best_score),
+                f"{record.seconds:.4g}",
+                f"{record.propose_seconds:.4g}",
+                int(record.stable),
+                _cell(record.effect),
+                "" if record.success is None else int(record.success),
+                _cell(record.tracking_m),
+                record.status,
+                _exact(record.told),
+                _one_line(record.error),
+            ]
         )
         _append_line(self.trials_path, _csv_line(row), failpoint_name="row_write")
         failpoint("row")
@@ -261,12 +293,30 @@ class RunStatus:
         here = {"host": socket.gethostname(), "pid": os.getpid()}
         previous = read_run_record(folder.root) if resumed_at is not None else {}
         if previous:
-            self._record = {**previous, **identity, "status": "running", "finished": None, "error": None, "traceback": None, **here}
-            self._record["resumes"] = [*previous.get("resumes", []), {"at": _now(), "from_trial": int(resumed_at), **here}]
+            self._record = {
+                **previous,
+                **identity,
+                "status": "running",
+                "finished": None,
+                "error": None,
+                "traceback": None,
+                **here,
+            }
+            self._record["resumes"] = [
+                *previous.get("resumes", []),
+                {"at": _now(), "from_trial": int(resumed_at), **here},
+            ]
         else:
             self._record = {
-                "status": "running", **identity, "run_id": uuid.uuid4().hex, "started": _now(), "finished": None,
-                **here, "error": None, "traceback": None, "resumes": [],
+                "status": "running",
+                **identity,
+                "run_id": uuid.uuid4().hex,
+                "started": _now(),
+                "finished": None,
+                **here,
+                "error": None,
+                "traceback": None,
+                "resumes": [],
             }
         self._write()
 
@@ -294,7 +344,9 @@ class RunStatus:
     def failed(self, err: BaseException) -> None:
         """Record ``err``, the exception that ended the run."""
         self._record.update(
-            status="failed", finished=_now(), error=f"{type(err).__name__}: {err}",
+            status="failed",
+            finished=_now(),
+            error=f"{type(err).__name__}: {err}",
             traceback="".join(traceback.format_exception(type(err), err, err.__traceback__))[-8000:],
         )
         self._write()
@@ -400,7 +452,11 @@ def read_trials(path: str | os.PathLike) -> list[dict[str, float]]:
     rows = []
     for row in csv.DictReader(io.StringIO(_complete_text(Path(path)))):
         try:
-            parsed = {k: v if k in TEXT_COLUMNS else (float(v) if v else float("nan")) for k, v in row.items() if k is not None}
+            parsed = {
+                k: v if k in TEXT_COLUMNS else (float(v) if v else float("nan"))
+                for k, v in row.items()
+                if k is not None
+            }
             if None in row or any(v is None for v in row.values()):
                 raise ValueError("wrong number of cells")
             parsed["trial"] = int(parsed["trial"])

@@ -138,7 +138,9 @@ class SkillSearch:
         return replayed
 
     def failure_note(self, told: float | None) -> str:
-        return "; told the optimizer " + ("nothing (no trial told yet)" if told is None else f"the worst value so far, {told:.4f}")
+        return "; told the optimizer " + (
+            "nothing (no trial told yet)" if told is None else f"the worst value so far, {told:.4f}"
+        )
 
 
 class ClosedLoop:
@@ -155,7 +157,9 @@ class ClosedLoop:
         self.columns = []
 
     def act(self, trial: int) -> Attempt:
-        outcome, episode = failures.run_episode(self.controller, self.components.backend, self.components.objective, trial)
+        outcome, episode = failures.run_episode(
+            self.controller, self.components.backend, self.components.objective, trial
+        )
         return Attempt(trial, np.zeros(0), 0.0, None, outcome, episode)
 
     def learn(self, attempt: Attempt) -> tuple[float | None, np.ndarray | None]:
@@ -198,20 +202,30 @@ def run_trials(
         t0 = time.perf_counter()
         attempt = strategy.act(trial)
         outcome, rollout = attempt.outcome, attempt.outcome.rollout
-        score = _guarded(lambda: components.evaluate(rollout.ee_positions)) if rollout is not None else None
-        effect = _guarded(lambda: task_effect(task, rollout)) if rollout is not None else None
+        score = _guarded(components.evaluate, rollout.ee_positions) if rollout is not None else None
+        effect = _guarded(task_effect, task, rollout) if rollout is not None else None
         told, features = strategy.learn(attempt)
         if outcome.ok and (best is None or outcome.value > best.objective):
             best = Best(outcome.value, None if score is None else score.score, trial, effect)
         failpoint("trial")
         record = TrialRecord(
-            trial=trial, params=attempt.params, objective=outcome.value, score=None if score is None else score.score,
-            distance=None if score is None else score.distance, best_trial=_field(best, "trial"),
-            best_objective=_field(best, "objective"), best_score=_field(best, "score"), seconds=time.perf_counter() - t0,
-            propose_seconds=attempt.propose_s, stable=rollout is not None and rollout.stable, effect=effect,
+            trial=trial,
+            params=attempt.params,
+            objective=outcome.value,
+            score=None if score is None else score.score,
+            distance=None if score is None else score.distance,
+            best_trial=_field(best, "trial"),
+            best_objective=_field(best, "objective"),
+            best_score=_field(best, "score"),
+            seconds=time.perf_counter() - t0,
+            propose_seconds=attempt.propose_s,
+            stable=rollout is not None and rollout.stable,
+            effect=effect,
             success=None if effect is None else bool(effect > task.effect_threshold),
-            tracking_m=None if rollout is None else rollout.tracking_error, status=outcome.status,
-            told=told, error=outcome.error,
+            tracking_m=None if rollout is None else rollout.tracking_error,
+            status=outcome.status,
+            told=told,
+            error=outcome.error,
         )
         folder.append(record, features=features if told is not None else None)
         if outcome.ok and best.trial == trial and attempt.skill is not None:
@@ -228,13 +242,25 @@ def _log_trial(record: TrialRecord, attempt: Attempt, best: Best | None, last: i
     if outcome.ok:
         log.info(
             "trial %d/%d  objective=%.4f score=%s effect=%s%s  best score=%s (trial %d)  %.1f s",
-            record.trial, last, outcome.value, _fmt(record.score), _fmt(record.effect),
-            "" if attempt.skill is None else f" (scale {attempt.skill.scale:.2f})", _fmt(best.score), best.trial,
+            record.trial,
+            last,
+            outcome.value,
+            _fmt(record.score),
+            _fmt(record.effect),
+            "" if attempt.skill is None else f" (scale {attempt.skill.scale:.2f})",
+            _fmt(best.score),
+            best.trial,
             record.seconds,
         )
     else:
-        log.warning("trial %d/%d FAILED (%s): %s%s", record.trial, last, outcome.status, outcome.error,
-                    strategy.failure_note(record.told))
+        log.warning(
+            "trial %d/%d FAILED (%s): %s%s",
+            record.trial,
+            last,
+            outcome.status,
+            outcome.error,
+            strategy.failure_note(record.told),
+        )
 
 
 def record_missing_trials(recorder: Recorder, rows: list[dict], columns: list[str], n_waypoints: int) -> None:
@@ -254,17 +280,35 @@ def record_of(row: dict, columns: list[str]) -> TrialRecord:
     success = opt("success")
     best_trial = opt("best_trial")
     return TrialRecord(
-        trial=int(row["trial"]), params=np.array([row[c] for c in columns]), objective=opt("objective"), score=opt("score"),
-        distance=opt("distance"), best_trial=None if best_trial is None else int(best_trial),
-        best_objective=opt("best_objective"), best_score=opt("best_score"), seconds=float(row["seconds"]),
-        propose_seconds=float(row["propose_seconds"]), stable=bool(row["stable"]), effect=opt("effect"),
-        success=None if success is None else bool(success), tracking_m=opt("tracking_m"), status=row["status"],
-        told=opt("told"), error=row.get("error") or None,
+        trial=int(row["trial"]),
+        params=np.array([row[c] for c in columns]),
+        objective=opt("objective"),
+        score=opt("score"),
+        distance=opt("distance"),
+        best_trial=None if best_trial is None else int(best_trial),
+        best_objective=opt("best_objective"),
+        best_score=opt("best_score"),
+        seconds=float(row["seconds"]),
+        propose_seconds=float(row["propose_seconds"]),
+        stable=bool(row["stable"]),
+        effect=opt("effect"),
+        success=None if success is None else bool(success),
+        tracking_m=opt("tracking_m"),
+        status=row["status"],
+        told=opt("told"),
+        error=row.get("error") or None,
     )
 
 
-def summary(components: Components, cfg, best: Best | None, rows: list[dict], seconds: float, resumes: int,
-            recording: Path | None) -> dict:
+def summary(
+    components: Components,
+    cfg,
+    best: Best | None,
+    rows: list[dict],
+    seconds: float,
+    resumes: int,
+    recording: Path | None,
+) -> dict:
     """``summary.json``: the run's final figures, its keypoint model, periodicity and the method's state."""
     task, keypoints = components.task, components.keypoints
     return {
@@ -282,7 +326,11 @@ def summary(components: Components, cfg, best: Best | None, rows: list[dict], se
         "failed_trials": sum(r["status"] != "ok" for r in rows),
         "seconds": seconds,
         "resumes": resumes,
-        "demo": {"source": components.demo.source, "frames": len(components.demo.video), "fps": components.demo.video.fps},
+        "demo": {
+            "source": components.demo.source,
+            "frames": len(components.demo.video),
+            "fps": components.demo.video.fps,
+        },
         "keypoint_model": keypoints.path,
         "keypoint_device": keypoints.device,  # perception.device as resolved on this machine
         "keypoint_selection": keypoints.selection,  # perception.candidates > 1: the seeds, their errors, the one kept
@@ -299,10 +347,10 @@ def task_effect(task, rollout) -> float | None:
     return float(task.effect(rollout.initial_object_state, rollout.final_object_state))
 
 
-def _guarded(compute):
-    """``compute()``, or None when it raises: a failed trial still records what can be measured."""
+def _guarded(compute, *args):
+    """``compute(*args)``, or None when it raises: a failed trial still records what can be measured."""
     try:
-        return compute()
+        return compute(*args)
     except Exception:  # noqa: BLE001
         log.debug("could not evaluate a failed trial's execution", exc_info=True)
         return None

@@ -29,10 +29,10 @@ from typing import Any
 import numpy as np
 from omegaconf import OmegaConf
 
-from viptl.methods.closed_loop import ClosedLoopController, load_episode_data
-from viptl.search.base import Optimizer
 from viptl.core.tree import flatten
+from viptl.methods.closed_loop import ClosedLoopController, load_episode_data
 from viptl.run.folder import holds_run, read_features, read_trials
+from viptl.search.base import Optimizer
 
 log = logging.getLogger(__name__)
 
@@ -131,7 +131,11 @@ def check_command_line(argv: list[str]) -> str | None:
                 return str(err)
         elif key in ("hydra.run.dir", "hydra.sweep.dir") and "${" not in value:
             folder = Path(value).expanduser()
-            rows = read_trials(folder / "trials.csv") if key == "hydra.run.dir" and (folder / "trials.csv").is_file() else []
+            rows = (
+                read_trials(folder / "trials.csv")
+                if key == "hydra.run.dir" and (folder / "trials.csv").is_file()
+                else []
+            )
             if rows and not resuming:
                 return (
                     f"{folder} already holds a run with {len(rows)} trial(s). Continue it with "
@@ -212,10 +216,10 @@ def replay(optimizer: Optimizer, rows: list[dict], param_columns: list[str], fea
     if rows and not result.identical:
         log.warning(
             "resume: the replayed proposals differ from the recorded points by up to %.3g (not bit-identical: another "
-            "machine, thread count or library version?); the optimizer was told the recorded points", deviation,
+            "machine, thread count or library version?); the optimizer was told the recorded points",
+            deviation,
         )
     return result
-
 
 
 def replay_controller(controller: ClosedLoopController, rows: list[dict], folder: Path) -> Replay:

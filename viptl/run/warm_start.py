@@ -33,8 +33,14 @@ class WarmStartSource:
         onset: the policy's onset, periods (read from the demo; :class:`DemoCycles`).
     """
 
-    def __init__(self, artifacts: Artifacts, demo: Demo, periods: PeriodEstimate, keypoints: KeypointModelSource,
-                 onset: float = 0.0) -> None:
+    def __init__(
+        self,
+        artifacts: Artifacts,
+        demo: Demo,
+        periods: PeriodEstimate,
+        keypoints: KeypointModelSource,
+        onset: float = 0.0,
+    ) -> None:
         self._artifacts, self._demo, self._periods, self._keypoints = artifacts, demo, periods, keypoints
         self._onset = float(onset)
         self._demo_keypoints: np.ndarray | None = None
@@ -47,7 +53,9 @@ class WarmStartSource:
         Episodes stay apart (set k's episode ids follow set k - 1's).
         """
         if int(play_sets) != play_sets or play_sets < 1:
-            raise ValueError(f"play_sets must be an integer >= 1 (how many stretches of robot play), got {play_sets!r}.")
+            raise ValueError(
+                f"play_sets must be an integer >= 1 (how many stretches of robot play), got {play_sets!r}."
+            )
         detector = self._keypoints.get()
         positions, episodes, keypoints = [], [], []
         base = self._artifacts.keys.play_seed
@@ -55,7 +63,9 @@ class WarmStartSource:
             seed = None if k == 0 else base + k
             play = self._artifacts.play("robot", seed)
             if play.ee_positions is None:
-                raise ValueError("The robot play data has no end-effector positions; it cannot be stitched into trajectories.")
+                raise ValueError(
+                    "The robot play data has no end-effector positions; it cannot be stitched into trajectories."
+                )
             offset = 0 if not episodes else int(episodes[-1].max()) + 1
             positions.append(play.ee_positions)
             episodes.append(play.episode + offset)
@@ -63,7 +73,9 @@ class WarmStartSource:
         frames = self._demo.video.frames
         cut = single_period_clip(len(frames), self._periods)
         whole = self.demo_keypoints()
-        cycles = DemoCycles(whole, self._periods.period_frames, self._periods.first_frame, self._periods.stop_frame, self._onset)
+        cycles = DemoCycles(
+            whole, self._periods.period_frames, self._periods.first_frame, self._periods.stop_frame, self._onset
+        )
         return WarmStartData(
             ee_positions=np.concatenate(positions),
             episode=np.concatenate(episodes),

@@ -44,9 +44,7 @@ def validate_bounds(bounds: Any) -> np.ndarray:
     except (TypeError, ValueError) as err:
         raise ValueError(f"bounds must be a numeric array of shape (2, d); got {bounds!r}") from err
     if arr.ndim != 2 or arr.shape[0] != 2 or arr.shape[1] < 1:
-        raise ValueError(
-            f"bounds must have shape (2, d) with d >= 1 (row 0 lower, row 1 upper); got shape {arr.shape}"
-        )
+        raise ValueError(f"bounds must have shape (2, d) with d >= 1 (row 0 lower, row 1 upper); got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"bounds must be finite; got {arr.tolist()}")
     bad = np.flatnonzero(arr[0] >= arr[1])

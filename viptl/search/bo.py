@@ -86,11 +86,17 @@ def make_gp(train_X: torch.Tensor, train_Y: torch.Tensor) -> SingleTaskGP:
         train_X: (n, d) float64 unit-cube inputs.
         train_Y: (n, 1) float64 observations.
     """
-    return SingleTaskGP(train_X, train_Y, covar_module=make_covar_module(train_X.shape[-1]), outcome_transform=Standardize(m=1))
+    return SingleTaskGP(
+        train_X, train_Y, covar_module=make_covar_module(train_X.shape[-1]), outcome_transform=Standardize(m=1)
+    )
 
 
 def fit_hyperparameters(
-    model: SingleTaskGP, seed: int, n_observed: int, warm_state: dict[str, torch.Tensor] | None, what: str,
+    model: SingleTaskGP,
+    seed: int,
+    n_observed: int,
+    warm_state: dict[str, torch.Tensor] | None,
+    what: str,
     maxiter: int | None = None,
 ) -> dict[str, torch.Tensor] | None:
     """Maximises the exact marginal likelihood of ``model`` in place, deterministically.
@@ -121,7 +127,9 @@ def fit_hyperparameters(
         except (ModelFittingError, RuntimeError, ValueError) as err:
             logger.warning(
                 "GP hyper-parameter fit failed with %s (%s: %s); continuing with unfitted hyper-parameters",
-                what, type(err).__name__, err,
+                what,
+                type(err).__name__,
+                err,
             )
             return None
     return {k: v.detach().clone() for k, v in model.state_dict().items() if not k.startswith("outcome_transform.")}
@@ -319,7 +327,12 @@ class BayesianOptimizer(Optimizer):
         if needs_fit:
             self.n_fits += 1
             state = fit_hyperparameters(
-                model, self.seed, self.n_observed, self._hyper_state, f"n={self.n_observed} observations", maxiter=self.fit_maxiter,
+                model,
+                self.seed,
+                self.n_observed,
+                self._hyper_state,
+                f"n={self.n_observed} observations",
+                maxiter=self.fit_maxiter,
             )
             if state is None:
                 self.n_fit_failures += 1

@@ -107,7 +107,9 @@ class CompositeGP:
         self.x = torch.as_tensor(np.asarray(train_x, dtype=float), dtype=DTYPE)
         z = torch.as_tensor(np.asarray(train_z, dtype=float), dtype=DTYPE)
         if self.x.ndim != 2 or z.ndim != 2 or len(self.x) != len(z) or len(z) < 1:
-            raise ValueError(f"CompositeGP needs inputs (n, d) and features (n, m) with n >= 1, got {tuple(self.x.shape)} and {tuple(z.shape)}.")
+            raise ValueError(
+                f"CompositeGP needs inputs (n, d) and features (n, m) with n >= 1, got {tuple(self.x.shape)} and {tuple(z.shape)}."
+            )
         if not (torch.isfinite(self.x).all() and torch.isfinite(z).all()):
             raise ValueError("CompositeGP: inputs and features must be finite.")
         n, d = self.x.shape

@@ -65,9 +65,9 @@ import numpy as np
 import torch
 from botorch.models import SingleTaskGP
 
+from viptl.core.checks import integer, real
 from viptl.objectives.base import CompositeForm
 from viptl.search.base import validate_points
-from viptl.core.checks import integer, real
 from viptl.search.bo import DTYPE
 from viptl.search.composite import CompositeGP
 from viptl.search.turbo import TuRBO
@@ -150,12 +150,20 @@ class SeededTuRBO(TuRBO):
     ) -> None:
         n_warm = integer("n_warm", n_warm, 1)
         super().__init__(
-            bounds=bounds, seed=seed, n_initial=n_warm, length_init=length_init, length_min=length_min,
-            length_max=length_max, success_tolerance=success_tolerance,
-            failure_tolerance=integer("failure_tolerance", failure_tolerance, 1), n_candidates=n_candidates,
+            bounds=bounds,
+            seed=seed,
+            n_initial=n_warm,
+            length_init=length_init,
+            length_min=length_min,
+            length_max=length_max,
+            success_tolerance=success_tolerance,
+            failure_tolerance=integer("failure_tolerance", failure_tolerance, 1),
+            n_candidates=n_candidates,
             refit_every=refit_every,
         )
-        self.freeze_lengthscale = None if freeze_lengthscale is None else real("freeze_lengthscale", freeze_lengthscale, 0.0, strict=True)
+        self.freeze_lengthscale = (
+            None if freeze_lengthscale is None else real("freeze_lengthscale", freeze_lengthscale, 0.0, strict=True)
+        )
         self.last_frozen: np.ndarray | None = None  # bool (d,): the coordinates the last region froze
         self.seeds = validate_points(seeds, self.bounds, "seeds")
         if n_warm > len(self.seeds):
@@ -263,12 +271,16 @@ class SeededTuRBO(TuRBO):
         if refit:
             self.n_fits += 1
             self._composite_hyper = {
-                "init_lengthscale": model.lengthscale.clone(), "init_eta": model.eta, "init_linear": max(model.linear, 1e-4),
+                "init_lengthscale": model.lengthscale.clone(),
+                "init_eta": model.eta,
+                "init_linear": max(model.linear, 1e-4),
             }
             self._n_at_last_fit = self.n_observed
         return model
 
-    def trust_region(self, model: SingleTaskGP | CompositeGP, center: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def trust_region(
+        self, model: SingleTaskGP | CompositeGP, center: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """TuRBO's lengthscale-weighted region (weights over every coordinate), with ``lb = ub = center``
         where the composite model's lengthscale exceeds ``freeze_lengthscale`` (:attr:`last_frozen`)."""
         low, high = super().trust_region(model, center)
@@ -351,13 +363,26 @@ class SeededTuRBO(TuRBO):
         logger.info(
             "trust region restart %d after %d observations (side %.4g < length_min %.4g; best of the finished restart "
             "%.6g, global best %.6g): centred on %s",
-            self.state.n_restarts, self.n_observed, length, self.state.length_min, finished_value, self.best[1], where,
+            self.state.n_restarts,
+            self.n_observed,
+            length,
+            self.state.length_min,
+            finished_value,
+            self.best[1],
+            where,
         )
 
     def describe(self) -> dict[str, Any]:
         """The trust region's state, for the run's summary."""
-        frozen = {} if self.last_frozen is None else {"frozen_coordinates": [int(i) for i in np.flatnonzero(self.last_frozen)]}
+        frozen = (
+            {}
+            if self.last_frozen is None
+            else {"frozen_coordinates": [int(i) for i in np.flatnonzero(self.last_frozen)]}
+        )
         return {
-            **super().describe(), "restart_seeds": list(self.restart_seeds), "model": self.model_kind, "acquisition": self.acquisition,
+            **super().describe(),
+            "restart_seeds": list(self.restart_seeds),
+            "model": self.model_kind,
+            "acquisition": self.acquisition,
             **frozen,
         }

@@ -38,8 +38,8 @@ import torch
 from botorch.models import SingleTaskGP
 from linear_operator.utils.warnings import NumericalWarning
 
-from viptl.search.base import Optimizer
 from viptl.core.checks import integer, optional_integer, real
+from viptl.search.base import Optimizer
 from viptl.search.bo import DTYPE, fit_hyperparameters, make_gp
 
 __all__ = ["TrustRegionState", "TuRBO"]
@@ -351,9 +351,7 @@ class TuRBO(Optimizer):
 
     def _new_initial_design(self) -> torch.quasirandom.SobolEngine:
         # Tag 0 keeps this stream apart from the candidate generator (tag 1); fits use (seed, n).
-        return torch.quasirandom.SobolEngine(
-            self.dim, scramble=True, seed=self._derive_seed(0, self.state.n_restarts)
-        )
+        return torch.quasirandom.SobolEngine(self.dim, scramble=True, seed=self._derive_seed(0, self.state.n_restarts))
 
     @property
     def n_restarts(self) -> int:
@@ -485,7 +483,11 @@ class TuRBO(Optimizer):
         if needs_fit:
             self.n_fits += 1
             state = fit_hyperparameters(
-                model, self.seed, self.n_observed, self._hyper_state, f"n={n} observations in restart {self.n_restarts}",
+                model,
+                self.seed,
+                self.n_observed,
+                self._hyper_state,
+                f"n={n} observations in restart {self.n_restarts}",
                 maxiter=self.fit_maxiter,
             )
             if state is None:

@@ -45,7 +45,9 @@ class Box:
         return (self.low + self.high) / 2
 
 
-def far_side_camera_xml(target: np.ndarray, elevation_deg: float, distance: float, fovy_deg: float, name: str = "top") -> str:
+def far_side_camera_xml(
+    target: np.ndarray, elevation_deg: float, distance: float, fovy_deg: float, name: str = "top"
+) -> str:
     """MJCF of a camera on the +y side of ``target`` (the side opposite the agent) looking at it.
 
     Args:
@@ -191,7 +193,9 @@ class Task(abc.ABC):
     @property
     def parameter_bounds(self) -> np.ndarray:
         """(2, 3L) bounds of the flattened waypoints ``[x1, y1, z1, x2, ...]`` in metres."""
-        return np.stack([np.tile(self.waypoint_bounds.low, self.n_waypoints), np.tile(self.waypoint_bounds.high, self.n_waypoints)])
+        return np.stack(
+            [np.tile(self.waypoint_bounds.low, self.n_waypoints), np.tile(self.waypoint_bounds.high, self.n_waypoints)]
+        )
 
     @abc.abstractmethod
     def scene(self) -> SceneSpec:

@@ -271,7 +271,9 @@ class RopeTask(Task):
         r_start = self.spool_radius + self.rope_radius  # the fixed end touches the spool
         half = self.fold_width / 2
         if self.fold_width >= self.circle_radius:
-            raise ValueError(f"fold_width ({self.fold_width} m) must be smaller than circle_radius ({self.circle_radius} m).")
+            raise ValueError(
+                f"fold_width ({self.fold_width} m) must be smaller than circle_radius ({self.circle_radius} m)."
+            )
         x_home = np.sqrt(self.circle_radius**2 - self.fold_width**2)
         if x_home <= r_start + self.rope_radius:
             raise ValueError("circle_radius is too small for the fold: the held end would lie against the spool.")
@@ -336,7 +338,9 @@ class RopeTask(Task):
             # Drawn 2 mm thicker than the rope so that it shows over it.
             n_tip = int(round(self.rope_tip_length / (self.rope_length / (self.rope_count - 1))))
             drawn = self.rope_radius if self.rope_render_radius is None else self.rope_render_radius
-            bands = (FlexBand("rope", self.rope_count - 1 - n_tip, self.rope_count - 1, drawn + 0.002, self.rope_tip_rgba),)
+            bands = (
+                FlexBand("rope", self.rope_count - 1 - n_tip, self.rope_count - 1, drawn + 0.002, self.rope_tip_rgba),
+            )
         return SceneSpec(
             assets=assets,
             world=world,

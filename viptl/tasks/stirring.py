@@ -101,13 +101,44 @@ def _icosphere() -> tuple[str, str]:
     them cost ~11 ms per frame in the software renderer against ~2 ms for this mesh.
     """
     t = (1 + 5**0.5) / 2
-    verts = [np.array(p, dtype=float) for p in (
-        (-1, t, 0), (1, t, 0), (-1, -t, 0), (1, -t, 0), (0, -1, t), (0, 1, t),
-        (0, -1, -t), (0, 1, -t), (t, 0, -1), (t, 0, 1), (-t, 0, -1), (-t, 0, 1),
-    )]
+    verts = [
+        np.array(p, dtype=float)
+        for p in (
+            (-1, t, 0),
+            (1, t, 0),
+            (-1, -t, 0),
+            (1, -t, 0),
+            (0, -1, t),
+            (0, 1, t),
+            (0, -1, -t),
+            (0, 1, -t),
+            (t, 0, -1),
+            (t, 0, 1),
+            (-t, 0, -1),
+            (-t, 0, 1),
+        )
+    ]
     faces = [
-        (0, 11, 5), (0, 5, 1), (0, 1, 7), (0, 7, 10), (0, 10, 11), (1, 5, 9), (5, 11, 4), (11, 10, 2), (10, 7, 6), (7, 1, 8),
-        (3, 9, 4), (3, 4, 2), (3, 2, 6), (3, 6, 8), (3, 8, 9), (4, 9, 5), (2, 4, 11), (6, 2, 10), (8, 6, 7), (9, 8, 1),
+        (0, 11, 5),
+        (0, 5, 1),
+        (0, 1, 7),
+        (0, 7, 10),
+        (0, 10, 11),
+        (1, 5, 9),
+        (5, 11, 4),
+        (11, 10, 2),
+        (10, 7, 6),
+        (7, 1, 8),
+        (3, 9, 4),
+        (3, 4, 2),
+        (3, 2, 6),
+        (3, 6, 8),
+        (3, 8, 9),
+        (4, 9, 5),
+        (2, 4, 11),
+        (6, 2, 10),
+        (8, 6, 7),
+        (9, 8, 1),
     ]
     verts = [v / np.linalg.norm(v) for v in verts]
     midpoints: dict[tuple[int, int], int] = {}
@@ -311,7 +342,9 @@ class StirringTask(Task):
         if not np.all(self.waypoint_bounds.contains(circles)):
             raise ValueError("The waypoint bounds must contain the exemplary circles (circle_radius around home).")
         self.grain_labels, lattice = self._initial_lattice()
-        settled = _settled_xy(self._assets_xml(), self._world_xml(lattice), self._tool_xml(), tuple(self.home.tolist()), self.n_grains)
+        settled = _settled_xy(
+            self._assets_xml(), self._world_xml(lattice), self._tool_xml(), tuple(self.home.tolist()), self.n_grains
+        )
         self._initial_xy = np.array(settled)
 
     # --------------------------------------------------------------------------- geometry
@@ -345,7 +378,9 @@ class StirringTask(Task):
             )
         reach = self.circle_radius
         if reach <= 0 or reach > lim + 1e-9:
-            raise ValueError(f"circle_radius must lie in (0, {lim:.4f}] m so the circles stay in the tray, got {reach}.")
+            raise ValueError(
+                f"circle_radius must lie in (0, {lim:.4f}] m so the circles stay in the tray, got {reach}."
+            )
 
     def _initial_lattice(self) -> tuple[np.ndarray, np.ndarray]:
         """Labels (G,) and (G, 2) lattice positions: the G lattice points nearest the tray centre,
@@ -479,7 +514,9 @@ class StirringTask(Task):
         """(G,) bool: grain centres (G, 3) inside the tray (within a grain radius of its inner walls)."""
         positions = np.asarray(positions)
         lim = self.tray_size / 2 - self.grain_radius + 0.002
-        return np.all(np.abs(positions[:, :2]) <= lim, axis=1) & (np.abs(positions[:, 2] - FLOOR_Z - self.grain_radius) < 0.002)
+        return np.all(np.abs(positions[:, :2]) <= lim, axis=1) & (
+            np.abs(positions[:, 2] - FLOOR_Z - self.grain_radius) < 0.002
+        )
 
     # ------------------------------------------------------------------------- hidden motion
     def exemplary_motion(self, t: np.ndarray) -> np.ndarray:

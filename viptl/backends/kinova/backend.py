@@ -173,9 +173,18 @@ class KinovaBackend(Backend):
     ) -> None:
         if arm not in ARMS:
             raise ValueError(f"backend.arm must be one of {ARMS} ('sim' is the dry run), got {arm!r}.")
-        if not (control_hz > 0 and fps > 0 and feedback_gain >= 0 and move_speed > 0 and settle_s >= 0 and move_timeout_s > 0):
-            raise ValueError("backend: control_hz, fps, move_speed and move_timeout_s must be positive, feedback_gain and "
-                             f"settle_s >= 0; got {control_hz}, {fps}, {move_speed}, {move_timeout_s}, {feedback_gain}, {settle_s}.")
+        if not (
+            control_hz > 0
+            and fps > 0
+            and feedback_gain >= 0
+            and move_speed > 0
+            and settle_s >= 0
+            and move_timeout_s > 0
+        ):
+            raise ValueError(
+                "backend: control_hz, fps, move_speed and move_timeout_s must be positive, feedback_gain and "
+                f"settle_s >= 0; got {control_hz}, {fps}, {move_speed}, {move_timeout_s}, {feedback_gain}, {settle_s}."
+            )
         if embodiment != "robot" and arm != "sim":
             raise ValueError(
                 f"backend=kinova drives the robot; embodiment={embodiment!r} exists only in the dry run (backend.arm=sim). "
@@ -190,17 +199,25 @@ class KinovaBackend(Backend):
         self.render = bool(render)
         low = task.workspace.low if workspace_low is None else workspace_low
         high = task.workspace.high if workspace_high is None else workspace_high
-        self.limits = SafetyLimits(low=np.asarray(low, float), high=np.asarray(high, float), max_speed=max_speed, max_accel=max_accel)
+        self.limits = SafetyLimits(
+            low=np.asarray(low, float), high=np.asarray(high, float), max_speed=max_speed, max_accel=max_accel
+        )
         self.box = (self.limits.low, self.limits.high)
         self.feedback_gain = float(feedback_gain)
         self.move_speed = min(float(move_speed), self.max_speed)
-        self.start_tolerance_m, self.move_timeout_s, self.settle_s = float(start_tolerance_m), float(move_timeout_s), float(settle_s)
+        self.start_tolerance_m, self.move_timeout_s, self.settle_s = (
+            float(start_tolerance_m),
+            float(move_timeout_s),
+            float(settle_s),
+        )
         self.feedback_timeout_s = self.control_dt if feedback_timeout_s is None else float(feedback_timeout_s)
         self.max_lateness_s = 0.5 * self.control_dt if max_lateness_s is None else float(max_lateness_s)
         self._table_depth, self._robot_mask_height_m = table_depth, float(robot_mask_height_m)
         if (camera_extrinsics is None) != (robot_mask_radius_px is None):
-            raise ValueError("backend.camera_extrinsics and backend.robot_mask_radius_px go together (the disc around the "
-                             "tool's projection needs both), or leave both null.")
+            raise ValueError(
+                "backend.camera_extrinsics and backend.robot_mask_radius_px go together (the disc around the "
+                "tool's projection needs both), or leave both null."
+            )
         self._extrinsics = None if camera_extrinsics is None else np.load(camera_extrinsics)
         if self._extrinsics is not None and self._extrinsics.shape != (4, 4):
             raise ValueError(f"backend.camera_extrinsics must hold a 4 x 4 transform, got {self._extrinsics.shape}.")
@@ -211,7 +228,9 @@ class KinovaBackend(Backend):
         elif arm == "sim":
             from viptl.backends.kinova.simulated import MujocoArm
 
-            self.arm = MujocoArm(task, latency_s=sim_latency_s, noise_m=sim_noise_m, image_size=image_size, embodiment=embodiment)
+            self.arm = MujocoArm(
+                task, latency_s=sim_latency_s, noise_m=sim_noise_m, image_size=image_size, embodiment=embodiment
+            )
         else:
             from viptl.backends.kinova.kortex import KortexArm
 
@@ -219,7 +238,9 @@ class KinovaBackend(Backend):
             self.arm.connect()
             if self.render:
                 self._camera = self._open_camera(camera_serial)
-        self._watchdog = _BackgroundWatchdog(self.arm, self.control_dt + self.max_lateness_s) if arm == "kortex" else None
+        self._watchdog = (
+            _BackgroundWatchdog(self.arm, self.control_dt + self.max_lateness_s) if arm == "kortex" else None
+        )
         self._episode: _Episode | None = None
 
     @staticmethod
@@ -242,15 +263,19 @@ class KinovaBackend(Backend):
                 "--agent robot|human ...` and set play=recorded play.robot=<file> play.human=<file> (README: Real robot)."
             )
         if not cfg.demo.get("path"):
-            raise ValueError("backend=kinova with the real arm needs a recorded demo: `python -m viptl.cli.record demo --out demo.mp4 "
-                             "backend=kinova`, then demo.path=demo.mp4.")
+            raise ValueError(
+                "backend=kinova with the real arm needs a recorded demo: `python -m viptl.cli.record demo --out demo.mp4 "
+                "backend=kinova`, then demo.path=demo.mp4."
+            )
 
     def _open_camera(self, serial: str | None):
         from viptl.backends.kinova.camera import RealSenseCamera
 
         if self._table_depth is None:
-            raise ValueError("backend.table_depth is needed for the robot mask with a real camera: the empty table's depth in "
-                             "metres, or the .npy of `python -m viptl.cli.record table`.")
+            raise ValueError(
+                "backend.table_depth is needed for the robot mask with a real camera: the empty table's depth in "
+                "metres, or the .npy of `python -m viptl.cli.record table`."
+            )
         if isinstance(self._table_depth, str):
             self._table_depth = np.load(self._table_depth)
         camera = RealSenseCamera(image_size=self.image_size, serial=serial)
@@ -266,7 +291,10 @@ class KinovaBackend(Backend):
         shot = self._camera.read()
         near = {}
         if self._extrinsics is not None and self._episode is not None:  # only near the tool where the arm is known
-            near = dict(tool_pixel=self._camera.project(self._episode.pose.position, self._extrinsics), radius_px=self._mask_radius_px)
+            near = dict(
+                tool_pixel=self._camera.project(self._episode.pose.position, self._extrinsics),
+                radius_px=self._mask_radius_px,
+            )
         return shot.rgb, robot_mask(shot.depth, self._table_depth, self._robot_mask_height_m, **near)
 
     def _read(self, previous: ToolPose | None) -> ToolPose:
@@ -277,8 +305,10 @@ class KinovaBackend(Backend):
         if stale or old or not np.all(np.isfinite(pose.position)):
             self.arm.stop()
             what = "did not advance for a control period" if stale else ("is too old" if old else "is not finite")
-            raise WatchdogError(f"The arm's pose feedback {what} (last sample at {pose.stamp:.3f} s, now {self.arm.now():.3f} s); "
-                                "the arm was stopped. Check the connection to the arm.")
+            raise WatchdogError(
+                f"The arm's pose feedback {what} (last sample at {pose.stamp:.3f} s, now {self.arm.now():.3f} s); "
+                "the arm was stopped. Check the connection to the arm."
+            )
         return pose
 
     def _observe(self, episode: _Episode) -> Observation:
@@ -287,13 +317,17 @@ class KinovaBackend(Backend):
         return episode.log.record(episode.pose.position, frame, frame_time)
 
     # ---------------------------------------------------------------------------- motion
-    def _period(self, velocity: np.ndarray, previous: np.ndarray, pose: ToolPose, deadline: float, limits: SafetyLimits) -> tuple[np.ndarray, ToolPose]:
+    def _period(
+        self, velocity: np.ndarray, previous: np.ndarray, pose: ToolPose, deadline: float, limits: SafetyLimits
+    ) -> tuple[np.ndarray, ToolPose]:
         """Send one safe command, wait for the period's end, read the feedback: (command sent, new pose)."""
         late = self.arm.now() - (deadline - self.control_dt)
         if late > self.max_lateness_s or (self._watchdog is not None and self._watchdog.tripped):
             self.arm.stop()
-            raise WatchdogError(f"A control period started {1000 * late:.0f} ms late (bound {1000 * self.max_lateness_s:.0f} ms); "
-                                "the arm was stopped. The caller between two steps was too slow.")
+            raise WatchdogError(
+                f"A control period started {1000 * late:.0f} ms late (bound {1000 * self.max_lateness_s:.0f} ms); "
+                "the arm was stopped. The caller between two steps was too slow."
+            )
         command = limits.clip(velocity, previous, pose.position, self.control_dt)
         self.arm.send_twist(command)
         if self._watchdog is not None:
@@ -309,8 +343,10 @@ class KinovaBackend(Backend):
         while np.linalg.norm(start - pose.position) > self.start_tolerance_m or np.linalg.norm(command) > 0.01:
             if self.arm.now() - began > self.move_timeout_s:
                 self.arm.stop()
-                raise RuntimeError(f"The arm did not reach the start {np.round(start, 3).tolist()} m within {self.move_timeout_s} s "
-                                   f"(it is at {np.round(pose.position, 3).tolist()} m); it was stopped.")
+                raise RuntimeError(
+                    f"The arm did not reach the start {np.round(start, 3).tolist()} m within {self.move_timeout_s} s "
+                    f"(it is at {np.round(pose.position, 3).tolist()} m); it was stopped."
+                )
             wanted = self.feedback_gain * (start - pose.position)
             t += self.control_dt
             command, pose = self._period(wanted, command, pose, t, slow)
@@ -346,10 +382,14 @@ class KinovaBackend(Backend):
         target = np.array(target, dtype=float).reshape(-1)
         if target.shape != (3,) or not np.all(np.isfinite(target)):
             self.arm.stop()
-            raise ValueError(f"step: target must be a finite (3,) position in metres, got {target}; the arm was stopped.")
+            raise ValueError(
+                f"step: target must be a finite (3,) position in metres, got {target}; the arm was stopped."
+            )
         target = np.clip(target, self.limits.low, self.limits.high)
         try:
-            wanted = (target - episode.previous_target) / self.control_dt + self.feedback_gain * (episode.previous_target - episode.pose.position)
+            wanted = (target - episode.previous_target) / self.control_dt + self.feedback_gain * (
+                episode.previous_target - episode.pose.position
+            )
             deadline = episode.t0 + (episode.log.step + 1) * self.control_dt
             episode.command, episode.pose = self._period(wanted, episode.command, episode.pose, deadline, self.limits)
         except BaseException:

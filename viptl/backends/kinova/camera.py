@@ -242,7 +242,9 @@ class RealSenseCamera:
         timeout_s: float = 5.0,
     ) -> None:
         if width <= 0 or height <= 0 or fps <= 0 or image_size <= 0:
-            raise ValueError(f"width, height, fps and image_size must be positive, got {width}, {height}, {fps}, {image_size}")
+            raise ValueError(
+                f"width, height, fps and image_size must be positive, got {width}, {height}, {fps}, {image_size}"
+            )
         self._rs = import_pyrealsense2()
         self.width, self.height, self.fps = int(width), int(height), int(fps)
         self.image_size = int(image_size)
@@ -290,8 +292,12 @@ class RealSenseCamera:
             self._depth_scale = float(device.first_depth_sensor().get_depth_scale())
             intr = profile.get_stream(rs.stream.color).as_video_stream_profile().get_intrinsics()
             self._intrinsics = CameraIntrinsics(
-                fx=float(intr.fx), fy=float(intr.fy), cx=float(intr.ppx), cy=float(intr.ppy),
-                width=int(intr.width), height=int(intr.height),
+                fx=float(intr.fx),
+                fy=float(intr.fy),
+                cx=float(intr.ppx),
+                cy=float(intr.ppy),
+                width=int(intr.width),
+                height=int(intr.height),
             )
         except Exception:
             pipeline.stop()
@@ -358,8 +364,9 @@ class RealSenseCamera:
     def project(self, point_base: np.ndarray, extrinsics: np.ndarray) -> tuple[float, float]:
         """:func:`project_point` with this camera's intrinsics and image size."""
         k = self.intrinsics
-        return project_point(point_base, extrinsics, k.fx, k.fy, k.cx, k.cy,
-                             width=k.width, height=k.height, image_size=self.image_size)
+        return project_point(
+            point_base, extrinsics, k.fx, k.fy, k.cx, k.cy, width=k.width, height=k.height, image_size=self.image_size
+        )
 
     def read(self) -> CameraFrame:
         """Wait for the next colour + depth frameset and return it aligned, square and resized.
@@ -386,7 +393,11 @@ class RealSenseCamera:
                         self._last_color = key
                         return frame
             if not ok or time.monotonic() >= deadline:
-                source = f"recording '{self.bag_path}' (at its end?)" if self.bag_path else "the RealSense camera (unplugged? USB3?)"
+                source = (
+                    f"recording '{self.bag_path}' (at its end?)"
+                    if self.bag_path
+                    else "the RealSense camera (unplugged? USB3?)"
+                )
                 raise RuntimeError(f"no colour + depth frames from {source} within {self.timeout_s:g} s")
 
 

@@ -43,9 +43,7 @@ log = logging.getLogger(__name__)
 __all__ = ["INSTALL_HELP", "KortexArm", "check_kortex_available"]
 
 WHEEL = "kortex_api-2.6.0.post3-py3-none-any.whl"
-WHEEL_URL = (
-    "https://artifactory.kinovaapps.com/ui/repos/tree/General/generic-public/kortex/API/2.6.0/" + WHEEL
-)
+WHEEL_URL = "https://artifactory.kinovaapps.com/ui/repos/tree/General/generic-public/kortex/API/2.6.0/" + WHEEL
 
 INSTALL_HELP = f"""\
 The Kinova backend needs kortex_api (Kinova's Kortex Python API), which is not installed.
@@ -145,9 +143,7 @@ def _resolve_credentials(username: str | None, password: str | None) -> _Credent
             USERNAME_ENV,
             PASSWORD_ENV,
         )
-    return _Credentials(
-        _FACTORY_DEFAULT if user is None else user, _FACTORY_DEFAULT if pw is None else pw
-    )
+    return _Credentials(_FACTORY_DEFAULT if user is None else user, _FACTORY_DEFAULT if pw is None else pw)
 
 
 class KortexArm(Arm):

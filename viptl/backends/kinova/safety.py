@@ -49,9 +49,15 @@ class SafetyLimits:
         if low.shape != (3,) or high.shape != (3,) or not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
             raise ValueError(f"The workspace box needs finite (3,) corners in metres, got low={low} high={high}.")
         if np.any(low >= high):
-            raise ValueError(f"The workspace box needs low < high on every axis, got low={low.tolist()} high={high.tolist()}.")
-        if not (np.isfinite(self.max_speed) and self.max_speed > 0 and np.isfinite(self.max_accel) and self.max_accel > 0):
-            raise ValueError(f"max_speed and max_accel must be positive, got {self.max_speed} m/s and {self.max_accel} m/s^2.")
+            raise ValueError(
+                f"The workspace box needs low < high on every axis, got low={low.tolist()} high={high.tolist()}."
+            )
+        if not (
+            np.isfinite(self.max_speed) and self.max_speed > 0 and np.isfinite(self.max_accel) and self.max_accel > 0
+        ):
+            raise ValueError(
+                f"max_speed and max_accel must be positive, got {self.max_speed} m/s and {self.max_accel} m/s^2."
+            )
         object.__setattr__(self, "low", low)
         object.__setattr__(self, "high", high)
 

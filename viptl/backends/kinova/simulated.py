@@ -56,8 +56,15 @@ class KinematicArm(Arm):
         seed: seed of the feedback noise.
     """
 
-    def __init__(self, start=(0.0, 0.0, 0.5), latency_s: float = 0.02, noise_m: float = 0.0005, dt: float = 0.001,
-                 stall_after_s: float | None = None, seed: int = 0) -> None:
+    def __init__(
+        self,
+        start=(0.0, 0.0, 0.5),
+        latency_s: float = 0.02,
+        noise_m: float = 0.0005,
+        dt: float = 0.001,
+        stall_after_s: float | None = None,
+        seed: int = 0,
+    ) -> None:
         self.position = np.array(start, dtype=float)
         self._twist = _TwistLatency(latency_s)
         self.noise_m, self.dt = float(noise_m), float(dt)
@@ -111,8 +118,15 @@ class MujocoArm(Arm):
         seed: seed of the feedback noise.
     """
 
-    def __init__(self, task, latency_s: float = 0.02, noise_m: float = 0.0005, image_size: int = 96, embodiment: str = "robot",
-                 seed: int = 0) -> None:
+    def __init__(
+        self,
+        task,
+        latency_s: float = 0.02,
+        noise_m: float = 0.0005,
+        image_size: int = 96,
+        embodiment: str = "robot",
+        seed: int = 0,
+    ) -> None:
         from viptl.backends.mujoco import MujocoBackend
 
         self.task = task

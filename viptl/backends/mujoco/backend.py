@@ -10,8 +10,8 @@ import numpy as np
 from viptl.backends.base import Backend, EpisodeLog, Observation
 from viptl.backends.mujoco.physics import Physics
 from viptl.backends.mujoco.scene import build_scene_xml
-from viptl.tasks.base import FlexBand, Task
 from viptl.core.types import Rollout
+from viptl.tasks.base import FlexBand, Task
 
 log = logging.getLogger(__name__)
 
@@ -59,9 +59,7 @@ class MujocoBackend(Backend):
             timestep = spec.timestep
         substeps = control_dt / timestep
         if timestep <= 0 or control_dt <= 0 or abs(substeps - round(substeps)) > 1e-6:
-            raise ValueError(
-                f"control_dt ({control_dt} s) must be a positive multiple of timestep ({timestep} s)."
-            )
+            raise ValueError(f"control_dt ({control_dt} s) must be a positive multiple of timestep ({timestep} s).")
         if max_speed <= 0 or fps <= 0 or image_size < 16 or settle_s < 0:
             raise ValueError(
                 f"Need max_speed > 0, fps > 0, image_size >= 16 and settle_s >= 0; got {max_speed}, {fps}, {image_size}, {settle_s}."
@@ -127,7 +125,9 @@ class MujocoBackend(Backend):
                 raise ValueError(f"The band on flex '{band.flex}' needs a positive radius (metres), got {band.radius}.")
             rgba = np.asarray(band.rgba, dtype=np.float32)
             if rgba.shape != (4,) or np.any(rgba < 0) or np.any(rgba > 1):
-                raise ValueError(f"The band on flex '{band.flex}' needs an rgba of 4 values in [0, 1], got {band.rgba}.")
+                raise ValueError(
+                    f"The band on flex '{band.flex}' needs an rgba of 4 values in [0, 1], got {band.rgba}."
+                )
             start = int(model.flex_vertadr[idx])
             resolved.append((idx, np.arange(start + band.first, start + band.last + 1), float(band.radius), rgba))
         return resolved
@@ -141,7 +141,9 @@ class MujocoBackend(Backend):
                 if scene.ngeom >= scene.maxgeom:
                     raise RuntimeError(f"The scene holds at most {scene.maxgeom} geoms; a flex band did not fit.")
                 geom = scene.geoms[scene.ngeom]
-                mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3), np.eye(3).ravel(), rgba)
+                mujoco.mjv_initGeom(
+                    geom, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3), np.eye(3).ravel(), rgba
+                )
                 mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, radius, a, b)
                 # Segmentation reads the capsule as the flex it is drawn on (segid: its slot).
                 geom.objtype, geom.objid, geom.segid = int(mujoco.mjtObj.mjOBJ_FLEX), flex, scene.ngeom
@@ -192,7 +194,9 @@ class MujocoBackend(Backend):
     def _move_to(self, target: np.ndarray) -> None:
         target = self.task.workspace.clip(np.asarray(target, dtype=float))
         distance = float(np.linalg.norm(target - self.physics.ee_position))
-        n_steps = int(np.ceil(distance / (self.max_speed * self.control_dt))) + int(np.ceil(self.settle_s / self.control_dt))
+        n_steps = int(np.ceil(distance / (self.max_speed * self.control_dt))) + int(
+            np.ceil(self.settle_s / self.control_dt)
+        )
         for _ in range(n_steps):
             self._command(target)
 
