@@ -55,8 +55,8 @@ def run_all(out: Path, tasks: list[str], overrides: list[str]) -> list[str]:
     for task in tasks:
         for name, run_overrides in RUNS.items():
             folder = out / f"{task}_{name}"
-            command = [sys.executable, "run.py", f"task={task}", *SMALL_CACHE, f"paths.cache_dir={out / 'cache'}",
-                       f"hydra.run.dir={folder}", *run_overrides, *overrides]  # fmt: skip
+            where = [f"paths.cache_dir={out / 'cache'}", f"hydra.run.dir={folder}"]
+            command = [sys.executable, "run.py", f"task={task}", *SMALL_CACHE, *where, *run_overrides, *overrides]
             with open(out / f"{task}_{name}.log", "w") as log:
                 result = subprocess.run(command, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
             print(f"{task}_{name}: {'ok' if result.returncode == 0 else 'FAILED (see its .log)'}", flush=True)
@@ -86,9 +86,8 @@ def compare(before: Path, after: Path) -> list[str]:
             lines.append(f"{path.parent.name}: DIFFERENT columns ({sorted(set(header_a) ^ set(header_b))})")
         elif cells or len(rows_a) != len(rows_b):
             first = cells[0] if cells else None
-            lines.append(
-                f"{path.parent.name}: DIFFERENT ({len(cells)} cells, {len(rows_a)} vs {len(rows_b)} rows; first {first})"
-            )
+            counts = f"{len(cells)} cells, {len(rows_a)} vs {len(rows_b)} rows"
+            lines.append(f"{path.parent.name}: DIFFERENT ({counts}; first {first})")
         else:
             lines.append(f"{path.parent.name}: identical ({len(rows_a)} rows)")
     return lines
