@@ -91,7 +91,8 @@ def main() -> None:
                 fmt = lambda v: "—" if v is None else f"{v:.0f}"  # noqa: E731
                 row = (
                     f"| {name} | {run} | {m['wall_s']:.0f} | {fmt(m['play_s'])} | {fmt(m['training_s'])} | "
-                    f"{fmt(m['before_trials_s'])} | {fmt(m['trials_s'])} | ≤ {target} ({'met' if m['wall_s'] <= target else 'missed'}) |\n"
+                    f"{fmt(m['before_trials_s'])} | {fmt(m['trials_s'])} | "
+                    f"≤ {target} ({'met' if m['wall_s'] <= target else 'missed'}) |\n"
                 )
                 print(row, end="", flush=True)
                 with open(args.out, "a") as f:

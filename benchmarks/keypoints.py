@@ -116,7 +116,8 @@ def exemplar_waypoints(task, demo, policy, evaluate: Evaluator, max_evaluations:
 
 
 def policy_set(task, centre: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
-    """(2 n, 3 L) parameters: n uniform in the bounds, then n perturbations of ``centre`` (3 L,), std 2 % ... 20 % of the box."""
+    """(2 n, 3 L) parameters: n uniform in the bounds, then n perturbations of ``centre`` (3 L,), std 2 % ... 20 %
+    of the box."""
     lo, hi = task.parameter_bounds
     uniform = rng.uniform(lo, hi, size=(n, len(lo)))
     fractions = np.linspace(0.02, 0.20, n)[:, None]
@@ -246,7 +247,8 @@ def main() -> None:
         print(
             f"| {task} | {m['invariance']:.4f} | {m['half_period_self']:.4f} | {m['moved_object']:.4f} | "
             f"{m['agent_only']:.4f} | {m['spearman']:.3f} (n={m['policies']}) | {m['spearman_clipped']:.3f} | "
-            f"{m['spearman_random']:.3f} | {m['spearman_perturbed']:.3f} | {m['centre_plan_score']:.3f} | {m['train_s']:.0f} | {m['infer_ms']:.2f} |"
+            f"{m['spearman_random']:.3f} | {m['spearman_perturbed']:.3f} | {m['centre_plan_score']:.3f} | "
+            f"{m['train_s']:.0f} | {m['infer_ms']:.2f} |"
         )
     print("\nDistances are mean |dx| + |dy| per keypoint in units of the image side. Target: Spearman >= 0.8.")
 

@@ -154,7 +154,8 @@ def real(folder: Path, overrides: list[str]) -> None:
             counts.append(None)
             notes.append(f"{path.stem}: refused: {est}")
             print(
-                f"| {path.stem} | {len(video)} | {video.fps:.0f} | {len(ends)} | refused | - | {cycle:.1f} | - | {dt * 1000:.0f} |"
+                f"| {path.stem} | {len(video)} | {video.fps:.0f} | {len(ends)} | refused | - | {cycle:.1f} | - | "
+                f"{dt * 1000:.0f} |"
             )
             continue
         counts.append(est.n_periods)
@@ -169,7 +170,8 @@ def real(folder: Path, overrides: list[str]) -> None:
     looped = np.concatenate([longest] * int(np.ceil(LONG_CLIP_FRAMES / len(longest))))[:LONG_CLIP_FRAMES]
     _, long_dt = _timed(estimator, looped)
     print(
-        f"\n| clips | exact | OBOA | MAE | refused | mean ms per clip | max ms | {LONG_CLIP_FRAMES} frames (30 s at 30 fps) |"
+        "\n| clips | exact | OBOA | MAE | refused | mean ms per clip | max ms | "
+        f"{LONG_CLIP_FRAMES} frames (30 s at 30 fps) |"
     )
     print("|---|---|---|---|---|---|---|---|")
     print(

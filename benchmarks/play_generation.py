@@ -54,13 +54,15 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2, help="processes of the parallel build")
     args = parser.parse_args()
     print(
-        f"| task | play s per embodiment | one after the other, s | {args.workers} processes, s | speed-up | identical |"
+        f"| task | play s per embodiment | one after the other, s | {args.workers} processes, s | "
+        "speed-up | identical |"
     )
     print("|---|---|---|---|---|---|")
     for task in args.tasks:
         m = measure(task, args.seconds, args.workers, args.overrides)
         print(
-            f"| {task} | {args.seconds:g} | {m['serial_s']:.1f} | {m['parallel_s']:.1f} | {m['speedup']:.2f} | {m['identical']} |",
+            f"| {task} | {args.seconds:g} | {m['serial_s']:.1f} | {m['parallel_s']:.1f} | {m['speedup']:.2f} | "
+            f"{m['identical']} |",
             flush=True,
         )
 

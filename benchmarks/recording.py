@@ -120,7 +120,8 @@ def main() -> None:
     for kind in ("smooth", "noise"):
         r = bench(kind, args.trials, args.camera_size, args.samples, args.image_size)
         print(
-            f"| {kind} | {r['ms_per_trial']:.1f} | {r['close_s']:.2f} | {r['mb']:.2f} | {r['kb_per_trial']:.0f} | {r['read_s']:.2f} |"
+            f"| {kind} | {r['ms_per_trial']:.1f} | {r['close_s']:.2f} | {r['mb']:.2f} | {r['kb_per_trial']:.0f} | "
+            f"{r['read_s']:.2f} |"
         )
 
 

@@ -345,7 +345,8 @@ def test_syncer_frames_through_align_and_conversion(rs):
 
 def test_project_point_hand_computed():
     # base (0.1, 0.05, 0.2) -> camera (0.1, -0.05, 0.8): u = 600 * 0.125 + 320 = 395, v = 240 - 600 * 0.0625 = 202.5;
-    # crop 640 x 480 -> 480 x 480 at left 80: (315, 202.5); resize x 0.2 centre-aligned: ((315.5) * 0.2 - 0.5, (203) * 0.2 - 0.5)
+    # crop 640 x 480 -> 480 x 480 at left 80: (315, 202.5); resize x 0.2 centre-aligned:
+    # ((315.5) * 0.2 - 0.5, (203) * 0.2 - 0.5)
     T = np.array([[1.0, 0, 0, 0], [0, -1.0, 0, 0], [0, 0, -1.0, 1.0], [0, 0, 0, 1.0]])
     u, v = project_point(
         np.array([0.1, 0.05, 0.2]), T, 600.0, 600.0, 320.0, 240.0, width=640, height=480, image_size=96

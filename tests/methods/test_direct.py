@@ -13,7 +13,8 @@ from viptl.perception.regressor import KeypointRegressor
 
 
 def camera(ee: np.ndarray) -> np.ndarray:
-    """(N, 3) metres -> (N, 3, 2) keypoints: a smooth, invertible, non-linear 'view' of the end effector (z included)."""
+    """(N, 3) metres -> (N, 3, 2) keypoints: a smooth, invertible, non-linear 'view' of the end effector
+    (z included)."""
     u = (ee - LOW) / (HIGH - LOW)  # [0, 1]^3
     return np.stack(
         [

@@ -1,4 +1,5 @@
-"""MBIL's learning core: transitions, the keypoint dynamics MLP (fit, per-trial update, predict, save/load), sampling and single-step MPC."""
+"""MBIL's learning core: transitions, the keypoint dynamics MLP (fit, per-trial update, predict, save/load), sampling
+and single-step MPC."""
 
 import copy
 

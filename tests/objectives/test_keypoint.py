@@ -264,7 +264,8 @@ def _circling(n_frames: int, phase_per_frame: float, first_id: int):
 
 
 def test_period_alignment_matches_a_demo_whose_last_frame_falls_short_of_its_last_period():
-    """3 periods of 0.96 s at 50 fps: the demo's frames stop at 2.86 s of 2.88; the robot's (1 s periods) hold the end."""
+    """3 periods of 0.96 s at 50 fps: the demo's frames stop at 2.86 s of 2.88; the robot's (1 s periods) hold the
+    end."""
     task = WipingTask(n_periods=3, period_s=1.0)
     demo_frames, demo_phases = _circling(144, 1 / 48, 0)  # frames 0 ... 143 = 2.86 s, 48 frames a period
     robot_frames, robot_phases = _circling(151, 1 / 50, 1000)  # 0 ... 3.0 s at 50 fps

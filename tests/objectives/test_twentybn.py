@@ -74,7 +74,8 @@ def _tiny_timesformer():
 
 
 def save_tiny_model(folder, kind: str = "videomae"):
-    """Save a tiny randomly initialised VideoMAE or TimeSformer (seed 0) to ``folder``; returns it (for objective.model_dir)."""
+    """Save a tiny randomly initialised VideoMAE or TimeSformer (seed 0) to ``folder``; returns it
+    (for objective.model_dir)."""
     import torch
 
     torch.manual_seed(0)
@@ -129,7 +130,8 @@ def test_identical_videos_score_one_and_a_different_video_less(model_dir, one_to
 
 
 def test_a_classification_checkpoint_loads_into_the_bare_model(tmp_path, one_torch_thread):
-    """The SSv2 checkpoints are *ForVideoClassification models: their backbone's weights must load, the head is dropped."""
+    """The SSv2 checkpoints are *ForVideoClassification models: their backbone's weights must load, the head is
+    dropped."""
     import torch
     from transformers import TimesformerForVideoClassification, VideoMAEForVideoClassification
 

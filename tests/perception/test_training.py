@@ -19,7 +19,8 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _index_frames(n: int, side: int = S) -> np.ndarray:
-    """(n, side, side, 3) uint8: channel 0 is the frame index, channel 1 the pixel's raster index, channel 2 constant."""
+    """(n, side, side, 3) uint8: channel 0 is the frame index, channel 1 the pixel's raster index, channel 2
+    constant."""
     assert n <= 256 and side * side <= 256
     frames = np.empty((n, side, side, 3), np.uint8)
     frames[..., 0] = np.arange(n, dtype=np.uint8)[:, None, None]

@@ -1,4 +1,5 @@
-"""SelfSimilarityPeriodEstimator (viptl.periodicity.selfsim) on signals and videos whose periods are known by construction."""
+"""SelfSimilarityPeriodEstimator (viptl.periodicity.selfsim) on signals and videos whose periods are known by
+construction."""
 
 from __future__ import annotations
 
@@ -72,7 +73,8 @@ def test_a_multiple_of_the_period_does_not_win():
 @pytest.mark.parametrize("a", [0.4, 0.6])
 def test_double_count_trap_two_similar_half_cycles(a):
     """x = sin(2 phi) + a sin(phi): the two halves of a cycle look alike (autocorrelation at half the
-    period (1 - a^2) / (1 + a^2) = 0.72 and 0.47 against 1 at the period): counting half-cycles would double the count."""
+    period (1 - a^2) / (1 + a^2) = 0.72 and 0.47 against 1 at the period): counting half-cycles would double the
+    count."""
     period, n = 20.0, 160
     phi = 2 * np.pi * np.arange(n) / period
     est = SelfSimilarityPeriodEstimator().estimate(np.sin(2 * phi) + a * np.sin(phi))

@@ -66,7 +66,8 @@ def world(tmp_path_factory):
 
 
 def _kept(before: dict[str, str], after: dict[str, str]) -> bool:
-    """Whether every file of ``before`` is still there, unchanged (new files, like a resume's Hydra record, are fine)."""
+    """Whether every file of ``before`` is still there, unchanged (new files, like a resume's Hydra record, are
+    fine)."""
     return {k: after.get(k) for k in before} == before
 
 

@@ -318,7 +318,8 @@ def test_the_onset_read_from_the_demo_drives_the_policy(tmp_path, one_torch_thre
 
 @pytest.mark.parametrize("estimated, used", [(0.3, 0.3), (None, 0.4)])
 def test_the_policy_uses_the_demo_onset_or_keeps_its_own(estimated, used, tmp_path, monkeypatch, one_torch_thread):
-    """Whatever the demo's tracks give (the tiny keypoint model barely moves), the run uses it; None keeps policy.onset."""
+    """Whatever the demo's tracks give (the tiny keypoint model barely moves), the run uses it; None keeps
+    policy.onset."""
     import viptl.run.assemble as assemble
 
     monkeypatch.setattr(

@@ -23,7 +23,8 @@ def cached_artefacts(tmp_path_factory):
 
 
 def _failing(monkeypatch, how: dict[int, str]) -> None:
-    """Make trial k fail as ``how[k]``: "raise" in the backend, "diverge" in the simulation, "nan"/"inf" objectives, "objective" raising."""
+    """Make trial k fail as ``how[k]``: "raise" in the backend, "diverge" in the simulation, "nan"/"inf" objectives,
+    "objective" raising."""
     execute, objective = MujocoBackend.execute, KeypointObjective.__call__
     calls = {"execute": 0, "objective": 0}
 

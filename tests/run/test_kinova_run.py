@@ -1,4 +1,5 @@
-"""backend=kinova end to end: the dry run (backend.arm=sim) writes what a MuJoCo run writes; the real arm needs its driver."""
+"""backend=kinova end to end: the dry run (backend.arm=sim) writes what a MuJoCo run writes; the real arm needs its
+driver."""
 
 from __future__ import annotations
 

@@ -212,7 +212,8 @@ class Artifacts:
         return detector
 
     def model_selection(self) -> Selection:
-        """The choice among the ``perception.candidates`` models, made once and cached (see :mod:`viptl.perception.selection`).
+        """The choice among the ``perception.candidates`` models, made once and cached
+        (see :mod:`viptl.perception.selection`).
 
         Trains the candidates that are not cached yet (one after another) and detects each one's
         keypoints of the robot play (cached like the run's play keypoints).
@@ -225,7 +226,8 @@ class Artifacts:
             play = self.play("robot")
             if play.ee_positions is None:
                 raise ValueError(
-                    "perception.candidates > 1 chooses by the robot play's end-effector positions, but the robot play has none."
+                    "perception.candidates > 1 chooses by the robot play's end-effector positions, "
+                    "but the robot play has none."
                 )
             keypoints = [self.play_keypoints(self.keypoint_model(s), "robot", model_seed=s) for s in seeds]
             selection = select_model(seeds, keypoints, play.ee_positions, play.episode, **SELECTION_RULE)
@@ -308,12 +310,14 @@ class KeypointModelSource:
 
     @property
     def selection(self) -> dict | None:
-        """The choice among ``perception.candidates`` models (seeds, held-out RMSE in m, chosen seed) once loaded; None without one."""
+        """The choice among ``perception.candidates`` models (seeds, held-out RMSE in m, chosen seed) once loaded;
+        None without one."""
         if self._detector is None or self.artifacts.keys.candidates == 1:
             return None
         return self.artifacts.model_selection().to_dict()
 
     @property
     def device(self) -> str | None:
-        """Where the loaded model runs (``perception.device`` resolved: "cpu", "cuda:0", ...), None before it is loaded."""
+        """Where the loaded model runs (``perception.device`` resolved: "cpu", "cuda:0", ...), None before it is
+        loaded."""
         return None if self._detector is None else str(self._detector.device)

@@ -97,7 +97,8 @@ class EpisodeLog:
 
 
 def control_reference(trajectory: Trajectory, control_dt: float) -> np.ndarray:
-    """(n, 3) the trajectory's positions at every control step 0, control_dt, ... <= its duration (linear interpolation).
+    """(n, 3) the trajectory's positions at every control step 0, control_dt, ... <= its duration
+    (linear interpolation).
 
     Raises:
         ValueError: positions are not (T >= 2, 3) or not finite.

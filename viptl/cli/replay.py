@@ -8,8 +8,8 @@ its frequency multiplied by ``speed``, on the run's own task and backend (``conf
 The replay goes to ``<run>/replay_p<periods>_a<amplitude>_s<speed>/``: ``replay.mp4`` (the
 task camera), ``replay.rrd`` (a Rerun recording: camera, paths as replayed and as learned,
 tracking error over time; ``rerun replay.rrd``), ``trajectory.npz`` (reference and executed
-end-effector positions, metres) and ``replay.json`` (the settings, duration, stability, the executed path's length, the largest
-tracking error and how far the scaled reference leaves the workspace, where the backend clips it).
+end-effector positions, metres) and ``replay.json`` (the settings, duration, stability, the executed path's length,
+the largest tracking error and how far the scaled reference leaves the workspace, where the backend clips it).
 """
 
 from __future__ import annotations
@@ -72,7 +72,8 @@ def replay(run_dir: str | Path, periods: int | None = None, amplitude: float = 1
     ):
         raise ValueError(
             f"{run_dir} is a closed-loop controller's run (optimizer=mbil): it learned no skill to replay, only its "
-            "executions (recording.rrd, trials.csv; episodes/ holds what it observed). Replay works on policy-search runs."
+            "executions (recording.rrd, trials.csv; episodes/ holds what it observed). "
+            "Replay works on policy-search runs."
         )
     for name in ("config.yaml", "best_policy.npz"):
         if not (run_dir / name).is_file():

@@ -303,7 +303,8 @@ def _group_warnings(key: tuple[str, str, str], runs: list[RunResult], root: Path
     for r in runs:
         if r.failed_trials:
             out.append(
-                f"{name}: {_relative(r.path, root)} has {r.failed_trials} failed trial(s) of {r.trials_done} (see the status and error columns of its trials.csv)"
+                f"{name}: {_relative(r.path, root)} has {r.failed_trials} failed trial(s) of {r.trials_done} "
+                "(see the status and error columns of its trials.csv)"
             )
     for seed in sorted({s for s in seeds if seeds.count(s) > 1}, key=str):
         paths = ", ".join(_relative(r.path, root) for r in runs if r.seed == seed)

@@ -32,7 +32,8 @@ class RecordedPlay:
         path = self.paths[embodiment]
         if not path:
             raise ValueError(
-                f"play=recorded needs the {embodiment}'s play file: record it with `python -m viptl.cli.record play --agent "
+                f"play=recorded needs the {embodiment}'s play file: record it with "
+                "`python -m viptl.cli.record play --agent "
                 f"{embodiment} --minutes 10 --out <file>.npz` and set play.{embodiment}=<file>.npz."
             )
         path = Path(path).expanduser()
@@ -70,6 +71,7 @@ class RecordedPlay:
             raise ValueError(f"{path} holds the {play.embodiment}'s play, but play.{embodiment} names it.")
         if embodiment == "robot" and play.ee_positions is None:
             raise ValueError(
-                f"{path} has no end-effector positions: robot play is recorded with them (viptl.cli.record play --agent robot)."
+                f"{path} has no end-effector positions: robot play is recorded with them "
+                "(viptl.cli.record play --agent robot)."
             )
         return play

@@ -51,7 +51,8 @@ def read_video(path: str | os.PathLike, image_size: int, min_frames: int = MIN_F
         width, height = capture.get(cv2.CAP_PROP_FRAME_WIDTH), capture.get(cv2.CAP_PROP_FRAME_HEIGHT)
         if width and height and max(width, height) / min(width, height) > 4 / 3 + 1e-6:
             log.warning(
-                "'%s' is %dx%d: frames are centre-cropped to a square, so %.0f%% of each frame (at the %s) is not seen; "
+                "'%s' is %dx%d: frames are centre-cropped to a square, so %.0f%% of each frame (at the %s) "
+                "is not seen; "
                 "frame the motion in the centre",
                 path,
                 width,

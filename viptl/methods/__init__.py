@@ -1,1 +1,2 @@
-"""What ``optimizer=`` selects beyond the generic searches: ViPTL, its paper preset, Direct Imitation and MBIL, and their warm start."""
+"""What ``optimizer=`` selects beyond the generic searches: ViPTL, its paper preset, Direct Imitation and MBIL, and
+their warm start."""

@@ -191,7 +191,8 @@ class DirectImitation(Optimizer):
             "seconds": time.perf_counter() - started,
         }
         log.info(
-            "direct imitation: trained on %d frames of robot play (%dx) in %.1f s; RMSE %.1f mm (train), %s (held-out episodes)",
+            "direct imitation: trained on %d frames of robot play (%dx) in %.1f s; "
+            "RMSE %.1f mm (train), %s (held-out episodes)",
             self._report["train_frames"],
             self.data_scale,
             self._report["seconds"],

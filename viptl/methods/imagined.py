@@ -345,7 +345,8 @@ class ImaginedTrajectories:
             segment_steps_derived=derived,
         )
         log.info(
-            "imagined trajectories: %d from %d segments of T_s=%d frames (%s; a candidate spans %d play frame intervals, "
+            "imagined trajectories: %d from %d segments of T_s=%d frames "
+            "(%s; a candidate spans %d play frame intervals, "
             "demo period %.1f play frames; λ_disp %.1f mm, d_seg %.1f mm, %d dead ends); "
             "top %d: D %.4f .. %.4f (median of all %.4f), %.1f s",
             self.n_imagined,

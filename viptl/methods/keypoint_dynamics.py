@@ -50,7 +50,9 @@ def _array(name: str, value, ndim: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Transitions:
-    """N transitions of a keypoint dynamics: keypoints (N, K, 2) in [0, 1] (fractions of the image), ee (N, 3) end-effector positions in metres, actions (N, 3) end-effector displacement in metres over one step, next_keypoints (N, K, 2).
+    """N transitions of a keypoint dynamics: keypoints (N, K, 2) in [0, 1] (fractions of the image), ee (N, 3)
+    end-effector positions in metres, actions (N, 3) end-effector displacement in metres over one step,
+    next_keypoints (N, K, 2).
 
     The arrays are stored as read-only float64 copies. Construction checks the shapes (one N and
     one K >= 1 throughout; N = 0 is allowed) and that every value is finite, and raises a
@@ -89,7 +91,8 @@ class Transitions:
 
     @classmethod
     def from_sequence(cls, keypoints: np.ndarray, ee: np.ndarray, episode: np.ndarray | None = None) -> "Transitions":
-        """Consecutive frames t -> t+1 of one or several episodes (never across an episode change); action_t = ee_{t+1} - ee_t.
+        """Consecutive frames t -> t+1 of one or several episodes (never across an episode change);
+        action_t = ee_{t+1} - ee_t.
 
         Args:
             keypoints: (T, K, 2) keypoints of T frames.
@@ -131,7 +134,9 @@ class Transitions:
 
 
 class KeypointDynamics:
-    """MLP predicting next keypoints from (keypoints_t flattened, ee_t, action_t); it predicts the change kp_{t+1} - kp_t. Inputs and outputs standardised with statistics of the first fit's data (kept fixed afterwards so updates are comparable).
+    """MLP predicting next keypoints from (keypoints_t flattened, ee_t, action_t); it predicts the change
+    kp_{t+1} - kp_t. Inputs and outputs standardised with statistics of the first fit's data (kept fixed afterwards
+    so updates are comparable).
 
     The network, :attr:`net`, is ``layers`` hidden ReLU layers of ``hidden`` units between the
     2K + 6 standardised inputs and the 2K standardised outputs (an ``nn.Sequential`` of
@@ -265,7 +270,8 @@ class KeypointDynamics:
         return int(steps)
 
     def fit(self, data: Transitions, steps: int) -> float:
-        """Adam for `steps` minibatch steps on data; returns the final mean training loss (L1 on standardised outputs). First call sets normalisation. Deterministic given seed (own torch.Generator; no global RNG use).
+        """Adam for `steps` minibatch steps on data; returns the final mean training loss (L1 on standardised
+        outputs). First call sets normalisation. Deterministic given seed (own torch.Generator; no global RNG use).
 
         Training continues from the current weights (a second call trains further). The returned
         loss is that of the final weights over the whole of ``data`` (not a minibatch), the mean
@@ -284,7 +290,8 @@ class KeypointDynamics:
         return self._loss(xs, ys)
 
     def update(self, data: Transitions, new: Transitions, steps: int, new_fraction: float = 0.5) -> float:
-        """Per-trial update: continue training on data ∪ new, minibatches drawing `new_fraction` of each batch from `new` (so a small trial is not drowned by the play data).
+        """Per-trial update: continue training on data ∪ new, minibatches drawing `new_fraction` of each batch from
+        `new` (so a small trial is not drowned by the play data).
 
         Each minibatch has ``round(new_fraction * batch_size)`` rows from ``new`` and the rest from
         ``data`` (both drawn with replacement). The standardisation is kept (if the model was never
@@ -325,7 +332,8 @@ class KeypointDynamics:
     def _folded(
         self,
     ) -> tuple[torch.Tensor, torch.Tensor, list[tuple[torch.Tensor, torch.Tensor]], torch.Tensor, torch.Tensor]:
-        """The network with the standardisation folded in, as transposed float32 weights: (W1ᵀ, b1, [(Wᵀ, b)...], Wlᵀ, bl).
+        """The network with the standardisation folded in, as transposed float32 weights:
+        (W1ᵀ, b1, [(Wᵀ, b)...], Wlᵀ, bl).
 
         ``relu(x @ W1ᵀ + b1)`` on raw inputs x equals the first layer on standardised inputs, and
         ``h @ Wlᵀ + bl`` is the raw change kp_{t+1} - kp_t. Cached, and rebuilt whenever a
@@ -358,14 +366,16 @@ class KeypointDynamics:
         w_last_t: torch.Tensor,
         b_last: torch.Tensor,
     ) -> torch.Tensor:
-        """One pass of the folded network: a matrix product per layer, ReLUs in place (no autograd, no extra buffers)."""
+        """One pass of the folded network: a matrix product per layer, ReLUs in place (no autograd, no extra
+        buffers)."""
         h = torch.addmm(b_first, x, w_first_t).relu_()
         for w_t, b in middle:
             h = torch.addmm(b, h, w_t).relu_()
         return torch.addmm(b_last, h, w_last_t)
 
     def predictor(self, keypoints: np.ndarray, ee: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
-        """A function ``actions (M, 3) -> (M, K, 2)`` predicted next keypoints from the fixed ``keypoints`` (K, 2) and ``ee`` (3,).
+        """A function ``actions (M, 3) -> (M, K, 2)`` predicted next keypoints from the fixed ``keypoints`` (K, 2)
+        and ``ee`` (3,).
 
         The constant state part of the input is folded into the first layer's bias here, once,
         so that each call's first layer is a product with the 3 action columns only (float32,
@@ -400,7 +410,8 @@ class KeypointDynamics:
         return predict_actions
 
     def predict(self, keypoints: np.ndarray, ee: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """(N, K, 2) predicted next keypoints; keypoints (N, K, 2) or (K, 2) broadcast, ee (N,3) or (3,) broadcast, actions (N, 3).
+        """(N, K, 2) predicted next keypoints; keypoints (N, K, 2) or (K, 2) broadcast, ee (N,3) or (3,) broadcast,
+        actions (N, 3).
 
         One batched float32 forward pass under ``torch.inference_mode``, of the network with the
         standardisation folded into its first and last layers (see :meth:`_folded`); returns float64.
@@ -502,7 +513,8 @@ class KeypointDynamics:
 def sample_actions(
     rng: np.random.Generator, n: int, max_step: float, ee: np.ndarray, low: np.ndarray, high: np.ndarray
 ) -> np.ndarray:
-    """(n, 3) random displacements, uniform in the ball of radius max_step (metres), such that ee + action stays inside [low, high] (clip the resulting target and return target - ee). Include the zero action as candidate 0.
+    """(n, 3) random displacements, uniform in the ball of radius max_step (metres), such that ee + action stays
+    inside [low, high] (clip the resulting target and return target - ee). Include the zero action as candidate 0.
 
     A ball rather than a box: the step bound is then the same in every direction, as a speed
     limit is. Candidates 1..n-1 are drawn uniformly in the ball (Gaussian direction, radius
@@ -532,7 +544,8 @@ def sample_actions(
 def mpc_choose(
     model: KeypointDynamics, keypoints: np.ndarray, ee: np.ndarray, target_keypoints: np.ndarray, actions: np.ndarray
 ) -> tuple[int, np.ndarray, float]:
-    """Single-step MPC: predict next keypoints for every candidate action, return (index of the action whose prediction is closest to target in mean L1, its predicted keypoints (K,2), that distance).
+    """Single-step MPC: predict next keypoints for every candidate action, return (index of the action whose
+    prediction is closest to target in mean L1, its predicted keypoints (K,2), that distance).
 
     Args:
         model: the dynamics (its :meth:`~KeypointDynamics.predict` is called once, on all candidates).

@@ -161,7 +161,8 @@ class MBILController(ClosedLoopController):
             data_scale=self.data_scale,
         )
         log.info(
-            "mbil: dynamics model trained on %d play transitions in %.1f s (mean |error| %.4f of the image); start at %s m",
+            "mbil: dynamics model trained on %d play transitions in %.1f s (mean |error| %.4f of the image); "
+            "start at %s m",
             len(self._play),
             self._report["seconds"],
             self._report["play_error"],

@@ -1,4 +1,5 @@
-"""``optimizer=viptl``: trust-region BO seeded by imagined trajectories, modelling the objective's features (the default).
+"""``optimizer=viptl``: trust-region BO seeded by imagined trajectories, modelling the objective's features
+(the default).
 
 The imagined warm start of the paper (:mod:`viptl.methods.imagined`: robot play stitched into
 single demo periods whose keypoints look like the demo's, ranked by keypoint distance) gives a

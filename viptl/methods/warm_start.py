@@ -1,4 +1,5 @@
-"""What the methods that learn from play read from a run: the robot play, its keypoints, the demo's keypoints and cycles.
+"""What the methods that learn from play read from a run: the robot play, its keypoints, the demo's keypoints and
+cycles.
 
 The imagined warm start (``optimizer=viptl``, ``viptl_paper``), Direct Imitation (``optimizer=direct``)
 and MBIL (``optimizer=mbil``) take a :class:`WarmStartData`; the run builds it
@@ -42,14 +43,16 @@ class DemoCycles:
         stop = len(self.keypoints) if self.stop_frame is None else self.stop_frame
         if not 0 <= self.first_frame < stop <= len(self.keypoints):
             raise ValueError(
-                f"DemoCycles needs 0 <= first_frame < stop_frame <= {len(self.keypoints)} frames, got {self.first_frame} "
+                f"DemoCycles needs 0 <= first_frame < stop_frame <= {len(self.keypoints)} frames, "
+                f"got {self.first_frame} "
                 f"and {self.stop_frame}."
             )
         if not (math.isfinite(self.onset) and self.onset >= 0):
             raise ValueError(f"DemoCycles.onset must be a duration in periods >= 0, got {self.onset!r}.")
 
     def phases(self) -> np.ndarray:
-        """(F_H,) every frame's phase in periods: ``(f - first_frame) / period_frames`` (negative before the repeating part)."""
+        """(F_H,) every frame's phase in periods: ``(f - first_frame) / period_frames`` (negative before the
+        repeating part)."""
         return (np.arange(len(self.keypoints)) - self.first_frame) / self.period_frames
 
     def repeating_frames(self) -> np.ndarray:
@@ -123,7 +126,8 @@ class WarmStartData:
 
     @property
     def cycle_keypoints(self) -> np.ndarray:
-        """(P + 1, K, 2) V_H* and its closing frame: the whole period, phase 0 to 1; (P, K, 2) V_H* when there is none."""
+        """(P + 1, K, 2) V_H* and its closing frame: the whole period, phase 0 to 1; (P, K, 2) V_H* when there is
+        none."""
         if self.closing_keypoints is None:
             return self.clip_keypoints
         return np.concatenate([self.clip_keypoints, self.closing_keypoints[None]], axis=0)

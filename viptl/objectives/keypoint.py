@@ -142,7 +142,8 @@ class KeypointObjective(Objective):
         return self.phases * self.task.period_s if self.alignment == "period" else None
 
     def robot_samples(self, keypoints: np.ndarray, frame_times: np.ndarray) -> np.ndarray:
-        """(N_s, K, 2) the robot video's keypoints (F_R, K, 2) at the samples, its frames taken at ``frame_times`` (F_R,) s."""
+        """(N_s, K, 2) the robot video's keypoints (F_R, K, 2) at the samples, its frames taken at ``frame_times``
+        (F_R,) s."""
         keypoints = np.asarray(keypoints, dtype=float)
         if self.alignment == "progress":
             return keypoints[progress_indices(len(keypoints), self.n_samples)]

@@ -53,7 +53,8 @@ _HOW_TO_FETCH = (
     f"Fetch a Something-Something-V2 video classifier once, on a machine with network: "
     f"`hf download {CHECKPOINTS['videomae']} --local-dir <dir>` (VideoMAE) or "
     f"`hf download {CHECKPOINTS['timesformer']} --local-dir <dir>` (TimeSformer) "
-    f"(`huggingface-cli download ...` with an older huggingface_hub; or `<Class>.from_pretrained(name).save_pretrained(<dir>)`), "
+    f"(`huggingface-cli download ...` with an older huggingface_hub; "
+    f"or `<Class>.from_pretrained(name).save_pretrained(<dir>)`), "
     f"then set objective.model_dir=<dir>."
 )
 

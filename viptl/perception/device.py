@@ -26,7 +26,8 @@ def resolve_device(name: str) -> torch.device:
     """
     if not isinstance(name, str) or (name not in DEVICES and not _CUDA_INDEX.fullmatch(name)):
         raise ValueError(
-            f"perception.device must be 'auto' (CUDA when available, else CPU), 'cpu', 'cuda' or 'cuda:N', got {name!r}."
+            f"perception.device must be 'auto' (CUDA when available, else CPU), 'cpu', 'cuda' or 'cuda:N', "
+            f"got {name!r}."
         )
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")

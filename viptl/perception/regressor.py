@@ -42,7 +42,8 @@ class KeypointRegressor:
     ) -> None:
         if n_keypoints < 1 or hidden < 1 or layers < 1 or batch_size < 1:
             raise ValueError(
-                f"Need n_keypoints, hidden, layers and batch_size >= 1; got {n_keypoints}, {hidden}, {layers}, {batch_size}."
+                f"Need n_keypoints, hidden, layers and batch_size >= 1; "
+                f"got {n_keypoints}, {hidden}, {layers}, {batch_size}."
             )
         if not learning_rate > 0 or weight_decay < 0:
             raise ValueError(f"Need learning_rate > 0 and weight_decay >= 0; got {learning_rate}, {weight_decay}.")

@@ -40,7 +40,8 @@ class Selection:
     def __post_init__(self) -> None:
         if not self.seeds or len(self.seeds) != len(self.rmse_m):
             raise ValueError(
-                f"A selection needs one error per candidate seed, got {len(self.seeds)} seeds and {len(self.rmse_m)} errors."
+                f"A selection needs one error per candidate seed, "
+                f"got {len(self.seeds)} seeds and {len(self.rmse_m)} errors."
             )
 
     @property

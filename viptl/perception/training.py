@@ -182,7 +182,8 @@ class TransporterTraining:
         self.candidates = int(candidates)
         if threads is not None and (int(threads) != threads or threads < 1):
             raise ValueError(
-                f"perception.threads must be an integer >= 1 (torch CPU threads while training) or null, got {threads!r}."
+                f"perception.threads must be an integer >= 1 (torch CPU threads while training) or null, "
+                f"got {threads!r}."
             )
         self.threads = None if threads is None else int(threads)
         self.device = device
@@ -213,7 +214,8 @@ class TransporterTraining:
         if play.video.agent_masks is None:
             hint = " Set perception.human_masks=skin or mediapipe." if play.embodiment == "human" else ""
             raise ValueError(
-                f"The {play.embodiment} play video has no agent masks, but perception.mask_agents=true needs them.{hint}"
+                f"The {play.embodiment} play video has no agent masks, "
+                f"but perception.mask_agents=true needs them.{hint}"
             )
         return play.video.agent_masks
 

@@ -75,7 +75,8 @@ def _check_frames(frames: np.ndarray) -> np.ndarray:
 
 
 def pixel_features(frames: np.ndarray, size: int = 16, blur: float = 1.0) -> np.ndarray:
-    """(F, size*size) grey-level features in [0, 1] of (F, H, W, 3) uint8 frames, downscaled by area and blurred (px)."""
+    """(F, size*size) grey-level features in [0, 1] of (F, H, W, 3) uint8 frames, downscaled by area and blurred
+    (px)."""
     frames = _check_frames(frames)
     grey = [cv2.resize(cv2.cvtColor(f, cv2.COLOR_RGB2GRAY), (size, size), interpolation=cv2.INTER_AREA) for f in frames]
     # A blur of about a thumbnail pixel lets frames half a frame apart in phase still look alike,
@@ -148,7 +149,8 @@ def _moving_average(x: np.ndarray, window: int) -> np.ndarray:
 
 
 def _peaks(ac: np.ndarray, lo: int, hi: int, prominence: float) -> list[int]:
-    """Lags in [lo, hi] that are local maxima, positive, and at least ``prominence`` above every earlier lag's minimum."""
+    """Lags in [lo, hi] that are local maxima, positive, and at least ``prominence`` above every earlier lag's
+    minimum."""
     run_min = np.minimum.accumulate(ac)
     hi = min(hi, len(ac) - 2)
     return [
@@ -291,7 +293,8 @@ class SelfSimilarityPeriodEstimator:
             )
 
     def _prepare(self, x: np.ndarray, max_lag: int, drift_window: float | None = None) -> np.ndarray:
-        """Smoothed over 3 frames, drift removed (moving average over drift_window x max_lag frames), centred: (F, D)."""
+        """Smoothed over 3 frames, drift removed (moving average over drift_window x max_lag frames), centred:
+        (F, D)."""
         if self.min_period_frames >= 4:  # [1, 2, 1] / 4 keeps half of a 4-frame period, a quarter of a 3-frame one
             x = _smooth3(x)
         window = int(round((self.drift_window if drift_window is None else drift_window) * max_lag))
@@ -302,7 +305,8 @@ class SelfSimilarityPeriodEstimator:
         return float(np.sqrt((self._prepare(x, max_lag) ** 2).mean())) >= floor
 
     def _select(self, ac: np.ndarray, max_lag: int) -> tuple[int, float] | None:
-        """The period (lag) and its autocorrelation, harmonics checked: divisors of the best peak win if they repeat as well."""
+        """The period (lag) and its autocorrelation, harmonics checked: divisors of the best peak win if they repeat
+        as well."""
         peaks = _peaks(ac, self.min_period_frames, max_lag, prominence=0.1)
         if not peaks:
             return None
@@ -320,7 +324,8 @@ class SelfSimilarityPeriodEstimator:
     def _window_period(
         self, sources: dict, lo: int, hi: int, max_lag: int, drift_window: float | None = None
     ) -> tuple[int, float] | None:
-        """The period in frames [lo, hi), reconciled across sources: a period that another source sees 2 or 3 times in one wins.
+        """The period in frames [lo, hi), reconciled across sources: a period that another source sees 2 or 3 times
+        in one wins.
 
         With ``drift_window`` other than the configured one, a source's period counts only where its
         autocorrelation with the configured drift removal already has a local maximum.

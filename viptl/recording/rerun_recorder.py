@@ -318,7 +318,8 @@ def record_replay(
         ),
     )
     stream.send_recording_name(
-        f"replay: {settings.get('periods')} periods, amplitude {settings.get('amplitude')}, speed {settings.get('speed')}"
+        f"replay: {settings.get('periods')} periods, amplitude {settings.get('amplitude')}, "
+        f"speed {settings.get('speed')}"
     )
     stream.log("replay", rr.TextDocument(markdown_table(settings), media_type="text/markdown"), static=True)
     stream.log(
@@ -355,7 +356,10 @@ def _trial_line(record: TrialRecord, rollout: Rollout | None) -> str:
     k = record.trial
     if not record.ok:
         told = "not told to the optimizer" if record.told is None else f"told {record.told:.4f}"
-        return f"trial {k} FAILED ({record.status}): {record.error}; {told}; best score {_fmt(record.best_score)} (trial {record.best_trial})"
+        return (
+            f"trial {k} FAILED ({record.status}): {record.error}; {told}; "
+            f"best score {_fmt(record.best_score)} (trial {record.best_trial})"
+        )
     line = (
         f"trial {k}: objective {record.objective:.4f}, score {_fmt(record.score)}, effect {_fmt(record.effect)}"
         f"{'' if record.success is None else (' (success)' if record.success else ' (no success)')}; "

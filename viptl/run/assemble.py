@@ -99,7 +99,8 @@ def assemble(cfg: DictConfig, task: Task, folder: RunFolder, play_workers: int |
     clip = single_period_clip(len(demo.video), periods)
     write_video(folder.root / "demo_period.mp4", Video(frames=demo.video.frames[clip], fps=demo.video.fps))
     log.info(
-        "periodicity (%s): n_rep=%d periods of %.2f frames (%.2f s), confidence %.2f; single-period clip = frames %d-%d",
+        "periodicity (%s): n_rep=%d periods of %.2f frames (%.2f s), confidence %.2f; "
+        "single-period clip = frames %d-%d",
         periodicity["estimator"],
         periods.n_periods,
         periods.period_frames,

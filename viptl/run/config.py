@@ -187,7 +187,8 @@ SCHEMAS: dict[str, dict[str, type]] = {
 
 @dataclass
 class PathsConfig:
-    cache_dir: str = "outputs/cache"  # shared artefacts (demos, play data, keypoint models), keyed by their inputs (viptl/artifacts/keys.py)
+    # shared artefacts (demos, play data, keypoint models), keyed by their inputs (viptl/artifacts/keys.py)
+    cache_dir: str = "outputs/cache"
 
 
 @dataclass

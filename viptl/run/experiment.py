@@ -176,7 +176,8 @@ def _previous_run(cfg: DictConfig, folder: Path, request) -> PreviousRun | None:
         return None
     if request is None:
         raise FileExistsError(
-            f"{folder} already holds a run ({record.get('status', 'unknown status')}, {len(rows)} trial(s) in trials.csv). "
+            f"{folder} already holds a run ({record.get('status', 'unknown status')}, "
+            f"{len(rows)} trial(s) in trials.csv). "
             f"Continue it with resume={folder} (or resume=true), or give this run another folder (hydra.run.dir=...)."
         )
     if not (folder / "config.yaml").is_file():
@@ -187,13 +188,16 @@ def _previous_run(cfg: DictConfig, folder: Path, request) -> PreviousRun | None:
     differences = config_differences(saved, OmegaConf.to_container(cfg, resolve=True))
     if differences:
         raise ValueError(
-            f"resume: the config differs from the run's in {folder / 'config.yaml'} in {len(differences)} key(s):\n  "
+            f"resume: the config differs from the run's in {folder / 'config.yaml'} "
+            f"in {len(differences)} key(s):\n  "
             + "\n  ".join(differences)
-            + "\nA run is continued only with its own config (trials may change). Drop those overrides, or start a new run."
+            + "\nA run is continued only with its own config (trials may change). "
+            "Drop those overrides, or start a new run."
         )
     if len(rows) > cfg.trials:
         raise ValueError(
-            f"resume: {folder} already has {len(rows)} trials, more than trials={cfg.trials}; ask for at least {len(rows)}."
+            f"resume: {folder} already has {len(rows)} trials, more than trials={cfg.trials}; "
+            f"ask for at least {len(rows)}."
         )
     best = Best.of_rows(rows)
     return PreviousRun(

@@ -163,7 +163,8 @@ class ClosedLoop:
         return Attempt(trial, np.zeros(0), 0.0, None, outcome, episode)
 
     def learn(self, attempt: Attempt) -> tuple[float | None, np.ndarray | None]:
-        """Save the episode's data, then update the controller from it (a diverged or failed episode teaches nothing)."""
+        """Save the episode's data, then update the controller from it (a diverged or failed episode teaches
+        nothing)."""
         if attempt.episode is not None:
             save_episode_data(self.folder.root, attempt.trial, attempt.episode)
             self.controller.update(attempt.episode, attempt.trial)

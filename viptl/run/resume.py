@@ -45,7 +45,8 @@ _NEEDED = ("config.yaml", "trials.csv")
 
 
 def resume_request(value: Any) -> None | str | Path:
-    """``cfg.resume`` as None (a new run), ``"auto"`` (``true``: resume this job's folder if it holds a run) or a folder.
+    """``cfg.resume`` as None (a new run), ``"auto"`` (``true``: resume this job's folder if it holds a run) or a
+    folder.
 
     Raises:
         ValueError: for a value that is neither a boolean nor a folder path.
@@ -97,7 +98,8 @@ def hydra_run_dir(resume: Any, default: str) -> str:
 
 
 def hydra_output_subdir(resume: Any) -> str:
-    """Hydra's ``hydra.output_subdir`` (resolver ``viptl_hydra_subdir``): ``.hydra``, or a new folder in it for a resume.
+    """Hydra's ``hydra.output_subdir`` (resolver ``viptl_hydra_subdir``): ``.hydra``, or a new folder in it for a
+    resume.
 
     A resume writes Hydra's record of its own command beside the original one instead of over it.
     """
@@ -107,7 +109,8 @@ def hydra_output_subdir(resume: Any) -> str:
 
 
 def check_command_line(argv: list[str]) -> str | None:
-    """What is wrong with the run folders a ``run.py`` command line names, before Hydra touches the disk; None if nothing.
+    """What is wrong with the run folders a ``run.py`` command line names, before Hydra touches the disk; None if
+    nothing.
 
     ``resume=<folder>`` must be a run folder; ``hydra.run.dir`` / ``hydra.sweep.dir`` must be
     folders that can be created and written, and ``hydra.run.dir`` may name a folder holding a
@@ -146,7 +149,10 @@ def check_command_line(argv: list[str]) -> str | None:
                 if not os.access(Path(value).expanduser(), os.W_OK | os.X_OK):
                     raise PermissionError(f"no permission to write in {value}")
             except OSError as err:
-                return f"{key}={value}: the run folder cannot be created or written ({err}). Choose a folder you can write."
+                return (
+                    f"{key}={value}: the run folder cannot be created or written ({err}). "
+                    "Choose a folder you can write."
+                )
     return None
 
 
@@ -207,7 +213,8 @@ def replay(optimizer: Optimizer, rows: list[dict], param_columns: list[str], fea
         f = features.get(row["trial"])
         if f is None and features:
             raise ValueError(
-                f"{features_path} has no features of trial {row['trial']}, which trials.csv says was told to the optimizer; "
+                f"{features_path} has no features of trial {row['trial']}, "
+                "which trials.csv says was told to the optimizer; "
                 "the folder was changed by hand or damaged, and the run cannot be continued exactly. Start a new run."
             )
         optimizer.tell(x, float(value), features=f)

@@ -108,7 +108,8 @@ class CompositeGP:
         z = torch.as_tensor(np.asarray(train_z, dtype=float), dtype=DTYPE)
         if self.x.ndim != 2 or z.ndim != 2 or len(self.x) != len(z) or len(z) < 1:
             raise ValueError(
-                f"CompositeGP needs inputs (n, d) and features (n, m) with n >= 1, got {tuple(self.x.shape)} and {tuple(z.shape)}."
+                f"CompositeGP needs inputs (n, d) and features (n, m) with n >= 1, "
+                f"got {tuple(self.x.shape)} and {tuple(z.shape)}."
             )
         if not (torch.isfinite(self.x).all() and torch.isfinite(z).all()):
             raise ValueError("CompositeGP: inputs and features must be finite.")
@@ -141,7 +142,8 @@ class CompositeGP:
         return log_ls, log_eta, log_lin
 
     def negative_log_likelihood(self, theta: torch.Tensor) -> torch.Tensor:
-        """The loss of the fit (module doc), for ``theta = [log lengthscales (d), log eta, log linear]``, per feature."""
+        """The loss of the fit (module doc), for ``theta = [log lengthscales (d), log eta, log linear]``, per
+        feature."""
         log_ls, log_eta, log_lin = self._unpack(theta)
         n, m = self.z.shape
         linear = log_lin.exp() if self.linear_part else 0.0

@@ -188,7 +188,8 @@ class RopeTask(Task):
                 raise ValueError(f"{key} must be positive (metres), got {value}.")
         if radius_shrink < 0 or rise < 0 or hold_height < 0:
             raise ValueError(
-                f"radius_shrink, rise and hold_height must be >= 0 (metres), got {radius_shrink}, {rise}, {hold_height}."
+                f"radius_shrink, rise and hold_height must be >= 0 (metres), "
+                f"got {radius_shrink}, {rise}, {hold_height}."
             )
         if rope_count < 3:
             raise ValueError(f"rope_count must be >= 3, got {rope_count}.")
@@ -209,7 +210,8 @@ class RopeTask(Task):
             raise ValueError(f"camera_fovy must lie in (0, 180) degrees, got {camera_fovy}.")
         if not 0 < camera_elevation <= 90 or not camera_distance > 0:
             raise ValueError(
-                f"Need camera_elevation in (0, 90] degrees and camera_distance > 0 (metres), got {camera_elevation}, {camera_distance}."
+                f"Need camera_elevation in (0, 90] degrees and camera_distance > 0 (metres), "
+                f"got {camera_elevation}, {camera_distance}."
             )
         self.camera_elevation = float(camera_elevation)
         self.camera_distance = float(camera_distance)
@@ -304,10 +306,12 @@ class RopeTask(Task):
         # The camera looks at the spool and the area the rope sweeps (its U-turn reaches ~0.35 m
         # in +x, its loops ~0.25 m around the spool while it is wound).
         cam_x, cam_y = self.camera_xy
-        world = f"""
+        world = (
+            f"""
     <geom name="table" type="box" size="0.45 0.42 0.02" pos="0 0 {TABLE_TOP_Z - 0.02}" material="table"/>
     {self._camera_xml()}
-    <light name="top_light" pos="{cam_x} {cam_y} {TABLE_TOP_Z + 1.5}" dir="0 0 -1" diffuse="0.8 0.8 0.8" castshadow="false"/>
+    <light name="top_light" pos="{cam_x} {cam_y} {TABLE_TOP_Z + 1.5}" dir="0 0 -1" diffuse="0.8 0.8 0.8" """
+            f"""castshadow="false"/>
     <body name="spool" pos="{sx} {sy} {TABLE_TOP_Z}">
       <geom name="spool" type="cylinder" size="{self.spool_radius} {h / 2}" pos="0 0 {h / 2}" material="spool"
             friction="{SPOOL_FRICTION} 0.01 0.001" solref="0.004 1" priority="1"/>
@@ -320,6 +324,7 @@ class RopeTask(Task):
       <elasticity young="{ROPE_YOUNG}" poisson="0.3" damping="0.002"/>
       <contact condim="3" friction="{ROPE_FRICTION}" solref="0.005 1" selfcollide="auto"/>
     </flexcomp>"""
+        )
         held = self.rope_count - 1
         # Both ends by connect equalities at their initial positions (see the module docstring);
         # solref 0.004 s keeps the held end within ~5 mm of the hand (0.02 s lags by centimetres).
@@ -327,11 +332,14 @@ class RopeTask(Task):
             '<connect name="rope_anchor" body1="rope_0" body2="spool" anchor="0 0 0" solref="0.004 1"/>'
             f'<connect name="rope_hold" body1="rope_{held}" body2="{{ee}}" anchor="0 0 0" solref="0.004 1"/>'
         )
-        assets = """
-    <texture name="wood" type="2d" builtin="checker" rgb1="0.62 0.48 0.33" rgb2="0.55 0.42 0.28" width="64" height="64"/>
+        assets = (
+            """
+    <texture name="wood" type="2d" builtin="checker" rgb1="0.62 0.48 0.33" rgb2="0.55 0.42 0.28" width="64" """
+            """height="64"/>
     <material name="table" texture="wood" texrepeat="6 6"/>
     <material name="spool" rgba="0.12 0.22 0.72 1" specular="0.3"/>
     <material name="spool_cap" rgba="0.9 0.9 0.92 1"/>"""
+        )
         render_radius = {} if self.rope_render_radius is None else {"rope": self.rope_render_radius}
         bands = ()
         if self.rope_tip_length is not None:
@@ -358,7 +366,10 @@ class RopeTask(Task):
             # Straight down, as pos + xyaxes: the scene's XML is hashed into the keys of the cached
             # play data and keypoint models, so this text must stay as it is for the default view.
             cam_x, cam_y = self.camera_xy
-            return f'<camera name="top" pos="{cam_x} {cam_y} {TABLE_TOP_Z + self.camera_distance}" xyaxes="1 0 0 0 1 0" fovy="{self.camera_fovy:g}"/>'
+            return (
+                f'<camera name="top" pos="{cam_x} {cam_y} {TABLE_TOP_Z + self.camera_distance}" xyaxes="1 0 0 0 1 0" '
+                f'fovy="{self.camera_fovy:g}"/>'
+            )
         return far_side_camera_xml(target, self.camera_elevation, self.camera_distance, self.camera_fovy)
 
     # ------------------------------------------------------------------------------ accessors

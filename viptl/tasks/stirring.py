@@ -291,7 +291,8 @@ class StirringTask(Task):
             raise ValueError(f"camera_elevation must lie in (0, 90] degrees, got {camera_elevation}.")
         if not camera_distance > 0 or not 0 < camera_fovy < 180:
             raise ValueError(
-                f"Need camera_distance > 0 (metres) and camera_fovy in (0, 180) degrees, got {camera_distance}, {camera_fovy}."
+                f"Need camera_distance > 0 (metres) and camera_fovy in (0, 180) degrees, "
+                f"got {camera_distance}, {camera_fovy}."
             )
         self.camera_target_xy = np.asarray(camera_target_xy, dtype=float)
         if self.camera_target_xy.shape != (2,):
@@ -301,7 +302,8 @@ class StirringTask(Task):
         self.camera_fovy = float(camera_fovy)
         if grain_radius <= 0 or tray_size <= 0 or wall_height <= 0:
             raise ValueError(
-                f"grain_radius, tray_size and wall_height must be positive, got {grain_radius}, {tray_size}, {wall_height}."
+                f"grain_radius, tray_size and wall_height must be positive, "
+                f"got {grain_radius}, {tray_size}, {wall_height}."
             )
         if n_grains < 2:
             raise ValueError(f"Need at least 2 grains (two colours), got n_grains={n_grains}.")
@@ -426,7 +428,8 @@ class StirringTask(Task):
         h = self.wall_height / 2
         span = a + WALL_THICKNESS
         walls = "".join(
-            f'\n    <geom name="tray_wall_{i}" type="box" size="{sx} {sy} {h}" pos="{px} {py} {FLOOR_Z + h}" material="tray_wall"'
+            f'\n    <geom name="tray_wall_{i}" type="box" size="{sx} {sy} {h}" pos="{px} {py} {FLOOR_Z + h}"'
+            ' material="tray_wall"'
             f' condim="1" priority="1" solref="0.005 1"/>'
             for i, (sx, sy, px, py) in enumerate(
                 [(span, w, 0, a + w), (span, w, 0, -a - w), (w, span, a + w, 0), (w, span, -a - w, 0)]
@@ -444,27 +447,37 @@ class StirringTask(Task):
             )
             grains.append(
                 f'\n    <body name="grain_{i}" pos="{x:.6f} {y:.6f} {FLOOR_Z + r}">{joints}'
-                f'<geom name="grain_{i}" type="sphere" size="{r}" mass="{mass:.6g}" condim="1" group="3" material="grain_{label}"/>'
-                f'<geom name="grain_{i}_visual" type="mesh" mesh="grain" mass="0" contype="0" conaffinity="0" material="grain_{label}"/></body>'
+                f'<geom name="grain_{i}" type="sphere" size="{r}" mass="{mass:.6g}" condim="1" group="3" '
+                f'material="grain_{label}"/>'
+                f'<geom name="grain_{i}_visual" type="mesh" mesh="grain" mass="0" contype="0" conaffinity="0" '
+                f'material="grain_{label}"/></body>'
             )
-        return f"""
-    <geom name="table" type="box" size="0.45 0.42 0.02" pos="0 0 {TABLE_TOP_Z - 0.02}" material="table" contype="0" conaffinity="0"/>
-    <geom name="tray_floor" type="box" size="{span} {span} {TRAY_FLOOR_THICKNESS / 2}" pos="0 0 {TABLE_TOP_Z + TRAY_FLOOR_THICKNESS / 2}"
+        return (
+            f"""
+    <geom name="table" type="box" size="0.45 0.42 0.02" pos="0 0 {TABLE_TOP_Z - 0.02}" material="table" """
+            f"""contype="0" conaffinity="0"/>
+    <geom name="tray_floor" type="box" size="{span} {span} {TRAY_FLOOR_THICKNESS / 2}" """
+            f"""pos="0 0 {TABLE_TOP_Z + TRAY_FLOOR_THICKNESS / 2}"
           material="tray_floor" contype="0" conaffinity="0"/>{walls}
     {self._camera_xml()}
-    <light name="top_light" pos="0 0 {TABLE_TOP_Z + 1.5}" dir="0 0 -1" diffuse="0.8 0.8 0.8" castshadow="false"/>{"".join(grains)}"""
+    <light name="top_light" pos="0 0 {TABLE_TOP_Z + 1.5}" dir="0 0 -1" """
+            f"""diffuse="0.8 0.8 0.8" castshadow="false"/>{"".join(grains)}"""
+        )
 
     def _assets_xml(self) -> str:
         vertex, face = _icosphere()
         r = self.grain_radius
-        return f"""
+        return (
+            f"""
     <mesh name="grain" vertex="{vertex}" face="{face}" scale="{r} {r} {r}"/>
-    <texture name="wood" type="2d" builtin="checker" rgb1="0.62 0.48 0.33" rgb2="0.55 0.42 0.28" width="64" height="64"/>
+    <texture name="wood" type="2d" builtin="checker" rgb1="0.62 0.48 0.33" rgb2="0.55 0.42 0.28" width="64" """
+            f"""height="64"/>
     <material name="table" texture="wood" texrepeat="6 6"/>
     <material name="tray_floor" rgba="0.93 0.93 0.9 1"/>
     <material name="tray_wall" rgba="0.2 0.26 0.38 1"/>
     <material name="grain_0" rgba="{GRAIN_COLOURS[0]}"/>
     <material name="grain_1" rgba="{GRAIN_COLOURS[1]}"/>"""
+        )
 
     def scene(self) -> SceneSpec:
         return SceneSpec(

@@ -102,9 +102,12 @@ class WipingTask(Task):
         equality = "".join(
             f'<connect name="hold_{i}" body1="cloth_{i}" body2="{{ee}}" anchor="0 0 0" solref="0.01 1"/>' for i in held
         )
-        assets = """
-    <texture name="wood" type="2d" builtin="checker" rgb1="0.62 0.48 0.33" rgb2="0.55 0.42 0.28" width="64" height="64"/>
+        assets = (
+            """
+    <texture name="wood" type="2d" builtin="checker" rgb1="0.62 0.48 0.33" rgb2="0.55 0.42 0.28" width="64" """
+            """height="64"/>
     <material name="table" texture="wood" texrepeat="6 6"/>"""
+        )
         return SceneSpec(
             assets=assets,
             world=world,

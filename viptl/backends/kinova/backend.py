@@ -187,8 +187,9 @@ class KinovaBackend(Backend):
             )
         if embodiment != "robot" and arm != "sim":
             raise ValueError(
-                f"backend=kinova drives the robot; embodiment={embodiment!r} exists only in the dry run (backend.arm=sim). "
-                "Human play and demos on the real setup are recorded: python -m viptl.cli.record play --agent human / demo."
+                f"backend=kinova drives the robot; embodiment={embodiment!r} exists only in the dry run "
+                "(backend.arm=sim). Human play and demos on the real setup are recorded: "
+                "python -m viptl.cli.record play --agent human / demo."
             )
         self.task = task
         self.arm_kind = arm
@@ -259,12 +260,14 @@ class KinovaBackend(Backend):
             return
         if not str(cfg.play.get("_target_", "")).endswith("RecordedPlay"):
             raise ValueError(
-                "backend=kinova with the real arm learns from recorded play: record it with `python -m viptl.cli.record play "
-                "--agent robot|human ...` and set play=recorded play.robot=<file> play.human=<file> (README: Real robot)."
+                "backend=kinova with the real arm learns from recorded play: record it with "
+                "`python -m viptl.cli.record play --agent robot|human ...` and set play=recorded play.robot=<file> "
+                "play.human=<file> (README: Real robot)."
             )
         if not cfg.demo.get("path"):
             raise ValueError(
-                "backend=kinova with the real arm needs a recorded demo: `python -m viptl.cli.record demo --out demo.mp4 "
+                "backend=kinova with the real arm needs a recorded demo: "
+                "`python -m viptl.cli.record demo --out demo.mp4 "
                 "backend=kinova`, then demo.path=demo.mp4."
             )
 

@@ -218,8 +218,8 @@ class RealSenseCamera:
             of several; None takes the first camera found.
         bag_path: replay this recording (``.bag``, or ``.db3`` written by pyrealsense2 >= 2.57's
             ``rs.recorder``) instead of streaming a live camera. It replays once, in real time (at the
-            pace it was recorded), as the live camera would stream: :meth:`read` gets the latest frameset (frames are skipped
-            when reads are slower than the recording's frame rate), and reading past the end
+            pace it was recorded), as the live camera would stream: :meth:`read` gets the latest frameset
+            (frames are skipped when reads are slower than the recording's frame rate), and reading past the end
             raises RuntimeError.
         timeout_s: how long :meth:`read` waits for a frameset.
         _pipeline_factory: returns the ``rs.pipeline`` to use (default ``rs.pipeline``); e.g.

@@ -83,8 +83,9 @@ class SafetyLimits:
             over = np.maximum(self.low - positions[k], positions[k] - self.high).max()
             raise UnsafeTrajectory(
                 f"The trajectory leaves the workspace box at t = {k * dt:.2f} s (sample {k} of {len(positions)}, "
-                f"{1000 * over:.0f} mm outside, at {np.round(positions[k], 3).tolist()} m); box low={self.low.tolist()} "
-                f"high={self.high.tolist()} (backend.workspace). Nothing was sent to the arm: keep the trajectory inside "
+                f"{1000 * over:.0f} mm outside, at {np.round(positions[k], 3).tolist()} m); "
+                f"box low={self.low.tolist()} high={self.high.tolist()} (backend.workspace). "
+                "Nothing was sent to the arm: keep the trajectory inside "
                 "the box, or recalibrate the box if the table allows it."
             )
 

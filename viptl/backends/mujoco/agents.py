@@ -26,26 +26,35 @@ AGENT_ASSETS = """
 
 def _robot_geoms() -> str:
     """A parallel-jaw gripper on a wrist, and the last arm link rising toward +x."""
-    return f"""
+    return (
+        f"""
       <geom name="ee_link" type="capsule" size="0.032" fromto="0 0 0.17 0.1 0.02 0.3" material="metal" {_VISUAL}/>
       <geom name="ee_wrist" type="cylinder" size="0.03 0.045" pos="0 0 0.125" material="dark_metal" {_VISUAL}/>
       <geom name="ee_palm" type="box" size="0.05 0.022 0.014" pos="0 0 0.07" material="metal" {_VISUAL}/>
       <geom name="ee_finger_l" type="box" size="0.008 0.014 0.03" pos="-0.032 0 0.03" material="dark_metal" {_VISUAL}/>
-      <geom name="ee_finger_r" type="box" size="0.008 0.014 0.03" pos="0.032 0 0.03" material="dark_metal" {_VISUAL}/>"""
+      <geom name="ee_finger_r" type="box" size="0.008 0.014 0.03" pos="0.032 0 0.03" material="dark_metal" """
+        f"""{_VISUAL}/>"""
+    )
 
 
 def _human_geoms() -> str:
     """A skin-coloured hand pinching at the origin, with the forearm reaching in from -y."""
     fingers = "".join(
-        f'\n      <geom name="ee_finger_{i}" type="capsule" size="0.009" fromto="{x} 0.035 0.03 {x * 1.1} 0.075 0.012" material="skin" {_VISUAL}/>'
+        f'\n      <geom name="ee_finger_{i}" type="capsule" size="0.009" fromto="{x} 0.035 0.03 {x * 1.1} 0.075 0.012" '
+        f'material="skin" {_VISUAL}/>'
         for i, x in enumerate((-0.027, -0.009, 0.009, 0.027))
     )
-    return f"""
+    return (
+        f"""
       <geom name="ee_palm" type="ellipsoid" size="0.045 0.05 0.02" pos="0 0 0.04" material="skin" {_VISUAL}/>{fingers}
-      <geom name="ee_thumb" type="capsule" size="0.011" fromto="-0.04 -0.01 0.035 -0.012 0.01 0.008" material="skin" {_VISUAL}/>
-      <geom name="ee_index_tip" type="capsule" size="0.009" fromto="0.0 0.03 0.03 0.005 0.008 0.008" material="skin" {_VISUAL}/>
+      <geom name="ee_thumb" type="capsule" size="0.011" fromto="-0.04 -0.01 0.035 -0.012 0.01 0.008" material="skin" """
+        f"""{_VISUAL}/>
+      <geom name="ee_index_tip" type="capsule" size="0.009" fromto="0.0 0.03 0.03 0.005 0.008 0.008" material="skin" """
+        f"""{_VISUAL}/>
       <geom name="ee_wrist" type="capsule" size="0.03" fromto="0 -0.04 0.05 0 -0.09 0.08" material="skin" {_VISUAL}/>
-      <geom name="ee_forearm" type="capsule" size="0.038" fromto="0 -0.09 0.08 0 -0.36 0.26" material="sleeve" {_VISUAL}/>"""
+      <geom name="ee_forearm" type="capsule" size="0.038" fromto="0 -0.09 0.08 0 -0.36 0.26" material="sleeve" """
+        f"""{_VISUAL}/>"""
+    )
 
 
 def agent_body(embodiment: str, pos: np.ndarray, tool: str = "") -> str:

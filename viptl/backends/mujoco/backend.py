@@ -62,7 +62,8 @@ class MujocoBackend(Backend):
             raise ValueError(f"control_dt ({control_dt} s) must be a positive multiple of timestep ({timestep} s).")
         if max_speed <= 0 or fps <= 0 or image_size < 16 or settle_s < 0:
             raise ValueError(
-                f"Need max_speed > 0, fps > 0, image_size >= 16 and settle_s >= 0; got {max_speed}, {fps}, {image_size}, {settle_s}."
+                f"Need max_speed > 0, fps > 0, image_size >= 16 and settle_s >= 0; "
+                f"got {max_speed}, {fps}, {image_size}, {settle_s}."
             )
         self.task = task
         self.timestep = float(timestep)
