@@ -13,11 +13,15 @@ record the software device with ``rs.recorder`` and replay the file through
 differs. (The recording is made at 30 fps of wall-clock time: a replay plays at the pace frames
 reached the recorder.) The syncer test feeds the software sensors straight into ``rs.syncer`` and
 the conversion function (another resolution and rgb8).
+
+The reader thread (``LatestFrames``) is tested with a fake camera whose ``read()`` sleeps, fails or
+hangs, so those tests need no pyrealsense2.
 """
 
 from __future__ import annotations
 
 import sys
+import threading
 import time
 
 import numpy as np
@@ -129,7 +133,7 @@ class SyntheticD435:
             s.stop()
             s.close()
 
-    def push(self, n: int, timestamp_ms: float) -> None:
+    def push(self, n: int, timestamp_ms: float, domain: str = "hardware_clock") -> None:
         rs = self.rs
         for sensor, profile, pixels, bpp in (
             (self.depth_sensor, self.depth_profile, self.depth_raw, 2),
@@ -137,7 +141,7 @@ class SyntheticD435:
         ):
             f = rs.software_video_frame()
             f.pixels, f.bpp, f.stride = pixels, bpp, pixels.shape[1] * bpp
-            f.timestamp, f.domain, f.frame_number = timestamp_ms, rs.timestamp_domain.hardware_clock, n
+            f.timestamp, f.domain, f.frame_number = timestamp_ms, getattr(rs.timestamp_domain, domain), n
             f.profile = profile
             if sensor is self.depth_sensor:
                 f.depth_units = self.depth_units
@@ -232,6 +236,7 @@ def test_read_replays_aligned_rgb_and_metric_depth(rs, recording):
     recorded = 1.0 + np.arange(N_RECORDED) / 30
     assert np.abs(stamps[:, None] - recorded[None, :]).min(axis=1).max() < 1e-6
     assert np.all(np.diff(stamps) > 0.03)
+    assert {fr.stamp_domain for fr in frames} == {"hardware_clock"}  # as recorded
 
     # Depth in metres, aligned to colour: the box sits where the colour camera sees it.
     rect = expected_box_rect(S)
@@ -319,7 +324,7 @@ def test_syncer_frames_through_align_and_conversion(rs):
         align = rs.align(rs.stream.color)
         frame = None
         for n in range(10):
-            dev.push(n, 5000.0 + n * 33.3)
+            dev.push(n, 5000.0 + n * 33.3, domain="global_time")
             frames = sync.wait_for_frames(2000)
             # the aligned depth has the colour stream's resolution, before crop and resize
             aligned = align.process(frames)
@@ -338,6 +343,7 @@ def test_syncer_frames_through_align_and_conversion(rs):
     assert frame.depth[round(v), round(u)] == pytest.approx(BOX_TOP_Z, abs=1e-4)
     assert frame.depth[5, 5] == pytest.approx(TABLE_Z, abs=1e-4)
     assert frame.stamp == pytest.approx(frames.get_color_frame().get_timestamp() / 1000.0)
+    assert frame.stamp_domain == "global_time"  # the device timestamp's clock, as the frame says
 
 
 # --------------------------------------------------------------------------- projection, crop, resize
@@ -451,3 +457,224 @@ def test_module_imports_without_pyrealsense2(monkeypatch):
     module = importlib.util.module_from_spec(spec)  # a fresh copy of the module, imported now
     spec.loader.exec_module(module)  # type: ignore[union-attr]
     assert callable(module.robot_mask)
+
+
+# --------------------------------------------------------------------------- the reader thread (no pyrealsense2)
+
+
+class SlowCamera:
+    """A fake camera: read() waits ``read_s`` (like waiting for the next frameset) and returns frame n.
+
+    Frame n has device stamp ``100 + n / 30`` s, rgb filled with ``n % 256`` and depth 0.5 m
+    (above a 0.8 m table). ``fail_at``: read n raises ``error``. ``hang_at``: read n blocks until
+    ``release`` is set (a hung camera).
+    """
+
+    def __init__(self, read_s=0.0, fail_at=None, error=None, hang_at=None, size=8):
+        self.read_s, self.fail_at, self.error, self.hang_at, self.size = read_s, fail_at, error, hang_at, size
+        self.release = threading.Event()
+        self.reads = 0
+        self.timeout_s = 0.5  # how long a read may block: LatestFrames.stop's default join is this + 1 s
+        self.threads = set()
+
+    def read(self) -> CameraFrame:
+        n = self.reads
+        self.reads += 1
+        self.threads.add(threading.current_thread().name)
+        if n == self.hang_at:
+            self.release.wait()
+        if n == self.fail_at:
+            raise self.error
+        time.sleep(self.read_s)
+        s = self.size
+        return CameraFrame(
+            rgb=np.full((s, s, 3), n % 256, np.uint8),
+            depth=np.full((s, s), 0.5, np.float32),
+            stamp=100.0 + n / 30.0,
+            stamp_domain="hardware_clock",
+        )
+
+
+def poll(reader, duration_s: float, period_s: float = 0.002):
+    """Call latest() every ``period_s`` for ``duration_s`` on this thread: (items, call durations in s)."""
+    items, durations = [], []
+    end = time.monotonic() + duration_s
+    while time.monotonic() < end:
+        t0 = time.perf_counter()
+        items.append(reader.latest())
+        durations.append(time.perf_counter() - t0)
+        time.sleep(period_s)
+    return items, np.array(durations)
+
+
+def test_latest_does_not_wait_while_a_read_takes_50_ms():
+    camera = SlowCamera(read_s=0.05)
+    with cam.LatestFrames(camera, max_age_s=1.0) as reader:
+        items, durations = poll(reader, 0.4)
+    # a call that waited for a read would take up to 50 ms; these take microseconds
+    assert durations.max() < 0.01, f"latest() took {1000 * durations.max():.1f} ms"
+    assert len(items) > 60  # ~ one call per 2-3 ms, while only ~ 8 frames were read
+    indices = [it.index for it in items]
+    assert 4 <= indices[-1] - indices[0] <= 10  # the reader kept reading at ~ 20 frames/s meanwhile
+    assert len(set(indices)) < len(items) / 4  # so most calls returned the same newest frame again
+    # stopped after the read in flight (one more frame may have come after the last call)
+    assert not reader.running and indices[-1] + 2 <= camera.reads <= indices[-1] + 3
+
+
+def test_latest_returns_frames_in_order_with_their_device_stamps():
+    camera = SlowCamera(read_s=0.005)
+    pose = {"u": 2.0}  # rebound by "the control loop" below, read by process on the reader's thread
+    seen_threads = set()
+
+    def process(frame):
+        seen_threads.add(threading.current_thread().name)
+        return frame.rgb[::-1].copy(), np.full(frame.depth.shape, pose["u"] > 3.0)
+
+    with cam.LatestFrames(camera, process, max_age_s=1.0, name="test-reader") as reader:
+        first, _ = poll(reader, 0.1)
+        pose["u"] = 5.0
+        time.sleep(0.05)  # a couple of frames
+        second, _ = poll(reader, 0.1)
+    items = first + second
+    indices = np.array([it.index for it in items])
+    assert np.all(np.diff(indices) >= 0) and indices[-1] - indices[0] >= 10
+    for it in items:
+        assert it.stamp == pytest.approx(100.0 + it.index / 30.0)  # the camera's own stamp, untouched
+        assert it.frame.stamp_domain == "hardware_clock"
+        assert it.rgb[0, 0, 0] == it.index % 256  # the frame of that index, processed
+        assert it.processed >= it.received
+    # one object per index: host receipt times increase with the index
+    by_index = {it.index: it.received for it in items}
+    assert np.all(np.diff([by_index[i] for i in sorted(by_index)]) > 0)
+    assert not first[0].mask.any() and second[-1].mask.all()  # the mask followed the newest "pose"
+    assert seen_threads == {"test-reader"} and camera.threads == {"test-reader"}
+
+
+@pytest.mark.parametrize("where", ["read", "process"])
+def test_a_failure_on_the_reader_is_raised_on_the_callers_thread(where):
+    boom = OSError("USB device disconnected")
+    if where == "read":
+        camera, process = SlowCamera(read_s=0.005, fail_at=3, error=boom), None
+    else:
+        camera = SlowCamera(read_s=0.005)
+
+        def process(frame):
+            if frame.stamp > 100.0 + 2.5 / 30.0:
+                raise boom
+            return frame.rgb, np.zeros(frame.depth.shape, bool)
+
+    reader = cam.LatestFrames(camera, process, max_age_s=5.0).start()
+    try:
+        assert reader.latest().index <= 2
+        deadline = time.monotonic() + 2.0
+        while reader.running and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert not reader.running  # the first exception ended the thread
+        for _ in range(2):  # and every later call raises it
+            with pytest.raises(cam.CameraReaderError, match="OSError: USB device disconnected") as err:
+                reader.latest()
+            assert err.value.__cause__ is boom
+        with pytest.raises(cam.CameraReaderError):
+            reader.wait_newer(100, 1.0)
+        assert reader.error is boom
+    finally:
+        reader.stop()
+    assert camera.reads == 4 if where == "read" else camera.reads >= 3
+
+
+def test_a_first_read_that_fails_fails_start():
+    camera = SlowCamera(fail_at=0, error=RuntimeError("no colour + depth frames within 5 s"))
+    reader = cam.LatestFrames(camera)
+    with pytest.raises(cam.CameraReaderError, match="RuntimeError: no colour"):
+        reader.start()
+    assert not reader.running
+    with pytest.raises(RuntimeError, match="runs once"):
+        reader.start()
+
+
+def test_a_stale_frame_raises():
+    # a hand-set clock: frame 0 received at t = 10 s, then the camera hangs
+    now = [10.0]
+    camera = SlowCamera(hang_at=1)
+    reader = cam.LatestFrames(camera, max_age_s=0.2, clock=lambda: now[0]).start()
+    try:
+        deadline = time.monotonic() + 2.0
+        while camera.reads < 2 and time.monotonic() < deadline:
+            time.sleep(0.001)  # the reader is now blocked in read 1
+        assert reader.latest().received == 10.0
+        now[0] = 10.19
+        assert reader.latest().index == 0  # 190 ms old: still fresh
+        now[0] = 10.21
+        with pytest.raises(cam.StaleFrameError, match="210 ms ago.*max_age_s = 200 ms"):
+            reader.latest()
+        assert reader.running  # stale is not failed: a new frame makes it fresh again
+        camera.hang_at, now[0] = None, 10.3
+        camera.release.set()
+        item = reader.wait_newer(0, 1.0)
+        assert item.index >= 1 and item.received == 10.3 and reader.latest() is not None
+    finally:
+        reader.stop()
+
+
+def test_stop_joins_the_thread_and_reads_no_more():
+    camera = SlowCamera(read_s=0.02)
+    reader = cam.LatestFrames(camera).start()
+    thread = reader._thread
+    t0 = time.monotonic()
+    reader.stop()
+    assert time.monotonic() - t0 < 0.2  # the read in flight (20 ms) returned, then the thread ended
+    assert not thread.is_alive() and not reader.running
+    reads = camera.reads
+    time.sleep(0.06)
+    assert camera.reads == reads  # no read after stop
+    reader.stop()  # twice is fine
+    with pytest.raises(RuntimeError, match="stopped"):
+        reader.latest()
+    with pytest.raises(RuntimeError, match="not running"):
+        reader.wait_newer(-1, 0.1)
+    with pytest.raises(RuntimeError, match="not running"):
+        cam.LatestFrames(camera).latest()
+
+
+def test_stop_says_when_a_read_stays_blocked():
+    camera = SlowCamera(hang_at=0)
+    reader = cam.LatestFrames(camera, start_timeout_s=0.05)
+    t0 = time.monotonic()
+    with pytest.raises(TimeoutError, match="no camera frame"):
+        reader.start()  # waits 0.05 s, then for the blocked read up to timeout_s + 1 s
+    assert time.monotonic() - t0 == pytest.approx(1.55, abs=0.3)
+    assert reader.running  # still blocked in read 0
+    with pytest.raises(TimeoutError, match="still blocked"):
+        reader.stop(timeout_s=0.05)
+    camera.release.set()
+    reader.stop()
+    assert not reader.running
+
+
+def test_reader_arguments_are_checked():
+    with pytest.raises(TypeError, match="read()"):
+        cam.LatestFrames(object())
+    with pytest.raises(TypeError, match="process"):
+        cam.LatestFrames(SlowCamera(), process=3)
+    for key in ("max_age_s", "start_timeout_s"):
+        with pytest.raises(ValueError, match=key):
+            cam.LatestFrames(SlowCamera(), **{key: 0.0})
+    reader = cam.LatestFrames(SlowCamera(), process=lambda frame: frame.rgb)  # not a pair
+    with pytest.raises(cam.CameraReaderError, match="TypeError: process.*pair"):
+        reader.start()
+    with pytest.raises(cam.CameraReaderError, match="TypeError: process.*pair"):
+        reader.latest()
+
+
+def test_mask_process_keeps_the_disc_around_the_newest_tool_pixel():
+    frame = SlowCamera(size=16).read()  # depth 0.5 m everywhere: all above a 0.8 m table
+    pixel = [None]
+    process = cam.mask_process(0.8, 0.03, tool_pixel=lambda: pixel[0], radius_px=2.0)
+    rgb, mask = process(frame)
+    assert rgb is frame.rgb and mask.shape == (16, 16) and mask.all()  # no pose yet: not restricted
+    pixel[0] = (3.0, 5.0)  # (u, v) = (column, row)
+    _, mask = process(frame)
+    expected = {(r, c) for r in range(16) for c in range(16) if (c - 3) ** 2 + (r - 5) ** 2 <= 4}
+    assert len(expected) == 13 and set(zip(*np.nonzero(mask))) == expected
+    with pytest.raises(ValueError, match="together"):
+        cam.mask_process(0.8, tool_pixel=lambda: None)

@@ -12,6 +12,10 @@ of view at the same resolution.
 the mask can be restricted to a disc around the tool. :func:`calibrate_table` captures the depth
 of the empty table that :func:`robot_mask` compares against.
 
+:class:`LatestFrames` takes the camera off the control thread: a thread of its own reads frames
+(and computes the mask, :func:`mask_process`) back to back and keeps the newest, which the
+control loop takes with :meth:`LatestFrames.latest` without waiting; a failed read is raised there.
+
 Conventions, for everything in this module:
   * depth in metres along the colour camera's optical axis (z, not range); 0 means no reading;
   * image coordinates ``(u, v)`` = (column, row), in pixel units, with the centre of pixel
@@ -27,6 +31,8 @@ Conventions, for everything in this module:
 
 from __future__ import annotations
 
+import logging
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -34,6 +40,8 @@ from typing import Any
 
 import cv2
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 _INSTALL_HINT = (
     "The RealSense camera needs pyrealsense2: `pip install pyrealsense2` (or `pip install -e '.[kinova]'`). "
@@ -59,17 +67,25 @@ class CameraFrame:
         rgb: (image_size, image_size, 3) uint8, RGB order.
         depth: (image_size, image_size) float32 metres, aligned to ``rgb`` pixel for pixel
             (0 = no depth reading there).
-        stamp: seconds: the colour frame's timestamp / 1000, in the camera's clock domain
-            (the recording's time in a replay). Use it to order and space frames.
+        stamp: the device timestamp, seconds: the colour frame's ``get_timestamp()`` (ms) / 1000,
+            in the clock named by ``stamp_domain`` (the recording's time in a replay). Use it to
+            order and space frames; it is the time of capture, not of receipt.
         host_stamp: seconds of :func:`time.monotonic` when :meth:`RealSenseCamera.read` received
             the frame: the clock of :class:`~viptl.backends.kinova.arm.ToolPose` stamps, for
             pairing a frame with an arm pose.
+        stamp_domain: the clock of ``stamp`` (librealsense's ``rs.timestamp_domain`` name):
+            ``"hardware_clock"`` (the camera's own clock, unrelated to the host's),
+            ``"global_time"`` (the camera's clock mapped to the host's :func:`time.time`, a D435's
+            default, so ``time.time() - stamp`` at receipt is the capture-to-receipt latency) or
+            ``"system_time"`` (the host's :func:`time.time` when the driver got the frame: no
+            frame metadata). ``"unknown"`` when not from a RealSense frame.
     """
 
     rgb: np.ndarray
     depth: np.ndarray
     stamp: float
     host_stamp: float = 0.0
+    stamp_domain: str = "unknown"
 
 
 @dataclass(frozen=True)
@@ -203,6 +219,7 @@ def frameset_to_camera_frame(frames: Any, align: Any, depth_scale: float, image_
         depth=square_depth(metres, image_size),
         stamp=float(color.get_timestamp()) / 1000.0,
         host_stamp=time.monotonic(),
+        stamp_domain=color.get_frame_timestamp_domain().name,
     )
 
 
@@ -484,3 +501,290 @@ def calibrate_table(camera: Any, n_frames: int = 30) -> np.ndarray:
         count[valid] += 1
     assert total is not None and count is not None
     return np.where(count > 0, total / np.maximum(count, 1), 0.0).astype(np.float32)
+
+
+# --------------------------------------------------------------------------- the reader thread
+
+
+class CameraReaderError(RuntimeError):
+    """The camera's reader thread failed; its exception is this error's ``__cause__``."""
+
+
+class StaleFrameError(RuntimeError):
+    """The newest camera frame is older than the reader's ``max_age_s`` (the camera stopped delivering)."""
+
+
+@dataclass(frozen=True)
+class LatestFrame:
+    """The newest frame of a :class:`LatestFrames` reader, processed on its thread.
+
+    Attributes:
+        frame: the :class:`CameraFrame` that ``camera.read()`` returned (``stamp``: the device
+            timestamp, seconds, in ``stamp_domain``).
+        rgb: (S, S, 3) uint8, the first output of ``process`` (``frame.rgb`` without one).
+        mask: (S, S) bool, the second output of ``process`` (None without one).
+        index: 0, 1, 2, ... for the frames the reader read in turn; a gap between two frames a
+            caller got is the number of frames it skipped.
+        received: seconds of the reader's clock (default :func:`time.monotonic`) when ``read()``
+            returned the frame; the age :meth:`LatestFrames.latest` checks is measured from it.
+        processed: seconds of the same clock when ``process`` returned (``received`` without one).
+    """
+
+    frame: CameraFrame
+    rgb: np.ndarray
+    mask: np.ndarray | None
+    index: int
+    received: float
+    processed: float
+
+    @property
+    def stamp(self) -> float:
+        """The device timestamp of the frame, seconds (:attr:`CameraFrame.stamp`)."""
+        return self.frame.stamp
+
+
+class LatestFrames:
+    """Reads a camera on a thread of its own and keeps the newest frame, so a control loop never waits for it.
+
+    The thread calls ``camera.read()`` back to back (a :class:`RealSenseCamera` blocks until the
+    next frameset, about 33 ms at 30 fps, and aligns it), runs ``process(frame)`` on it (e.g. the
+    robot mask: :func:`mask_process`) and publishes the result; :meth:`latest` returns the newest
+    published one without touching the camera. The first exception of ``read`` or ``process`` ends
+    the thread and is kept: every later :meth:`latest` raises :class:`CameraReaderError` from it,
+    on the caller's thread, so the caller can stop the arm.
+
+    ``process`` runs on the reader's thread: anything it reads that the control loop writes (the
+    latest tool pose, to restrict the mask to a disc around the tool) must be safe to read from
+    another thread, e.g. an attribute the control loop rebinds to a new array each period (never
+    one it mutates in place). The pose it reads is the newest, not the one at the frame's capture.
+
+    Args:
+        camera: a started camera with ``read() -> CameraFrame`` (:class:`RealSenseCamera`); the
+            caller starts and stops it, stopping it after this reader (:meth:`stop` joins the thread
+            first, so the camera is never stopped under a read).
+        process: ``process(frame) -> (rgb, mask)``, run on the reader's thread for each frame;
+            None: ``(frame.rgb, None)``.
+        max_age_s: :meth:`latest` raises :class:`StaleFrameError` when the newest frame was
+            received longer ago than this, seconds (the camera's frame interval plus processing
+            is the usual age: at 30 fps about 0.03-0.06 s).
+        start_timeout_s: how long :meth:`start` waits for the first processed frame, seconds.
+        clock: the host clock of ``received``, ``processed`` and the age check, seconds.
+        name: the thread's name.
+
+    Use as a context manager, or call :meth:`start` and :meth:`stop`; a reader runs once.
+    """
+
+    def __init__(
+        self,
+        camera: Any,
+        process: Callable[[CameraFrame], tuple[np.ndarray, np.ndarray]] | None = None,
+        *,
+        max_age_s: float = 0.2,
+        start_timeout_s: float = 5.0,
+        clock: Callable[[], float] = time.monotonic,
+        name: str = "camera-reader",
+    ) -> None:
+        if not callable(getattr(camera, "read", None)):
+            raise TypeError(f"camera must have a read() -> CameraFrame method, got {type(camera).__name__}")
+        if process is not None and not callable(process):
+            raise TypeError(f"process must be a callable frame -> (rgb, mask) or None, got {type(process).__name__}")
+        for key, value in (("max_age_s", max_age_s), ("start_timeout_s", start_timeout_s)):
+            if not float(value) > 0:
+                raise ValueError(f"{key} must be a positive number of seconds, got {value!r}")
+        self.camera, self.process = camera, process
+        self.max_age_s, self.start_timeout_s = float(max_age_s), float(start_timeout_s)
+        self._clock = clock
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._latest: LatestFrame | None = None
+        self._error: BaseException | None = None
+        self._state = "new"  # -> "running" -> "stopped"
+
+    # ------------------------------------------------------------------ lifecycle
+
+    @property
+    def running(self) -> bool:
+        """Whether the reader's thread is alive (False once it stopped or failed)."""
+        return self._thread.is_alive()
+
+    @property
+    def error(self) -> BaseException | None:
+        """The exception that ended the reader's thread, or None."""
+        return self._error
+
+    def start(self) -> LatestFrames:
+        """Start the thread and wait for the first processed frame (up to ``start_timeout_s``).
+
+        Raises:
+            CameraReaderError: the first read or process failed (the cause is its exception).
+            TimeoutError: no frame within ``start_timeout_s`` (the thread is stopped).
+            RuntimeError: the reader was started before.
+        """
+        if self._state != "new":
+            raise RuntimeError("this LatestFrames was started before; a reader runs once, make a new one")
+        self._state = "running"
+        self._thread.start()
+        try:
+            self.wait_newer(-1, self.start_timeout_s)
+        except BaseException:
+            try:
+                self.stop()
+            except TimeoutError as e:  # a read still blocked: say so, but raise why start failed
+                log.warning("%s", e)
+            raise
+        return self
+
+    def stop(self, timeout_s: float | None = None) -> None:
+        """Ask the thread to stop and join it; safe to call twice.
+
+        Args:
+            timeout_s: how long to wait for the read in progress to return, seconds; None: the
+                camera's ``timeout_s`` (how long a read may block) plus one second.
+
+        Raises:
+            TimeoutError: the thread is still blocked in ``camera.read()`` after ``timeout_s``
+                (it is a daemon thread: it does not keep the process alive).
+        """
+        self._stop.set()
+        with self._cond:
+            if self._state != "stopped":
+                self._state = "stopped"
+                self._cond.notify_all()
+        if not self._thread.is_alive():
+            return
+        if timeout_s is None:
+            timeout_s = float(getattr(self.camera, "timeout_s", 5.0)) + 1.0
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            raise TimeoutError(
+                f"the camera reader thread did not end within {timeout_s:g} s: camera.read() is still blocked; "
+                "do not stop the camera under it (check the camera's connection)"
+            )
+
+    def __enter__(self) -> LatestFrames:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------ frames
+
+    def latest(self) -> LatestFrame:
+        """The newest processed frame; never waits for the camera (only for a lock held to swap a reference).
+
+        Raises:
+            CameraReaderError: the reader's thread failed (``read`` or ``process`` raised); the
+                message names the exception, which is the ``__cause__``.
+            StaleFrameError: the newest frame was received more than ``max_age_s`` ago.
+            RuntimeError: the reader is not started, or stopped.
+        """
+        with self._cond:
+            item, state = self._latest, self._state
+        self._raise_if_failed()
+        if state != "running":
+            raise RuntimeError(
+                "the camera reader is not running: call start() (or use it as a context manager)"
+                if state == "new"
+                else "the camera reader was stopped"
+            )
+        if item is None:
+            raise StaleFrameError("the camera reader has no frame yet (start() waits for the first one)")
+        age = self._clock() - item.received
+        if age > self.max_age_s:
+            raise StaleFrameError(
+                f"the newest camera frame (#{item.index}) was received {1000 * age:.0f} ms ago, more than "
+                f"max_age_s = {1000 * self.max_age_s:.0f} ms: the camera stopped delivering frames "
+                "(unplugged? USB3?) or the reader's process is too slow for max_age_s"
+            )
+        return item
+
+    def wait_newer(self, index: int, timeout_s: float) -> LatestFrame:
+        """Block until a frame with an index above ``index`` is published, and return the newest.
+
+        For outside the control loop (e.g. a first frame taken after the arm settled:
+        ``wait_newer(reader.latest().index, 1.0)``); ``index=-1`` takes any frame.
+
+        Raises:
+            CameraReaderError: the reader's thread failed (before or while waiting).
+            TimeoutError: no such frame within ``timeout_s`` seconds.
+            RuntimeError: the reader is not running.
+        """
+        deadline = time.monotonic() + float(timeout_s)
+        with self._cond:
+            while True:
+                item = self._latest
+                if self._error is not None:
+                    break
+                if self._state != "running":
+                    raise RuntimeError("the camera reader is not running (not started, or stopped)")
+                if item is not None and item.index > index:
+                    break
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise TimeoutError(f"no camera frame after #{index} within {timeout_s:g} s")
+                self._cond.wait(remaining)
+        self._raise_if_failed()
+        assert item is not None
+        return item
+
+    def _raise_if_failed(self) -> None:
+        error = self._error
+        if error is not None:
+            raise CameraReaderError(
+                f"the camera reader thread failed: {type(error).__name__}: {error}; stop the arm"
+            ) from error
+
+    def _run(self) -> None:
+        index = 0
+        try:
+            while not self._stop.is_set():
+                frame = self.camera.read()
+                received = self._clock()
+                if self.process is None:
+                    rgb, mask, processed = frame.rgb, None, received
+                else:
+                    out = self.process(frame)
+                    if not isinstance(out, tuple) or len(out) != 2:
+                        raise TypeError(f"process(frame) must return a pair (rgb, mask), got {type(out).__name__}")
+                    (rgb, mask), processed = out, self._clock()
+                item = LatestFrame(frame, rgb, mask, index, received, processed)
+                with self._cond:
+                    self._latest = item
+                    self._cond.notify_all()
+                index += 1
+        except BaseException as e:  # kept for the caller's thread: latest() raises it
+            log.error("camera reader: %s: %s (latest() raises it from now on)", type(e).__name__, e)
+            with self._cond:
+                self._error = e
+                self._cond.notify_all()
+
+
+def mask_process(
+    table_depth: np.ndarray | float,
+    height_threshold_m: float = 0.03,
+    *,
+    tool_pixel: Callable[[], tuple[float, float] | None] | None = None,
+    radius_px: float | None = None,
+) -> Callable[[CameraFrame], tuple[np.ndarray, np.ndarray]]:
+    """A :class:`LatestFrames` ``process``: the frame's RGB and its :func:`robot_mask`.
+
+    Args:
+        table_depth, height_threshold_m: as for :func:`robot_mask`.
+        tool_pixel: called once per frame on the reader's thread: the tool's ``(u, v)`` in the
+            square image now (e.g. ``camera.project`` of the newest tool position the control loop
+            published), or None (no pose yet: the mask is not restricted); must be thread-safe.
+        radius_px: with ``tool_pixel``, the disc around the tool the mask is kept in, pixels.
+
+    Returns:
+        ``process(frame) -> (rgb, mask)``: (S, S, 3) uint8 and (S, S) bool.
+    """
+    if (tool_pixel is None) != (radius_px is None):
+        raise ValueError("pass tool_pixel and radius_px together (or neither)")
+
+    def process(frame: CameraFrame) -> tuple[np.ndarray, np.ndarray]:
+        pixel = None if tool_pixel is None else tool_pixel()
+        near = {} if pixel is None else dict(tool_pixel=pixel, radius_px=radius_px)
+        return frame.rgb, robot_mask(frame.depth, table_depth, height_threshold_m, **near)
+
+    return process
