@@ -31,8 +31,9 @@ class Watchdog:
         clock: the wall clock it reads (monotonic seconds).
     """
 
-    def __init__(self, arm, timeout_s: float, poll_s: float | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:  # fmt: skip
+    def __init__(
+        self, arm, timeout_s: float, poll_s: float | None = None, clock: Callable[[], float] = time.monotonic
+    ) -> None:
         if not timeout_s > 0:
             raise ValueError(f"The watchdog's timeout must be positive seconds, got {timeout_s}.")
         self.arm, self.timeout_s = arm, float(timeout_s)
