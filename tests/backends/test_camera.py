@@ -20,6 +20,7 @@ hangs, so those tests need no pyrealsense2.
 
 from __future__ import annotations
 
+import functools
 import sys
 import threading
 import time
@@ -274,6 +275,31 @@ def test_read_replays_aligned_rgb_and_metric_depth(rs, recording):
     rows, cols = np.mgrid[:S, :S]
     assert disc.sum() > 30
     assert not disc[(cols - tool[0]) ** 2 + (rows - tool[1]) ** 2 > 16.0].any()
+
+
+def test_the_replayed_camera_read_in_a_child_process(rs, recording):
+    """RealSenseCamera behind SubprocessCamera and LatestFrames: the same frames, intrinsics and mask."""
+    from viptl.backends.kinova.camera_process import SubprocessCamera
+
+    path, units = recording
+    S = 96
+    factory = functools.partial(cam.RealSenseCamera, image_size=S, bag_path=path, timeout_s=3.0)
+    with SubprocessCamera(factory) as camera:
+        assert camera.depth_scale == pytest.approx(units, rel=1e-5) and camera.image_size == S
+        k = camera.intrinsics
+        assert (k.fx, k.cx, k.width, k.height) == pytest.approx((COLOR_K["fx"], COLOR_K["cx"], W, H))
+        tool = camera.project(np.array([0.0, 0.0, BOX_HEIGHT]), BASE_TO_COLOR)
+        process = cam.mask_process(TABLE_Z, 0.03, tool_pixel=lambda: tool, radius_px=40.0)
+        with cam.LatestFrames(camera, process, max_age_s=1.0) as reader:
+            first = reader.latest()
+            later = reader.wait_newer(first.index + 1, 2.0)
+    recorded = 1.0 + np.arange(N_RECORDED) / 30
+    for item in (first, later):
+        assert np.abs(item.stamp - recorded).min() < 1e-6 and item.frame.stamp_domain == "hardware_clock"
+        assert tuple(item.rgb[20, 20]) == QUADRANTS_RGB["tl"]
+        box = rect_mask(expected_box_rect(S), (S, S))
+        assert item.mask[box].all() and not item.mask[~rect_mask(expected_box_rect(S), (S, S), grow=5.5)].any()
+    assert later.stamp > first.stamp
 
 
 def test_reading_past_the_end_of_a_recording_raises(rs, recording):
