@@ -17,13 +17,17 @@ period, compares against), how long ``latest()`` took, the age of the frame it g
 reader's align and mask times; the first row is the same loop with no reader. Each size runs
 twice: the camera read on the reader's thread, and read in a child process
 (:class:`~viptl.backends.kinova.camera_process.SubprocessCamera`, whose frames the reader's thread
-receives; ``--no-subprocess`` skips it). Needs pyrealsense2.
+receives; ``--no-subprocess`` skips it), then, as a control, with no reader but a process that
+shares nothing with this one and keeps the CPU as busy as the child's align does: what is left
+of the child's delay beyond that control is this process's, the rest is the machine's cores.
+Needs pyrealsense2.
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import multiprocessing
 import time
 
 import numpy as np
@@ -174,12 +178,36 @@ def main() -> None:
         finally:
             camera.stop()
         row(f"{size}, thread", got, ms(np.array(camera.align_s)), mask_s)
+        busy_s = float(np.median(camera.align_s))
         if args.subprocess:
             mask_s.clear()
             with SubprocessCamera(functools.partial(SoftwareD435, width, height)) as child:
                 with LatestFrames(child, process, max_age_s=0.5) as reader:
                     got = control_loop(reader, args.seconds)
             row(f"{size}, subprocess", got, "(in the child)", mask_s)
+            # the control: no reader, a process as busy as the child's align, sharing nothing with this one
+            ctx = multiprocessing.get_context("spawn")
+            stop = ctx.Event()
+            busy = ctx.Process(target=spin, args=(busy_s, stop), daemon=True)
+            busy.start()
+            try:
+                got = control_loop(None, args.seconds)
+            finally:
+                stop.set()
+                busy.join()
+            print(
+                f"| none, a process busy {1000 * busy_s:.1f} ms per frame | {ms(got['late'])} "
+                f"| {(got['late'] > bound).sum()} of {len(got['late'])} | - | - | - | - |"
+            )
+
+
+def spin(busy_s: float, stop) -> None:
+    """A child process's work: busy ``busy_s`` of every frame interval, on the CPU only (the control row)."""
+    while not stop.is_set():
+        start = time.perf_counter()
+        while time.perf_counter() - start < busy_s:
+            pass
+        time.sleep(max(0.0, 1.0 / FPS - busy_s))
 
 
 def row(name: str, got: dict[str, np.ndarray], align: str, mask_s: list[float]) -> None:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import functools
 import os
+import pickle
 import signal
 import time
 from pathlib import Path
@@ -113,6 +114,14 @@ def test_a_camera_that_fails_to_start_fails_start():
     with pytest.raises(CameraProcessError, match="RuntimeError: Cannot start the RealSense camera.*no RealSense"):
         camera.start()
     assert not camera.started
+
+
+def test_a_factory_that_cannot_be_pickled_fails_start_cleanly():
+    camera = SubprocessCamera(lambda: FakeCamera())  # a lambda cannot travel to a spawned child
+    with pytest.raises((AttributeError, TypeError, pickle.PicklingError), match="pickle"):
+        camera.start()
+    assert not camera.started
+    camera.stop()  # nothing to stop
 
 
 def test_a_killed_child_is_named_by_read():

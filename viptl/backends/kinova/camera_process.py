@@ -17,6 +17,8 @@ waits for it with the GIL released. It has the camera's interface (``read``, ``i
     camera.stop()
 
 Frames' ``host_stamp`` is the child's :func:`time.monotonic`, the same system-wide clock as here.
+As for any ``spawn`` child, the program's main module must start its work under
+``if __name__ == "__main__":`` (the child imports it again); ``run.py`` and ``python -m`` modules do.
 """
 
 from __future__ import annotations
@@ -131,6 +133,9 @@ class SubprocessCamera:
         """Stop the child (its camera's ``stop()`` runs there) and join it; kill it after ``timeout_s``. Idempotent."""
         process, conn, self._process, self._conn = self._process, self._conn, None, None
         if process is None:
+            return
+        if process.pid is None:  # it never started
+            conn.close()
             return
         self._stop.set()
         deadline = time.monotonic() + timeout_s
