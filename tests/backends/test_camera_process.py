@@ -9,6 +9,8 @@ import functools
 import os
 import pickle
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -133,6 +135,36 @@ def test_a_killed_child_is_named_by_read():
                 camera.read()
 
 
+def test_the_child_stops_its_camera_when_this_process_is_killed(tmp_path):
+    marker, pid_file = tmp_path / "stopped", tmp_path / "child.pid"
+    script = (
+        "import functools, os, signal, sys, time; sys.path.insert(0, sys.argv[1]);"
+        "from tests.backends.test_camera_process import FakeCamera;"
+        "from viptl.backends.kinova.camera_process import SubprocessCamera;"
+        "camera = SubprocessCamera(functools.partial(FakeCamera, marker=sys.argv[2])).start();"
+        "camera.read(); open(sys.argv[3], 'w').write(str(camera._process.pid));"
+        "os.kill(os.getpid(), signal.SIGKILL)"
+    )
+    root = str(Path(__file__).resolve().parents[2])
+    done = subprocess.run([sys.executable, "-c", script, root, str(marker), str(pid_file)], timeout=60)
+    assert done.returncode == -signal.SIGKILL and pid_file.exists()
+    deadline = time.monotonic() + 10.0
+    while not marker.exists() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert marker.exists() and marker.read_text() == "stopped"  # the orphaned child stopped its camera
+    child = int(pid_file.read_text())
+
+    def ended() -> bool:  # gone, or a zombie its new parent has not reaped (a container's PID 1 may not)
+        try:
+            return Path(f"/proc/{child}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+        except (FileNotFoundError, ProcessLookupError):
+            return True
+
+    while not ended() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert ended(), f"the camera process {child} outlived its parent"
+
+
 def test_arguments_are_checked():
     with pytest.raises(TypeError, match="factory"):
         SubprocessCamera(3)
@@ -156,7 +188,7 @@ def gaps_while(reader_camera, seconds=0.6):
 
 
 def test_a_camera_that_holds_the_gil_delays_this_thread_only_when_it_runs_here():
-    # Each read keeps the GIL for ~15 ms in one C call, as rs.align.process does for ~7 ms at 640x480.
+    # Each read keeps the GIL for ~15 ms in one C call, as rs.align.process keeps it for its whole run.
     in_thread = gaps_while(FakeCamera(read_s=0.005, hold_gil_s=0.015))
     with SubprocessCamera(functools.partial(FakeCamera, read_s=0.005, hold_gil_s=0.015)) as camera:
         in_child = gaps_while(camera)

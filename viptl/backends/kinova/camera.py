@@ -565,8 +565,8 @@ class LatestFrames:
         process: ``process(frame) -> (rgb, mask)``, run on the reader's thread for each frame;
             None: ``(frame.rgb, None)``.
         max_age_s: :meth:`latest` raises :class:`StaleFrameError` when the newest frame was
-            received longer ago than this, seconds (the camera's frame interval plus processing
-            is the usual age: at 30 fps about 0.03-0.06 s).
+            received longer ago than this, seconds (the usual age is at most the camera's frame
+            interval plus the processing).
         start_timeout_s: how long :meth:`start` waits for the first processed frame, seconds.
         clock: the host clock of ``received``, ``processed`` and the age check, seconds.
         name: the thread's name.

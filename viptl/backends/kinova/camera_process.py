@@ -1,9 +1,9 @@
 """The camera read in a process of its own, so its alignment never holds this process's GIL.
 
 ``rs.align.process`` (pyrealsense2 2.59) keeps Python's global interpreter lock for its whole
-run, several milliseconds at 640 x 480, so a :class:`~viptl.backends.kinova.camera.LatestFrames`
-thread that aligns frames delays every other thread of the process that wants to run meanwhile,
-the control loop included (``benchmarks/results/camera_reader.md``). :class:`SubprocessCamera`
+run, so a :class:`~viptl.backends.kinova.camera.LatestFrames` thread that aligns frames delays
+every other thread of the process that wants to run meanwhile, the control loop included
+(``benchmarks/results/camera_reader.md``). :class:`SubprocessCamera`
 moves the camera, its wait for frames and its alignment into a child process (``spawn``: no
 fork of a process with threads); its :meth:`~SubprocessCamera.read` here only receives the
 finished :class:`~viptl.backends.kinova.camera.CameraFrame` (square and small) over a pipe, and
@@ -17,6 +17,8 @@ waits for it with the GIL released. It has the camera's interface (``read``, ``i
     camera.stop()
 
 Frames' ``host_stamp`` is the child's :func:`time.monotonic`, the same system-wide clock as here.
+The child ends itself (stopping its camera) once this process is gone, killed included: its next
+send finds the pipe closed.
 As for any ``spawn`` child, the program's main module must start its work under
 ``if __name__ == "__main__":`` (the child imports it again); ``run.py`` and ``python -m`` modules do.
 """
