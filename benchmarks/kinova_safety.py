@@ -20,7 +20,10 @@ position and sent. Three limiters see the same arm and the same random draws:
 * ``new``: :class:`~viptl.backends.kinova.safety.SafetyFilter` with the arm's own model
   (``reaction_s`` = latency + 2 lag, the default 5 mm margin);
 * ``new, defaults``: the same with the defaults (``reaction_s`` 0.1 s), whatever the arm: where the
-  arm is slower than that, outside the model, next to :meth:`SafetyLimits.overshoot_bound`.
+  arm is slower than that, outside the model, next to :meth:`SafetyLimits.overshoot_bound`;
+* ``steady only``: the arm's own model, but only the steady bound v (reaction_s + dt) + v^2 / (2 a)
+  <= d with a = ``max_accel`` (no account of the commands in flight, no sqrt(3) for braking on
+  three axes at once): what the rule would be without the two.
 
 Columns: the largest excursion of the true position outside the box at any 1 ms step (mm;
 negative: the closest it came to a face), the largest commanded speed (m/s) and the largest change
@@ -44,6 +47,22 @@ from viptl.backends.kinova.simulated import KinematicArm
 DT = 0.025
 LOW, HIGH = np.array([-0.25, -0.2, 0.05]), np.array([0.25, 0.2, 0.35])
 MAX_SPEED, MAX_ACCEL = 0.5, 5.0
+
+
+class SteadyOnly(SafetyFilter):
+    """Only the steady bound, braking at ``max_accel`` on every axis: the rule without its two safeguards."""
+
+    def __init__(self, limits: SafetyLimits, dt: float) -> None:
+        class Limits(SafetyLimits):
+            brake_accel = property(lambda self: self.max_accel)
+
+        fields = ("low", "high", "max_speed", "max_accel", "reaction_s", "margin_m")
+        super().__init__(Limits(**{name: getattr(limits, name) for name in fields}), dt)
+
+    def __call__(self, velocity: np.ndarray, position: np.ndarray, age_s: float = 0.0) -> np.ndarray:
+        nothing = np.zeros((0, 3))  # no command in flight: the second bound is never below the first
+        self.previous = self.limits.clip(velocity, self.previous, position, self.dt, recent=nothing, age_s=age_s)
+        return self.previous
 
 
 class OldRule:
@@ -134,8 +153,8 @@ def main() -> None:
         f"samples dropped; control period {1000 * DT:.0f} ms, margin {1000 * defaults.margin_m:g} mm",
         "",
         "| latency, ms | lag, ms | noise, mm | old: outside, mm | old: speed | old: accel | new: outside, mm "
-        "| new: speed | new: accel | new, defaults: outside, mm | its bound, mm |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| new: speed | new: accel | new, defaults: outside, mm | its bound, mm | steady only: outside, mm |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     print("\n".join(lines), flush=True)
     began = time.perf_counter()
@@ -149,6 +168,7 @@ def main() -> None:
                     ("old", OldRule()),
                     ("new", SafetyFilter(model, DT)),
                     ("defaults", SafetyFilter(defaults, DT)),
+                    ("steady", SteadyOnly(model, DT)),
                 ):
                     arm = KinematicArm(
                         start=(LOW + HIGH) / 2,
@@ -166,7 +186,7 @@ def main() -> None:
                 row = (
                     f"| {latency:g} | {lag:g} | {noise:g} | {old['out']:.1f} | {old['speed']:.2f} | {old['accel']:.1f} "
                     f"| {new['out']:.1f} | {new['speed']:.2f} | {new['accel']:.1f} | {dflt['out']:.1f} | "
-                    f"{'-' if not np.isfinite(over) else f'{over:.1f}'} |"
+                    f"{'-' if not np.isfinite(over) else f'{over:.1f}'} | {rows['steady']['out']:.1f} |"
                 )
                 lines.append(row)
                 print(row, flush=True)
