@@ -67,6 +67,16 @@ def test_refusals(tmp_path, capsys):
     assert main(["table", "--out", str(tmp_path / "t.npy"), *SIM]) == 2
     assert "real camera" in capsys.readouterr().err
     assert main(["play", "--agent", "robot", "--out", str(tmp_path / "p.npz"), "backend=kinova", *TINY_BASE]) == 2
+    assert "backend.task_to_base" in capsys.readouterr().err  # the real arm's calibration first
+    calibrated = [
+        "backend.workspace_low=[-1,-1,0]",
+        "backend.workspace_high=[1,1,1]",
+        "backend.task_to_base=[1,0,0,0,0,1,0,0,0,0,1,0,0,0,0,1]",
+    ]
+    assert (
+        main(["play", "--agent", "robot", "--out", str(tmp_path / "p.npz"), "backend=kinova", *TINY_BASE, *calibrated])
+        == 2
+    )
     assert "kortex_api" in capsys.readouterr().err
 
 

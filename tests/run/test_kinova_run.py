@@ -36,23 +36,38 @@ def test_a_dry_run_writes_the_same_run_folder_and_recording_as_a_mujoco_run(tmp_
     assert (out / "replay.mp4").exists()
 
 
+CALIBRATION = [
+    "backend.workspace_low=[-0.4,-0.4,0.4]",
+    "backend.workspace_high=[0.4,0.4,0.7]",
+    "backend.task_to_base=[1,0,0,0,0,1,0,0,0,0,1,0,0,0,0,1]",
+]
+
+
+def _run_py(tmp_path, *overrides):
+    command = [
+        sys.executable,
+        "run.py",
+        "backend=kinova",
+        *TINY_BASE,
+        *overrides,
+        f"paths.cache_dir={tmp_path / 'cache'}",
+        f"hydra.run.dir={tmp_path / 'run'}",
+    ]
+    return subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=120)
+
+
+def test_run_py_with_the_real_arm_and_no_calibration_stops_at_start_up_naming_the_keys(tmp_path):
+    result = _run_py(tmp_path)
+    output = result.stdout + result.stderr
+    assert result.returncode != 0
+    assert "backend.workspace_low, backend.workspace_high, backend.task_to_base" in output
+    assert not (tmp_path / "run" / "trials.csv").exists() and not (tmp_path / "cache").exists()
+
+
 def test_run_py_with_the_real_arm_and_no_driver_stops_at_start_up_with_the_install_steps(tmp_path):
     if importlib.util.find_spec("kortex_api") is not None:
         pytest.skip("kortex_api is installed here: the refusal cannot be seen")
-    result = subprocess.run(
-        [
-            sys.executable,
-            "run.py",
-            "backend=kinova",
-            *TINY_BASE,
-            f"paths.cache_dir={tmp_path / 'cache'}",
-            f"hydra.run.dir={tmp_path / 'run'}",
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    result = _run_py(tmp_path, *CALIBRATION)
     output = result.stdout + result.stderr
     assert result.returncode != 0 and "kortex_api" in output and "--no-deps" in output
     assert not (tmp_path / "run" / "trials.csv").exists() and not (tmp_path / "cache").exists()
