@@ -330,3 +330,27 @@ def test_on_the_wall_clock_frozen_feedback_stops_the_arm_within_two_periods():
             b.step(target)
     stop = min(s for s in arm.stops if s >= 1.0)
     assert stop - 1.0 <= 2 * DT + 0.01
+
+
+def test_the_real_arm_is_connected_with_short_timeouts_so_a_dead_process_stops_it(monkeypatch):
+    """The session's connection-inactivity timeout (the arm stops by itself) and the RPC timeout reach Kortex."""
+    import viptl.backends.kinova.kortex as kortex
+
+    task = WipingTask()
+    made = {}
+
+    class FakeKortex(KinematicArm):
+        def __init__(self, **kwargs):
+            made.update(kwargs)
+            super().__init__(start=task.home, noise_m=0.0)
+
+        def connect(self):
+            made["connected"] = True
+            return self
+
+    monkeypatch.setattr(kortex, "KortexArm", FakeKortex)
+    b = real(task, None, confirm=False)
+    assert not made  # nothing connects before the trials
+    with b:
+        assert made["connected"] and made["connection_timeout_ms"] == 200 and made["rpc_timeout_ms"] == 100
+        assert made["address"] == "192.168.1.10"
