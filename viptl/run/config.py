@@ -143,7 +143,7 @@ SCHEMAS: dict[str, dict[str, type]] = {
     },
     "backend": {
         "mujoco": _schema(MujocoBackend, partial=True, runtime=("task",)),
-        "kinova": _schema(KinovaBackend, partial=True, runtime=("task", "_arm")),
+        "kinova": _schema(KinovaBackend, partial=True, runtime=("task", "_arm", "_frames", "_confirm")),
     },
     "policy": {
         "rdmp": _schema(RhythmicPolicy, partial=True, runtime=("n_waypoints", "n_periods", "period_s", "limits"))
