@@ -26,9 +26,9 @@ from viptl.backends.kinova.kortex import (
     KortexArm,
     KortexLimitsError,
     KortexTimeoutError,
-    box_slabs,
     check_kortex_available,
 )
+from viptl.backends.kinova.zones import box_slabs
 
 USER, PASSWORD = "operator-7", "s3cret-Pa55"  # distinctive, so a leak is easy to find
 ADDRESS, PORT = "10.0.0.5", 10000
