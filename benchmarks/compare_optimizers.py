@@ -63,28 +63,32 @@ def run_dir(out: Path, task: str, optimizer: str, seed: int, demo_seed: int = 0)
 def launch(
     out: Path, task: str, optimizer: str, seed: int, demo_seed: int, trials: int, device: str, overrides: list[str]
 ) -> str:
-    folder = run_dir(out, task, optimizer, seed, demo_seed)
     name = f"{task} {optimizer} seed {seed}" + (f" demo seed {demo_seed}" if demo_seed else "")
+    return launch_run(
+        run_dir(out, task, optimizer, seed, demo_seed),
+        name,
+        [
+            f"task={task}",
+            f"optimizer={optimizer}",
+            f"seed={seed}",
+            f"trials={trials}",
+            f"perception.device={device}",
+            *([f"demo.seed={demo_seed}"] if demo_seed else []),
+            *overrides,
+        ],
+    )
+
+
+def launch_run(folder: Path, name: str, overrides: list[str]) -> str:
+    """``python run.py threads=1 <overrides>`` into ``folder`` (its output in ``folder/stdout.log``), unless it
+    finished before; an interrupted run goes on where it stopped (``resume=true``). Returns a line of status."""
     if (folder / "summary.json").exists():
         return f"{name}: done before"
     folder.mkdir(parents=True, exist_ok=True)
-    cmd = [
-        sys.executable,
-        "run.py",
-        f"task={task}",
-        f"optimizer={optimizer}",
-        f"seed={seed}",
-        f"trials={trials}",
-        "threads=1",
-        f"perception.device={device}",
-        f"hydra.run.dir={folder}",
-        "resume=true",
-        *([f"demo.seed={demo_seed}"] if demo_seed else []),
-        *overrides,
-    ]
+    cmd = [sys.executable, "run.py", "threads=1", *overrides, f"hydra.run.dir={folder}", "resume=true"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     started = time.perf_counter()
-    with open(folder / "stdout.log", "a") as log:  # resume=true: an interrupted run goes on where it stopped
+    with open(folder / "stdout.log", "a") as log:
         result = subprocess.run(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env=env)
     status = "ok" if result.returncode == 0 else f"FAILED (exit {result.returncode}, see {folder / 'stdout.log'})"
     return f"{name}: {status} in {time.perf_counter() - started:.0f} s"
