@@ -1,0 +1,182 @@
+"""The method on demonstrators outside the ranges it was tuned in, on seeds it was not tuned on.
+
+    python -m benchmarks.generalisation                       # 3 tasks x 8 variants, viptl + the oracle ceiling
+    python -m benchmarks.generalisation --tasks rope --variants phase_0.5 phase_0.85
+    python -m benchmarks.generalisation --no-oracle --demo-seeds 11 12   # two demonstrators per variant
+    python -m benchmarks.generalisation --report-only
+
+Figures: ``benchmarks/results/generalisation.md``.
+
+The generated demo (``conf/demo/human.yaml``, ``viptl.data.demo.DemoSource``) draws its speed from
+0.85-1.15 of the task's, its starting phase from 0-0.25 of a period, 3 mm of hand jitter and the
+task's number of periods: the ranges every setting of the method was measured in. Each variant
+moves one of these outside that range (``VARIANTS``): a slow and a fast demonstrator (speed 0.7
+and 1.4), one who starts half-way or late in the cycle (phase 0.5 and 0.85), 3 and 6 periods, and
+a shaky hand (8 mm of jitter); ``in_range`` keeps the default ranges, the reference row on the same
+seeds. Each run is ``python run.py task=T optimizer=viptl`` with the method's defaults, at
+optimizer seed ``--seed`` (default 5) and demo seed ``--demo-seeds`` (default 11): seeds the
+comparison benchmark (seeds 0-2, demo seeds 0-2) and the method's tuning never used.
+
+The oracle ceiling of a variant (``--no-oracle`` skips it) is the same run with the hidden score
+as its objective (``objective=trajectory``): how far the search and the policy class get on that
+demo when the objective is not the limit. A variant that the oracle learns and the keypoint
+objective does not is the perception's or the objective's failure; one that neither learns is the
+policy's or the demo's (a count of periods or a clip the rDMP cannot follow).
+
+Columns: the hidden score of the kept execution (best trial by objective among the first k) at
+trials 10 / 25 / 50, whether it achieved the task's effect, the periods the demo shows and the
+periods counted (``periodicity.json``), and the oracle's score at trial 50. Targets (issue:
+generalisation), over every variant of a task together: viptl >= 0.88 mean at trial 50 and >= 0.8
+at trial 10, no run below 0.7, the effect achieved in every run.
+
+Runs go into ``--out`` (default ``outputs/benchmarks/generalisation``) as
+``<task>/<variant>_<objective>_seed<S>_demo<D>/``, ``--jobs`` at a time (one torch thread each),
+every viptl run before any oracle run; finished runs are not run again, and the table is rewritten
+after every run, so an interrupted benchmark keeps its rows.
+"""
+
+from __future__ import annotations
+
+import json
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.cli import BenchmarkParser
+from benchmarks.compare_optimizers import CHECKPOINTS, launch_run, read_run
+from benchmarks.compose import ROOT
+
+VARIANTS: dict[str, list[str]] = {
+    "in_range": [],
+    "speed_0.7": ["demo.speed_range=[0.7,0.7]"],
+    "speed_1.4": ["demo.speed_range=[1.4,1.4]"],
+    "phase_0.5": ["demo.phase_range=[0.5,0.5]"],
+    "phase_0.85": ["demo.phase_range=[0.85,0.85]"],
+    "periods_3": ["demo.n_periods=3"],
+    "periods_6": ["demo.n_periods=6"],
+    "jitter_8mm": ["demo.jitter_m=0.008"],
+}
+"""Demo variants: the overrides of ``conf/demo/human.yaml`` that take the demonstrator outside the tuned ranges."""
+
+OBJECTIVES = {"keypoint": [], "oracle": ["objective=trajectory"]}
+
+
+def run_dir(out: Path, task: str, variant: str, objective: str, seed: int, demo_seed: int) -> Path:
+    return out / task / f"{variant}_{objective}_seed{seed}_demo{demo_seed}"
+
+
+def plan(tasks, variants, seed, demo_seeds, oracle: bool) -> list[tuple[str, str, str, int, int]]:
+    """(task, variant, objective, seed, demo seed) of every run: every keypoint run first, then the oracles; tasks
+    alternate, so parallel jobs build different tasks' artefacts rather than wait for the same one."""
+    objectives = ["keypoint", "oracle"] if oracle else ["keypoint"]
+    return [(t, v, o, seed, d) for o in objectives for d in demo_seeds for v in variants for t in tasks]
+
+
+def counted_periods(folder: Path) -> tuple[int | None, int | None]:
+    """(periods the demo shows, periods the estimator counted) from the run's ``periodicity.json``."""
+    path = folder / "periodicity.json"
+    if not path.exists():
+        return None, None
+    record = json.loads(path.read_text())
+    return record.get("true_periods"), record.get("n_periods")
+
+
+def table(out: Path, jobs: list[tuple[str, str, str, int, int]], trials: int) -> str:
+    checkpoints = [k for k in CHECKPOINTS if k <= trials] or [trials]
+    lines = [
+        "| task | variant | demo seed | "
+        + " | ".join(f"score @{k}" for k in checkpoints)
+        + " | effect | periods shown / counted | oracle @last |",
+        "|" + "---|" * (6 + len(checkpoints)),
+    ]
+    summary: dict[str, list[dict]] = {}
+    for task, variant, objective, seed, demo_seed in jobs:
+        if objective != "keypoint":
+            continue
+        folder = run_dir(out, task, variant, objective, seed, demo_seed)
+        run = read_run(folder)
+        oracle = read_run(run_dir(out, task, variant, "oracle", seed, demo_seed))
+        oracle_cell = f"{oracle['best_score'][-1]:.3f}" if oracle else "-"
+        shown, counted = counted_periods(folder)
+        periods = f"{shown} / {counted}" if counted is not None else "-"
+        if run is None:
+            lines.append(
+                f"| {task} | {variant} | {demo_seed} | "
+                + " | ".join("-" for _ in checkpoints)
+                + f" | - | {periods} | {oracle_cell} |"
+            )
+            continue
+        scores = run["best_score"]
+        cells = [f"{scores[k - 1]:.3f}" if len(scores) >= k else "-" for k in checkpoints]
+        effect = "-" if not np.isfinite(run["success"]) else ("yes" if run["success"] else "**no**")
+        lines.append(
+            f"| {task} | {variant} | {demo_seed} | " + " | ".join(cells) + f" | {effect} | {periods} | {oracle_cell} |"
+        )
+        summary.setdefault(task, []).append(run)
+    lines += ["", "| task | runs | mean @10 | mean @last | lowest @last | effect |", "|---|---|---|---|---|---|"]
+    for task, runs in summary.items():
+        first = [r["best_score"][min(10, len(r["best_score"])) - 1] for r in runs]
+        last = [r["best_score"][-1] for r in runs]
+        effects = [r["success"] for r in runs if np.isfinite(r["success"])]
+        lines.append(
+            f"| {task} | {len(runs)} | {np.mean(first):.3f} | {np.mean(last):.3f} | {np.min(last):.3f} | "
+            f"{int(sum(effects))}/{len(effects)} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = BenchmarkParser(__doc__)
+    parser.add_tasks()
+    parser.add_argument(
+        "--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS), help="demo variants (VARIANTS)"
+    )
+    parser.add_argument("--seed", type=int, default=5, help="optimizer seed (the comparison benchmark uses 0-2)")
+    parser.add_argument(
+        "--demo-seeds", nargs="+", type=int, default=[11], help="demo seeds (the comparison benchmark uses 0-2)"
+    )
+    parser.add_argument("--no-oracle", action="store_true", help="skip the oracle ceiling (objective=trajectory)")
+    parser.add_trials(50)
+    parser.add_device()
+    parser.add_argument("--jobs", type=int, default=2, help="runs at a time (one torch thread each)")
+    parser.add_out(ROOT / "outputs" / "benchmarks" / "generalisation", "run folders and table.md")
+    parser.add_argument("--report-only", action="store_true", help="print the table of finished runs and exit")
+    args = parser.parse_args()
+
+    jobs = plan(args.tasks, args.variants, args.seed, args.demo_seeds, oracle=not args.no_oracle)
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    def launch(job: tuple[str, str, str, int, int]) -> str:
+        task, variant, objective, seed, demo_seed = job
+        overrides = [
+            f"task={task}",
+            "optimizer=viptl",
+            f"seed={seed}",
+            f"demo.seed={demo_seed}",
+            f"trials={args.trials}",
+            f"perception.device={args.device}",
+            *VARIANTS[variant],
+            *OBJECTIVES[objective],
+            *args.overrides,
+        ]
+        name = f"{task} {variant} {objective} seed {seed} demo seed {demo_seed}"
+        return launch_run(run_dir(args.out, *job), name, overrides)
+
+    if not args.report_only:
+        with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+            for line in pool.map(launch, jobs):
+                print(line, flush=True)
+                (args.out / "table.md").write_text(table(args.out, jobs, args.trials) + "\n")
+    text = table(args.out, jobs, args.trials)
+    print()
+    print(text)
+    (args.out / "table.md").write_text(text + "\n")
+    print(
+        "\nTargets per task, the variants together: viptl >= 0.88 mean at trial 50 and >= 0.8 at trial 10, "
+        f"no run below 0.7, the effect in every run. Table: {args.out / 'table.md'}"
+    )
+
+
+if __name__ == "__main__":
+    main()
