@@ -112,9 +112,10 @@ class RopeTask(Task):
         rope_count: number of rope vertices (the flex's resolution).
         rope_radius: radius of the rope, m.
         rope_render_radius: radius the rope is drawn with in the camera's frames, m (None: as
-            simulated). Only its look: the physics keeps ``rope_radius``. A 5 mm rope is one
-            pixel wide at the keypoint model's 64 px and its keypoints collapse onto the spool;
-            drawn 25 mm thick, they sit on the rope and follow its motion (``benchmarks/keypoints.py``).
+            simulated). Only its look: the physics keeps ``rope_radius``, which winds cheaply
+            around a 2 cm spool. The camera's 0.69 m field is 11 mm a pixel at the keypoint
+            model's 64 px, so a 1 cm thick rope is one pixel wide, barely visible; a person filming
+            a winding would use a rope the camera sees. Drawn 5 cm thick it is 4-5 pixels wide.
         rope_tip_length: length of rope at the held end drawn in ``rope_tip_rgba``, m (None: the
             whole rope in one colour). Only its look, like ``rope_render_radius``. Wound, a
             one-coloured rope is a coil at the spool whatever circle the hand draws, and its
