@@ -52,6 +52,7 @@ The paper's search (GP-UCB over pools, ``beta`` = 0.1) is ``optimizer=viptl_pape
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -65,13 +66,137 @@ from viptl.objectives.base import CompositeForm
 from viptl.policy.waypoints import shift_phase
 from viptl.search.seeded_turbo import SeededTuRBO
 
-__all__ = ["ViPTLOptimizer", "phase_variant"]
+__all__ = ["ViPTLOptimizer", "ViPTLWarmStart", "phase_variant"]
 
 
 def phase_variant(point: np.ndarray, delta: float, bounds: np.ndarray) -> np.ndarray:
     """``point`` (3 L,) with its waypoints moved ``delta`` periods along their motion
     (:func:`~viptl.policy.waypoints.shift_phase`), projected onto ``bounds`` (2, 3 L)."""
     return np.clip(shift_phase(point.reshape(-1, 3), delta).reshape(-1), bounds[0], bounds[1])
+
+
+#: viptl's warm-start defaults, shared by the options that start from the same warm trials
+#: (``optimizer=cmaes``, ``lognei``: :mod:`viptl.methods.warm_started`): warm trials, the regression
+#: network's Adam steps, and the regressed skill's phase shifts (periods).
+N_WARM = 10
+REGRESSOR_STEPS = 3000
+REGRESSED_PHASES = (0.025, -0.025, 0.05, -0.05)
+
+
+@dataclass(frozen=True)
+class ViPTLWarmStart:
+    """viptl's warm start: the warm trials it runs first, in order, and the imagined candidates.
+
+    Built by :meth:`build` (the one place that makes it); ``optimizer=viptl`` seeds its trust region
+    with :attr:`points`, and the comparison searches (:mod:`viptl.methods.warm_started`) run the same
+    :attr:`warm_trials` first.
+
+    Attributes:
+        points: (C', 3 L) metres: the regressed skill and its phase variants (``n_regressed`` rows; none
+            without ``regressed_seed``), then every imagined candidate in rank order. The first
+            ``n_warm`` rows are the warm trials.
+        n_warm: warm trials, 1 <= n_warm <= ``imagined.n_top``.
+        n_regressed: rows of :attr:`points` that are the regressed skill and its phase variants.
+        candidates: the :class:`ImaginedCandidates` (best first).
+        regressed: the regressed skill's figures (:meth:`DirectImitation.describe` and the phases
+            tried), or None without ``regressed_seed``.
+    """
+
+    points: np.ndarray
+    n_warm: int
+    n_regressed: int
+    candidates: ImaginedCandidates
+    regressed: dict | None
+
+    @property
+    def warm_trials(self) -> np.ndarray:
+        """(n_warm, 3 L) metres: the first trials, in the order they run."""
+        return self.points[: self.n_warm].copy()
+
+    @property
+    def n_imagined_warm(self) -> int:
+        """Warm trials that run imagined candidates (the others run the regressed skill and its shifts)."""
+        return self.n_warm - min(self.n_regressed, self.n_warm)
+
+    @staticmethod
+    def check(n_warm: int, imagined: ImaginedTrajectories, regressed_phases: Sequence[float]) -> list[float]:
+        """Checks the warm start's settings before any of its work; returns the phases as floats.
+
+        Raises:
+            ValueError: ``n_warm`` below 1 or above ``imagined.n_top``, or a phase shift not in
+                0 < |d| < 0.5 periods.
+        """
+        if integer("n_warm", n_warm, 1) > imagined.n_top:
+            raise ValueError(f"n_warm ({n_warm}) cannot exceed the imagined candidates' n_top ({imagined.n_top}).")
+        phases = [float(d) for d in regressed_phases]
+        if not all(np.isfinite(d) and 0.0 < abs(d) < 0.5 for d in phases):
+            raise ValueError(
+                f"optimizer.regressed_phases must be phase shifts in periods, 0 < |d| < 0.5, got {phases}."
+            )
+        return phases
+
+    @classmethod
+    def build(
+        cls,
+        bounds: np.ndarray,
+        seed: int,
+        warm_start: WarmStartData | ImaginedCandidates | Callable[[], WarmStartData] | None,
+        imagined: ImaginedTrajectories,
+        n_warm: int,
+        regressed_seed: bool,
+        regressor_steps: int,
+        regressed_phases: Sequence[float],
+        option: str,
+    ) -> ViPTLWarmStart:
+        """Imagines the candidates and, with ``regressed_seed``, regresses the first trial (see the module doc).
+
+        Args:
+            bounds: (2, 3 L) bounds of the flattened waypoints, metres.
+            seed: seeds the imagined trajectories' segment draws and the regression network.
+            warm_start: the run's :class:`WarmStartData`, a callable returning it (called once, here),
+                or ready :class:`ImaginedCandidates` (only without ``regressed_seed``).
+            imagined: how the imagined trajectories are made and scored.
+            n_warm, regressed_seed, regressor_steps, regressed_phases: as for :class:`ViPTLOptimizer`.
+            option: the config option building it, for messages.
+
+        Raises:
+            ValueError: on invalid settings (:meth:`check`), a missing warm start, or ``regressed_seed``
+                with ready candidates.
+        """
+        phases = cls.check(n_warm, imagined, regressed_phases)
+        if callable(warm_start):
+            warm_start = warm_start()
+        candidates = imagine_for_bounds(bounds, warm_start, imagined, seed, option)
+        points = candidates.points
+        if regressed_seed and not isinstance(warm_start, WarmStartData):
+            raise ValueError(
+                f"optimizer.regressed_seed=true needs the robot play (WarmStartData), not {type(warm_start).__name__}; "
+                "set optimizer.regressed_seed=false to start from ready candidates."
+            )
+        if not regressed_seed:
+            return cls(points=points, n_warm=n_warm, n_regressed=0, candidates=candidates, regressed=None)
+        direct = DirectImitation(bounds, seed, warm_start=warm_start, steps=regressor_steps, waypoints_from="cycles")
+        regressed = direct.predict_point()
+        phases = phases[: max(0, n_warm - 1)]  # as many as the warm trials after the regressed one allow
+        variants = [phase_variant(regressed, d, bounds) for d in phases]
+        return cls(
+            points=np.concatenate([np.stack([regressed, *variants]), points]),
+            n_warm=n_warm,
+            n_regressed=1 + len(variants),
+            candidates=candidates,
+            regressed={**direct.describe(), "phases": phases},
+        )
+
+    def save(self, folder: Path) -> Path:
+        """``imagined_candidates.npz`` in ``folder`` (see :meth:`ImaginedCandidates.save`; ``n_warm`` there counts
+        the warm trials that ran imagined candidates)."""
+        return self.candidates.save(Path(folder) / "imagined_candidates.npz", self.n_imagined_warm)
+
+    def describe(self) -> dict:
+        """The warm start's figures (T_s used included), the regressed skill's and ``n_warm``, for the run's
+        summary."""
+        regressed = {} if self.regressed is None else {"regressed_seed": self.regressed}
+        return {"warm_start": self.candidates.summary(), **regressed, "n_warm": self.n_warm}
 
 
 class ViPTLOptimizer(SeededTuRBO):
@@ -121,53 +246,31 @@ class ViPTLOptimizer(SeededTuRBO):
         seed: int,
         warm_start: WarmStartData | ImaginedCandidates | Callable[[], WarmStartData] | None = None,
         imagined: ImaginedTrajectories | None = None,
-        n_warm: int = 10,
+        n_warm: int = N_WARM,
         n_pool_candidates: int = 0,
         candidate_scale: float = 0.05,
         objective_form: CompositeForm | None = None,
         regressed_seed: bool = True,
-        regressor_steps: int = 3000,
-        regressed_phases: Sequence[float] = (0.025, -0.025, 0.05, -0.05),
+        regressor_steps: int = REGRESSOR_STEPS,
+        regressed_phases: Sequence[float] = REGRESSED_PHASES,
         freeze_lengthscale: float | None = 1.0,
         **search: Any,
     ) -> None:
         imagined = imagined or ImaginedTrajectories()
-        if integer("n_warm", n_warm, 1) > imagined.n_top:
-            raise ValueError(f"n_warm ({n_warm}) cannot exceed the imagined candidates' n_top ({imagined.n_top}).")
-        phases = [float(d) for d in regressed_phases]
-        if not all(np.isfinite(d) and 0.0 < abs(d) < 0.5 for d in phases):  # before the warm start's work
-            raise ValueError(
-                f"optimizer.regressed_phases must be phase shifts in periods, 0 < |d| < 0.5, got {phases}."
-            )
+        ViPTLWarmStart.check(n_warm, imagined, regressed_phases)  # before the warm start's work
         if freeze_lengthscale is not None:  # before the warm start's work
             freeze_lengthscale = real("optimizer.freeze_lengthscale", freeze_lengthscale, 0.0, strict=True)
-        if callable(warm_start):
-            warm_start = warm_start()
-        self.regressed: dict | None = None
-        self.candidates = imagine_for_bounds(bounds, warm_start, imagined, seed, self.option)
-        seeds = self.candidates.points
-        if regressed_seed and not isinstance(warm_start, WarmStartData):
-            raise ValueError(
-                f"optimizer.regressed_seed=true needs the robot play (WarmStartData), not {type(warm_start).__name__}; "
-                "set optimizer.regressed_seed=false to start from ready candidates."
-            )
-        n_regressed = 0
-        if regressed_seed:
-            direct = DirectImitation(
-                bounds, seed, warm_start=warm_start, steps=regressor_steps, waypoints_from="cycles"
-            )
-            regressed = direct.predict_point()
-            phases = phases[: max(0, n_warm - 1)]  # as many as the warm trials after the regressed one allow
-            variants = [phase_variant(regressed, d, bounds) for d in phases]
-            seeds = np.concatenate([np.stack([regressed, *variants]), seeds])
-            n_regressed = 1 + len(variants)
-            self.regressed = {**direct.describe(), "phases": phases}
+        self.warm = ViPTLWarmStart.build(
+            bounds, seed, warm_start, imagined, n_warm, regressed_seed, regressor_steps, regressed_phases, self.option
+        )
+        self.candidates = self.warm.candidates
+        self.regressed = self.warm.regressed
         #: Warm trials that ran imagined candidates (the others ran the regressed skill and its shifts).
-        self.n_imagined_warm = n_warm - n_regressed
+        self.n_imagined_warm = self.warm.n_imagined_warm
         super().__init__(
             bounds=bounds,
             seed=seed,
-            seeds=seeds,
+            seeds=self.warm.points,
             n_warm=n_warm,
             n_seed_samples=n_pool_candidates,
             seed_scale=candidate_scale,
@@ -179,11 +282,9 @@ class ViPTLOptimizer(SeededTuRBO):
         )
 
     def save_artifacts(self, folder: Path) -> list[Path]:
-        """``imagined_candidates.npz`` (see :meth:`ImaginedCandidates.save`; ``n_warm`` there counts the
-        warm trials that ran imagined candidates)."""
-        return [self.candidates.save(Path(folder) / "imagined_candidates.npz", self.n_imagined_warm)]
+        """``imagined_candidates.npz`` (:meth:`ViPTLWarmStart.save`)."""
+        return [self.warm.save(folder)]
 
     def describe(self) -> dict:
         """The warm start's figures (T_s used included) and the trust region's state, for the run's summary."""
-        regressed = {} if self.regressed is None else {"regressed_seed": self.regressed}
-        return {"warm_start": self.candidates.summary(), **regressed, "n_warm": self.n_warm, **super().describe()}
+        return {**self.warm.describe(), **super().describe()}
