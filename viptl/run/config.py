@@ -52,6 +52,7 @@ from viptl.search.seeded_turbo import SeededTuRBO
 from viptl.search.turbo import TuRBO
 from viptl.tasks.rope import RopeTask
 from viptl.tasks.stirring import StirringTask
+from viptl.tasks.sweeping import SweepingTask
 from viptl.tasks.wiping import WipingTask
 
 
@@ -140,6 +141,7 @@ SCHEMAS: dict[str, dict[str, type]] = {
         "wiping": _schema(WipingTask, convert="all"),
         "rope": _schema(RopeTask, convert="all"),
         "stirring": _schema(StirringTask, convert="all"),
+        "sweeping": _schema(SweepingTask, convert="all"),
     },
     "backend": {
         "mujoco": _schema(MujocoBackend, partial=True, runtime=("task",)),
