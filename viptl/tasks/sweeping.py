@@ -113,12 +113,12 @@ class SweepingTask(Task):
 
     During the first half period the brush is down (``brush_clearance`` above the table at mid
     stroke) and pushes toward the zone; during the second it rises to ``lift_height`` above that
-    and returns over the grains (returned at push height, its back would push the grains in
-    its way back, away from the zone); it comes down again at the start of the next stroke, shifted by
-    ``stroke_shift`` along y so that successive strokes cover the spread. It starts at rest in x
-    and z at home, ``lift_height / 4`` above the push height and behind the grains. It is hidden
-    from every method: only the score, the oracle ``trajectory`` objective and human
-    demonstrations read it.
+    and returns over the grains (returned at push height, its back would push the grains in its
+    way back, away from the zone); it comes down again at the start of the next stroke, shifted
+    by ``stroke_shift`` along y so that successive strokes cover the spread. It starts at home, at
+    rest along x, behind the grains and ``lift_height / 4`` above the push height, the brush
+    coming down toward them. It is hidden from every method: only the score, the oracle
+    ``trajectory`` objective and human demonstrations read it.
 
     Args:
         n_waypoints: L, waypoints per period (7: a push, a lift and a return).
@@ -240,15 +240,26 @@ class SweepingTask(Task):
         self.grain_radius = float(grain_radius)
         self.grain_spacing = float(grain_spacing)
         self.grain_damping = float(grain_damping)
-        self.spread = Box(np.array([*spread_low, 0.0]), np.array([*spread_high, 1.0]))
+        self.spread_low = np.asarray(spread_low, dtype=float)
+        self.spread_high = np.asarray(spread_high, dtype=float)
+        if self.spread_low.shape != (2,) or not np.all(self.spread_low < self.spread_high):
+            raise ValueError(f"Need spread_low < spread_high, (x, y) each, got {spread_low} and {spread_high}.")
         self.zone_low = np.asarray(zone_low, dtype=float)
         self.zone_high = np.asarray(zone_high, dtype=float)
         if self.zone_low.shape != (2,) or not np.all(self.zone_low < self.zone_high):
             raise ValueError(f"Need zone_low < zone_high, (x, y) each, got {zone_low} and {zone_high}.")
         self.offset = np.array(BRUSH_OFFSET)
-        self._initial_xy = hex_lattice(self.spread.low[:2], self.spread.high[:2], self.grain_spacing)
+        # Rounded to the micrometre the scene's XML writes, so the array is the simulated initial state.
+        self._initial_xy = hex_lattice(self.spread_low, self.spread_high, self.grain_spacing).round(6)
         if fraction_inside(self._initial_xy, self.zone_low - grain_radius, self.zone_high + grain_radius) > 0:
             raise ValueError("The grains' spread must lie outside the zone (by a grain radius): move spread or zone.")
+        behind = self.stroke_start_x + BRISTLE_DEPTH / 2 + self.grain_radius
+        if behind >= self._initial_xy[:, 0].min():
+            raise ValueError(
+                f"stroke_start_x ({self.stroke_start_x} m) must put the brush behind the grains: its front face "
+                f"at x = {behind - self.grain_radius:.4f} m reaches the first grains at x = "
+                f"{self._initial_xy[:, 0].min() - self.grain_radius:.4f} m."
+            )
         home_brush = np.array(
             [self.stroke_start_x, self.start_y, TABLE_TOP_Z + self.brush_clearance + self.lift_height / 4]
         )
@@ -271,13 +282,6 @@ class SweepingTask(Task):
         )
         if not np.all(self.waypoint_bounds.contains(self.exemplary_trajectory(0.01).positions)):
             raise ValueError("The waypoint bounds must contain the exemplary strokes.")
-        behind = self.stroke_start_x + BRISTLE_DEPTH / 2 + self.grain_radius
-        if behind >= self._initial_xy[:, 0].min():
-            raise ValueError(
-                f"stroke_start_x ({self.stroke_start_x} m) must put the brush behind the grains: its front face "
-                f"at x = {behind - self.grain_radius:.4f} m reaches the first grains at x = "
-                f"{self._initial_xy[:, 0].min() - self.grain_radius:.4f} m."
-            )
 
     # --------------------------------------------------------------------------- geometry
     @property
@@ -332,8 +336,8 @@ class SweepingTask(Task):
                 f'<geom name="grain_{i}_visual" type="mesh" mesh="grain" mass="0" contype="0" conaffinity="0" '
                 f'material="grain"/></body>'
             )
-        low = np.minimum(self.spread.low[:2], self.zone_low) - MAT_MARGIN
-        high = np.maximum(self.spread.high[:2], self.zone_high) + MAT_MARGIN
+        low = np.minimum(self.spread_low, self.zone_low) - MAT_MARGIN
+        high = np.maximum(self.spread_high, self.zone_high) + MAT_MARGIN
         mat_c, mat_h = (low + high) / 2, (high - low) / 2
         zone_c, zone_h = (self.zone_low + self.zone_high) / 2, (self.zone_high - self.zone_low) / 2
         visual = 'contype="0" conaffinity="0"'
