@@ -19,9 +19,10 @@ from viptl.run.folder import read_trials
 from viptl.score import Evaluator, resample, score_trajectory
 from viptl.tasks.rope import RopeTask
 from viptl.tasks.stirring import StirringTask
+from viptl.tasks.sweeping import SweepingTask
 from viptl.tasks.wiping import WipingTask
 
-TASKS = (WipingTask, RopeTask, StirringTask)
+TASKS = (WipingTask, RopeTask, StirringTask, SweepingTask)
 
 
 def _generated(task, seed: int, jitter_m: float = 0.003, n_periods: int = 4) -> tuple[Demo, Trajectory]:
@@ -41,10 +42,11 @@ def test_tau_e_is_the_hands_motion_without_its_jitter(task_cls, seed):
     np.testing.assert_allclose(tau.positions, hand.positions, atol=1e-12)
     assert Evaluator.for_demo(task, demo, dt=0.01)(hand.positions).score == pytest.approx(1.0)
     # With its 3 mm (rms per axis) jitter, the demonstrator's own hand scores 0.96-0.97 on wiping and
-    # rope; 0.88-0.91 on stirring, whose circles of 4.5 cm radius about home make d_0 only 5.7 cm.
+    # rope; 0.88-0.91 on stirring, whose circles of 4.5 cm radius about home make d_0 only 5.7 cm;
+    # 0.95-0.96 on sweeping, whose 15.5 cm strokes make d_0 16 cm against wiping's 24 cm.
     demo, hand = _generated(task, seed)
     evaluate = Evaluator.for_demo(task, demo, dt=0.01)
-    assert evaluate(hand.positions).score >= (0.85 if task.name == "stirring" else 0.95)
+    assert evaluate(hand.positions).score >= {"stirring": 0.85, "sweeping": 0.93}.get(task.name, 0.95)
 
 
 @pytest.mark.parametrize("task_cls", TASKS)
@@ -61,7 +63,7 @@ def test_a_perfect_imitation_at_the_robots_own_pace_scores_near_one(task_cls):
     assert evaluate(from_phase_zero).score < evaluate(robot).score - 0.05
 
 
-@pytest.mark.parametrize("task_name", ["wiping", "rope", "stirring"])
+@pytest.mark.parametrize("task_name", ["wiping", "rope", "stirring", "sweeping"])
 def test_a_perfect_imitation_executed_by_the_simulated_robot_scores_near_one(tmp_path, task_name):
     cfg = compose_config(
         [f"task={task_name}", "backend.image_size=32", "demo.n_periods=3", "demo.seed=2"], cache_dir=tmp_path

@@ -15,9 +15,10 @@ from viptl.backends.kinova.simulated import KinematicArm
 from viptl.core.types import Trajectory
 from viptl.tasks.rope import RopeTask
 from viptl.tasks.stirring import StirringTask
+from viptl.tasks.sweeping import SweepingTask
 from viptl.tasks.wiping import WipingTask
 
-TASKS = {"wiping": WipingTask, "rope": RopeTask, "stirring": StirringTask}
+TASKS = {"wiping": WipingTask, "rope": RopeTask, "stirring": StirringTask, "sweeping": SweepingTask}
 DT = 1 / 40  # the default control period, s
 IDENTITY = [1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]
 

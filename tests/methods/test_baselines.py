@@ -22,7 +22,7 @@ def _method(method: str) -> list[str]:
     return [*tiny(method), *SMALL[method]]
 
 
-@pytest.mark.parametrize("task", ["wiping", "rope", "stirring"])
+@pytest.mark.parametrize("task", ["wiping", "rope", "stirring", "sweeping"])
 @pytest.mark.parametrize("method", list(SMALL))
 def test_the_baselines_run_on_every_task_and_write_the_same_run_folder(method, task, tmp_path, one_torch_thread):
     run(compose_config([*_method(method), f"task={task}", "trials=3"]), output_dir=tmp_path)
