@@ -1,7 +1,7 @@
 # Sweeping: a brush (the task's tool, held by the end effector) sweeps 48 grains spread on a table
 # into a dustpan zone beside them, in strokes lifted on the return; the effect is the fraction of
 # grains swept into the zone. Positions are of the end effector (the grasp point); the brush's
-# bottom hangs 0.15 m below and 0.11 m in front of it.
+# bottom hangs 0.10 m below it and 0.06 m toward the camera (+y).
 defaults:
   - /schema/task/sweeping@_here_
   - _self_

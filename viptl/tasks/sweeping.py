@@ -6,7 +6,9 @@ with viscous drag for table friction and frictionless sphere-sphere contacts. A 
 than a grain's top pushes it; a brush lifted above the grains passes over them. The brush is the
 task's tool, a rigid part of the end effector; the embodiments are visual only. The dustpan zone
 is a flat, lip-less area marked on the table: it holds no physics, the effect only counts the
-grains inside it.
+grains inside it. The grains start apart, so nothing needs settling, and the scene runs at the
+default 2 ms step (``SceneSpec.timestep``) with the CG solver (as stirring's grains: Newton slows with many
+touching spheres).
 """
 
 from __future__ import annotations
@@ -395,7 +397,9 @@ class SweepingTask(Task):
         """Rise of the fraction of grains whose centres lie inside the zone (dimensionless, in [-1, 1]).
 
         The grains start outside the zone, so this is the fraction swept in: 0 standing still, 1
-        when every grain has been swept in.
+        when every grain has been swept in. It counts where the grains end, not how far they
+        moved: grains pushed anywhere but into the zone add nothing. The default four strokes
+        sweep in nearly all of them, a single stroke about a third.
         """
         return self.in_zone(final) - self.in_zone(initial)
 
