@@ -7,8 +7,8 @@ than a grain's top pushes it; a brush lifted above the grains passes over them. 
 task's tool, a rigid part of the end effector; the embodiments are visual only. The dustpan zone
 is a flat, lip-less area marked on the table: it holds no physics, the effect only counts the
 grains inside it. The grains start apart, so nothing needs settling, and the scene runs at the
-default 2 ms step (``SceneSpec.timestep``) with the CG solver (as stirring's grains: Newton slows with many
-touching spheres).
+default 2 ms step (``SceneSpec.timestep``) with the CG solver, as stirring's grains (Newton slows
+down with many touching spheres).
 """
 
 from __future__ import annotations
