@@ -29,7 +29,7 @@ def test_overrides_before_and_between_flags_keep_their_order():
 
 def test_defaults_are_every_task_and_no_overrides():
     args = _parser().parse_args([])
-    assert args.tasks == ["rope", "stirring", "wiping"] and args.seeds == [0, 1, 2] and args.overrides == []
+    assert args.tasks == ["rope", "stirring", "sweeping", "wiping"] and args.seeds == [0, 1, 2] and args.overrides == []
 
 
 def test_a_flag_value_with_an_equals_sign_is_written_with_equals_and_a_bare_double_dash_is_dropped():
@@ -42,4 +42,4 @@ def test_a_flag_value_with_an_equals_sign_is_written_with_equals_and_a_bare_doub
 def test_an_unknown_task_is_refused_naming_the_valid_ones(capsys):
     with pytest.raises(SystemExit):
         _parser().parse_args(["--tasks", "rop", "demo.seed=11"])
-    assert "'rop' is not an option of conf/task/ (valid: rope, stirring, wiping)" in capsys.readouterr().err
+    assert "'rop' is not an option of conf/task/ (valid: rope, stirring, sweeping, wiping)" in capsys.readouterr().err

@@ -173,7 +173,7 @@ def test_bad_overrides_fail_at_composition(override, error):
         compose_config([override])
 
 
-@pytest.mark.parametrize("task,approach", [("wiping", 0.0), ("rope", 0.25), ("stirring", 0.0)])
+@pytest.mark.parametrize("task,approach", [("wiping", 0.0), ("rope", 0.25), ("stirring", 0.0), ("sweeping", 0.0)])
 def test_the_policy_starts_skills_as_the_task_says_unless_overridden(task, approach):
     """policy.approach is null by default, for the run to pass task.approach (the rope's held end is dragged by an
     unrecorded move); a number overrides it."""
