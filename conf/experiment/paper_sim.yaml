@@ -1,7 +1,7 @@
 # @package _global_
 # The paper's simulation study: every task x the method (viptl, and the paper's own search
 # viptl_paper), its optimizer baselines and the paper's other baselines (Direct Imitation on 1x and
-# 2x the play, MBIL) x seeds 0-2, 50 trials each, keypoint objective (96 runs). Jobs run in
+# 2x the play, MBIL) x seeds 0-2, 50 trials each, keypoint objective (72 runs). Jobs run in
 # parallel processes, one per core, each with a share of the cores' torch threads. Every method shares
 # the default policy and objective (viptl_paper is the paper's search under them). Run it (on Slurm: the
 # second line) and compare the runs:
@@ -17,6 +17,6 @@ trials: 50
 hydra:
   sweeper:
     params:
-      task: wiping,rope,stirring,sweeping
+      task: wiping,rope,stirring
       optimizer: viptl,viptl_paper,bo,turbo,random,direct,direct_2x,mbil
       seed: 0,1,2

@@ -9,7 +9,7 @@ footer: |
   Examples:
     python run.py                                  (wiping, keypoint objective, viptl, 50 trials)
     python run.py task=rope optimizer=turbo -m seed=0,1,2
-    python run.py -m experiment=paper_sim          (4 tasks x 8 methods x seeds 0-2 = 96 runs)
+    python run.py -m experiment=paper_sim          (3 tasks x 8 methods x seeds 0-2 = 72 runs)
     python run.py optimizer=bo objective=trajectory trials=20
     python run.py optimizer=viptl_paper policy=rdmp_paper objective=keypoint_paper
                                                    (the paper's configuration)
