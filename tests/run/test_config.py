@@ -229,13 +229,13 @@ def _recipe(*overrides: str):
         return compose(config_name="config", overrides=list(overrides), return_hydra_config=True)
 
 
-def test_paper_sim_is_every_task_and_optimizer_over_three_seeds_in_parallel():
-    """experiment=paper_sim: 3 tasks x 8 methods x 3 seeds, 50 trials, keypoint objective, joblib."""
+def test_paper_sim_is_the_papers_tasks_and_methods_over_three_seeds_in_parallel():
+    """experiment=paper_sim: the paper's 3 tasks x its 8 methods x 3 seeds, 50 trials, keypoint objective, joblib."""
     cfg = _recipe("experiment=paper_sim")
     params = {k: str(v).split(",") for k, v in cfg.hydra.sweeper.params.items()}
-    assert set(params["task"]) == set(_options("task")) and set(params["optimizer"]) == set(_options("optimizer"))
+    assert params["task"] == ["wiping", "rope", "stirring"]
+    assert params["optimizer"] == ["viptl", "viptl_paper", "bo", "turbo", "random", "direct", "direct_2x", "mbil"]
     assert params["seed"] == ["0", "1", "2"]
-    assert len(params["task"]) * len(params["optimizer"]) * len(params["seed"]) == 72
     assert cfg.trials == 50 and cfg.threads is None and cfg.objective._target_.endswith("KeypointObjective")
     assert cfg.hydra.launcher._target_.endswith("JoblibLauncher")
     # The command line still chooses another launcher.
