@@ -53,7 +53,7 @@ def test_the_first_asks_are_the_initial_points_and_the_mean_starts_at_the_best_o
     assert opt.es is None  # the initial points' values only place x0
     first = opt.ask()
     np.testing.assert_array_equal(opt.x0, initial[1])
-    np.testing.assert_allclose(opt.es.mean, np.full(D, 0.6))  # the best initial point, unit cube
+    np.testing.assert_allclose(opt.mean(), initial[1])  # the best initial point
     assert opt.es.sigma == 0.05
     assert opt.popsize == default_popsize(D) == 4 + math.floor(3 * math.log(D))  # 9 at d = 6
     assert np.max(np.abs(opt.to_unit(first) - 0.6)) < 5 * 0.05  # a sample of N(x0, sigma0^2 C), C = I
@@ -96,7 +96,7 @@ def test_flat_values_end_a_strategy_and_a_new_one_begins_at_the_best_observation
     for _ in range(4):  # a second one meets cma's tolflatfitness criterion
         opt.tell(opt.ask(), -5.0)
     assert opt.n_restarts == 1
-    np.testing.assert_allclose(opt.es.mean, opt.to_unit(opt.best[0]))
+    np.testing.assert_allclose(opt.mean(), opt.best[0])
     assert opt.es.sigma == opt.sigma0
     x = opt.ask()
     assert np.all(x >= BOUNDS[0]) and np.all(x <= BOUNDS[1])

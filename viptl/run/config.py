@@ -34,6 +34,7 @@ from viptl.methods.imagined import ImaginedTrajectories
 from viptl.methods.mbil import MBILController
 from viptl.methods.viptl import ViPTLOptimizer
 from viptl.methods.viptl_paper import ViPTLPaperOptimizer
+from viptl.methods.warm_started import WarmStartedCMAES, WarmStartedLogNEI
 from viptl.objectives.keypoint import KeypointObjective
 from viptl.objectives.trajectory import TrajectoryObjective
 from viptl.objectives.twentybn import VideoClassifierObjective
@@ -169,6 +170,12 @@ SCHEMAS: dict[str, dict[str, type]] = {
         "bo": _schema(BayesianOptimizer, partial=True, runtime=_OPTIMIZER_RUNTIME),
         "turbo": _schema(TuRBO, partial=True, runtime=_OPTIMIZER_RUNTIME),
         "random": _schema(RandomSearch, partial=True, runtime=_OPTIMIZER_RUNTIME),
+        "cmaes": _schema(
+            WarmStartedCMAES, partial=True, runtime=_OPTIMIZER_RUNTIME, imagined=ImaginedTrajectoriesConfig
+        ),
+        "lognei": _schema(
+            WarmStartedLogNEI, partial=True, runtime=_OPTIMIZER_RUNTIME, imagined=ImaginedTrajectoriesConfig
+        ),
         "direct": _schema(DirectImitation, partial=True, runtime=_OPTIMIZER_RUNTIME),
         "mbil": _schema(MBILController, partial=True, runtime=_OPTIMIZER_RUNTIME),
     },

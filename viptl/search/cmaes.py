@@ -169,6 +169,13 @@ class CMAES(Optimizer):
         self.es = cma.CMAEvolutionStrategy(np.clip(self.to_unit(x0), 0.0, 1.0), self.sigma0, options)
         self._samples, self._asked, self._told = [], [], []
 
+    def mean(self) -> np.ndarray | None:
+        """(d,) problem units: the current strategy's mean, mapped into the box as its samples are (cma keeps it
+        unconstrained: a mean on a face is held just outside it); None before the strategy starts."""
+        if self.es is None:
+            return None
+        return self.from_unit(np.asarray(self.es.boundary_handler.transform(self.es.mean), dtype=np.float64))
+
     def describe(self) -> dict[str, Any]:
         """The strategy's state, for the run's summary: λ, generations, restarts, σ and the mean's distance
         from x0 (unit cube, L2)."""
@@ -179,7 +186,6 @@ class CMAES(Optimizer):
             "restarts": self.n_restarts,
         }
         if self.es is not None:
-            mean = np.asarray(self.es.boundary_handler.transform(self.es.mean), dtype=np.float64)  # in the cube
             out["sigma"] = float(self.es.sigma)
-            out["mean_moved"] = float(np.linalg.norm(mean - self.to_unit(self.x0)))
+            out["mean_moved"] = float(np.linalg.norm(self.to_unit(self.mean()) - self.to_unit(self.x0)))
         return out
