@@ -33,24 +33,31 @@ TINY_BASE = [
     "workers=1",  # tiny play data: spawning a process per embodiment costs more than it saves
     "periodicity.min_period_frames=3",
 ]
-TINY_VIPTL = [
+# The imagined warm start's: two warm trials from what 2 s of play can give.
+TINY_WARM_START = [
     "optimizer.n_warm=2",
-    "optimizer.n_pool_candidates=64",
     "optimizer.imagined.n_segments=2",
     "optimizer.imagined.segment_steps=3",
     "optimizer.imagined.n_imagined=20",
     "optimizer.imagined.n_top=5",
     "optimizer.imagined.d_seg_fraction=10",
 ]
-# viptl's own: a short regression for its first warm trial.
+TINY_VIPTL = [*TINY_WARM_START, "optimizer.n_pool_candidates=64"]
+# viptl's own (and the searches started from its warm start): a short regression for its first warm trial.
 TINY_VIPTL_ONLY = ["optimizer.regressor_steps=50"]
 TINY = [*TINY_BASE, *TINY_VIPTL, *TINY_VIPTL_ONLY]
+#: Each optimizer's tiny settings beyond TINY_BASE.
+_TINY_OPTIMIZER = {
+    "viptl": [*TINY_VIPTL, *TINY_VIPTL_ONLY],
+    "viptl_paper": TINY_VIPTL,
+    "cmaes": [*TINY_WARM_START, *TINY_VIPTL_ONLY],
+    "lognei": [*TINY_WARM_START, *TINY_VIPTL_ONLY],
+}
 
 
 def tiny(optimizer: str = "viptl") -> list[str]:
-    """TINY with ``optimizer`` chosen (the imagined warm start's tiny settings for viptl and viptl_paper)."""
-    own = TINY_VIPTL_ONLY if optimizer == "viptl" else []
-    return [*TINY_BASE, f"optimizer={optimizer}", *(TINY_VIPTL if optimizer in ("viptl", "viptl_paper") else []), *own]
+    """TINY with ``optimizer`` chosen (the imagined warm start's tiny settings for the options that use it)."""
+    return [*TINY_BASE, f"optimizer={optimizer}", *_TINY_OPTIMIZER.get(optimizer, [])]
 
 
 def compose_config(overrides: list[str] | tuple[str, ...] = (), cache_dir: str | Path | None = None):

@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
+import csv
 import inspect
+import json
 
 import numpy as np
 import pytest
 
+from tests.conftest import compose_config, tiny
 from tests.search.helpers import HIGH, LOW, random_walk_play, run_optimizer
 from viptl.methods.direct import DirectImitation
 from viptl.methods.imagined import ImaginedTrajectories
 from viptl.methods.viptl import ViPTLOptimizer
 from viptl.methods.warm_started import WarmStartedCMAES, WarmStartedLogNEI
+from viptl.run.experiment import run
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -122,3 +126,39 @@ def test_bad_settings_fail_before_the_warm_starts_work(make, kwargs, match):
 def test_they_need_the_warm_start(make):
     with pytest.raises(ValueError, match=f"optimizer={make.option} needs"):
         make(WAYPOINT_BOUNDS, seed=0)
+
+
+# ----------------------------------------------------------------------------- through run.py's run()
+def _rows(folder) -> list[dict]:
+    """trials.csv as text cells, without the wall-time columns."""
+    with open(folder / "trials.csv", newline="") as f:
+        return [{k: v for k, v in r.items() if k not in ("seconds", "propose_seconds")} for r in csv.DictReader(f)]
+
+
+@pytest.mark.parametrize(
+    ("optimizer", "extra"),
+    [("cmaes", ["optimizer.popsize=2"]), ("lognei", [])],  # popsize 2: the resume falls between two generations
+    ids=["cmaes", "lognei"],
+)
+def test_a_run_warm_starts_like_viptl_and_resumes_to_the_run_that_never_stopped(optimizer, extra, tmp_path):
+    """Two warm trials (tiny n_warm), then the search; a run stopped after 4 trials and resumed to 6 is the run
+    of 6, row for row (the search replayed from trials.csv)."""
+    common = [*tiny(optimizer), *extra, "logger=none"]
+    cache = tmp_path / "cache"
+    viptl = tmp_path / "viptl"
+    run(compose_config([*tiny("viptl"), "trials=2", "logger=none"], cache_dir=cache), output_dir=viptl)
+    stopped = tmp_path / "stopped"
+    run(compose_config([*common, "trials=4"], cache_dir=cache), output_dir=stopped)
+    param = [k for k in _rows(stopped)[0] if k.startswith("w")]
+    assert [[r[k] for k in param] for r in _rows(stopped)[:2]] == [[r[k] for k in param] for r in _rows(viptl)]
+    run(compose_config([*common, "trials=6", f"resume={stopped}"], cache_dir=cache))
+    straight = tmp_path / "straight"
+    run(compose_config([*common, "trials=6"], cache_dir=cache), output_dir=straight)
+    assert _rows(stopped) == _rows(straight) and len(_rows(straight)) == 6
+    summary = json.loads((straight / "summary.json").read_text())
+    assert summary["optimizer_state"]["n_warm"] == 2 and "warm_start" in summary["optimizer_state"]
+    if optimizer == "cmaes":
+        assert summary["optimizer_state"]["generations"] == 2  # trials 3-4 and 5-6
+    else:
+        assert summary["optimizer_state"]["fits"] == 4
+    assert (straight / "imagined_candidates.npz").exists()

@@ -92,6 +92,12 @@ def _option_overrides(group: str, option: str, tmp_path) -> list[str]:
         return [f"objective.model_dir={save_tiny_model(tmp_path / 'videomae')}"]
     if (group, option) == ("optimizer", "viptl"):
         return ["optimizer.imagined.d_seg_fraction=3", "optimizer.imagined.n_imagined=200"]
+    if (group, option) in (("optimizer", "cmaes"), ("optimizer", "lognei")):  # viptl's warm start, a short regression
+        return [
+            "optimizer.imagined.d_seg_fraction=3",
+            "optimizer.imagined.n_imagined=200",
+            "optimizer.regressor_steps=50",
+        ]
     return []
 
 

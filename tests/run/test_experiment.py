@@ -229,6 +229,8 @@ OPTIMIZER_CLASSES = {
     "bo": "BayesianOptimizer",
     "turbo": "TuRBO",
     "random": "RandomSearch",
+    "cmaes": "WarmStartedCMAES",
+    "lognei": "WarmStartedLogNEI",
 }
 
 
@@ -236,7 +238,8 @@ OPTIMIZER_CLASSES = {
 @pytest.mark.parametrize("task", ["wiping", "rope", "stirring"])
 @pytest.mark.parametrize("optimizer", list(OPTIMIZER_CLASSES))
 def test_every_optimizer_runs_with_every_objective_and_task(optimizer, task, objective, tmp_path, one_torch_thread):
-    """Three trials, the third one past the initial design (model-based for viptl, bo and turbo)."""
+    """Three trials, the third one past the initial design (model-based for viptl, bo, turbo and lognei; a
+    CMA-ES sample for cmaes)."""
     extra = ["optimizer.n_initial=2"] if optimizer in ("bo", "turbo", "viptl_paper") else []  # viptl: tiny n_warm=2
     cfg = compose_config([*tiny(optimizer), f"task={task}", f"objective={objective}", "trials=3", *extra])
     run(cfg, output_dir=tmp_path)
