@@ -1,6 +1,7 @@
 """ViPTL against its baselines: best-so-far hidden score after 10, 25 and 50 trials, success, tracking.
 
-    python -m benchmarks.compare_optimizers                 # 3 tasks x 8 methods x seeds 0-2 (+ demo seeds 1, 2)
+    python -m benchmarks.compare_optimizers                 # 3 tasks x 10 methods x seeds 0-2 (+ demo seeds 1, 2)
+    python -m benchmarks.compare_optimizers --optimizers viptl cmaes lognei   # three searches, one warm start
     python -m benchmarks.compare_optimizers --optimizers direct direct_2x mbil --demo-seeds
     python -m benchmarks.compare_optimizers objective=trajectory --out outputs/benchmarks/compare_oracle
     python -m benchmarks.compare_optimizers --tasks wiping --seeds 0 --trials 20 --device cuda
@@ -31,10 +32,13 @@ turbo and random by >= 0.1 after 50 trials; kept skills tracked within 10 mm. Wi
 ``objective=trajectory``: viptl >= 0.9 after 50.
 
 The methods are the options of ``conf/optimizer/``: the searches (viptl, viptl_paper, bo, turbo,
-random) and the paper's other baselines, Direct Imitation on the play data (direct) and on twice
-as much (direct_2x: ``optimizer.data_scale=2``), which execute one predicted skill at every trial,
-and MBIL (mbil), a closed-loop controller whose trials have no planned skill (its tracking column
-is the distance between the executed and the commanded positions).
+random), two strong generic searches started from viptl's own warm start (cmaes: CMA-ES; lognei:
+BoTorch's default GP and qLogNEI; their first ``n_warm`` trials are viptl's, so their rows against
+viptl's compare what each search does after the same start) and the paper's other baselines,
+Direct Imitation on the play data (direct) and on twice as much (direct_2x:
+``optimizer.data_scale=2``), which execute one predicted skill at every trial, and MBIL (mbil), a
+closed-loop controller whose trials have no planned skill (its tracking column is the distance
+between the executed and the commanded positions).
 """
 
 from __future__ import annotations
@@ -177,7 +181,7 @@ def main() -> None:
         "--optimizers",
         nargs="+",
         type=option_of("optimizer"),
-        default=["viptl", "viptl_paper", "bo", "turbo", "random", "direct", "direct_2x", "mbil"],
+        default=["viptl", "viptl_paper", "bo", "turbo", "random", "cmaes", "lognei", "direct", "direct_2x", "mbil"],
         help="optimizer options (conf/optimizer/): the search methods and the paper's baselines",
     )
     parser.add_seeds([0, 1, 2])
