@@ -1,8 +1,9 @@
 """What the methods that learn from play read from a run: the robot play, its keypoints, the demo's keypoints and
 cycles.
 
-The imagined warm start (``optimizer=viptl``, ``viptl_paper``), Direct Imitation (``optimizer=direct``)
-and MBIL (``optimizer=mbil``) take a :class:`WarmStartData`; the run builds it
+The imagined warm start (``optimizer=viptl``, ``viptl_paper``, and ``cmaes``, ``lognei``, which start from
+viptl's), Direct Imitation (``optimizer=direct``) and MBIL (``optimizer=mbil``) take a
+:class:`WarmStartData`; the run builds it
 (:class:`viptl.run.warm_start.WarmStartSource`) only for a method that asks for ``warm_start``.
 """
 
