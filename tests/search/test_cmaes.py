@@ -72,6 +72,18 @@ def test_a_generation_is_told_to_cma_once_popsize_values_arrived_as_minus_the_va
     np.testing.assert_allclose(opt.es.best.x, opt.to_unit(asks[3]))
 
 
+def test_a_point_told_that_differs_from_the_ask_is_the_point_cma_learns_from():
+    """A resume tells the recorded point, which another machine may have proposed a few bits apart."""
+    opt = CMAES(BOUNDS, seed=2, popsize=4)
+    asks = [opt.ask() for _ in range(4)]
+    told = [np.clip(x + 1e-9 * WIDTH, BOUNDS[0], BOUNDS[1]) for x in asks]
+    for k, x in enumerate(told):
+        opt.tell(x, float(k))
+    assert opt.n_generations == 1
+    np.testing.assert_allclose(opt.es.best.x, opt.to_unit(told[3]), rtol=0, atol=1e-12)
+    assert np.max(np.abs(opt.es.best.x - opt.to_unit(asks[3]))) > 1e-10
+
+
 def test_asks_beyond_a_generation_that_was_not_told_keep_sampling_the_same_distribution():
     """A failed trial before any success is asked but never told: the generation is then short of values
     and the next ask draws another sample instead of stopping."""
