@@ -138,7 +138,11 @@ class RopeTask(Task):
             ``policy.approach`` (:class:`~viptl.tasks.base.Task`). The end effector holds the
             rope, so the move from home to a skill's first position, which the backend makes
             before t = 0 without one, drags the rope unrecorded, and the objective then reads
-            its effect with none of its cause; a quarter period blends it in on camera.
+            its effect with none of its cause; a quarter period blends it in on camera. This
+            assumes the demonstration starts as the scene does, the hand at home: a demonstrator
+            who starts mid-cycle moved the rope there off camera, as a skill without an approach
+            does, and ``policy.approach=0`` matches that demo better
+            (``benchmarks/results/generalisation.md``).
     """
 
     name = "rope"
