@@ -1,6 +1,6 @@
 """ViPTL against its baselines: best-so-far hidden score after 10, 25 and 50 trials, success, tracking.
 
-    python -m benchmarks.compare_optimizers                 # 3 tasks x 10 methods x seeds 0-2 (+ demo seeds 1, 2)
+    python -m benchmarks.compare_optimizers                 # every task x 10 methods x seeds 0-2 (+ demo seeds 1, 2)
     python -m benchmarks.compare_optimizers --optimizers viptl cmaes lognei   # three searches, one warm start
     python -m benchmarks.compare_optimizers --optimizers direct direct_2x mbil --demo-seeds
     python -m benchmarks.compare_optimizers objective=trajectory --out outputs/benchmarks/compare_oracle

@@ -1,6 +1,6 @@
 """The method on demonstrators outside the ranges it was tuned in, on seeds it was not tuned on.
 
-    python -m benchmarks.generalisation                       # 3 tasks x 8 variants, viptl + the oracle ceiling
+    python -m benchmarks.generalisation                       # every task x 8 variants, viptl + the oracle ceiling
     python -m benchmarks.generalisation --tasks rope --variants phase_0.5 phase_0.85
     python -m benchmarks.generalisation --no-oracle --demo-seeds 11 12   # two demonstrators per variant
     python -m benchmarks.generalisation --report-only
