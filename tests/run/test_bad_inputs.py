@@ -179,7 +179,7 @@ CASES = [
         ["trials=abc"],
         r"Value 'abc' of type 'str' could not be converted to Integer\s+full_key: trials",
     ),
-    ("unknown option", ["optimizer=cmaes"], r"Could not find 'optimizer/cmaes'"),
+    ("unknown option", ["optimizer=annealing"], r"Could not find 'optimizer/annealing'"),
     # values out of range
     (
         "bounds low > high",
