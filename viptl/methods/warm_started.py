@@ -52,7 +52,21 @@ def _build_warm_start(
     )
 
 
-class WarmStartedCMAES(CMAES):
+class _RecordsWarmStart:
+    """What a search started from viptl's warm start (``self.warm``) writes and reports as viptl does."""
+
+    warm: ViPTLWarmStart
+
+    def save_artifacts(self, folder: Path) -> list[Path]:
+        """``imagined_candidates.npz`` (:meth:`ViPTLWarmStart.save`)."""
+        return [self.warm.save(folder)]
+
+    def describe(self) -> dict:
+        """The warm start's figures and the search's own state, for the run's summary."""
+        return {**self.warm.describe(), **super().describe()}
+
+
+class WarmStartedCMAES(_RecordsWarmStart, CMAES):
     """CMA-ES whose first trials are viptl's warm trials and whose mean starts at the best of them.
 
     Args:
@@ -98,16 +112,8 @@ class WarmStartedCMAES(CMAES):
         )
         super().__init__(bounds, seed, initial_points=self.warm.warm_trials, sigma0=sigma0, popsize=popsize)
 
-    def save_artifacts(self, folder: Path) -> list[Path]:
-        """``imagined_candidates.npz`` (:meth:`ViPTLWarmStart.save`)."""
-        return [self.warm.save(folder)]
 
-    def describe(self) -> dict:
-        """The warm start's figures and the strategy's state, for the run's summary."""
-        return {**self.warm.describe(), **super().describe()}
-
-
-class WarmStartedLogNEI(LogNEI):
+class WarmStartedLogNEI(_RecordsWarmStart, LogNEI):
     """BoTorch's default GP and qLogNEI, after viptl's warm trials, with viptl's candidates among the
     acquisition's raw samples.
 
@@ -165,11 +171,3 @@ class WarmStartedLogNEI(LogNEI):
             start_points=self.warm.points,
             **search,
         )
-
-    def save_artifacts(self, folder: Path) -> list[Path]:
-        """``imagined_candidates.npz`` (:meth:`ViPTLWarmStart.save`)."""
-        return [self.warm.save(folder)]
-
-    def describe(self) -> dict:
-        """The warm start's figures and the model's state, for the run's summary."""
-        return {**self.warm.describe(), **super().describe()}

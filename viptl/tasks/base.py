@@ -45,6 +45,17 @@ class Box:
         return (self.low + self.high) / 2
 
 
+def check_camera(elevation_deg: float, distance: float, fovy_deg: float) -> None:
+    """Refuse a camera that cannot be placed: ``camera_elevation`` outside (0, 90] degrees, ``camera_distance``
+    not > 0 (metres) or ``camera_fovy`` outside (0, 180) degrees (the task keys of :func:`far_side_camera_xml`)."""
+    if not 0 < elevation_deg <= 90:
+        raise ValueError(f"camera_elevation must lie in (0, 90] degrees, got {elevation_deg}.")
+    if not distance > 0 or not 0 < fovy_deg < 180:
+        raise ValueError(
+            f"Need camera_distance > 0 (metres) and camera_fovy in (0, 180) degrees, got {distance}, {fovy_deg}."
+        )
+
+
 def far_side_camera_xml(
     target: np.ndarray, elevation_deg: float, distance: float, fovy_deg: float, name: str = "top"
 ) -> str:

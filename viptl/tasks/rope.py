@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from viptl.tasks.base import Box, FlexBand, SceneSpec, Task, far_side_camera_xml
+from viptl.tasks.base import Box, FlexBand, SceneSpec, Task, check_camera, far_side_camera_xml
 
 TABLE_TOP_Z = 0.40
 """Height of the table surface in metres (world frame)."""
@@ -211,13 +211,7 @@ class RopeTask(Task):
             )
         if hold_height + n_periods * rise >= spool_height:
             raise ValueError("The exemplary helix would rise above the spool: reduce rise or n_periods.")
-        if not 0 < camera_fovy < 180:
-            raise ValueError(f"camera_fovy must lie in (0, 180) degrees, got {camera_fovy}.")
-        if not 0 < camera_elevation <= 90 or not camera_distance > 0:
-            raise ValueError(
-                f"Need camera_elevation in (0, 90] degrees and camera_distance > 0 (metres), "
-                f"got {camera_elevation}, {camera_distance}."
-            )
+        check_camera(camera_elevation, camera_distance, camera_fovy)
         self.camera_elevation = float(camera_elevation)
         self.camera_distance = float(camera_distance)
         self.camera_xy = np.asarray(camera_xy, dtype=float)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from viptl.tasks.base import Box, SceneSpec, Task, far_side_camera_xml
+from viptl.tasks.base import Box, SceneSpec, Task, check_camera, far_side_camera_xml
 
 TABLE_TOP_Z = 0.40
 """Height of the table surface in metres (world frame)."""
@@ -198,13 +198,7 @@ class SweepingTask(Task):
         camera_fovy: float = 18.0,
         approach: float = 0.0,
     ) -> None:
-        if not 0 < camera_elevation <= 90:
-            raise ValueError(f"camera_elevation must lie in (0, 90] degrees, got {camera_elevation}.")
-        if not camera_distance > 0 or not 0 < camera_fovy < 180:
-            raise ValueError(
-                f"Need camera_distance > 0 (metres) and camera_fovy in (0, 180) degrees, "
-                f"got {camera_distance}, {camera_fovy}."
-            )
+        check_camera(camera_elevation, camera_distance, camera_fovy)
         self.camera_target_xy = np.asarray(camera_target_xy, dtype=float)
         if self.camera_target_xy.shape != (2,):
             raise ValueError(f"camera_target_xy must have 2 coordinates, got {camera_target_xy}.")
