@@ -397,11 +397,6 @@ class SweepingTask(Task):
         """
         return self.in_zone(final) - self.in_zone(initial)
 
-    @staticmethod
-    def mean_displacement(initial: np.ndarray, final: np.ndarray) -> float:
-        """Mean grain displacement between two ``object_state`` arrays, metres."""
-        return float(np.linalg.norm(np.asarray(final) - np.asarray(initial), axis=1).mean())
-
     # ------------------------------------------------------------------------- hidden motion
     def exemplary_motion(self, t: np.ndarray) -> np.ndarray:
         """Sweeping strokes: (T, 3) end-effector positions in metres at times ``t`` (s).
