@@ -173,6 +173,48 @@ def test_an_approach_makes_the_kept_skill_start_where_the_robot_stands(tmp_path)
     assert OmegaConf.load(tmp_path / "run" / "config.yaml").policy.approach == 0.25
 
 
+@pytest.mark.parametrize("at_rest, used", [(True, 0.25), (False, 0.0), (None, 0.25)])
+def test_the_task_approach_is_kept_only_for_a_demo_that_starts_at_rest(
+    at_rest, used, tmp_path, monkeypatch, one_torch_thread
+):
+    """policy.approach_from_demo (default): a demonstrator who started mid-cycle gets skills without an approach."""
+    import viptl.run.assemble as assemble
+    from viptl.policy.demo_start import DemoStart
+
+    seen = {}
+
+    def reading(tracks, rest, periods):
+        seen["shapes"] = tracks.shape, rest.shape
+        return DemoStart(at_rest=at_rest, distance=0.5, excursion=None if at_rest is None else 1.0)
+
+    monkeypatch.setattr(assemble, "read_demo_start", reading)
+    run(compose_config([*tiny("random"), "trials=1", "task.approach=0.25"]), output_dir=tmp_path)
+    record = json.loads((tmp_path / "demo_start.json").read_text())
+    assert record["starts_at_rest"] is at_rest and record["approach_used_periods"] == used
+    assert record["task_approach_periods"] == 0.25
+    (frames, keypoints, _), rest = seen["shapes"]  # every demo frame's keypoints against the resting scene's
+    assert rest == (keypoints, 2) and frames > 1
+    skill = RhythmicSkill.load(tmp_path / "best_policy.npz")
+    assert skill.approach == 0.0 if used == 0 else skill.approach >= used
+
+
+def test_the_approach_is_read_only_where_the_task_has_one_and_the_policy_asks(tmp_path, one_torch_thread):
+    run(compose_config([*tiny("random"), "trials=1"]), output_dir=tmp_path / "none")  # wiping: task.approach 0
+    assert not (tmp_path / "none" / "demo_start.json").exists()
+    run(
+        compose_config([*tiny("random"), "trials=1", "task.approach=0.25", "policy.approach_from_demo=false"]),
+        output_dir=tmp_path / "off",
+    )
+    assert not (tmp_path / "off" / "demo_start.json").exists()
+    assert RhythmicSkill.load(tmp_path / "off" / "best_policy.npz").approach >= 0.25
+    # The reading itself, on the tiny model: its distance and excursion decide, as read_demo_start says.
+    run(compose_config([*tiny("random"), "trials=1", "task.approach=0.25"]), output_dir=tmp_path / "read")
+    record = json.loads((tmp_path / "read" / "demo_start.json").read_text())
+    if record["motion_excursion"] is not None and record["motion_excursion"] > 1e-9:
+        assert record["starts_at_rest"] == (record["first_frame_distance"] < record["motion_excursion"])
+    assert record["approach_used_periods"] == (0.0 if record["starts_at_rest"] is False else 0.25)
+
+
 def test_trajectory_objective_trains_no_keypoint_model_unless_the_policy_reads_the_onset(tmp_path):
     cfg = compose_config(
         [*tiny("random"), "trials=1", "objective=trajectory", "policy.onset_from_demo=false"],

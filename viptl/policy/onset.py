@@ -25,7 +25,7 @@ import numpy as np
 
 from viptl.periodicity.base import PeriodEstimate
 
-__all__ = ["ONSET_MAX", "OnsetEstimate", "estimate_onset", "mean_ease", "onset_from_ratio"]
+__all__ = ["ONSET_MAX", "OnsetEstimate", "cycle_excursions", "estimate_onset", "mean_ease", "onset_from_ratio"]
 
 ONSET_MAX = 1.0
 """The largest onset read from a demo, periods: a first cycle that moves less than ``m(1) = 1/2`` of the
@@ -94,6 +94,42 @@ class OnsetEstimate:
         }
 
 
+def cycle_excursions(keypoints: np.ndarray, periods: PeriodEstimate) -> tuple[list[int], list[float]]:
+    """The demo's counted cycles and how much its keypoints move in each.
+
+    Args:
+        keypoints: (F, K, 2) keypoints of every demo frame.
+        periods: the demo's period estimate (demo frames): the cycles are ``round(period_frames)``
+            frames long, from ``periods.first_frame``, as many whole ones as fit before the repeating
+            part's end.
+
+    Returns:
+        (starts, excursions): the demo frame at which each whole cycle starts, and each cycle's mean
+        L1 excursion of the keypoints about their mean over the cycle (keypoint units: image
+        fractions summed over keypoints and both coordinates).
+    """
+    keypoints = np.asarray(keypoints, dtype=float)
+    if keypoints.ndim != 3 or keypoints.shape[-1] != 2 or len(keypoints) < 2:
+        raise ValueError(f"keypoints must be (F >= 2, K, 2) tracks of the demo's frames, got shape {keypoints.shape}.")
+    if not np.isfinite(keypoints).all():
+        raise ValueError("The demo's keypoint tracks contain NaN or infinite values; nothing can be read from them.")
+    length = int(round(periods.period_frames))
+    if length < 2:
+        raise ValueError(f"A period of {periods.period_frames:g} frames is too short to measure an excursion over.")
+    stop = len(keypoints) if periods.stop_frame is None else min(int(periods.stop_frame), len(keypoints))
+    starts = [
+        s
+        for s in (int(periods.first_frame + round(c * periods.period_frames)) for c in range(periods.n_periods))
+        if s + length <= stop
+    ]
+    flat = keypoints.reshape(len(keypoints), -1)
+    excursions = []
+    for s in starts:
+        cycle = flat[s : s + length]
+        excursions.append(float(np.abs(cycle - cycle.mean(axis=0)).sum(axis=1).mean()))
+    return starts, excursions
+
+
 def estimate_onset(keypoints: np.ndarray, periods: PeriodEstimate) -> OnsetEstimate:
     """The demonstrator's onset (module doc) from the demo's keypoint tracks.
 
@@ -109,27 +145,8 @@ def estimate_onset(keypoints: np.ndarray, periods: PeriodEstimate) -> OnsetEstim
         (``1 / period_frames`` periods): the demo cannot show so short an onset, and the ratio is
         then within its noise of 1.
     """
-    keypoints = np.asarray(keypoints, dtype=float)
-    if keypoints.ndim != 3 or keypoints.shape[-1] != 2 or len(keypoints) < 2:
-        raise ValueError(f"keypoints must be (F >= 2, K, 2) tracks of the demo's frames, got shape {keypoints.shape}.")
-    if not np.isfinite(keypoints).all():
-        raise ValueError(
-            "The demo's keypoint tracks contain NaN or infinite values; the onset cannot be read from them."
-        )
-    length = int(round(periods.period_frames))
-    if length < 2:
-        raise ValueError(f"A period of {periods.period_frames:g} frames is too short to measure an excursion over.")
-    stop = len(keypoints) if periods.stop_frame is None else min(int(periods.stop_frame), len(keypoints))
-    starts = [
-        s
-        for s in (int(periods.first_frame + round(c * periods.period_frames)) for c in range(periods.n_periods))
-        if s + length <= stop
-    ]
-    flat = keypoints.reshape(len(keypoints), -1)
-    excursions = []
-    for s in starts:
-        cycle = flat[s : s + length]
-        excursions.append(float(np.abs(cycle - cycle.mean(axis=0)).sum(axis=1).mean()))
+    starts, excursions = cycle_excursions(keypoints, periods)
+    flat = np.asarray(keypoints, dtype=float).reshape(len(keypoints), -1)
     if len(starts) < 2:
         return OnsetEstimate(onset=None, ratio=None, excursions=excursions, cycle_starts=starts)
     steady = float(np.median(excursions[1:]))

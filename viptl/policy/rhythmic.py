@@ -69,6 +69,10 @@ class RhythmicPolicy:
             None: the task's ``task.approach``, which the run passes; 0 when built without a task.
             A blend too fast for the speed bound is lengthened
             (:func:`~viptl.policy.limits.lengthen_approach`).
+        approach_from_demo: with ``approach`` None, the run keeps the task's approach only when the
+            demo's first frame shows the scene as the robot starts it, and uses 0 when the
+            demonstrator started mid-cycle (:func:`viptl.policy.demo_start.read_demo_start`; the
+            run folder's ``demo_start.json``). False: the task's approach whatever the demo shows.
 
     Raises:
         ValueError: on invalid arguments.
@@ -91,6 +95,7 @@ class RhythmicPolicy:
         onset: float = 0.0,
         onset_from_demo: bool = True,
         approach: float | None = None,
+        approach_from_demo: bool = True,
     ) -> None:
         self.n_waypoints = integer("n_waypoints", n_waypoints)
         if self.n_waypoints < 3:
@@ -123,6 +128,7 @@ class RhythmicPolicy:
         self.onset = float(onset)
         self.onset_from_demo = bool(onset_from_demo)
         self.approach = float(approach)
+        self.approach_from_demo = bool(approach_from_demo)
         if self.samples_per_period < max(2 * self.n_basis, 8):
             raise ValueError(
                 f"samples_per_period must be >= {max(2 * self.n_basis, 8)} (2 * n_basis), got {self.samples_per_period}"

@@ -2,15 +2,17 @@
 
 :func:`assemble` reads the demo, counts its periods, builds the backend, the policy, the
 objective and the method (``optimizer=``) in a fixed order, writes what the run folder records
-about them (``demo.mp4``, ``periodicity.json``, ``demo_period.mp4``, ``onset.json``, the
+about them (``demo.mp4``, ``periodicity.json``, ``demo_period.mp4``, ``onset.json``, ``demo_start.json``, the
 method's own artefacts), and returns them as :class:`Components`. Artefacts (play data, the
 keypoint model) are built only when a component asks for them (:mod:`viptl.artifacts`).
 """
 
 from __future__ import annotations
 
+import functools
 import inspect
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -25,6 +27,7 @@ from viptl.data.play import play_summary
 from viptl.data.video import write_video
 from viptl.methods.closed_loop import ClosedLoopController
 from viptl.periodicity.base import PeriodEstimate, single_period_clip
+from viptl.policy.demo_start import read_demo_start, rest_keypoints
 from viptl.policy.limits import MotionLimits
 from viptl.policy.onset import estimate_onset
 from viptl.recording.base import RunStart
@@ -115,9 +118,10 @@ def assemble(cfg: DictConfig, task: Task, folder: RunFolder, play_workers: int |
     limits = MotionLimits(backend.max_speed, low, high, start=task.home)
     keypoints = KeypointModelSource(artifacts)  # trained or loaded only when a component asks for it
     policy_factory = instantiate(cfg.policy)
-    settings = {"onset": demo_onset(policy_factory, demo, periods, keypoints, folder)}
-    if policy_factory.keywords.get("approach") is None:
-        settings["approach"] = task.approach  # how this task's skills start, unless policy.approach says
+    demo_tracks = functools.cache(lambda: keypoints.get()(demo.video.frames))  # (F, K, 2), computed on first use
+    settings = {"onset": demo_onset(policy_factory, periods, demo_tracks, folder)}
+    if policy_factory.keywords.get("approach") is None:  # how this task's skills start, unless policy.approach says
+        settings["approach"] = demo_approach(policy_factory, task, artifacts, periods, keypoints, demo_tracks, folder)
     policy = policy_factory(
         n_waypoints=task.n_waypoints,
         n_periods=n_rep,
@@ -193,18 +197,18 @@ def make_objective(cfg: DictConfig, task: Task, demo: Demo, keypoints: KeypointM
 
 
 def demo_onset(
-    policy_factory, demo: Demo, periods: PeriodEstimate, keypoints: KeypointModelSource, folder: RunFolder
+    policy_factory, periods: PeriodEstimate, demo_tracks: Callable[[], np.ndarray], folder: RunFolder
 ) -> float | None:
     """The policy's onset (periods) read from the demo when ``policy.onset_from_demo``, else None.
 
-    Reads the demo's keypoint tracks (:func:`viptl.policy.onset.estimate_onset`), writes
+    Reads the demo's keypoint tracks ``demo_tracks()`` (:func:`viptl.policy.onset.estimate_onset`), writes
     ``onset.json`` and logs the estimate. A demo with too few cycles to tell keeps ``policy.onset``.
     """
     arguments = policy_factory.keywords
     if not arguments.get("onset_from_demo", False):
         return None
     configured = float(arguments.get("onset", 0.0))
-    estimate = estimate_onset(keypoints.get()(demo.video.frames), periods)
+    estimate = estimate_onset(demo_tracks(), periods)
     onset = configured if estimate.onset is None else estimate.onset
     folder.write_json("onset.json", {**estimate.record(), "onset_used_periods": onset})
     if estimate.onset is None:
@@ -221,6 +225,50 @@ def demo_onset(
             estimate.ratio if estimate.ratio is not None else float("nan"),
         )
     return onset
+
+
+def demo_approach(
+    policy_factory,
+    task: Task,
+    artifacts: Artifacts,
+    periods: PeriodEstimate,
+    keypoints: KeypointModelSource,
+    demo_tracks: Callable[[], np.ndarray],
+    folder: RunFolder,
+) -> float:
+    """The policy's approach (periods): ``task.approach``, or 0 when ``policy.approach_from_demo`` reads
+    that the demo does not start at rest.
+
+    Reads the demo's first frame against the robot play's first frames
+    (:func:`viptl.policy.demo_start.read_demo_start`) only for a task with an approach, writes
+    ``demo_start.json`` and logs the reading. A demo with nothing to compare keeps ``task.approach``.
+    """
+    if task.approach == 0.0 or not policy_factory.keywords.get("approach_from_demo", False):
+        return task.approach
+    detector = keypoints.get()
+    play = artifacts.play("robot")
+    rest = rest_keypoints(artifacts.play_keypoints(detector, "robot"), play.episode)
+    start = read_demo_start(demo_tracks(), rest, periods)
+    approach = 0.0 if start.at_rest is False else task.approach
+    folder.write_json(
+        "demo_start.json", {**start.record(), "task_approach_periods": task.approach, "approach_used_periods": approach}
+    )
+    if start.at_rest is None:
+        log.warning(
+            "policy.approach_from_demo: the demo has no moving cycle to compare its first frame with; "
+            "task.approach=%g is used",
+            task.approach,
+        )
+    else:
+        log.info(
+            "policy approach from the demo: %g periods (the first frame is %.2f from the scene at rest, the motion's "
+            "excursion %.2f: %s)",
+            approach,
+            start.distance,
+            start.excursion,
+            "the demo starts at rest" if start.at_rest else "the demonstrator started mid-cycle",
+        )
+    return approach
 
 
 def periodicity_record(periods: PeriodEstimate, demo: Demo, estimator: str) -> dict:

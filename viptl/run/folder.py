@@ -10,6 +10,8 @@ Files:
     best_policy.npz   the best trial's waypoints and fitted rDMP, rewritten whenever it improves
     periodicity.json  the demo's estimated periods (n_rep, period length, confidence)
     onset.json        (policy.onset_from_demo) the onset read from the demo's keypoint tracks
+    demo_start.json   (policy.approach_from_demo, a task with an approach) whether the demo starts
+                      as the scene at rest, and the approach used
     demo.mp4          the demonstration; demo_period.mp4 its single-period clip V_H*
     imagined_candidates.npz  (optimizer=viptl) the warm start's candidates, best first
     summary.json      the final figures, written at the end
