@@ -139,10 +139,10 @@ class RopeTask(Task):
             rope, so the move from home to a skill's first position, which the backend makes
             before t = 0 without one, drags the rope unrecorded, and the objective then reads
             its effect with none of its cause; a quarter period blends it in on camera. This
-            assumes the demonstration starts as the scene does, the hand at home: a demonstrator
-            who starts mid-cycle moved the rope there off camera, as a skill without an approach
-            does, and ``policy.approach=0`` matches that demo better
-            (``benchmarks/results/generalisation.md``).
+            holds for a demonstration that starts as the scene does, the hand at home: a
+            demonstrator who starts mid-cycle moved the rope there off camera, as a skill
+            without an approach does, and the run then uses none
+            (``policy.approach_from_demo``, :mod:`viptl.policy.demo_start`).
     """
 
     name = "rope"
