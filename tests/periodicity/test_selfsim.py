@@ -90,6 +90,27 @@ def test_half_count_trap_cycles_that_differ_slightly_from_the_next():
     assert est.n_periods == 10 and est.period_frames == pytest.approx(period, rel=0.03)
 
 
+def test_a_count_whose_double_period_matches_better_reports_the_halved_count_as_an_alternative():
+    """The half-count trap: every cycle matches the next at 0.88, every second one at 1. The ten cycles are
+    counted, and the five double cycles are named, with their better support, as the count in doubt."""
+    period, n = 16.0, 160
+    phi = 2 * np.pi * np.arange(n) / period
+    est = SelfSimilarityPeriodEstimator().estimate(np.sin(phi) + 0.25 * np.sin(phi / 2))
+    assert est.n_periods == 10 and est.support == pytest.approx(0.88, abs=0.03)
+    (alternative,) = est.alternatives
+    assert alternative.n_periods == 5 and alternative.period_frames == pytest.approx(2 * period, rel=0.03)
+    assert alternative.support > 0.99
+
+
+@pytest.mark.parametrize("halves", [0.0, 0.6])
+def test_a_clear_count_has_no_alternatives(halves):
+    """A clean cycle, or one whose two halves differ (sin phi + halves sin 2 phi): every multiple matches no better
+    than the period, and half a period matches worse."""
+    phi = 2 * np.pi * np.arange(160) / 20.0
+    est = SelfSimilarityPeriodEstimator().estimate(np.sin(phi) + halves * np.sin(2 * phi))
+    assert est.n_periods == 8 and est.support > 0.95 and est.alternatives == ()
+
+
 def test_a_drifting_period_is_counted_cycle_by_cycle():
     """The period slows from 12 to 24 frames over the clip: a single global period cannot count it."""
     n = 240

@@ -215,6 +215,32 @@ def test_the_approach_is_read_only_where_the_task_has_one_and_the_policy_asks(tm
     assert record["approach_used_periods"] == (0.0 if record["starts_at_rest"] is False else 0.25)
 
 
+def test_a_count_in_doubt_is_recorded_and_warned_about(tmp_path, monkeypatch, caplog):
+    """periodicity.json lists the estimator's alternatives with their support; the log names the fixed override."""
+    import dataclasses
+    import logging
+
+    from viptl.periodicity.base import PeriodAlternative
+    from viptl.periodicity.selfsim import SelfSimilarityPeriodEstimator
+
+    estimate_frames = SelfSimilarityPeriodEstimator.estimate_frames
+    doubt = PeriodAlternative(period_frames=2.5, n_periods=4, periods_exact=4.1, support=0.7)
+    monkeypatch.setattr(
+        SelfSimilarityPeriodEstimator,
+        "estimate_frames",
+        lambda self, frames: dataclasses.replace(estimate_frames(self, frames), alternatives=(doubt,)),
+    )
+    with caplog.at_level(logging.WARNING, logger="viptl.run.assemble"):
+        run(
+            compose_config([*tiny("random"), "trials=1", "objective=trajectory", "policy.onset_from_demo=false"]),
+            output_dir=tmp_path,
+        )
+    record = json.loads((tmp_path / "periodicity.json").read_text())
+    assert record["alternatives"] == [{"n_periods": 4, "period_frames": 2.5, "periods_exact": 4.1, "support": 0.7}]
+    assert -1.0 <= record["support"] <= 1.0 and record["n_periods"] == 2
+    assert "periodicity=fixed periodicity.n_periods=4" in caplog.text
+
+
 def test_trajectory_objective_trains_no_keypoint_model_unless_the_policy_reads_the_onset(tmp_path):
     cfg = compose_config(
         [*tiny("random"), "trials=1", "objective=trajectory", "policy.onset_from_demo=false"],

@@ -16,6 +16,23 @@ from dataclasses import dataclass
 
 
 @dataclass(frozen=True)
+class PeriodAlternative:
+    """A whole multiple or divisor of the estimated period whose evidence comes close to the period's.
+
+    Attributes:
+        period_frames: the alternative period, frames.
+        n_periods: the whole periods the video would show at it.
+        periods_exact: cycles counted at it, a float.
+        support: its evidence, in the estimator's units (:attr:`PeriodEstimate.support`).
+    """
+
+    period_frames: float
+    n_periods: int
+    periods_exact: float
+    support: float
+
+
+@dataclass(frozen=True)
 class PeriodEstimate:
     """What the estimator found.
 
@@ -27,6 +44,11 @@ class PeriodEstimate:
         start_frame: first frame of the most representative single period.
         first_frame: first frame of the part of the video that repeats.
         stop_frame: one past the last frame that repeats (None: the end of the video).
+        support: the evidence for the period, in [-1, 1]: for ``periodicity=selfsim`` the median over
+            the repeating frames of how well the window around each frame matches itself a local
+            period later (None: an estimator that does not measure it).
+        alternatives: multiples or divisors of the period whose evidence is close to ``support``
+            (empty: the count is not in doubt); the run's log warns about them.
     """
 
     period_frames: float
@@ -36,6 +58,8 @@ class PeriodEstimate:
     start_frame: int = 0
     first_frame: int = 0
     stop_frame: int | None = None
+    support: float | None = None
+    alternatives: tuple[PeriodAlternative, ...] = ()
 
     def period_s(self, fps: float) -> float:
         """The period in seconds for a video at ``fps`` frames per second."""

@@ -46,7 +46,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from viptl.periodicity.base import PeriodEstimate
+from viptl.periodicity.base import PeriodAlternative, PeriodEstimate
 
 # Changes under these floors are sensor noise, not motion: on still clips with sensor noise of 1-6
 # grey levels the thumbnails change by < 0.1 grey level and the residual flow is < 0.02 px per frame.
@@ -404,7 +404,7 @@ class SelfSimilarityPeriodEstimator:
         if not np.any(x):
             x = np.concatenate([self._prepare(s[0], max_lag) for s in sources.values()], axis=1)
         corr = _WindowedCorrelation(x)
-        local = self._local_periods(corr, period0)
+        local, strength = self._local_periods(corr, period0)
         moving = self._moving_frames(sources, n, period0)
         first, stop = self._repeating_part(corr, local, moving)
         exact = float(np.sum(1.0 / local[first:stop]))
@@ -415,6 +415,7 @@ class SelfSimilarityPeriodEstimator:
                 f"The demo shows {exact:.1f} periods of {period:.1f} frames; at least {self.min_periods} are needed."
             )
         start = self._representative_start(corr, period, first, stop, _cycle_starts(local, first, stop))
+        support = strength[first:stop]
         return PeriodEstimate(
             period_frames=period,
             n_periods=count,
@@ -423,10 +424,52 @@ class SelfSimilarityPeriodEstimator:
             start_frame=start,
             first_frame=int(first),
             stop_frame=int(stop),
+            support=float(np.median(support)),
+            alternatives=self._alternatives(corr, period, exact, support, first, stop),
         )
 
-    def _local_periods(self, corr: _WindowedCorrelation, period0: float) -> np.ndarray:
-        """(F,) local period per frame, in [period0 / period_drift, period0 * period_drift]."""
+    def _alternatives(
+        self, corr: _WindowedCorrelation, period: float, exact: float, support: np.ndarray, first: int, stop: int
+    ) -> tuple[PeriodAlternative, ...]:
+        """Periods 2, 3 times and 1/2, 1/3 of ``period`` whose local evidence comes close to the period's.
+
+        Each candidate's local periods are searched around it, as the period's were, over the same
+        repeating frames [first, stop); the spread of the period's own support over those frames is
+        the scale of "close". Any video of period P also repeats every 2 P, so a multiple is an
+        alternative only where its median support exceeds the period's upper quartile (alternate
+        cycles differ, and every second one matches better than a typical frame matches the next
+        cycle); a divisor where its median reaches the period's lower quartile (half cycles match
+        about as well as whole ones). Both must count at least 1.5 times as many, or as few, cycles
+        (a whole factor, not a drift of the local period) and match positively; candidates whose
+        local periods land on the same period (within 12 %) are one alternative, the nearer factor's.
+        """
+        n = corr.n
+        lower, upper = (float(v) for v in np.percentile(support, [25, 75]))
+        found: list[PeriodAlternative] = []
+        for factor in (1 / 2, 2, 1 / 3, 3):  # nearer factors first: theirs is the alternative a later one duplicates
+            candidate = period * factor
+            if candidate < self.min_period_frames or candidate * self.min_periods > n:
+                continue
+            local, strength = self._local_periods(corr, candidate)
+            value = float(np.median(strength[first:stop]))
+            cycles = float(np.sum(1.0 / local[first:stop]))
+            whole = int(np.floor(cycles + self.partial_tolerance))
+            close = value > upper if factor > 1 else value >= lower
+            if close and value > 0 and max(cycles / exact, exact / cycles) >= 1.5 and whole >= self.min_periods:
+                alternative = PeriodAlternative(
+                    period_frames=float(np.median(local[first:stop])),
+                    n_periods=whole,
+                    periods_exact=cycles,
+                    support=value,
+                )
+                if all(abs(a.period_frames / alternative.period_frames - 1) >= 0.12 for a in found):
+                    found.append(alternative)
+        return tuple(sorted(found, key=lambda a: a.period_frames))
+
+    def _local_periods(self, corr: _WindowedCorrelation, period0: float) -> tuple[np.ndarray, np.ndarray]:
+        """(F,) local period per frame, in [period0 / period_drift, period0 * period_drift], and (F,) how well the
+        window around each frame matches itself a local period later (the windowed correlation at its peak; -1
+        where no lag in the range peaks)."""
         n = corr.n
         lo = max(self.min_period_frames, int(np.floor(period0 / self.period_drift)))
         hi = min(n - 2, max(lo, int(np.ceil(period0 * self.period_drift))))
@@ -447,15 +490,18 @@ class SelfSimilarityPeriodEstimator:
         is_peak &= (lags[1:-1] >= lo)[:, None] & (lags[1:-1] <= hi)[:, None]
         scored = np.where(is_peak, inner, -np.inf)
         periods = np.full(len(centres), np.nan)
+        strength = np.full(len(centres), -1.0)
         for j in range(len(centres)):
             if not np.isfinite(scored[:, j]).any():
                 continue
             i = int(np.argmax(scored[:, j]))
             periods[j] = lags[1 + i] + _parabola_offset(table[i, j], table[i + 1, j], table[i + 2, j])
+            strength[j] = scored[i, j]
         ok = np.isfinite(periods)
+        frames = np.arange(n)
         if not ok.any():
-            return np.full(n, float(period0))
-        return np.interp(np.arange(n), centres[ok], periods[ok])
+            return np.full(n, float(period0)), np.full(n, -1.0)
+        return np.interp(frames, centres[ok], periods[ok]), np.interp(frames, centres, strength)
 
     def _moving_frames(self, sources: dict, n: int, period0: float) -> np.ndarray:
         """(F,) bool: frames that visibly change, by any source, over period0 / 8 frames either side."""

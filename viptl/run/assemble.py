@@ -112,6 +112,7 @@ def assemble(cfg: DictConfig, task: Task, folder: RunFolder, play_workers: int |
         clip.start,
         clip.stop - 1,
     )
+    warn_of_alternatives(periods)
     n_rep = periods.n_periods
     backend = instantiate(cfg.backend)(task=task)
     low, high = backend.box if backend.box is not None else (task.workspace.low, task.workspace.high)
@@ -286,8 +287,35 @@ def periodicity_record(periods: PeriodEstimate, demo: Demo, estimator: str) -> d
             len(demo.video) if periods.stop_frame is None else periods.stop_frame,
         ],
         "demo_frames": len(demo.video),
+        "support": periods.support,
+        # Multiples or divisors of the period whose evidence is close: the count is in doubt.
+        "alternatives": [
+            {
+                "n_periods": a.n_periods,
+                "period_frames": a.period_frames,
+                "periods_exact": a.periods_exact,
+                "support": a.support,
+            }
+            for a in periods.alternatives
+        ],
         "true_periods": demo.true_periods,  # ground truth of a generated demo, for the record only
     }
+
+
+def warn_of_alternatives(periods: PeriodEstimate) -> None:
+    """Log a warning naming each count whose evidence comes close to the counted one, and how to pass the right one."""
+    for a in periods.alternatives:
+        log.warning(
+            "periodicity: the demo may show %d periods of %.1f frames (support %.2f) rather than the %d of %.1f frames "
+            "counted (support %.2f); if it does, pass periodicity=fixed periodicity.n_periods=%d",
+            a.n_periods,
+            a.period_frames,
+            a.support,
+            periods.n_periods,
+            periods.period_frames,
+            periods.support if periods.support is not None else float("nan"),
+            a.n_periods,
+        )
 
 
 def recording_start(components: Components, identity: dict) -> RunStart:
