@@ -24,6 +24,18 @@ then exact %, off-by-one accuracy (OBOA: |n - n*| <= 1), MAE = mean |n - n*| / n
 clip counts as n = 0) and the refusals, and the time of a 30 s clip at 30 fps (the longest clip
 looped to 900 frames). Targets: OBOA >= 0.85, MAE <= 0.15, at most one refusal.
 
+Cross-validated (``--folds K [K ...]``, with ``--videos``): the clips, sorted by name, are dealt into K
+folds (clip i into fold i mod K). Each ``--grid KEY:V1,V2,...`` (repeatable) is a setting to choose;
+every combination is run on every clip once. For each fold the combination with the lowest MAE
+on the *other* folds (ties: higher OBOA, then the earlier combination) is chosen and scored on the
+fold, so no fold is scored by a choice made on it. Prints, per fold, the choice, its MAE where it
+was chosen and its figures on the fold; then the held-out figures over all clips, each clip
+counted by the choice made without it: the development figure to trust. Without ``--grid`` the
+config's estimator is scored per fold (its rules were designed on all the clips).
+
+    python -m benchmarks.periodicity --videos ../shared/data/quva-dev --folds 2 \
+        --grid periodicity.peak_tolerance:0.75,0.85,0.95 --grid periodicity.trim_ratio:0.3,0.5,0.7
+
 Timings use one OpenCV thread (set OMP_NUM_THREADS=1 too for one core). The estimator is the
 config's (``periodicity=selfsim``, the training-free default, unless overridden). The ground truth
 is read here only.
@@ -181,6 +193,100 @@ def real(folder: Path, overrides: list[str]) -> None:
     print("\nTargets: OBOA >= 0.85, MAE <= 0.15, at most 1 clip refused; under 1 s for 900 frames.")
 
 
+def fold_of(n_clips: int, folds: int) -> np.ndarray:
+    """(n_clips,) the fold of each clip (sorted by name): clip i in fold i mod ``folds``."""
+    if not 2 <= folds <= n_clips:
+        raise SystemExit(f"--folds must be between 2 and the number of clips ({n_clips}), got {folds}.")
+    return np.arange(n_clips) % folds
+
+
+def grid_combinations(grid: list[str]) -> list[list[str]]:
+    """Every combination of ``KEY:V1,V2,...`` settings as Hydra overrides (``[[]]`` for no grid)."""
+    axes = []
+    for item in grid:
+        key, sep, values = item.partition(":")
+        if not sep or not key or not values or "=" in key:
+            raise SystemExit(f"--grid takes KEY:V1,V2,... (e.g. periodicity.trim_ratio:0.3,0.5), got {item!r}.")
+        axes.append([f"{key}={v}" for v in values.split(",")])
+    combos: list[list[str]] = [[]]
+    for axis in axes:
+        combos = [[*c, o] for c in combos for o in axis]
+    return combos
+
+
+def cross_validate(true_counts: list[int], counts: list[list[int | None]], folds: np.ndarray) -> list[dict]:
+    """Nested selection: per fold, the combination best on the other folds, scored on the fold.
+
+    Args:
+        true_counts: (C,) the annotated counts.
+        counts: per combination, (C,) its counts (None: refused).
+        folds: (C,) the fold of each clip.
+
+    Returns:
+        One dict per fold (``fold``, ``choice`` index, ``tuned``: the choice's figures on the other
+        folds, ``held_out``: its figures on the fold), then one for all clips (``fold`` None,
+        ``held_out``: each clip counted by the choice made without it).
+    """
+    true_counts = list(true_counts)
+    rows, pooled = [], [None] * len(true_counts)
+    for k in sorted(set(folds.tolist())):
+        train = np.flatnonzero(folds != k)
+        test = np.flatnonzero(folds == k)
+        fits = [summary([true_counts[i] for i in train], [c[i] for i in train]) for c in counts]
+        choice = min(range(len(counts)), key=lambda j: (fits[j]["mae"], -fits[j]["oboa"], j))
+        for i in test:
+            pooled[i] = counts[choice][i]
+        held = summary([true_counts[i] for i in test], [counts[choice][i] for i in test])
+        rows.append({"fold": k, "choice": choice, "tuned": fits[choice], "held_out": held})
+    rows.append({"fold": None, "choice": None, "tuned": None, "held_out": summary(true_counts, pooled)})
+    return rows
+
+
+def real_folds(folder: Path, overrides: list[str], fold_counts: list[int], grid: list[str]) -> None:
+    from viptl.data.video import read_video
+
+    combos = grid_combinations(grid)
+    base = compose(overrides)
+    size = int(base.backend.image_size)
+    pairs = clips(folder)
+    for n_folds in fold_counts:
+        fold_of(len(pairs), n_folds)  # refuse a bad count before the work
+    videos = [read_video(path, size).frames for path, _ in pairs]
+    true_counts = [len(ends) for _, ends in pairs]
+    counts = []
+    for j, combo in enumerate(combos):
+        estimator = instantiate(compose([*overrides, *combo]).periodicity)
+        found = []
+        for frames in videos:
+            est, _ = _timed(estimator, frames)
+            found.append(None if isinstance(est, str) else est.n_periods)
+        counts.append(found)
+        m = summary(true_counts, found)
+        print(
+            f"  [{j}] {' '.join(combo) or '(the config)'}: all clips MAE {m['mae']:.3f}, OBOA {m['oboa']:.2f}",
+            flush=True,
+        )
+    for n_folds in fold_counts:
+        print_folds(folder, combos, cross_validate(true_counts, counts, fold_of(len(pairs), n_folds)), n_folds)
+
+
+def print_folds(folder: Path, combos: list[list[str]], rows: list[dict], n_folds: int) -> None:
+    print(f"\n{n_folds} folds of {folder} (clip i in fold i mod {n_folds}, sorted by name)\n")
+    print("| fold | clips | choice | MAE where chosen | exact | OBOA | MAE | refused |")
+    print("|---|---|---|---|---|---|---|---|")
+    for row in rows:
+        h = row["held_out"]
+        if row["fold"] is None:
+            name, tuned, label = "held out, all clips", "-", "each clip's fold's"
+        else:
+            name, tuned = str(row["fold"]), f"{row['tuned']['mae']:.3f}"
+            label = " ".join(combos[row["choice"]]) or "(the config)"
+        print(
+            f"| {name} | {h['clips']} | {label} | {tuned} | {h['exact']:.0%} | {h['oboa']:.2f} | {h['mae']:.3f} "
+            f"| {h['refused']} |"
+        )
+
+
 def main() -> None:
     parser = BenchmarkParser(__doc__)
     parser.add_tasks()
@@ -191,11 +297,31 @@ def main() -> None:
         default=None,
         help="a folder with videos/*.mp4 and annotations/*.npy (cycle ends), e.g. ../shared/data/quva-dev",
     )
+    parser.add_argument(
+        "--folds",
+        type=int,
+        nargs="+",
+        default=None,
+        help="cross-validate over K folds of the clips (--videos); several K: each",
+    )
+    parser.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY:V1,V2",
+        help="a setting chosen per fold on the other folds (repeatable; with --folds)",
+    )
     args = parser.parse_args()
     import cv2
 
     cv2.setNumThreads(1)  # timings are on one core
-    if args.videos is not None:
+    if args.grid and args.folds is None:
+        parser.error("--grid chooses settings per fold: give --folds K too.")
+    if args.folds is not None:
+        if args.videos is None:
+            parser.error("--folds cross-validates annotated clips: give --videos DIR too.")
+        real_folds(args.videos, args.overrides, args.folds, args.grid)
+    elif args.videos is not None:
         real(args.videos, args.overrides)
     else:
         simulated(args.tasks, args.demos, args.overrides)
