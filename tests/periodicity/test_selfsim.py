@@ -138,12 +138,70 @@ def test_frames_of_a_moving_blob():
         single_period_clip(n, est, start=45)
 
 
-def test_drifting_period_in_a_video():
+@pytest.mark.parametrize("slowest_first", [False, True])
+def test_a_demonstrator_who_slows_down_or_speeds_up_is_counted_cycle_by_cycle(slowest_first):
+    """The period drifts from 14 to 22 frames over the clip, or from 22 to 14: 10 cycles either way."""
     n = 180
     inst = np.linspace(14.0, 22.0, n)
-    phase = 2 * np.pi * np.cumsum(1.0 / inst)
+    phase = 2 * np.pi * np.cumsum(1.0 / (inst[::-1] if slowest_first else inst))
     est = SelfSimilarityPeriodEstimator().estimate_frames(_circling(phase))
-    assert est.n_periods == round(phase[-1] / (2 * np.pi))  # 10.0 cycles
+    assert est.n_periods == round(phase[-1] / (2 * np.pi)) == 10
+
+
+def _scene_with_blob(n: int, period: float, size: int = 64, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """(F, H, W) float frames of a blob circling (``period`` frames) in a textured scene larger than the view,
+    and the scene's size; a camera cuts the view out of it (:func:`_view`)."""
+    scene = _texture(size + 40, size + 40, seed=seed)
+    yy, xx = np.mgrid[0 : scene.shape[0], 0 : scene.shape[1]]
+    worlds = []
+    for i in range(n):
+        cx, cy = 52 + 14 * np.cos(2 * np.pi * i / period), 52 + 14 * np.sin(2 * np.pi * i / period)
+        worlds.append(scene + 150 * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / 32.0))
+    return np.stack(worlds).astype(np.float32), np.array(scene.shape)
+
+
+def _view(worlds: np.ndarray, dx: np.ndarray, dy: np.ndarray, size: int = 64) -> np.ndarray:
+    """(F, size, size, 3) uint8: each world frame seen from a camera offset (dx, dy) px from (20, 20)."""
+    frames = [
+        cv2.warpAffine(w, np.float32([[1, 0, -(20 + x)], [0, 1, -(20 + y)]]), (size, size), flags=cv2.INTER_LINEAR)
+        for w, x, y in zip(worlds, dx, dy)
+    ]
+    return np.clip(np.stack(frames), 0, 255).astype(np.uint8)[..., None].repeat(3, axis=-1)
+
+
+def test_a_shaking_camera_does_not_change_the_count():
+    """A hand-held camera shakes by up to 2 px every frame (uniform, independent): 9 cycles of 16 frames."""
+    n, period = 144, 16.0
+    worlds, _ = _scene_with_blob(n, period)
+    rng = np.random.default_rng(3)
+    est = SelfSimilarityPeriodEstimator().estimate_frames(_view(worlds, *rng.uniform(-2, 2, (2, n))))
+    assert est.n_periods == 9 and est.period_frames == pytest.approx(period, rel=0.05)
+
+
+@pytest.mark.parametrize("occluder", ["a third of the circle, always", "all of it, for one cycle"])
+def test_partial_occlusion_by_the_body_does_not_change_the_count(occluder):
+    """A dark arm-like bar in front of the scene: over the left third of the blob's circle for the whole clip, or
+    across all of it for one cycle in the middle (a body passing in front of the camera)."""
+    n, period = 144, 16.0
+    worlds, _ = _scene_with_blob(n, period)
+    frames = _view(worlds, np.zeros(n), np.zeros(n)).copy()
+    if occluder.startswith("a third"):
+        frames[:, :, :22] = 40
+    else:
+        frames[64 : 64 + int(period), 8:56, 8:56] = 40
+    est = SelfSimilarityPeriodEstimator().estimate_frames(frames)
+    assert est.n_periods == 9
+
+
+def test_idle_frames_before_and_after_the_motion_are_not_counted():
+    """The demonstrator holds still for 40 frames (2.5 periods) before the 9 cycles and 40 after."""
+    n, period, idle = 144, 16.0, 40
+    worlds, _ = _scene_with_blob(n, period)
+    moving = _view(worlds, np.zeros(n), np.zeros(n))
+    frames = np.concatenate([np.repeat(moving[:1], idle, axis=0), moving, np.repeat(moving[-1:], idle, axis=0)])
+    est = SelfSimilarityPeriodEstimator().estimate_frames(frames)
+    assert est.n_periods == 9
+    assert abs(est.first_frame - idle) <= period / 2 and abs(est.stop_frame - (idle + n)) <= period / 2
 
 
 def test_camera_pan_over_a_periodic_scene():
