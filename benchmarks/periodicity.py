@@ -36,6 +36,15 @@ config's estimator is scored per fold (its rules were designed on all the clips)
     python -m benchmarks.periodicity --videos ../shared/data/quva-dev --folds 2 \
         --grid periodicity.peak_tolerance:0.75,0.85,0.95 --grid periodicity.trim_ratio:0.3,0.5,0.7
 
+Other views of the clips (``--views V [V ...]``, with ``--videos``): the same clips seen as a
+user's own video might show them — ``centre`` (as ``run.py`` reads ``demo.path``), ``first`` and
+``last`` (the left and right squares of a wide frame, top and bottom of a tall one), ``half_rate``
+(the centre at every second frame). The annotated count is the truth for every view (a crop that
+loses part of the motion still shows the same cycles, or refuses). Prints each clip's count per
+view and each view's exact share, OBOA, MAE, refusals and whole-factor errors (a count 1.5 times
+the truth or more, or two thirds of it or less). The clips' centre view is what the estimator was
+designed on; the other views are a stress test, not a held-out set.
+
 Timings use one OpenCV thread (set OMP_NUM_THREADS=1 too for one core). The estimator is the
 config's (``periodicity=selfsim``, the training-free default, unless overridden). The ground truth
 is read here only.
@@ -287,6 +296,79 @@ def print_folds(folder: Path, combos: list[list[str]], rows: list[dict], n_folds
         )
 
 
+VIEWS = ("centre", "first", "last", "half_rate")
+
+
+def view_frames(frames: np.ndarray, view: str, size: int) -> np.ndarray:
+    """(F', size, size, 3) square frames of (F, H, W, 3) ``frames`` seen as ``view`` (module doc)."""
+    import cv2
+
+    if view not in VIEWS:
+        raise SystemExit(f"Unknown view {view!r}: choose from {', '.join(VIEWS)}.")
+    h, w = frames.shape[1:3]
+    side = min(h, w)
+    offset = {"first": 0, "last": max(h, w) - side}.get(view, (max(h, w) - side) // 2)
+    top, left = (0, offset) if w >= h else (offset, 0)
+    squares = np.stack(
+        [
+            cv2.resize(f[top : top + side, left : left + side], (size, size), interpolation=cv2.INTER_AREA)
+            for f in frames
+        ]
+    )
+    return squares[::2] if view == "half_rate" else squares
+
+
+def read_frames(path: Path) -> np.ndarray:
+    """(F, H, W, 3) uint8 RGB frames of a video file, uncropped."""
+    import cv2
+
+    capture = cv2.VideoCapture(str(path))
+    frames = []
+    while True:
+        ok, bgr = capture.read()
+        if not ok:
+            break
+        frames.append(bgr[..., ::-1])
+    capture.release()
+    if not frames:
+        raise SystemExit(f"{path} could not be decoded.")
+    return np.stack(frames)
+
+
+def factor_errors(true_counts: list[int], counts: list[int | None]) -> int:
+    """How many counts are a whole factor off: >= 1.5 times the truth, or <= 2/3 of it (refusals not included)."""
+    return sum(1 for t, n in zip(true_counts, counts) if n is not None and (n >= 1.5 * t or n <= 2 * t / 3))
+
+
+def real_views(folder: Path, overrides: list[str], views: list[str]) -> None:
+    cfg = compose(overrides)
+    estimator = instantiate(cfg.periodicity)
+    size = int(cfg.backend.image_size)
+    for view in views:
+        view_frames(np.zeros((1, 8, 8, 3), np.uint8), view, 8)  # refuse an unknown view before the work
+    print(f"{type(estimator).__name__} on {folder}, views {', '.join(views)} ({size} px squares)\n")
+    print(f"| clip | true count | {' | '.join(views)} |")
+    print(f"|---|---|{'---|' * len(views)}")
+    true_counts, counts = [], {view: [] for view in views}
+    for path, ends in clips(folder):
+        raw = read_frames(path)
+        true_counts.append(len(ends))
+        cells = []
+        for view in views:
+            est, _ = _timed(estimator, view_frames(raw, view, size))
+            counts[view].append(None if isinstance(est, str) else est.n_periods)
+            cells.append("refused" if isinstance(est, str) else str(est.n_periods))
+        print(f"| {path.stem} | {len(ends)} | {' | '.join(cells)} |", flush=True)
+    print("\n| view | clips | exact | OBOA | MAE | refused | whole-factor errors |")
+    print("|---|---|---|---|---|---|---|")
+    for view in views:
+        m = summary(true_counts, counts[view])
+        print(
+            f"| {view} | {m['clips']} | {m['exact']:.0%} | {m['oboa']:.2f} | {m['mae']:.3f} | {m['refused']} "
+            f"| {factor_errors(true_counts, counts[view])} |"
+        )
+
+
 def main() -> None:
     parser = BenchmarkParser(__doc__)
     parser.add_tasks()
@@ -311,15 +393,20 @@ def main() -> None:
         metavar="KEY:V1,V2",
         help="a setting chosen per fold on the other folds (repeatable; with --folds)",
     )
+    parser.add_argument(
+        "--views", nargs="+", default=None, choices=VIEWS, help="count every clip (--videos) in each of these views"
+    )
     args = parser.parse_args()
     import cv2
 
     cv2.setNumThreads(1)  # timings are on one core
     if args.grid and args.folds is None:
         parser.error("--grid chooses settings per fold: give --folds K too.")
-    if args.folds is not None:
-        if args.videos is None:
-            parser.error("--folds cross-validates annotated clips: give --videos DIR too.")
+    if (args.folds is not None or args.views is not None) and args.videos is None:
+        parser.error("--folds and --views count annotated clips: give --videos DIR too.")
+    if args.views is not None:
+        real_views(args.videos, args.overrides, args.views)
+    elif args.folds is not None:
         real_folds(args.videos, args.overrides, args.folds, args.grid)
     elif args.videos is not None:
         real(args.videos, args.overrides)

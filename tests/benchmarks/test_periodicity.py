@@ -49,3 +49,24 @@ def test_a_refusal_counts_as_zero_and_ties_go_to_the_earlier_combination():
     fold0, fold1, pooled = cross_validate(truth, [[3, None], [3, None]], folds)
     assert fold0["choice"] == fold1["choice"] == 0
     assert pooled["held_out"]["refused"] == 1 and pooled["held_out"]["mae"] == pytest.approx(0.5)
+
+
+def test_the_views_are_the_squares_of_a_wide_or_tall_frame_and_the_half_rate_centre():
+    from benchmarks.periodicity import factor_errors, view_frames
+
+    wide = np.zeros((4, 10, 30, 3), np.uint8)
+    wide[..., :10, 0] = 1  # the left square
+    wide[..., 10:20, 1] = 1  # the centre square
+    wide[..., 20:, 2] = 1  # the right square
+    for view, channel in (("first", 0), ("centre", 1), ("last", 2)):
+        square = view_frames(wide, view, 10)
+        assert square.shape == (4, 10, 10, 3) and (square[..., channel] == 1).all()
+        assert (square.sum(axis=-1) == 1).all()
+    assert (view_frames(wide, "half_rate", 10) == view_frames(wide, "centre", 10)[::2]).all()
+    tall = np.zeros((3, 20, 10, 3), np.uint8)
+    tall[:, 10:] = 7  # the bottom square
+    assert (view_frames(tall, "last", 10) == 7).all() and (view_frames(tall, "first", 10) == 0).all()
+    with pytest.raises(SystemExit, match="Unknown view"):
+        view_frames(wide, "top", 10)
+    # 8 of 4 and 2 of 4 are whole factors; 5 of 4, a refusal and 6 of 4 (exactly 1.5) count as they say.
+    assert factor_errors([4, 4, 4, 4, 4], [8, 2, 5, None, 6]) == 3
