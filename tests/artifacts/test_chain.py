@@ -71,11 +71,11 @@ def env(tmp_path_factory):
     original = e.original_train = TransporterTraining.train
 
     @functools.wraps(original)
-    def counted(self, play, progress=True):
+    def counted(self, play, progress=True, checkpoint=None):
         e.trainings.append(
             {"n_keypoints": self.n_keypoints, "seed": self.seed, "embodiments": [p.embodiment for p in play]}
         )
-        return original(self, play, progress=False)
+        return original(self, play, progress=False, checkpoint=checkpoint)
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(TransporterTraining, "train", counted)
@@ -320,13 +320,15 @@ def test_the_scene_hash_is_that_of_the_whole_scene_spec():
     assert scene_identity(RopeTask(rope_tip_length=0.3))["scene_sha256"] != marked["scene_sha256"]
 
 
-def test_every_perception_setting_but_the_device_and_the_candidates_keys_the_model():
+def test_every_perception_setting_but_the_device_checkpoints_and_candidates_keys_the_model():
     """The model's key holds the perception settings as they are, defaults included, less ``device``
-    (how fast it trains) and ``candidates`` (which model to choose)."""
+    (how fast it trains), ``checkpoint_every`` (how it keeps its progress) and ``candidates`` (which model
+    to choose)."""
     cfg = compose_config(BASE)
     settings = OmegaConf.to_container(cfg.perception, resolve=True)
     spec = _chain(cfg).keys.keypoint_model_spec(0)
-    assert spec["perception"] == {k: v for k, v in settings.items() if k not in ("device", "candidates")}
+    ignored = ("device", "checkpoint_every", "candidates")
+    assert spec["perception"] == {k: v for k, v in settings.items() if k not in ignored}
     assert {"threads", "mask_agents", "human_masks", "hand_model_path"} <= set(spec["perception"])
 
 
@@ -378,3 +380,35 @@ def test_candidates_choose_the_model_that_predicts_held_out_robot_play(env, monk
 def test_candidates_must_be_a_positive_integer():
     with pytest.raises(ValueError, match="perception.candidates must be an integer >= 1"):
         TransporterTraining(candidates=0)
+
+
+def test_an_interrupted_training_continues_from_the_checkpoint_under_the_models_key(tmp_path, monkeypatch):
+    """A Ctrl-C in step 5 of 6 leaves the state after step 4 beside the model's key; the next request trains
+    steps 5-6 only, records where it continued, removes the checkpoint, and gives the uninterrupted model."""
+    import viptl.perception.training as training
+
+    overrides = ["perception.steps=6", "perception.checkpoint_every=2"]
+    whole = _chain(compose_config([*BASE, *overrides], cache_dir=tmp_path / "whole")).keypoint_model()
+    cfg = compose_config([*BASE, *overrides], cache_dir=tmp_path / "cut")
+    chain = _chain(cfg)
+    spec = chain.keys.keypoint_model_spec(0)
+    checkpoint = chain.cache.path("keypoints", spec, suffix=".checkpoint.pt")
+    real, calls = training.masked_reconstruction_loss, []
+
+    def loss(*args):
+        calls.append(1)
+        if len(calls) == 5:
+            raise KeyboardInterrupt
+        return real(*args)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(training, "masked_reconstruction_loss", loss)
+        with pytest.raises(KeyboardInterrupt):
+            chain.keypoint_model()
+    assert torch.load(checkpoint, weights_only=False)["step"] == 4
+    assert not chain.cache.path("keypoints", spec, suffix=".pt").exists()
+    resumed = _chain(cfg).keypoint_model()
+    assert not checkpoint.exists()
+    assert json.loads(chain.training_report_path.read_text())["resumed_from_step"] == 4
+    for (name, a), b in zip(whole.model.state_dict().items(), resumed.model.state_dict().values()):
+        assert torch.equal(a, b), name

@@ -329,3 +329,76 @@ def test_loading_a_missing_or_foreign_file(tmp_path):
     torch.save({"format": 99, "weights": torch.zeros(2)}, other)
     with pytest.raises(ValueError, match="format 1"):
         KeypointDetector.load(other)
+
+
+# ---------------------------------------------------------------------------------- checkpoints
+def _checkpointed(**kwargs) -> TransporterTraining:
+    return TransporterTraining(
+        n_keypoints=2, image_size=16, steps=7, batch_size=4, embodiments=["human"], checkpoint_every=2, **kwargs
+    )
+
+
+def _weights(detector) -> dict[str, torch.Tensor]:
+    return {k: v.clone() for k, v in detector.model.state_dict().items()}
+
+
+class _Interrupt(Exception):
+    pass
+
+
+def _interrupt_at(monkeypatch, call: int) -> None:
+    """Make the ``call``-th loss of the next training raise (a Ctrl-C in the middle of a step)."""
+    import viptl.perception.training as training
+
+    real, calls = training.masked_reconstruction_loss, []
+
+    def loss(*args):
+        calls.append(1)
+        if len(calls) == call:
+            raise _Interrupt
+        return real(*args)
+
+    monkeypatch.setattr(training, "masked_reconstruction_loss", loss)
+
+
+def test_an_interrupted_training_continues_from_its_checkpoint_to_the_same_model(synthetic_play, tmp_path, monkeypatch):
+    """Interrupted in step 6 of 7, the training has written its state after steps 2 and 4; called again with the
+    same checkpoint it does steps 5-7 only, and ends with the weights and losses of an uninterrupted training."""
+    whole, whole_report = _checkpointed().train([synthetic_play], progress=False)
+    checkpoint = tmp_path / "model.checkpoint.pt"
+    with monkeypatch.context() as patch:
+        _interrupt_at(patch, 6)
+        with pytest.raises(_Interrupt):
+            _checkpointed().train([synthetic_play], progress=False, checkpoint=checkpoint)
+    assert torch.load(checkpoint, weights_only=False)["step"] == 4
+    assert not list(tmp_path.glob(".*.tmp"))  # written by renaming a finished temporary file
+    calls = []
+    import viptl.perception.training as training
+
+    real = training.masked_reconstruction_loss
+    monkeypatch.setattr(training, "masked_reconstruction_loss", lambda *a: calls.append(1) or real(*a))
+    resumed, report = _checkpointed().train([synthetic_play], progress=False, checkpoint=checkpoint)
+    assert len(calls) == 3 and report.resumed_from == 4 and whole_report.resumed_from == 0
+    for key, value in _weights(whole).items():
+        assert torch.equal(value, _weights(resumed)[key]), key
+    np.testing.assert_array_equal(report.losses, whole_report.losses)
+
+
+def test_a_checkpoint_of_another_training_or_a_damaged_one_is_set_aside(synthetic_play, tmp_path, caplog):
+    """Training then starts from step 0, with the weights a training without the file gets."""
+    whole, _ = _checkpointed().train([synthetic_play], progress=False)
+    damaged = tmp_path / "damaged.pt"
+    damaged.write_bytes(b"not a checkpoint")
+    other = tmp_path / "other.pt"
+    TransporterTraining(
+        n_keypoints=2, image_size=16, steps=9, batch_size=4, embodiments=["human"], checkpoint_every=2
+    ).train([synthetic_play], progress=False, checkpoint=other)  # a 9-step training's, written after step 8
+    assert torch.load(other, weights_only=False)["steps"] == 9
+    for path in (damaged, other):
+        caplog.clear()
+        detector, report = _checkpointed().train([synthetic_play], progress=False, checkpoint=path)
+        assert report.resumed_from == 0 and "cannot be used" in caplog.text
+        for key, value in _weights(whole).items():
+            assert torch.equal(value, _weights(detector)[key]), key
+    with pytest.raises(ValueError, match="checkpoint_every"):
+        TransporterTraining(checkpoint_every=0)

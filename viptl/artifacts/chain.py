@@ -166,6 +166,7 @@ class Artifacts:
         training = instantiate(OmegaConf.create(self.keys.perception_settings(seed)))
         spec = self.keys.keypoint_model_spec(seed)
         report_path = self.cache.path("keypoints", spec, suffix=".training.json")
+        checkpoint = self.cache.path("keypoints", spec, suffix=".checkpoint.pt")  # an interrupted training's state
 
         def build(tmp):
             play = self.plays(training.embodiments)
@@ -178,7 +179,7 @@ class Artifacts:
                 "+".join(str(len(p.video)) for p in play),
                 seed,
             )
-            detector, report = training.train(play)
+            detector, report = training.train(play, checkpoint=checkpoint)
             detector.save(tmp)
             report_path.write_text(
                 json.dumps(
@@ -190,6 +191,7 @@ class Artifacts:
                         "threads": report.threads,
                         "device": str(training.torch_device),
                         "torch": torch.__version__,
+                        "resumed_from_step": report.resumed_from,
                     },
                     indent=2,
                 )
@@ -202,6 +204,7 @@ class Artifacts:
             )
 
         path = self.cache.get_or_create("keypoints", spec, build, suffix=".pt")
+        checkpoint.unlink(missing_ok=True)  # the model is in place: its training state is not needed again
         detector, problem = _load_model(path, training)
         if problem is not None:  # a file that passed its checksum but is not this config's model
             self.cache.discard(path, problem)

@@ -50,8 +50,9 @@ DEMO_FORMAT = 2
 BACKEND_RUNTIME_KEYS = ("embodiment", "render")
 """Backend settings each artefact sets itself (who acts, whether frames are drawn): not part of any key."""
 
-PERCEPTION_RUNTIME_KEYS = ("device",)
-"""Perception settings that change how fast a model trains and its round-off, not what it learns."""
+PERCEPTION_RUNTIME_KEYS = ("device", "checkpoint_every")
+"""Perception settings that change how fast a model trains, its round-off or how it keeps its progress, not what it
+learns."""
 
 PERCEPTION_SELECTION_KEYS = ("candidates",)
 """Perception settings that choose among models rather than shape one: the models' keys leave them out."""

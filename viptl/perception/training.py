@@ -11,11 +11,14 @@ embodiments' videos.
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -41,6 +44,7 @@ class TrainingReport:
     final_loss: float
     losses: np.ndarray  # (steps,) masked reconstruction loss per step
     threads: int = 1  # torch CPU threads it trained with
+    resumed_from: int = 0  # the step a checkpoint let training continue from (0: trained from the start)
 
 
 class FramePairSampler:
@@ -123,6 +127,10 @@ class TransporterTraining:
             it is not part of the model's cache key, so a model trained on a GPU is reused on a
             CPU, and the saved weights load on a CPU. ``<model>.training.json`` in the cache
             records the device and threads a model was trained with.
+        checkpoint_every: with a checkpoint file given to :meth:`train`, the training state is
+            written there (atomically) every this many steps, and a training that finds one
+            continues from it: an interrupted cold start keeps what it did. Not part of the
+            model's cache key: the resumed model is the uninterrupted one's.
     """
 
     def __init__(
@@ -143,6 +151,7 @@ class TransporterTraining:
         hand_model_path: str | None = None,
         threads: int | None = 1,
         device: str = "auto",
+        checkpoint_every: int = 100,
     ) -> None:
         if image_size < 8 or image_size % 4:
             raise ValueError(f"perception.image_size must be a multiple of 4 and >= 8 pixels, got {image_size}.")
@@ -188,6 +197,9 @@ class TransporterTraining:
         self.threads = None if threads is None else int(threads)
         self.device = device
         self.torch_device = resolve_device(device)  # validates; raises if CUDA is asked for and absent
+        if int(checkpoint_every) != checkpoint_every or checkpoint_every < 1:
+            raise ValueError(f"perception.checkpoint_every must be an integer >= 1 (steps), got {checkpoint_every!r}.")
+        self.checkpoint_every = int(checkpoint_every)
 
     def sampler(self, play: Sequence[PlayData]) -> FramePairSampler:
         """The pair sampler over all ``play`` videos at ``image_size``."""
@@ -219,8 +231,17 @@ class TransporterTraining:
             )
         return play.video.agent_masks
 
-    def train(self, play: Sequence[PlayData], progress: bool = True) -> tuple[KeypointDetector, TrainingReport]:
-        """Train on ``play`` (one PlayData per embodiment); return the detector and a report."""
+    def train(
+        self, play: Sequence[PlayData], progress: bool = True, checkpoint: str | Path | None = None
+    ) -> tuple[KeypointDetector, TrainingReport]:
+        """Train on ``play`` (one PlayData per embodiment); return the detector and a report.
+
+        Args:
+            checkpoint: a file for the training state (None: none is kept). Written every
+                ``checkpoint_every`` steps; if it holds a state of this training when called, training
+                continues from it and ends with the same model as an uninterrupted one (the same
+                device and threads). The caller removes it once the model is saved.
+        """
         chosen = [p for p in play if p.embodiment in self.embodiments]
         if not chosen:
             raise ValueError(f"No play data of the embodiments {list(self.embodiments)} was given.")
@@ -229,11 +250,13 @@ class TransporterTraining:
         if self.threads:
             torch.set_num_threads(self.threads)
         try:
-            return self._train(sampler, progress)
+            return self._train(sampler, progress, None if checkpoint is None else Path(checkpoint))
         finally:
             torch.set_num_threads(previous_threads)
 
-    def _train(self, sampler: FramePairSampler, progress: bool) -> tuple[KeypointDetector, TrainingReport]:
+    def _train(
+        self, sampler: FramePairSampler, progress: bool, checkpoint: Path | None
+    ) -> tuple[KeypointDetector, TrainingReport]:
         torch.manual_seed(self.seed)
         rng = np.random.default_rng(self.seed)
         device = self.torch_device
@@ -247,8 +270,20 @@ class TransporterTraining:
         # The losses stay on the device and are read back only to be shown: reading every step's
         # loss would wait for the GPU each step.
         losses = torch.empty(self.steps, device=device)
+        state = TrainingState(model, opt, sched, losses, rng)
+        first = 0 if checkpoint is None else state.resume(checkpoint, self.steps)
+        if first:
+            log.info("keypoint model: continuing from the checkpoint at step %d/%d (%s)", first, self.steps, checkpoint)
         started = time.perf_counter()
-        bar = tqdm(range(self.steps), desc="keypoint model", unit="step", disable=not progress, mininterval=1.0)
+        bar = tqdm(
+            range(first, self.steps),
+            desc="keypoint model",
+            unit="step",
+            disable=not progress,
+            mininterval=1.0,
+            initial=first,
+            total=self.steps,
+        )
         for step in bar:
             source, target, mask = (
                 None if t is None else t.to(device, non_blocking=True) for t in sampler.sample(self.batch_size, rng)
@@ -259,6 +294,8 @@ class TransporterTraining:
             opt.step()
             sched.step()
             losses[step] = loss.detach()
+            if checkpoint is not None and (step + 1) % self.checkpoint_every == 0 and step + 1 < self.steps:
+                state.save(checkpoint, step + 1, self.steps)
             if step % 20 == 0 and progress:
                 bar.set_postfix(loss=f"{losses[max(0, step - 19) : step + 1].mean().item():.5f}")
             if (step + 1) % max(1, self.steps // 10) == 0:
@@ -280,5 +317,87 @@ class TransporterTraining:
             final_loss=float(losses[-window:].mean()),
             losses=losses,
             threads=torch.get_num_threads(),
+            resumed_from=first,
         )
         return KeypointDetector(model, self.image_size, device=device), report
+
+
+class TrainingState:
+    """Everything a training's next steps depend on: weights, optimiser and schedule, losses so far, the pair
+    sampler's random state (and torch's).
+
+    A checkpoint is one ``torch.save`` file, written to a temporary file beside it and renamed into
+    place, so a kill leaves the previous checkpoint or the new one, never half of one.
+    """
+
+    FORMAT = 1
+
+    def __init__(self, model, optimizer, scheduler, losses: torch.Tensor, rng: np.random.Generator) -> None:
+        self.model, self.optimizer, self.scheduler, self.losses, self.rng = model, optimizer, scheduler, losses, rng
+
+    def save(self, path: Path, step: int, steps: int) -> None:
+        """Write the state after ``step`` of ``steps`` steps to ``path`` atomically."""
+        state = {
+            "format": self.FORMAT,
+            "step": int(step),
+            "steps": int(steps),
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "losses": self.losses[:step].cpu(),
+            "numpy_rng": self.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+        }
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        try:
+            with open(tmp, "wb") as f:
+                torch.save(state, f)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
+
+    def resume(self, path: Path, steps: int) -> int:
+        """Load the state in ``path`` if it is one of this training (``steps`` steps); the step to continue from.
+
+        0 when there is none; a file that cannot be read, or is another training's, is logged and
+        deleted, and training starts from step 0.
+        """
+        if not path.is_file():
+            return 0
+        initial = copy.deepcopy(self._snapshot())  # restored if the checkpoint fails half-way through loading
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=False)
+            if state.get("format") != self.FORMAT or state.get("steps") != steps or not 0 < state["step"] < steps:
+                raise ValueError(f"it is not a checkpoint of this {steps}-step training")
+            device = self.losses.device
+            self.model.load_state_dict(state["model"])
+            self.optimizer.load_state_dict(state["optimizer"])
+            self.scheduler.load_state_dict(state["scheduler"])
+            self.losses[: state["step"]] = state["losses"].to(device)
+            self.rng.bit_generator.state = state["numpy_rng"]
+            torch.set_rng_state(state["torch_rng"])
+        except Exception as error:  # noqa: BLE001 - any unreadable checkpoint only costs the steps it held
+            log.warning("keypoint model: the checkpoint %s cannot be used (%s); training from step 0", path, error)
+            self._restore(initial)
+            path.unlink(missing_ok=True)
+            return 0
+        return int(state["step"])
+
+    def _snapshot(self) -> dict:
+        return {
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "numpy_rng": self.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+        }
+
+    def _restore(self, snapshot: dict) -> None:
+        self.model.load_state_dict(snapshot["model"])
+        self.optimizer.load_state_dict(snapshot["optimizer"])
+        self.scheduler.load_state_dict(snapshot["scheduler"])
+        self.rng.bit_generator.state = snapshot["numpy_rng"]
+        torch.set_rng_state(snapshot["torch_rng"])
