@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import subprocess
 import sys
 
@@ -241,19 +242,22 @@ def test_a_count_in_doubt_is_recorded_and_warned_about(tmp_path, monkeypatch, ca
     assert "periodicity=fixed periodicity.n_periods=4" in caplog.text
 
 
-def test_trajectory_objective_trains_no_keypoint_model_unless_the_policy_reads_the_onset(tmp_path):
+def test_trajectory_objective_trains_no_keypoint_model_unless_the_policy_reads_the_onset(tmp_path, caplog):
     cfg = compose_config(
         [*tiny("random"), "trials=1", "objective=trajectory", "policy.onset_from_demo=false"],
         cache_dir=tmp_path / "cache",
     )
     run(cfg, output_dir=tmp_path / "run")
     assert not (tmp_path / "cache" / "keypoints").exists()
-    # The default policy reads its onset from the demo's keypoint tracks: the model is trained for it.
-    run(
-        compose_config([*tiny("random"), "trials=1", "objective=trajectory"], cache_dir=tmp_path / "cache"),
-        output_dir=tmp_path / "default",
-    )
+    # The default policy reads its onset from the demo's keypoint tracks: the model is trained for it, and the log
+    # says so, with the setting that runs without it.
+    with caplog.at_level(logging.INFO, logger="viptl.artifacts.chain"):
+        run(
+            compose_config([*tiny("random"), "trials=1", "objective=trajectory"], cache_dir=tmp_path / "cache"),
+            output_dir=tmp_path / "default",
+        )
     assert (tmp_path / "cache" / "keypoints").exists() and (tmp_path / "default" / "onset.json").is_file()
+    assert "trained now for the policy's onset read from the demo (policy.onset_from_demo=false" in caplog.text
 
 
 def test_same_seed_same_trials(tmp_path):

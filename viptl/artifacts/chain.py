@@ -301,8 +301,17 @@ class KeypointModelSource:
         self.artifacts = artifacts
         self._detector: KeypointDetector | None = None
 
-    def get(self) -> KeypointDetector:
+    def get(self, reason: str | None = None) -> KeypointDetector:
+        """The model, loaded (or trained) on the first call.
+
+        Args:
+            reason: what needs it, for the log when the model is not cached yet and is trained now
+                (e.g. "the policy's onset read from the demo (policy.onset_from_demo=false runs without
+                it)"), so that a run that trains a model for a setting's sake says so.
+        """
         if self._detector is None:
+            if reason is not None and not self.artifacts.keypoint_model_path.exists():
+                log.info("keypoint model: not in the cache; it is trained now for %s", reason)
             self._detector = self.artifacts.keypoint_model()
         return self._detector
 

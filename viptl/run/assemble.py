@@ -9,10 +9,8 @@ keypoint model) are built only when a component asks for them (:mod:`viptl.artif
 
 from __future__ import annotations
 
-import functools
 import inspect
 import logging
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -119,7 +117,7 @@ def assemble(cfg: DictConfig, task: Task, folder: RunFolder, play_workers: int |
     limits = MotionLimits(backend.max_speed, low, high, start=task.home)
     keypoints = KeypointModelSource(artifacts)  # trained or loaded only when a component asks for it
     policy_factory = instantiate(cfg.policy)
-    demo_tracks = functools.cache(lambda: keypoints.get()(demo.video.frames))  # (F, K, 2), computed on first use
+    demo_tracks = DemoTracks(keypoints, demo)
     settings = {"onset": demo_onset(policy_factory, periods, demo_tracks, folder)}
     if policy_factory.keywords.get("approach") is None:  # how this task's skills start, unless policy.approach says
         settings["approach"] = demo_approach(policy_factory, task, artifacts, periods, keypoints, demo_tracks, folder)
@@ -197,19 +195,32 @@ def make_objective(cfg: DictConfig, task: Task, demo: Demo, keypoints: KeypointM
     return factory(task=task, demo=demo, keypoints=keypoints, n_rep=periods.n_periods, **extra)
 
 
-def demo_onset(
-    policy_factory, periods: PeriodEstimate, demo_tracks: Callable[[], np.ndarray], folder: RunFolder
-) -> float | None:
+class DemoTracks:
+    """The demo's keypoint tracks, (F, K, 2), computed once on first use; the first caller says what needs them
+    (:meth:`KeypointModelSource.get`'s ``reason``, logged when the model is trained for it)."""
+
+    def __init__(self, keypoints: KeypointModelSource, demo: Demo) -> None:
+        self._keypoints, self._demo, self._tracks = keypoints, demo, None
+
+    def __call__(self, reason: str) -> np.ndarray:
+        if self._tracks is None:
+            self._tracks = self._keypoints.get(reason)(self._demo.video.frames)
+        return self._tracks
+
+
+def demo_onset(policy_factory, periods: PeriodEstimate, demo_tracks: DemoTracks, folder: RunFolder) -> float | None:
     """The policy's onset (periods) read from the demo when ``policy.onset_from_demo``, else None.
 
-    Reads the demo's keypoint tracks ``demo_tracks()`` (:func:`viptl.policy.onset.estimate_onset`), writes
+    Reads the demo's keypoint tracks (:func:`viptl.policy.onset.estimate_onset`), writes
     ``onset.json`` and logs the estimate. A demo with too few cycles to tell keeps ``policy.onset``.
     """
     arguments = policy_factory.keywords
     if not arguments.get("onset_from_demo", False):
         return None
     configured = float(arguments.get("onset", 0.0))
-    estimate = estimate_onset(demo_tracks(), periods)
+    estimate = estimate_onset(
+        demo_tracks("the policy's onset read from the demo (policy.onset_from_demo=false runs without it)"), periods
+    )
     onset = configured if estimate.onset is None else estimate.onset
     folder.write_json("onset.json", {**estimate.record(), "onset_used_periods": onset})
     if estimate.onset is None:
@@ -234,7 +245,7 @@ def demo_approach(
     artifacts: Artifacts,
     periods: PeriodEstimate,
     keypoints: KeypointModelSource,
-    demo_tracks: Callable[[], np.ndarray],
+    demo_tracks: DemoTracks,
     folder: RunFolder,
 ) -> float:
     """The policy's approach (periods): ``task.approach``, or 0 when ``policy.approach_from_demo`` reads
@@ -246,10 +257,11 @@ def demo_approach(
     """
     if task.approach == 0.0 or not policy_factory.keywords.get("approach_from_demo", False):
         return task.approach
-    detector = keypoints.get()
+    reason = "the policy's approach read from the demo (policy.approach_from_demo=false runs without it)"
+    tracks = demo_tracks(reason)
     play = artifacts.play("robot")
-    rest = rest_keypoints(artifacts.play_keypoints(detector, "robot"), play.episode)
-    start = read_demo_start(demo_tracks(), rest, periods)
+    rest = rest_keypoints(artifacts.play_keypoints(keypoints.get(), "robot"), play.episode)
+    start = read_demo_start(tracks, rest, periods)
     approach = 0.0 if start.at_rest is False else task.approach
     folder.write_json(
         "demo_start.json", {**start.record(), "task_approach_periods": task.approach, "approach_used_periods": approach}
