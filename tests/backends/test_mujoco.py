@@ -48,6 +48,18 @@ def test_frames_and_masks(task, backend):
     assert np.abs(rollout.frames[0].astype(int) - rollout.frames[-1].astype(int)).mean() > 1.0
 
 
+def test_without_masks_the_frames_are_the_same_and_no_mask_is_drawn(task, backend):
+    """backend.masks=false (a run's trials): the same RGB frames of the same motion, and agent_masks None."""
+    trajectory = task.exemplary_trajectory(0.01)
+    with MujocoBackend(task, image_size=48, fps=10, settle_s=0.1, masks=False) as bare:
+        plain = bare.execute(trajectory)
+        rgb, mask = bare.render_frame()
+    full = backend.execute(trajectory)
+    assert plain.agent_masks is None and mask is None and rgb.shape == (48, 48, 3)
+    np.testing.assert_array_equal(plain.frames, full.frames)
+    np.testing.assert_array_equal(plain.ee_positions, full.ee_positions)
+
+
 def test_agent_mask_marks_the_gripper_pixels(task, backend):
     backend.reset()
     rgb, mask = backend.render_frame()

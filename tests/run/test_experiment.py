@@ -434,3 +434,18 @@ def test_the_objectives_are_their_composite_forms(tmp_path):
             value = objective(rollout)
             assert objective.form.value(objective.last_features) == pytest.approx(value, abs=1e-12)
         assert objective.form.target.shape == objective.last_features.shape
+
+
+def test_the_trials_run_on_a_backend_that_draws_no_agent_masks():
+    """Nothing a trial computes reads the agent masks; the demo and the play (the keypoint model's data) keep them."""
+    from hydra.utils import instantiate
+
+    from viptl.run.assemble import trial_backend
+
+    cfg = compose_config(TINY)
+    task = instantiate(cfg.task)
+    with trial_backend(cfg, task) as backend:
+        assert backend.render and not backend.masks
+        assert backend.execute(task.exemplary_trajectory(0.01)).agent_masks is None
+    with instantiate(cfg.backend)(task=task, embodiment="human") as demo_backend:  # as the demo and the play build it
+        assert demo_backend.masks

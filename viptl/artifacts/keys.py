@@ -47,8 +47,8 @@ from viptl.tasks.base import Task
 DEMO_FORMAT = 2
 """Version of the cached demo's contents (2: the starting phase is stored, for tau_E); older files are not read."""
 
-BACKEND_RUNTIME_KEYS = ("embodiment", "render")
-"""Backend settings each artefact sets itself (who acts, whether frames are drawn): not part of any key."""
+BACKEND_RUNTIME_KEYS = ("embodiment", "render", "masks")
+"""Backend settings each artefact sets itself (who acts, whether frames and masks are drawn): not part of any key."""
 
 PERCEPTION_RUNTIME_KEYS = ("device", "checkpoint_every")
 """Perception settings that change how fast a model trains, its round-off or how it keeps its progress, not what it

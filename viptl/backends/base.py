@@ -87,13 +87,22 @@ class EpisodeLog:
             ee_positions=np.array(self.positions),
             dt=self.control_dt,
             frames=np.stack(self.frames) if self.frames else np.zeros((0, size, size, 3), np.uint8),
-            agent_masks=np.stack(self.masks) if self.masks else np.zeros((0, size, size), bool),
+            agent_masks=_stacked_masks(self.masks, size),
             frame_times=np.array(self.frame_times, dtype=float),
             sim_warnings=sim_warnings,
             reference=np.array(self.targets),
             initial_object_state=self.initial_state,
             final_object_state=final_state,
         )
+
+
+def _stacked_masks(masks: list[np.ndarray | None], size: int) -> np.ndarray | None:
+    """(F, S, S) bool agent masks of an episode's frames; None when its frames were drawn without them."""
+    if not masks:
+        return np.zeros((0, size, size), bool)
+    if any(m is None for m in masks):
+        return None
+    return np.stack(masks)
 
 
 def control_reference(trajectory: Trajectory, control_dt: float) -> np.ndarray:

@@ -32,7 +32,8 @@ class Rollout:
             ``dt`` seconds, starting when the reference trajectory starts (t = 0).
         dt: control period in seconds.
         frames: (F, H, W, 3) uint8 RGB frames from the task camera, at ``fps``.
-        agent_masks: (F, H, W) bool, True where the agent (robot or hand) is visible.
+        agent_masks: (F, H, W) bool, True where the agent (robot or hand) is visible; None when the
+            backend drew the frames without masks (a run's trials, ``MujocoBackend(masks=False)``).
         frame_times: (F,) seconds since t = 0 of each frame.
         sim_warnings: simulator warning counts raised during the episode (empty when clean).
         reference: (T, 3) the reference positions the controller tracked, metres, one per
@@ -45,7 +46,7 @@ class Rollout:
     ee_positions: np.ndarray
     dt: float
     frames: np.ndarray
-    agent_masks: np.ndarray
+    agent_masks: np.ndarray | None
     frame_times: np.ndarray
     sim_warnings: dict[str, int] = field(default_factory=dict)
     reference: np.ndarray | None = None

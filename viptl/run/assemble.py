@@ -112,7 +112,7 @@ def assemble(cfg: DictConfig, task: Task, folder: RunFolder, play_workers: int |
     )
     warn_of_alternatives(periods)
     n_rep = periods.n_periods
-    backend = instantiate(cfg.backend)(task=task)
+    backend = trial_backend(cfg, task)
     low, high = backend.box if backend.box is not None else (task.workspace.low, task.workspace.high)
     limits = MotionLimits(backend.max_speed, low, high, start=task.home)
     keypoints = KeypointModelSource(artifacts)  # trained or loaded only when a component asks for it
@@ -176,6 +176,15 @@ def assemble(cfg: DictConfig, task: Task, folder: RunFolder, play_workers: int |
         keypoints=keypoints,
         reads_play="warm_start" in given,
     )
+
+
+def trial_backend(cfg: DictConfig, task: Task):
+    """The backend the trials run on: ``cfg.backend`` for ``task``, drawing no agent masks where it can skip them
+    (nothing a trial computes reads them; the demo and the play, which the keypoint model trains on, keep them)."""
+    factory = instantiate(cfg.backend)
+    if "masks" in inspect.signature(get_class(cfg.backend._target_)).parameters:
+        return factory(task=task, masks=False)
+    return factory(task=task)
 
 
 def is_closed_loop(cfg: DictConfig) -> bool:

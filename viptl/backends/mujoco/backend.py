@@ -38,6 +38,10 @@ class MujocoBackend(Backend):
         image_size: side of the square frames in pixels.
         settle_s: seconds to hold still at the trajectory's start before tracking it.
         render: render frames and agent masks (False skips rendering for speed).
+        masks: with ``render``, draw each frame's agent mask too (a second, segmentation render of
+            the frame, about as costly as the first). The demo and the play need them (the
+            keypoint model's loss leaves the agent's pixels out); a run's trials use none, and the
+            run builds their backend without them (their rollouts' ``agent_masks`` are None).
         embodiment: who holds the objects: "robot" (a gripper) or "human" (a hand); the task's
             attachment is the same for both.
     """
@@ -53,6 +57,7 @@ class MujocoBackend(Backend):
         settle_s: float = 0.3,
         render: bool = True,
         embodiment: str = "robot",
+        masks: bool = True,
     ) -> None:
         spec = task.scene()
         if timestep is None:
@@ -74,6 +79,7 @@ class MujocoBackend(Backend):
         self.image_size = int(image_size)
         self.settle_s = float(settle_s)
         self.render = bool(render)
+        self.masks = bool(masks)
         self.embodiment = embodiment
         self.physics = Physics(build_scene_xml(task, self.timestep, self.image_size, embodiment, spec))
         self._camera = spec.camera
@@ -164,11 +170,13 @@ class MujocoBackend(Backend):
                 self.physics.model.flex_radius[:] = simulated
         self._draw_bands(renderer.scene)
 
-    def render_frame(self) -> tuple[np.ndarray, np.ndarray]:
-        """The current camera view: RGB (H, W, 3) uint8 and the agent mask (H, W) bool."""
+    def render_frame(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """The current camera view: RGB (H, W, 3) uint8 and the agent mask (H, W) bool (None without ``masks``)."""
         renderer = self._renderer()
         self._update_scene(renderer)
         rgb = renderer.render().copy()
+        if not self.masks:
+            return rgb, None
         renderer.enable_segmentation_rendering()
         try:
             seg = renderer.render()
