@@ -33,8 +33,7 @@ STATIC = [
     "/world/play",
     "/run",
     "/periodicity",
-    "/play/robot",
-    "/play/human",
+    "/play",
 ]
 
 
@@ -68,7 +67,10 @@ def test_a_run_records_every_trial(recorded_run):
     assert summary["recording"] == "recording.rrd"
     assert "| optimizer | viptl |" in rec.texts["/run"]
     assert "| n_periods | 2 |" in rec.texts["/periodicity"]
-    assert "| embodiment | robot |" in rec.texts["/play/robot"]
+    # One document for the play data view: the robot's table, then the human's.
+    play = rec.texts["/play"]
+    assert play.index("**robot play**") < play.index("| embodiment | robot |") < play.index("**human play**")
+    assert "| embodiment | human |" in play
 
 
 def test_the_recording_opens_with_the_sdk_store_and_holds_the_blueprint(recorded_run):

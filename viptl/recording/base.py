@@ -41,6 +41,8 @@ class RunStart:
             equal fractions of progress.
         robot_sample_times: (N_s,) seconds into each execution of the robot's samples, or None:
             equal fractions of progress.
+        effect_threshold: the task's effect that counts as success (task units), drawn with the
+            effect; None when not known.
     """
 
     info: dict
@@ -54,6 +56,7 @@ class RunStart:
     play_ee_positions: np.ndarray | None = None
     demo_sample_frames: np.ndarray | None = None
     robot_sample_times: np.ndarray | None = None
+    effect_threshold: float | None = None
 
 
 class Recorder(abc.ABC):

@@ -4,8 +4,9 @@ Open it with ``rerun <run dir>/recording.rrd``. Two timelines:
 
 * ``trial`` (1, 2, ...): per trial, the executed end-effector path, the waypoints, the best path
   so far and the scalars ``objective``, ``score``, ``best_score``, ``best_objective``,
-  ``seconds``, ``effect`` (``task.effect``) and ``tracking_m``, and a text log line (a demo read
-  from a file has no score: those scalars are not logged).
+  ``seconds``, ``effect`` (``task.effect``) with ``effect_threshold`` (the task's success
+  threshold) and ``tracking_m``, and a text log line (a demo read from a file has no score:
+  those scalars are not logged).
 * ``frame``: the N_s time-aligned frame pairs the objective compares, trial after trial: frame
   ``(trial - 1) * N_s + i`` holds demo frame i and robot frame i (downscaled JPEGs) with their
   keypoints drawn over them. Per-trial data is logged at the trial's first frame too, so both
@@ -13,8 +14,16 @@ Open it with ``rerun <run dir>/recording.rrd``. Two timelines:
 
 Static (on every timeline): the demo's exemplary end-effector trajectory tau_E (display only: no
 method reads it; absent for a demo read from a file), the waypoint box, the robot play's
-end-effector positions, and text documents with the run, the periodicity estimate and the play
-data summary.
+end-effector positions, and three text documents: the run, the periodicity estimate and the play
+data (both embodiments' summaries in one document).
+
+The layout (:func:`blueprint`) gives every view one thing to show: the demo and the robot's
+frames with their keypoints; the 3-D paths; the score and best score on [0, 1]; the objective and
+best objective; the effect with its success threshold; the trial time (s) and the tracking error
+(m) in tabs; one view per text document; the trials' log. Every recording of viptl (application id
+``viptl``) opens with it, so a sweep's recordings opened together
+(``rerun outputs/multirun/<sweep>/*/recording*.rrd``) share it, each named task / optimizer /
+objective / seed.
 
 Entity paths (metres in ``world/``, pixels of the logged image in ``video/``; the names the reader
 shares are in :mod:`viptl.recording.layout`)::
@@ -22,8 +31,8 @@ shares are in :mod:`viptl.recording.layout`)::
     world/exemplary  world/executed  world/best  world/waypoints  world/waypoint_box  world/play
     video/demo  video/demo/keypoints  video/robot  video/robot/keypoints
     scalars/objective  scalars/score  scalars/best_score  scalars/best_objective  scalars/seconds
-    scalars/effect  scalars/tracking_m
-    log  run  periodicity  play/robot  play/human
+    scalars/effect  scalars/effect_threshold  scalars/tracking_m
+    log  run  periodicity  play
 
 A failed run's recording holds every trial up to the failure. A failed trial (``status`` in
 ``trials.csv`` other than ok) logs its waypoints, the scalars it has and a warning with its error.
@@ -82,8 +91,26 @@ def markdown_table(values: dict) -> str:
     return "\n".join(["| | |", "|---|---|", *rows])
 
 
+SERIES = {
+    "score": ("score", (0, 130, 200)),
+    "best_score": ("best score (the kept execution)", (60, 180, 75)),
+    "objective": ("objective", (245, 130, 48)),
+    "best_objective": ("best objective", (145, 30, 180)),
+    "effect": ("effect", (0, 130, 200)),
+    "effect_threshold": ("success threshold", (128, 128, 128)),
+    "seconds": ("trial time (s)", (70, 70, 70)),
+    "tracking_m": ("tracking error (m)", (230, 25, 75)),
+}
+"""Per scalar entity under ``scalars/``: its name in the plots' legends and its colour."""
+
+
+def _series(name: str, *series: str, **settings) -> rrb.TimeSeriesView:
+    """A time-series view of the ``scalars/<series>`` entities only."""
+    return rrb.TimeSeriesView(origin="scalars", contents=[f"+ $origin/{s}" for s in series], name=name, **settings)
+
+
 def blueprint() -> rrb.Blueprint:
-    """The layout the viewer opens with: demo and robot frames, the 3-D paths, the scalars, the log."""
+    """The layout the viewer opens with: every view shows one thing, on its own axis (module doc)."""
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
@@ -92,7 +119,23 @@ def blueprint() -> rrb.Blueprint:
             ),
             rrb.Vertical(
                 rrb.Spatial3DView(origin="world", name="end-effector paths (m)"),
-                rrb.TimeSeriesView(origin="scalars", name="objective and score"),
+                rrb.Horizontal(
+                    _series(
+                        "score (0-1)",
+                        "score",
+                        "best_score",
+                        axis_y=rrb.ScalarAxis(range=(0.0, 1.0), zoom_lock=True),
+                    ),
+                    _series("objective", "objective", "best_objective"),
+                ),
+                rrb.Horizontal(
+                    _series("effect and success threshold (task units)", "effect", "effect_threshold"),
+                    rrb.Tabs(
+                        _series("trial time (s)", "seconds"),
+                        _series("tracking error (m)", "tracking_m"),
+                    ),
+                ),
+                row_shares=[3, 2, 2],
             ),
             rrb.Vertical(
                 rrb.TextDocumentView(origin="run", name="run"),
@@ -102,9 +145,18 @@ def blueprint() -> rrb.Blueprint:
             ),
             column_shares=[2, 3, 2],
         ),
-        rrb.TimePanel(timeline=TRIAL),
+        rrb.TimePanel(timeline=TRIAL, state="collapsed"),  # the trial slider and play controls only
+        rrb.SelectionPanel(state="collapsed"),
         collapse_panels=False,
     )
+
+
+def play_document(play: dict[str, dict]) -> str:
+    """One Markdown document of the play data the run used: a table per embodiment (robot first)."""
+    if not play:
+        return "This run used no play data."
+    order = sorted(play, key=lambda e: (e != "robot", e))
+    return "\n\n".join(f"**{embodiment} play**\n\n{markdown_table(play[embodiment])}" for embodiment in order)
 
 
 class RerunRecorder(Recorder):
@@ -172,12 +224,9 @@ class RerunRecorder(Recorder):
         self._log(
             "periodicity", rr.TextDocument(markdown_table(run.periodicity), media_type="text/markdown"), static=True
         )
-        for embodiment, summary in run.play.items():
-            self._log(
-                f"play/{embodiment}", rr.TextDocument(markdown_table(summary), media_type="text/markdown"), static=True
-            )
-        if not run.play:
-            self._log("play/none", rr.TextDocument("This run used no play data."), static=True)
+        self._log("play", rr.TextDocument(play_document(run.play), media_type="text/markdown"), static=True)
+        for entity, (label, colour) in SERIES.items():
+            self._log(f"scalars/{entity}", rr.SeriesLines(names=label, colors=[colour], widths=2), static=True)
         if run.exemplary is not None:  # a demo read from a file has none
             self._log(
                 "world/exemplary",
@@ -230,6 +279,8 @@ class RerunRecorder(Recorder):
             value = getattr(record, name)
             if value is not None and np.isfinite(value):  # no score without tau_E, no effect without object state
                 self._log(f"scalars/{name}", rr.Scalars(float(value)))
+        if record.effect is not None and np.isfinite(record.effect) and self._run.effect_threshold is not None:
+            self._log("scalars/effect_threshold", rr.Scalars(float(self._run.effect_threshold)))
         level = "INFO" if record.ok and (rollout is None or rollout.stable) else "WARN"
         self._log(LOG, rr.TextLog(_trial_line(record, rollout), level=level))
         if self.frames and rollout is not None and len(rollout.frames):

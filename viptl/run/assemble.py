@@ -363,4 +363,5 @@ def recording_start(components: Components, identity: dict) -> RunStart:
         play_ee_positions=play_ee,
         demo_sample_frames=getattr(objective, "demo_sample_frames", None),
         robot_sample_times=getattr(objective, "robot_sample_times", None),
+        effect_threshold=float(components.task.effect_threshold),
     )
