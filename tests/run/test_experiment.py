@@ -351,8 +351,12 @@ def test_the_rope_turbo_sweep_of_the_issue_runs_as_written(tmp_path):
     for name in folders:
         summary = json.loads((tmp_path / name / "summary.json").read_text())
         assert summary["optimizer"] == "TuRBO" and summary["task"] == "rope" and summary["trials"] == 2
-        # The rope's skills start at home (task.approach, the default of policy.approach).
-        assert RhythmicSkill.load(tmp_path / name / "best_policy.npz").approach >= 0.25
+        # The rope's skills start at home (task.approach, the default of policy.approach) when the demo starts at
+        # rest; the run says which it read (the tiny keypoint model's reading may go either way).
+        start = json.loads((tmp_path / name / "demo_start.json").read_text())
+        approach = RhythmicSkill.load(tmp_path / name / "best_policy.npz").approach
+        assert start["task_approach_periods"] == 0.25
+        assert approach >= 0.25 if start["approach_used_periods"] == 0.25 else approach == 0.0
 
 
 @pytest.mark.parametrize("objective", ["keypoint", "trajectory"])
