@@ -33,7 +33,10 @@ A periodic video returns to similar frames every period. The estimator:
    most representative period, not necessarily the first), chosen among the counted cycles
    (whole numbers of local periods after the first repeating frame), so it begins at the phase
    the demo begins at: a skill built from the clip starts where the demonstrator started, which
-   is what the keypoint objective compares it with.
+   is what the keypoint objective compares it with;
+7. weighs the count against its whole multiples and divisors: the same local analysis around 2, 3,
+   1/2 and 1/3 of the period; those whose support comes close are returned as ``alternatives``
+   (:meth:`SelfSimilarityPeriodEstimator._alternatives`), the count itself unchanged.
 
 Refusals (``ValueError`` with the reason): too short a video, a still video, no repetition (no
 prominent peak, or self-similarity under ``min_confidence``), fewer than ``min_periods`` cycles.
