@@ -139,18 +139,12 @@ def profile(task: str, trials: int, overrides: list[str]) -> dict:
             walls.append(time.perf_counter())
 
     cfg = compose([f"task={task}", f"trials={trials}", *overrides])
+    replacements = [(owner, name, timers.wrap(part, getattr(owner, name))) for owner, name, part in patches]
+    replacements += [(experiment, "strategy_for", strategy_for), (experiment, "run_trials", run_trials)]
     with contextlib.ExitStack() as stack:
-        for owner, name, part in patches:
-            original = getattr(owner, name)
-            setattr(owner, name, timers.wrap(part, original))
-            stack.callback(setattr, owner, name, original)
-        for owner, name, replacement in (
-            (experiment, "strategy_for", strategy_for),
-            (experiment, "run_trials", run_trials),
-        ):
-            original = getattr(owner, name)
+        for owner, name, replacement in replacements:
+            stack.callback(setattr, owner, name, getattr(owner, name))
             setattr(owner, name, replacement)
-            stack.callback(setattr, owner, name, original)
         folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="trial_profile_")))
         started = time.perf_counter()
         experiment.run(cfg, output_dir=folder / "run")

@@ -412,3 +412,9 @@ def test_an_interrupted_training_continues_from_the_checkpoint_under_the_models_
     assert json.loads(chain.training_report_path.read_text())["resumed_from_step"] == 4
     for (name, a), b in zip(whole.model.state_dict().items(), resumed.model.state_dict().values()):
         assert torch.equal(a, b), name
+
+
+def test_the_play_episodes_are_read_without_the_frames(env, first):
+    """play_episodes: the episode index of every play frame, the same array the whole play holds."""
+    chain = _chain(env.cfg())
+    np.testing.assert_array_equal(chain.play_episodes("robot"), chain.play("robot").episode)

@@ -122,9 +122,17 @@ class Artifacts:
         ``seed`` replaces the config's ``play.seed``: another stretch of play of the same kind
         (baselines that train on more play data than the keypoint model, e.g. ``optimizer.data_scale=2``).
         """
+        return PlayData.load(self._play_path(embodiment, seed))
+
+    def play_episodes(self, embodiment: str) -> np.ndarray:
+        """(F,) the episode index of every frame of ``embodiment``'s play (generated first if missing), without
+        reading its frames."""
+        return PlayData.load_episodes(self._play_path(embodiment, None))
+
+    def _play_path(self, embodiment: str, seed: int | None) -> Path:
         generator = instantiate(OmegaConf.create(self.keys.play_settings(seed)))
         build = lambda tmp: generator.generate(self.task, self.backend_factory(), embodiment).save(tmp)  # noqa: E731
-        return PlayData.load(self.cache.get_or_create("play", self.keys.play_spec(embodiment, seed), build))
+        return self.cache.get_or_create("play", self.keys.play_spec(embodiment, seed), build)
 
     def plays(self, embodiments: Sequence[str]) -> list[PlayData]:
         """The play data of each of ``embodiments``; the missing ones are generated in parallel processes.

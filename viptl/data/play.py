@@ -71,6 +71,12 @@ class PlayData:
             ee = data["ee_positions"] if "ee_positions" in data.files else None
             return cls(video=video, embodiment=str(data["embodiment"]), episode=data["episode"], ee_positions=ee)
 
+    @staticmethod
+    def load_episodes(path: str | Path) -> np.ndarray:
+        """(F,) the episode index of every frame of the play saved at ``path``, without reading its frames."""
+        with np.load(path, allow_pickle=False) as data:
+            return data["episode"]
+
 
 def play_summary(play: PlayData) -> dict:
     """What a play data set holds: frames, fps, minutes, episodes and (robot) the end-effector range in metres."""

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import inspect
 import logging
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -268,8 +268,7 @@ def demo_approach(
         return task.approach
     reason = "the policy's approach read from the demo (policy.approach_from_demo=false runs without it)"
     tracks = demo_tracks(reason)
-    play = artifacts.play("robot")
-    rest = rest_keypoints(artifacts.play_keypoints(keypoints.get(), "robot"), play.episode)
+    rest = rest_keypoints(artifacts.play_keypoints(keypoints.get(), "robot"), artifacts.play_episodes("robot"))
     start = read_demo_start(tracks, rest, periods)
     approach = 0.0 if start.at_rest is False else task.approach
     folder.write_json(
@@ -310,15 +309,7 @@ def periodicity_record(periods: PeriodEstimate, demo: Demo, estimator: str) -> d
         "demo_frames": len(demo.video),
         "support": periods.support,
         # Multiples or divisors of the period whose evidence is close: the count is in doubt.
-        "alternatives": [
-            {
-                "n_periods": a.n_periods,
-                "period_frames": a.period_frames,
-                "periods_exact": a.periods_exact,
-                "support": a.support,
-            }
-            for a in periods.alternatives
-        ],
+        "alternatives": [asdict(a) for a in periods.alternatives],
         "true_periods": demo.true_periods,  # ground truth of a generated demo, for the record only
     }
 
