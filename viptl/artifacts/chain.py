@@ -314,7 +314,7 @@ class KeypointModelSource:
 
         Args:
             reason: what needs it, for the log when the model is not cached yet and is trained now
-                (e.g. "the policy's onset read from the demo (policy.onset_from_demo=false runs without
+                (e.g. "the policy's onset read from the demo (policy.onset_from_demo=false skips
                 it)"), so that a run that trains a model for a setting's sake says so.
         """
         if self._detector is None:

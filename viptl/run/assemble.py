@@ -227,9 +227,11 @@ def demo_onset(policy_factory, periods: PeriodEstimate, demo_tracks: DemoTracks,
     if not arguments.get("onset_from_demo", False):
         return None
     configured = float(arguments.get("onset", 0.0))
-    estimate = estimate_onset(
-        demo_tracks("the policy's onset read from the demo (policy.onset_from_demo=false runs without it)"), periods
+    reason = (
+        "the policy's onset read from the demo (policy.onset_from_demo=false skips that reading; "
+        "the objective or the search may still need the model)"
     )
+    estimate = estimate_onset(demo_tracks(reason), periods)
     onset = configured if estimate.onset is None else estimate.onset
     folder.write_json("onset.json", {**estimate.record(), "onset_used_periods": onset})
     if estimate.onset is None:
@@ -266,7 +268,10 @@ def demo_approach(
     """
     if task.approach == 0.0 or not policy_factory.keywords.get("approach_from_demo", False):
         return task.approach
-    reason = "the policy's approach read from the demo (policy.approach_from_demo=false runs without it)"
+    reason = (
+        "the policy's approach read from the demo (policy.approach_from_demo=false skips that reading; "
+        "the objective or the search may still need the model)"
+    )
     tracks = demo_tracks(reason)
     rest = rest_keypoints(artifacts.play_keypoints(keypoints.get(), "robot"), artifacts.play_episodes("robot"))
     start = read_demo_start(tracks, rest, periods)
