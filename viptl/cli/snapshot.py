@@ -19,6 +19,7 @@ which drives the system Chromium; no browser is downloaded) and ``apt-get instal
 from __future__ import annotations
 
 import argparse
+import base64
 import os
 import shutil
 import signal
@@ -163,10 +164,11 @@ def snapshot(
                 page.on("pageerror", lambda e: result.console_errors.append(f"uncaught: {e}"))
                 started = time.monotonic()
                 page.goto(url)
+                devtools = page.context.new_cdp_session(page)
                 previous = None
                 while True:
                     page.wait_for_timeout(settle_s * 1000)
-                    shot = page.screenshot()
+                    shot = _screenshot(devtools)
                     if shot == previous or time.monotonic() - started > timeout_s:
                         break
                     previous = shot
@@ -179,6 +181,16 @@ def snapshot(
         _stop(server)
     result.error_box_pixels = error_box_pixels(png)
     return result
+
+
+def _screenshot(devtools) -> bytes:
+    """The page as PNG bytes, through the DevTools protocol.
+
+    Not ``page.screenshot``: that first waits for ``document.fonts.ready`` on the page's main thread,
+    which the viewer's render loop can hold for longer than Playwright's 30 s on a busy machine; the
+    compositor's frame comes without it.
+    """
+    return base64.b64decode(devtools.send("Page.captureScreenshot", {"format": "png"})["data"])
 
 
 def _stop(server: subprocess.Popen) -> None:
