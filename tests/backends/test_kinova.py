@@ -324,7 +324,9 @@ def test_on_the_wall_clock_a_hung_call_is_stopped_by_the_watchdog_within_two_per
 def test_on_the_wall_clock_frozen_feedback_stops_the_arm_within_two_periods():
     task = WipingTask()
     arm = KinematicArm(start=task.home, latency_s=0.0, noise_m=0.0, realtime=True, stall_after_s=1.0)
-    b = backend(task, arm)
+    # Periods up to two late are let through, so that on a busy machine the frozen feedback, not a late period,
+    # is what stops the arm (the late-period guard has tests of its own).
+    b = backend(task, arm, max_lateness_s=2 * DT)
     with b, pytest.raises(WatchdogError, match="did not advance"):
         b.begin_episode(task.home)
         for target in control_reference(task.exemplary_trajectory(0.01), DT)[1:]:
