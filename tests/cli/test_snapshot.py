@@ -7,7 +7,10 @@ cleanly elsewhere. Each opens a recording in the viewer (about half a minute und
 from __future__ import annotations
 
 import importlib.util
+import os
 import shutil
+import subprocess
+import time
 from pathlib import Path
 
 import cv2
@@ -17,7 +20,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from tests.conftest import TINY, compose_config
-from viptl.cli.snapshot import ERROR_BOX_RGB, error_box_pixels, main, recording_files, snapshot
+from viptl.cli.snapshot import ERROR_BOX_RGB, descendants, error_box_pixels, main, recording_files, snapshot
 from viptl.recording.layout import APPLICATION_ID
 from viptl.run.experiment import run
 
@@ -95,3 +98,47 @@ def test_a_view_that_cannot_show_its_contents_is_caught(tmp_path):
     stream.disconnect()
     assert main([str(path), "--out", str(tmp_path / "bad.png"), "--width", "800", "--height", "500"]) == 1
     assert error_box_pixels(tmp_path / "bad.png") > 400
+
+
+def test_the_descendants_of_a_process_are_its_children_and_theirs():
+    shell = subprocess.Popen(["sh", "-c", "sleep 30 & wait"])
+    try:
+        deadline = time.monotonic() + 10
+        while len(descendants(shell.pid)) < 1 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        (sleeper,) = descendants(shell.pid)
+        mine = descendants(os.getpid())
+        assert shell.pid in mine and sleeper in mine
+        assert mine.index(shell.pid) < mine.index(sleeper)  # children before grandchildren
+    finally:
+        shell.kill()
+        shell.wait()
+
+
+@needs_browser
+def test_a_page_that_never_yields_is_killed_at_the_deadline(tmp_path, monkeypatch):
+    """The viewer's main thread held for good (an endless script): the check gives up, it does not wait forever."""
+    import viptl.cli.snapshot as module
+
+    path = tmp_path / "tiny.rrd"
+    stream = rr.RecordingStream(APPLICATION_ID)
+    stream.save(path)
+    stream.log("play", rr.TextDocument("robot"), static=True)
+    stream.flush()
+    stream.disconnect()
+    monkeypatch.setattr(
+        module, "_screenshot", lambda devtools: devtools.send("Runtime.evaluate", {"expression": "for (;;) {}"})
+    )
+    started = time.monotonic()
+    with pytest.raises(TimeoutError, match="no screenshot within 6 s"):
+        snapshot([path], tmp_path / "hung.png", size=(400, 300), settle_s=1.0, timeout_s=1.0, hang_grace_s=5.0)
+    assert time.monotonic() - started < 60
+    assert not [p for p in descendants(os.getpid()) if "chrom" in _name(p)]
+    assert not _processes_naming(str(path))
+
+
+def _name(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/comm").read_text()
+    except OSError:
+        return ""

@@ -10,7 +10,8 @@ screenshot. Requests to anything but the local servers (the viewer's fonts, upda
 telemetry, example list) are answered empty, so the check runs offline and reads only the
 recording. Prints the viewer's console errors and the views that show an error (the viewer draws
 a view's error as a box of a colour nothing else in the layout uses: ``ERROR_BOX_RGB``), and exits
-with status 1 when there is either, 2 when the browser or the viewer cannot be started.
+with status 1 when there is either, 2 when the browser or the viewer cannot be started or the
+page hangs (no screenshot a minute past ``--timeout``: the browser is killed, nothing waits forever).
 
 Needs the ``snapshot`` extra (``pip install -e ".[snapshot]"``: Playwright's Python package,
 which drives the system Chromium; no browser is downloaded) and ``apt-get install chromium``.
@@ -26,6 +27,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import urllib.parse
 import urllib.request
@@ -132,6 +134,7 @@ def snapshot(
     settle_s: float = 4.0,
     timeout_s: float = 120.0,
     chromium: str | None = None,
+    hang_grace_s: float = 60.0,
 ) -> Snapshot:
     """Serve ``files``, open them in headless Chromium and write what it shows to ``png``.
 
@@ -142,7 +145,11 @@ def snapshot(
         settle_s: the view counts as loaded once two screenshots this far apart are the same.
         timeout_s: the screenshot is taken after this long even if the view keeps changing.
         chromium: the Chromium executable (:func:`find_chromium`).
+        hang_grace_s: a browser that has not given its last screenshot ``hang_grace_s`` after
+            ``timeout_s`` hangs (a page that never yields its main thread): its processes are
+            killed and :class:`TimeoutError` raised, so that the check never waits forever.
     """
+    from playwright.sync_api import Error as PlaywrightError
     from playwright.sync_api import sync_playwright
 
     executable = find_chromium(chromium)
@@ -151,6 +158,7 @@ def snapshot(
     # Its own process group: ``rerun`` runs the viewer's server as a child process, which must go with it.
     server = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     result = Snapshot(png=png)
+    hung = threading.Event()
     try:
         _wait_for_http(f"http://127.0.0.1:{web}/", server, 30.0)
         source = urllib.parse.quote(f"rerun+http://127.0.0.1:{grpc}/proxy", safe="")
@@ -163,20 +171,37 @@ def snapshot(
                 page.on("console", lambda m: result.console_errors.append(m.text) if m.type == "error" else None)
                 page.on("pageerror", lambda e: result.console_errors.append(f"uncaught: {e}"))
                 started = time.monotonic()
-                page.goto(url)
-                devtools = page.context.new_cdp_session(page)
-                previous = None
-                while True:
-                    page.wait_for_timeout(settle_s * 1000)
-                    shot = _screenshot(devtools)
-                    if shot == previous or time.monotonic() - started > timeout_s:
-                        break
-                    previous = shot
+                deadline = threading.Timer(timeout_s + hang_grace_s, _kill_browsers, args=(os.getpid(), hung))
+                deadline.daemon = True
+                deadline.start()
+                try:
+                    page.goto(url)
+                    devtools = page.context.new_cdp_session(page)
+                    previous = None
+                    while True:
+                        page.wait_for_timeout(settle_s * 1000)
+                        shot = _screenshot(devtools)
+                        if shot == previous or time.monotonic() - started > timeout_s:
+                            break
+                        previous = shot
+                except PlaywrightError as error:
+                    if hung.is_set():
+                        raise TimeoutError(
+                            f"The browser gave no screenshot within {timeout_s + hang_grace_s:g} s (the page hangs); "
+                            "its processes were killed."
+                        ) from error
+                    raise
+                finally:
+                    deadline.cancel()
                 png.parent.mkdir(parents=True, exist_ok=True)
                 png.write_bytes(shot)
                 result.seconds = time.monotonic() - started
             finally:
-                browser.close()
+                try:
+                    browser.close()
+                except PlaywrightError:  # killed as hung: nothing left to close
+                    if not hung.is_set():
+                        raise
     finally:
         _stop(server)
     result.error_box_pixels = error_box_pixels(png)
@@ -191,6 +216,35 @@ def _screenshot(devtools) -> bytes:
     compositor's frame comes without it.
     """
     return base64.b64decode(devtools.send("Page.captureScreenshot", {"format": "png"})["data"])
+
+
+def descendants(pid: int) -> list[int]:
+    """Process ids of every live descendant of ``pid`` (from ``/proc``: Linux), children before grandchildren."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            parent = int(stat.read_text().rsplit(")", 1)[1].split()[1])  # the name, in (), may hold spaces
+        except (OSError, IndexError, ValueError):
+            continue
+        children.setdefault(parent, []).append(int(stat.parent.name))
+    found, todo = [], [pid]
+    while todo:
+        for child in children.get(todo.pop(0), []):
+            found.append(child)
+            todo.append(child)
+    return found
+
+
+def _kill_browsers(pid: int, hung: threading.Event) -> None:
+    """Kill the Chromium processes below ``pid`` (a hung page): Playwright's pending call then fails."""
+    hung.set()
+    for child in descendants(pid):
+        try:
+            name = Path(f"/proc/{child}/comm").read_text().strip()
+            if "chrom" in name:
+                os.kill(child, signal.SIGKILL)
+        except (OSError, ProcessLookupError):
+            continue
 
 
 def _stop(server: subprocess.Popen) -> None:
