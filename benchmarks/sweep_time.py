@@ -20,12 +20,12 @@ Target (issue 39): the paper's study ≤ 45 min on 2 cores, on a filled cache.
 from __future__ import annotations
 
 import itertools
-import json
 import os
 import statistics
 import subprocess
 import sys
 import time
+from collections import defaultdict
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -34,6 +34,7 @@ import yaml
 
 from benchmarks.cli import BenchmarkParser
 from benchmarks.compose import ROOT
+from viptl.run.folder import read_run_record
 
 TARGET_MIN = 45.0
 
@@ -66,7 +67,9 @@ def read_runs(sweep: Path) -> list[RunTime]:
     """Every run folder of ``sweep`` that has a ``run.json``, in the sweep's order."""
     runs = []
     for path in sorted(sweep.glob("*/run.json"), key=lambda p: int(p.parent.name.split("_")[0])):
-        info = json.loads(path.read_text())
+        info = read_run_record(path.parent)
+        if not info:  # unreadable
+            continue
         runs.append(
             RunTime(
                 task=info["task"],
@@ -111,7 +114,7 @@ def table(runs: list[RunTime], planned: list[tuple[str, str, int]], jobs: int) -
     tasks = list(dict.fromkeys([t for t, _, _ in planned] + [r.task for r in runs]))
     optimizers = list(dict.fromkeys([o for _, o, _ in planned] + [r.optimizer for r in runs]))
     done = [r for r in runs if r.minutes is not None]
-    minutes = {(r.task, r.optimizer): [] for r in done}
+    minutes: dict[tuple[str, str], list[float]] = defaultdict(list)
     for r in done:
         minutes[(r.task, r.optimizer)].append(r.minutes)
 
