@@ -20,7 +20,15 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from tests.conftest import TINY, compose_config
-from viptl.cli.snapshot import ERROR_BOX_RGB, descendants, error_box_pixels, main, recording_files, snapshot
+from viptl.cli.snapshot import (
+    ERROR_BOX_RGB,
+    browser_processes,
+    descendants,
+    error_box_pixels,
+    main,
+    recording_files,
+    snapshot,
+)
 from viptl.recording.layout import APPLICATION_ID
 from viptl.run.experiment import run
 
@@ -133,12 +141,5 @@ def test_a_page_that_never_yields_is_killed_at_the_deadline(tmp_path, monkeypatc
     with pytest.raises(TimeoutError, match="no screenshot within 6 s"):
         snapshot([path], tmp_path / "hung.png", size=(400, 300), settle_s=1.0, timeout_s=1.0, hang_grace_s=5.0)
     assert time.monotonic() - started < 60
-    assert not [p for p in descendants(os.getpid()) if "chrom" in _name(p)]
+    assert not browser_processes(os.getpid())
     assert not _processes_naming(str(path))
-
-
-def _name(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/comm").read_text()
-    except OSError:
-        return ""

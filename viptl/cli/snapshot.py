@@ -235,15 +235,25 @@ def descendants(pid: int) -> list[int]:
     return found
 
 
+def browser_processes(pid: int) -> list[int]:
+    """Process ids of the Chromium processes below ``pid`` (their command name holds "chrom")."""
+    found = []
+    for child in descendants(pid):
+        try:
+            if "chrom" in Path(f"/proc/{child}/comm").read_text():
+                found.append(child)
+        except OSError:  # gone meanwhile
+            continue
+    return found
+
+
 def _kill_browsers(pid: int, hung: threading.Event) -> None:
     """Kill the Chromium processes below ``pid`` (a hung page): Playwright's pending call then fails."""
     hung.set()
-    for child in descendants(pid):
+    for child in browser_processes(pid):
         try:
-            name = Path(f"/proc/{child}/comm").read_text().strip()
-            if "chrom" in name:
-                os.kill(child, signal.SIGKILL)
-        except (OSError, ProcessLookupError):
+            os.kill(child, signal.SIGKILL)
+        except ProcessLookupError:
             continue
 
 
