@@ -137,6 +137,10 @@ class Backend(abc.ABC):
     box: tuple[np.ndarray, np.ndarray] | None = None
     """(low, high) (3,) metres the backend keeps the tool in when narrower than the task's workspace (a
     real robot's calibrated safety box); None: the task's workspace. Plans are made to respect it."""
+    deterministic: bool = False
+    """Whether executing a trajectory always gives the same rollout, bit for bit (a simulator that resets its
+    scene before every episode). A run then reuses the rollout of a trajectory it executed before
+    (:mod:`viptl.run.executions`); a real arm, or one simulated with latency, is not."""
 
     @staticmethod
     def check_config(section) -> None:

@@ -22,9 +22,9 @@ the fit over every cycle has none of these. ``optimizer=viptl``'s first warm tri
 
 It does not learn between trials (the paper's variant is a fixed network): every ``ask`` returns
 the same point, so a run executes that one skill ``trials`` times and the report's curves are
-flat at its score (the simulator is deterministic: every execution is the same one, and repeating
-it keeps the run folder and the report the same shape as every other method's). Observations are
-stored (``tell``) but never used.
+flat at its score (repeating it keeps the run folder and the report the same shape as every other
+method's; in simulation, which is deterministic, the skill is simulated once and its rollout reused,
+:mod:`viptl.run.executions`). Observations are stored (``tell``) but never used.
 
 ``data_scale`` = n trains on n stretches of robot play of the configured length (the paper's
 "2x" is ``data_scale=2``): the configured play, and play generated with ``play.seed + 1``,

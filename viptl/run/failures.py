@@ -24,6 +24,7 @@ from viptl.backends.base import Backend
 from viptl.core.types import Rollout, Trajectory
 from viptl.methods.closed_loop import ClosedLoopController
 from viptl.objectives.base import Objective
+from viptl.run.executions import Executions
 from viptl.search.base import Optimizer
 
 DIVERGENCE_WARNINGS = frozenset(
@@ -48,15 +49,17 @@ class Outcome:
         return self.status == "ok"
 
 
-def execute(backend: Backend, objective: Objective, trajectory: Trajectory) -> Outcome:
-    """Execute ``trajectory`` and evaluate ``objective``, turning every failure into an :class:`Outcome`.
+def execute(executions: Executions, objective: Objective, trajectory: Trajectory) -> Outcome:
+    """Execute ``trajectory`` on the backend of ``executions`` (which reuses a deterministic backend's rollout of
+    a trajectory executed before) and evaluate ``objective``, turning every failure into an :class:`Outcome`.
 
     KeyboardInterrupt (Ctrl-C, SIGTERM) is not a failed trial: it propagates.
     """
     try:
-        rollout = backend.execute(trajectory)
+        rollout = executions.execute(trajectory)
     except Exception as err:  # noqa: BLE001 - any backend failure is a recorded trial
-        return Outcome(None, None, "error", f"backend {type(backend).__name__}: {type(err).__name__}: {err}")
+        backend = type(executions.backend).__name__
+        return Outcome(None, None, "error", f"backend {backend}: {type(err).__name__}: {err}")
     return evaluate(rollout, objective)
 
 

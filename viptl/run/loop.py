@@ -6,7 +6,8 @@ method what it observed) -> record the row, the best skill and the recording. Th
 
 - :class:`SkillSearch` (an :class:`~viptl.search.base.Optimizer`): ask for waypoints, turn them
   into a skill, execute its trajectory open loop, tell the optimizer the objective (a failed
-  trial: the worst observation so far, :func:`viptl.run.failures.penalty`).
+  trial: the worst observation so far, :func:`viptl.run.failures.penalty`). A trajectory executed
+  before on a deterministic backend is not simulated again (:mod:`viptl.run.executions`).
 - :class:`ClosedLoop` (a :class:`~viptl.methods.closed_loop.ClosedLoopController`, e.g. MBIL): the
   controller drives the backend step by step, then updates from the episode's data (saved first,
   so a resume replays the same updates).
@@ -30,6 +31,7 @@ from viptl.methods.closed_loop import ClosedLoopController, save_episode_data
 from viptl.recording.base import Recorder
 from viptl.run import failures
 from viptl.run.assemble import Components
+from viptl.run.executions import Executions
 from viptl.run.folder import RunFolder, TrialRecord, param_names
 from viptl.run.resume import Replay, replay, replay_controller
 from viptl.search.base import Optimizer
@@ -110,13 +112,14 @@ class SkillSearch:
     def __init__(self, optimizer: Optimizer, components: Components, folder: RunFolder) -> None:
         self.optimizer, self.components, self.folder = optimizer, components, folder
         self.columns = param_names(components.bounds.shape[1])
+        self.executions = Executions(components.backend)
 
     def act(self, trial: int) -> Attempt:
         t0 = time.perf_counter()
         x = self.optimizer.ask()
         propose_s = time.perf_counter() - t0
         skill = self.components.policy.skill_from_params(x)
-        outcome = failures.execute(self.components.backend, self.components.objective, skill.trajectory())
+        outcome = failures.execute(self.executions, self.components.objective, skill.trajectory())
         return Attempt(trial, x, propose_s, skill, outcome)
 
     def learn(self, attempt: Attempt) -> tuple[float | None, np.ndarray | None]:

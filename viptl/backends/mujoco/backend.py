@@ -46,6 +46,8 @@ class MujocoBackend(Backend):
             attachment is the same for both.
     """
 
+    deterministic = True  # every episode starts from the reset scene; MuJoCo's steps are deterministic
+
     def __init__(
         self,
         task: Task,
