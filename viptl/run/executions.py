@@ -61,8 +61,8 @@ class Executions:
             self.reused += 1
             if self.reused == 1:
                 log.info(
-                    "A trajectory executed before was proposed again: its execution is reused (the %s backend "
-                    "is deterministic), here and for every later repeat.",
+                    "A trajectory executed before was proposed again: its rollout is reused (%s is "
+                    "deterministic), here and at every later repeat.",
                     type(self.backend).__name__,
                 )
             return kept
