@@ -118,8 +118,15 @@ def parse_spec(spec: str) -> tuple[str, list[str]]:
 
 
 def build(name: str, overrides: list[str], problem: Problem, seed: int):
-    """The optimizer as run.py builds it: composed from conf/, the partial factory called with bounds and seed."""
+    """The optimizer as run.py builds it: composed from conf/, the partial factory called with bounds and seed.
+
+    Ready candidates stand in for the robot play, so a search that regresses its first warm trial from the play
+    (``optimizer.regressed_seed``, viptl's default) starts from the candidates alone here: the regression only
+    chooses the first warm point, and what an ask costs does not depend on which point that was.
+    """
     cfg = compose([f"optimizer={name}", *overrides])
+    if cfg.optimizer.get("regressed_seed") and not any(o.startswith("optimizer.regressed_seed=") for o in overrides):
+        cfg = compose([f"optimizer={name}", *overrides, "optimizer.regressed_seed=false"])
     factory = instantiate(cfg.optimizer)
     accepts = inspect.signature(factory).parameters
     extra = {}
