@@ -74,6 +74,6 @@ class Executions:
 
 
 def _key(trajectory: Trajectory) -> bytes:
-    """The trajectory exactly: its control period and its (T, 3) positions, as bytes."""
+    """The trajectory exactly: its control period (8 bytes), then its (T, 3) positions, as bytes."""
     positions = np.ascontiguousarray(trajectory.positions, dtype=np.float64)
-    return np.float64(trajectory.dt).tobytes() + np.int64(len(positions)).tobytes() + positions.tobytes()
+    return np.float64(trajectory.dt).tobytes() + positions.tobytes()
