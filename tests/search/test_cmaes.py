@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -138,3 +140,13 @@ def test_cmaes_is_deterministic_by_seed_and_leaves_the_global_numpy_rng_alone():
 def test_cmaes_argument_validation(kwargs, match):
     with pytest.raises(ValueError, match=match):
         CMAES(BOUNDS, seed=0, **kwargs)
+
+
+def test_a_run_that_does_not_search_with_cmaes_does_not_import_cma():
+    """cma loads matplotlib and scipy.stats (about a second): only a CMA-ES run should pay for it."""
+    code = (
+        "import sys, viptl.run.experiment, viptl.search.cmaes; "
+        "print(sorted(m for m in ('cma', 'matplotlib') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

@@ -37,13 +37,15 @@ from __future__ import annotations
 
 import logging
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import cma
 import numpy as np
 
 from viptl.core.checks import optional_integer, real
 from viptl.search.base import Optimizer, validate_points
+
+if TYPE_CHECKING:
+    import cma
 
 __all__ = ["CMAES", "default_popsize"]
 
@@ -166,6 +168,8 @@ class CMAES(Optimizer):
             "verb_log": 0,  # no outcmaes/ files
             "verb_disp": 0,
         }
+        import cma  # here, not at the top: importing cma loads matplotlib and scipy.stats, about 1 s a run
+
         self.es = cma.CMAEvolutionStrategy(np.clip(self.to_unit(x0), 0.0, 1.0), self.sigma0, options)
         self._samples, self._asked, self._told = [], [], []
 
