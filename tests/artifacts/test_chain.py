@@ -418,3 +418,31 @@ def test_the_play_episodes_are_read_without_the_frames(env, first):
     """play_episodes: the episode index of every play frame, the same array the whole play holds."""
     chain = _chain(env.cfg())
     np.testing.assert_array_equal(chain.play_episodes("robot"), chain.play("robot").episode)
+
+
+def test_the_regressor_is_fitted_once_per_play_model_settings_and_torch_threads(env, first):
+    """Direct Imitation's network (viptl's first trial) is cached like the other artefacts; the torch threads
+    enter its key, since its fitted weights depend on them."""
+    calls = []
+
+    def fit():
+        calls.append(torch.get_num_threads())
+        return {"net": {"w": torch.arange(3.0) + len(calls)}, "train_rmse_m": 0.01, "validation_rmse_m": None}
+
+    a = _chain(env.cfg()).regressor({"seed": 0, "steps": 5}, [None], fit)
+    b = _chain(env.cfg()).regressor({"seed": 0, "steps": 5}, [None], fit)
+    assert calls == [1] and torch.equal(a["net"]["w"], b["net"]["w"]) and b["validation_rmse_m"] is None
+    _chain(env.cfg()).regressor({"seed": 1, "steps": 5}, [None], fit)
+    assert len(calls) == 2  # other settings: fitted again
+    torch.set_num_threads(2)
+    try:
+        _chain(env.cfg()).regressor({"seed": 0, "steps": 5}, [None], fit)
+    finally:
+        torch.set_num_threads(1)
+    assert calls == [1, 1, 2]
+    keys = _chain(env.cfg()).keys
+    spec = keys.regressor_spec(0, [None], {"seed": 0})
+    assert spec != keys.regressor_spec(0, [None, 1], {"seed": 0})  # another stretch of play
+    assert spec != keys.regressor_spec(1, [None], {"seed": 0})  # another keypoint model
+    assert spec != _chain(env.cfg("play.seed=3")).keys.regressor_spec(0, [None], {"seed": 0})  # another play
+    assert spec == _chain(env.cfg("demo.seed=4", "seed=7")).keys.regressor_spec(0, [None], {"seed": 0})

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import io
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -271,3 +274,52 @@ def test_waypoints_from_prediction_takes_the_progress_fractions():
     np.testing.assert_allclose(waypoints_from_prediction(track, 4)[:, 0], [0, 29 / 3, 58 / 3, 29])  # between frames
     with pytest.raises(ValueError, match=r"\(P >= 1, 3\)"):
         waypoints_from_prediction(np.zeros((3, 2)), 4)
+
+
+def test_a_network_read_from_the_cache_predicts_the_skill_of_the_one_trained(monkeypatch):
+    data, _ = _data(600)
+    store, asked = {}, []
+
+    def cache(settings, play_sets, fit):
+        asked.append((dict(settings), play_sets))
+        key = json.dumps(settings, sort_keys=True)
+        if key not in store:
+            buffer = io.BytesIO()
+            torch.save(fit(), buffer)  # stored and read back as the artefact cache does
+            store[key] = buffer.getvalue()
+        return torch.load(io.BytesIO(store[key]), weights_only=True)
+
+    trained = DirectImitation(_bounds(), seed=3, warm_start=data, steps=100, regressor_cache=cache)
+    first = trained.ask()
+    assert trained.describe()["trained_now"] and asked[0] == (
+        {"hidden": 128, "layers": 2, "learning_rate": 1e-3, "batch_size": 256, "weight_decay": 0.0,
+         "n_keypoints": 3, "steps": 100, "seed": 3, "validation_fraction": 0.1},
+        1,
+    )  # fmt: skip
+    uncached = DirectImitation(_bounds(), seed=3, warm_start=data, steps=100)
+    np.testing.assert_array_equal(uncached.ask(), first)
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("the cached network was trained again")
+
+    monkeypatch.setattr(KeypointRegressor, "fit", no_training)
+    cached = DirectImitation(_bounds(), seed=3, warm_start=data, steps=100, regressor_cache=cache)
+    np.testing.assert_array_equal(cached.ask(), first)
+    report, again = trained.describe(), cached.describe()
+    assert not again["trained_now"]
+    for name in ("train_rmse_m", "validation_rmse_m", "train_frames", "validation_frames"):
+        assert again[name] == report[name], name
+    with pytest.raises(AssertionError, match="trained again"):
+        DirectImitation(_bounds(), seed=4, warm_start=data, steps=100, regressor_cache=cache).ask()
+
+
+def test_the_network_state_restores_its_predictions_bit_for_bit():
+    ee, kp, _ = play(600)
+    regressor = KeypointRegressor(3, hidden=32, layers=3, seed=2)
+    regressor.fit(kp, ee, steps=30)
+    buffer = io.BytesIO()
+    torch.save(regressor.state(), buffer)
+    restored = KeypointRegressor.from_state(torch.load(io.BytesIO(buffer.getvalue()), weights_only=True), 32, 3)
+    np.testing.assert_array_equal(restored.predict(kp), regressor.predict(kp))
+    with pytest.raises(RuntimeError, match="before fit"):
+        KeypointRegressor(3).state()

@@ -132,7 +132,7 @@ def test_every_method_asks_only_for_declared_run_time_inputs():
         target = get_class(schema._target_)
         params = set(inspect.signature(target).parameters) - {"self", "search"}
         keys = {f.name for f in dataclasses.fields(schema)} - {"_target_", "_partial_"}
-        unknown = params - keys - set(NAMES) - {"anchors", "initial_points", "demo_keypoints"}
+        unknown = params - keys - set(NAMES) - {"anchors", "initial_points", "demo_keypoints", "regressor_cache"}
         assert not unknown, f"optimizer={option} takes {sorted(unknown)}: neither keys nor declared run-time inputs"
 
 

@@ -1,8 +1,9 @@
 """The artefact chain: the one place that builds (or loads from the cache) every artefact of a run.
 
-The demo, the play data of each embodiment, the keypoint model, the keypoints of the robot's play
-and the choice among candidate keypoint models are each built once and cached under the key of
-what they are made of (:mod:`viptl.artifacts.keys`, which has the table).
+The demo, the play data of each embodiment, the keypoint model, the keypoints of the robot's play,
+the choice among candidate keypoint models and the keypoint -> position network fitted on robot play
+are each built once and cached under the key of what they are made of (:mod:`viptl.artifacts.keys`,
+which has the table).
 
 With ``perception.candidates`` = n > 1 the run's keypoint model is the one of the n seeds whose
 keypoints best predict held-out robot play (:mod:`viptl.perception.selection`); each candidate
@@ -19,7 +20,7 @@ import logging
 import multiprocessing
 import os
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -277,6 +278,25 @@ class Artifacts:
         spec = self.keys.play_keypoints_spec(self.model_seed if model_seed is None else model_seed, embodiment, seed)
         path = self.cache.get_or_create("play_keypoints", spec, build, suffix=".npy")
         return np.load(path)
+
+    def regressor(self, settings: Mapping[str, Any], play_seeds: Sequence[int | None], fit: Callable[[], dict]) -> dict:
+        """A keypoint -> position network fitted on robot play: ``fit()``'s state (a dict of tensors and numbers,
+        :meth:`~viptl.perception.regressor.KeypointRegressor.state`), computed once and cached.
+
+        ``settings`` are the fit's own (network, steps, seed, held-out split); the torch threads and version
+        are added to the key, since the fitted weights depend on them. ``play_seeds`` are the play sets it is
+        fitted on (None: the config's play).
+        """
+
+        def build(tmp):
+            torch.save(fit(), tmp)
+
+        spec = self.keys.regressor_spec(
+            self.model_seed,
+            play_seeds,
+            {**settings, "torch_threads": torch.get_num_threads(), "torch": torch.__version__},
+        )
+        return torch.load(self.cache.get_or_create("regressor", spec, build, suffix=".pt"), weights_only=True)
 
 
 def _load_model(path: Path, training) -> tuple[KeypointDetector | None, str | None]:

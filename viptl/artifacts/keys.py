@@ -9,6 +9,7 @@ nothing else::
     keypoint model  <- play[e] of the embodiments it trains on, perception settings
     play keypoints  <- keypoint model, play[robot]
     model selection <- the candidate keypoint models (perception.seed, seed + 1, ...), play[robot]
+    regressor       <- play keypoints of each robot play set, the network's fit settings
 
 Every setting of a section enters its artefact's key as it is, but for these:
 
@@ -25,7 +26,9 @@ scene and the boxes), not as the task's config, so a task setting that only the 
 (``n_periods``, ``n_waypoints``, the waypoint box) never rebuilds play data or a keypoint model;
 the demo's key holds the hand's reference trajectory itself, so a task setting changes the demo
 exactly when it changes what the demonstrator does. The imagined warm-start candidates are not
-cached: the optimizer stitches them from the cached play keypoints at the start of a run.
+cached: the optimizer stitches them from the cached play keypoints at the start of a run. The
+regressor (Direct Imitation's network, viptl's first trial) holds the torch threads it was fitted
+with in its key, as the keypoint model does, but not the demo: it is fitted on play alone.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -235,6 +238,19 @@ class ArtifactKeys:
         return {
             "model": cache_key("keypoints", self.keypoint_model_spec(model_seed)),
             "play": cache_key("play", self.play_spec(embodiment, seed)),
+        }
+
+    def regressor_spec(
+        self, model_seed: int, play_seeds: Sequence[int | None], settings: Mapping[str, Any]
+    ) -> dict[str, Any]:
+        """What a keypoint -> position network fitted on robot play depends on: the keypoints of each play set
+        (of play seed ``play_seeds[k]``, None: the config's; by the model of ``perception.seed=model_seed``) and
+        the fit's own ``settings`` (network, steps, seed, held-out split, torch threads and version)."""
+        return {
+            "play_keypoints": [
+                cache_key("play_keypoints", self.play_keypoints_spec(model_seed, "robot", seed)) for seed in play_seeds
+            ],
+            "settings": dict(settings),
         }
 
     def all(self, model_seed: int) -> dict[str, str]:

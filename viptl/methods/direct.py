@@ -79,6 +79,11 @@ class DirectImitation(Optimizer):
         batch_size: frames per minibatch.
         weight_decay: Adam's L2 penalty.
         validation_fraction: fraction of the play's episodes held out to measure the error (0: none).
+        regressor_cache: ``(settings, play_sets, fit) -> state`` returning the fitted network's state
+            (:meth:`KeypointRegressor.state` and its errors), as the run's
+            :meth:`~viptl.run.warm_start.WarmStartSource.fitted_regressor` does: fitted once per play,
+            keypoint model and settings, then read from the artefact cache. None: ``warm_start``'s own
+            ``fitted_regressor`` when it has one, else the network is fitted here.
         waypoints_from: "clip" (the paper's: the predictions at V_H*'s frames, sampled at the L
             progress fractions) or "cycles" (the policy's motion fitted by least squares to the
             predictions over every cycle of the demo, at the first counted one; see the module doc).
@@ -101,6 +106,7 @@ class DirectImitation(Optimizer):
         weight_decay: float = 0.0,
         validation_fraction: float = 0.1,
         waypoints_from: str = "clip",
+        regressor_cache: Callable[[dict, int, Callable[[], dict]], dict] | None = None,
     ) -> None:
         super().__init__(bounds=bounds, seed=seed)
         if warm_start is None:
@@ -132,6 +138,7 @@ class DirectImitation(Optimizer):
         self.steps = int(steps)
         self.validation_fraction = float(validation_fraction)
         self.waypoints_from = str(waypoints_from)
+        self._regressor_cache = regressor_cache or getattr(warm_start, "fitted_regressor", None)
         self._point: np.ndarray | None = None
         self._report: dict = {}
 
@@ -153,9 +160,7 @@ class DirectImitation(Optimizer):
         held_out = (
             np.isin(data.episode, episodes[len(episodes) - n_val :]) if n_val else np.zeros(len(data.episode), bool)
         )
-        regressor = KeypointRegressor(data.play_keypoints.shape[1], seed=self.seed, **self.network)
-        train_rmse = regressor.fit(data.play_keypoints[~held_out], data.ee_positions[~held_out], self.steps)
-        val_rmse = regressor.rmse(data.play_keypoints[held_out], data.ee_positions[held_out]) if n_val else None
+        regressor, train_rmse, val_rmse, trained = self._regressor(data, held_out)
         lo, hi = self.bounds.reshape(2, self.n_waypoints, 3)
         fit = {}
         if self.waypoints_from == "cycles":
@@ -188,11 +193,13 @@ class DirectImitation(Optimizer):
             "closing_frame": data.closing_keypoints is not None,
             "waypoints_from": self.waypoints_from,
             **fit,
+            "trained_now": trained,
             "seconds": time.perf_counter() - started,
         }
         log.info(
-            "direct imitation: trained on %d frames of robot play (%dx) in %.1f s; "
+            "direct imitation: %s on %d frames of robot play (%dx), %.1f s; "
             "RMSE %.1f mm (train), %s (held-out episodes)",
+            "network trained" if trained else "network read from the cache, trained",
             self._report["train_frames"],
             self.data_scale,
             self._report["seconds"],
@@ -200,6 +207,32 @@ class DirectImitation(Optimizer):
             "n/a" if val_rmse is None else f"{val_rmse * 1000:.1f} mm",
         )
         return self._point
+
+    def _regressor(
+        self, data: WarmStartData, held_out: np.ndarray
+    ) -> tuple[KeypointRegressor, float, float | None, bool]:
+        """The network fitted on the play frames not ``held_out``, its RMSE (m) on them and on the held-out ones,
+        and whether it was trained now (False: read from the regressor cache)."""
+        n_keypoints = data.play_keypoints.shape[1]
+        trained = []
+
+        def fit() -> dict:
+            trained.append(True)
+            regressor = KeypointRegressor(n_keypoints, seed=self.seed, **self.network)
+            train = regressor.fit(data.play_keypoints[~held_out], data.ee_positions[~held_out], self.steps)
+            val = regressor.rmse(data.play_keypoints[held_out], data.ee_positions[held_out]) if held_out.any() else None
+            return {**regressor.state(), "train_rmse_m": train, "validation_rmse_m": val}
+
+        settings = {
+            **self.network,
+            "n_keypoints": int(n_keypoints),
+            "steps": self.steps,
+            "seed": self.seed,
+            "validation_fraction": self.validation_fraction,
+        }
+        state = fit() if self._regressor_cache is None else self._regressor_cache(settings, self.data_scale, fit)
+        regressor = KeypointRegressor.from_state(state, self.network["hidden"], self.network["layers"])
+        return regressor, float(state["train_rmse_m"]), state["validation_rmse_m"], bool(trained)
 
     def ask(self) -> np.ndarray:
         """The predicted skill's parameters, the same at every trial."""

@@ -164,6 +164,7 @@ class ViPTLWarmStart:
                 with ready candidates.
         """
         phases = cls.check(n_warm, imagined, regressed_phases)
+        regressor_cache = getattr(warm_start, "fitted_regressor", None)  # the run's source caches the network
         if callable(warm_start):
             warm_start = warm_start()
         candidates = imagine_for_bounds(bounds, warm_start, imagined, seed, option)
@@ -175,7 +176,14 @@ class ViPTLWarmStart:
             )
         if not regressed_seed:
             return cls(points=points, n_warm=n_warm, n_regressed=0, candidates=candidates, regressed=None)
-        direct = DirectImitation(bounds, seed, warm_start=warm_start, steps=regressor_steps, waypoints_from="cycles")
+        direct = DirectImitation(
+            bounds,
+            seed,
+            warm_start=warm_start,
+            steps=regressor_steps,
+            waypoints_from="cycles",
+            regressor_cache=regressor_cache,
+        )
         regressed = direct.predict_point()
         phases = phases[: max(0, n_warm - 1)]  # as many as the warm trials after the regressed one allow
         variants = [phase_variant(regressed, d, bounds) for d in phases]

@@ -88,6 +88,21 @@ class KeypointRegressor:
             optimiser.step()
         return self.rmse(keypoints, positions)
 
+    def state(self) -> dict:
+        """The fitted network as plain tensors (``torch.save``-able): what :meth:`from_state` restores exactly."""
+        if self._stats is None:
+            raise RuntimeError("KeypointRegressor.state before fit.")
+        return {"n_keypoints": self.n_keypoints, "net": self.net.state_dict(), "stats": list(self._stats)}
+
+    @classmethod
+    def from_state(cls, state: dict, hidden: int, layers: int) -> "KeypointRegressor":
+        """A fitted regressor of :meth:`state` (``hidden`` and ``layers`` as it was built with); it predicts as
+        the original did, bit for bit."""
+        regressor = cls(int(state["n_keypoints"]), hidden=hidden, layers=layers)
+        regressor.net.load_state_dict(state["net"])
+        regressor._stats = tuple(state["stats"])
+        return regressor
+
     @torch.inference_mode()
     def predict(self, keypoints: np.ndarray) -> np.ndarray:
         """(N, 3) predicted end-effector positions in metres of keypoints (N, K, 2)."""

@@ -14,6 +14,8 @@ the inputs when the method calls it (other methods never do, so they cost nothin
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from viptl.artifacts.chain import Artifacts, KeypointModelSource
@@ -52,15 +54,26 @@ class WarmStartSource:
         its keypoints come from the same keypoint model, trained on the config's play only.
         Episodes stay apart (set k's episode ids follow set k - 1's).
         """
+        return self._data(self._play_seeds(play_sets))
+
+    def fitted_regressor(self, settings: dict, play_sets: int, fit: Callable[[], dict]) -> dict:
+        """The state of a keypoint -> position network fitted on ``play_sets`` stretches of robot play: ``fit()``'s,
+        computed once per play, model and ``settings`` and cached (:meth:`Artifacts.regressor`)."""
+        return self._artifacts.regressor(settings, self._play_seeds(play_sets), fit)
+
+    def _play_seeds(self, play_sets: int) -> list[int | None]:
+        """The play seed of each of ``play_sets`` stretches of robot play (None: the config's play)."""
         if int(play_sets) != play_sets or play_sets < 1:
             raise ValueError(
                 f"play_sets must be an integer >= 1 (how many stretches of robot play), got {play_sets!r}."
             )
+        base = self._artifacts.keys.play_seed
+        return [None if k == 0 else base + k for k in range(int(play_sets))]
+
+    def _data(self, play_seeds: list[int | None]) -> WarmStartData:
         detector = self._keypoints.get()
         positions, episodes, keypoints = [], [], []
-        base = self._artifacts.keys.play_seed
-        for k in range(int(play_sets)):
-            seed = None if k == 0 else base + k
+        for seed in play_seeds:
             play = self._artifacts.play("robot", seed)
             if play.ee_positions is None:
                 raise ValueError(
