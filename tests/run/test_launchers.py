@@ -49,10 +49,14 @@ def test_two_submitit_jobs_share_a_fresh_cache_without_building_twice(tmp_path):
     kinds = {kind for kind, _ in written}
     assert {"demo", "play", "keypoints", "play_keypoints"} <= kinds
     assert all(n == 1 for n in written.values()), f"built more than once: {written}"
-    # The job that did not build an artefact reused the other's (waiting on the lock, or finding it).
+    # The job that did not build a shared artefact reused the other's (waiting on the lock, or finding it);
+    # the regressor (viptl's first trial) is fitted with the run's seed, so each job writes its own.
     assert all(
-        sum(log.count(f"reusing {kind} {path}") for log in logs) >= 1 for kind, path in written if kind != "play"
+        sum(log.count(f"reusing {kind} {path}") for log in logs) >= 1
+        for kind, path in written
+        if kind not in ("play", "regressor")
     )
+    assert sum(kind == "regressor" for kind, _ in written) == 2
     summaries = [
         json.loads((sweep / name / "summary.json").read_text())
         for name in ("0_wiping_viptl_seed0", "1_wiping_viptl_seed1")
