@@ -113,8 +113,9 @@ def _schema(
     )
 
 
-# A method's run-time inputs (viptl.run.inputs.MethodInputs), and the array arguments that only Python
-# callers give (tests, subclasses): never config keys.
+# A method's run-time inputs (viptl.run.inputs.MethodInputs), and the arguments that only Python callers
+# give (arrays from tests and subclasses; viptl's warm start handing Direct Imitation its regressor cache):
+# never config keys.
 _OPTIMIZER_RUNTIME = (*METHOD_INPUTS, "anchors", "initial_points", "demo_keypoints", "regressor_cache")
 _OBJECTIVE_RUNTIME = ("task", "demo", "keypoints", "n_rep")
 _RECORDER_RUNTIME = ("folder", "resumed", "recording_id")
