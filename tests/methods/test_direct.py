@@ -319,7 +319,7 @@ def test_the_network_state_restores_its_predictions_bit_for_bit():
     regressor.fit(kp, ee, steps=30)
     buffer = io.BytesIO()
     torch.save(regressor.state(), buffer)
-    restored = KeypointRegressor.from_state(torch.load(io.BytesIO(buffer.getvalue()), weights_only=True), 32, 3)
+    restored = KeypointRegressor.from_state(torch.load(io.BytesIO(buffer.getvalue()), weights_only=True))
     np.testing.assert_array_equal(restored.predict(kp), regressor.predict(kp))
     with pytest.raises(RuntimeError, match="before fit"):
         KeypointRegressor(3).state()

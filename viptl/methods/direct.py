@@ -231,7 +231,7 @@ class DirectImitation(Optimizer):
             "validation_fraction": self.validation_fraction,
         }
         state = fit() if self._regressor_cache is None else self._regressor_cache(settings, self.data_scale, fit)
-        regressor = KeypointRegressor.from_state(state, self.network["hidden"], self.network["layers"])
+        regressor = KeypointRegressor.from_state(state)
         return regressor, float(state["train_rmse_m"]), state["validation_rmse_m"], bool(trained)
 
     def ask(self) -> np.ndarray:

@@ -47,7 +47,7 @@ class KeypointRegressor:
             )
         if not learning_rate > 0 or weight_decay < 0:
             raise ValueError(f"Need learning_rate > 0 and weight_decay >= 0; got {learning_rate}, {weight_decay}.")
-        self.n_keypoints = int(n_keypoints)
+        self.n_keypoints, self.hidden, self.layers = int(n_keypoints), int(hidden), int(layers)
         self.learning_rate = float(learning_rate)
         self.batch_size = int(batch_size)
         self.weight_decay = float(weight_decay)
@@ -92,13 +92,13 @@ class KeypointRegressor:
         """The fitted network as plain tensors (``torch.save``-able): what :meth:`from_state` restores exactly."""
         if self._stats is None:
             raise RuntimeError("KeypointRegressor.state before fit.")
-        return {"n_keypoints": self.n_keypoints, "net": self.net.state_dict(), "stats": list(self._stats)}
+        shape = {"n_keypoints": self.n_keypoints, "hidden": self.hidden, "layers": self.layers}
+        return {**shape, "net": self.net.state_dict(), "stats": list(self._stats)}
 
     @classmethod
-    def from_state(cls, state: dict, hidden: int, layers: int) -> "KeypointRegressor":
-        """A fitted regressor of :meth:`state` (``hidden`` and ``layers`` as it was built with); it predicts as
-        the original did, bit for bit."""
-        regressor = cls(int(state["n_keypoints"]), hidden=hidden, layers=layers)
+    def from_state(cls, state: dict) -> "KeypointRegressor":
+        """The fitted regressor of :meth:`state`; it predicts as the original did, bit for bit."""
+        regressor = cls(int(state["n_keypoints"]), hidden=int(state["hidden"]), layers=int(state["layers"]))
         regressor.net.load_state_dict(state["net"])
         regressor._stats = tuple(state["stats"])
         return regressor
