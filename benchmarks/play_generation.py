@@ -1,15 +1,15 @@
-"""Play data of both embodiments: generated one after the other vs in parallel processes.
+"""Play data of both embodiments: generated in one process vs by parallel processes sharing the episodes.
 
     python -m benchmarks.play_generation                          # every task, 60 s of play each
     python -m benchmarks.play_generation --tasks wiping --seconds 600   # the default run's 10 min
     python -m benchmarks.play_generation backend.image_size=64
 
-Figures: ``benchmarks/results/play_generation.md``.
+Figures: ``benchmarks/results/cold_start.md``.
 
 The cold start of ``python run.py`` generates the robot's and the human's play before it trains
-the keypoint model; the two are independent simulations, so the artefact chain generates them in
-parallel processes (``workers``, default one per core). Per task this builds both plays into a
-fresh cache twice, with ``workers=1`` and with ``--workers`` (default 2), and prints the wall
+the keypoint model; their episodes are independent simulations, so the artefact chain shares them
+among parallel processes (``workers``, default one per core). Per task this builds both plays into
+a fresh cache twice, with ``workers=1`` and with ``--workers`` (default 2), and prints the wall
 seconds of each, the speed-up, and whether the two caches hold identical frames.
 """
 

@@ -19,7 +19,7 @@ defaults:
 seed: 0      # seeds the optimizer (numpy and torch); one run folder per seed in a -m sweep
 trials: 50   # executions per run; the best one (by objective value) is what the run reports
 threads: null  # torch CPU threads (GP fits, keypoints); set 1 per job when parallel jobs share cores
-workers: null  # processes that generate missing play data at once (robot and human in parallel); null: one per core
+workers: null  # processes that share the episodes of missing play data (robot and human); null: one per core
 resume: null   # continue an interrupted run: resume=<run folder>, or resume=true with hydra.sweep.dir=<multirun folder> for a sweep
 max_consecutive_failures: 5  # failed trials (a diverged simulation, a NaN objective, an exception) in a row that a run tolerates
 

@@ -278,7 +278,7 @@ def test_keys_are_json_and_name_their_inputs():
 
 
 def test_plays_generated_in_parallel_processes_equal_those_made_in_one(tmp_path):
-    """Robot and human play built by two worker processes are the files a serial build writes."""
+    """Robot and human play whose episodes two worker processes shared are the files a serial build writes."""
     overrides = [*BASE, "play.duration_s=1", "play.episode_s=0.5"]
     serial_cfg = compose_config(overrides, cache_dir=tmp_path / "serial")
     parallel_cfg = compose_config([*overrides, "workers=2"], cache_dir=tmp_path / "parallel")
@@ -293,6 +293,12 @@ def test_plays_generated_in_parallel_processes_equal_those_made_in_one(tmp_path)
         np.testing.assert_array_equal(a.episode, b.episode)
     np.testing.assert_array_equal(serial[1].ee_positions, parallel[1].ee_positions)
     assert chain.cached_play("human") is not None and chain.cached_play("robot") is not None
+    # One missing play (another stretch of robot play) is shared among the workers too: the same file.
+    serial_more = Artifacts.from_config(serial_cfg, task).play("robot", seed=7)
+    parallel_more = chain.play("robot", seed=7)
+    np.testing.assert_array_equal(serial_more.video.frames, parallel_more.video.frames)
+    np.testing.assert_array_equal(serial_more.ee_positions, parallel_more.ee_positions)
+    assert not np.array_equal(serial_more.ee_positions, serial[1].ee_positions)
 
 
 def test_play_workers_must_be_positive(tmp_path):

@@ -59,6 +59,61 @@ def test_two_concurrent_jobs_build_once(tmp_path):
     assert counter.read_text().count("built") == 1
 
 
+def test_artefacts_built_together_build_only_the_missing_ones_in_one_call(tmp_path):
+    cache = ArtifactCache(tmp_path)
+    calls = []
+
+    def build(missing, tmps):
+        calls.append(list(missing))
+        for i, tmp in zip(missing, tmps):
+            tmp.write_text(f"artefact {i}")
+
+    single = cache.get_or_create("play", {"x": 1}, lambda tmp: tmp.write_text("artefact 1"), suffix=".txt")
+    paths = cache.get_or_create_many("play", [{"x": 0}, {"x": 1}, {"x": 2}], build, suffix=".txt")
+    assert calls == [[0, 2]]  # one call, for the two that were not there
+    assert paths[1] == single and [p.read_text() for p in paths] == ["artefact 0", "artefact 1", "artefact 2"]
+    assert all(p.with_suffix(".json").exists() for p in paths)
+    assert cache.get_or_create_many("play", [{"x": 2}, {"x": 0}], build, suffix=".txt") == [paths[2], paths[0]]
+    assert len(calls) == 1  # all there: build is not called
+    with pytest.raises(ValueError, match="twice"):
+        cache.get_or_create_many("play", [{"x": 3}, {"x": 3}], build, suffix=".txt")
+
+
+def test_artefacts_built_together_leave_nothing_behind_when_the_build_fails(tmp_path):
+    cache = ArtifactCache(tmp_path)
+
+    def build(missing, tmps):
+        tmps[0].write_text("whole")
+        raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError):
+        cache.get_or_create_many("play", [{"x": 0}, {"x": 1}], build, suffix=".txt")
+    assert not list((tmp_path / "play").glob("*.txt")) and not list((tmp_path / "play").glob(".*.tmp"))
+
+
+def _job_many(root, counter, order):
+    def build(missing, tmps):
+        with open(counter, "a") as f:
+            f.write(f"built {len(missing)}\n")
+        time.sleep(0.5)
+        for tmp in tmps:
+            tmp.write_text("artefact")
+
+    specs = [{"x": 1}, {"x": 2}][::order]
+    return [str(p) for p in ArtifactCache(root).get_or_create_many("play", specs, build, suffix=".txt")]
+
+
+def test_two_concurrent_jobs_building_the_same_artefacts_together_build_them_once(tmp_path):
+    """The second job, asking for the same two artefacts in the other order, waits for the first's and reuses them."""
+    counter = tmp_path / "counter"
+    with mp.get_context("spawn").Pool(2) as pool:
+        paths = pool.starmap(
+            _job_many, [(str(tmp_path / "cache"), str(counter), 1), (str(tmp_path / "cache"), str(counter), -1)]
+        )
+    assert paths[0] == paths[1][::-1]
+    assert counter.read_text() == "built 2\n"
+
+
 def test_sidecar_records_kind_version_and_inputs(tmp_path):
     import json
 

@@ -78,6 +78,26 @@ def test_play_trajectory_is_smooth_bounded_and_sweeps():
     assert np.all(extent > 0.8 * (task.play_region.high - task.play_region.low)[:2])
 
 
+def test_play_episodes_simulated_apart_in_any_order_join_into_the_whole_play(tmp_path):
+    """What lets workers share a play's episodes: each episode's frames do not depend on what ran before it."""
+    cfg = compose_config([*SMALL, "play.duration_s=3", "play.episode_s=1", "play.fps=5"], cache_dir=tmp_path)
+    task, generator, factory = instantiate(cfg.task), instantiate(cfg.play), instantiate(cfg.backend)
+    assert generator.n_episodes == 3
+    whole = generator.generate(task, factory, "robot")
+    parts = [generator.generate(task, factory, "robot", episodes=e) for e in ([2], [0, 1])]  # the last one first
+    joined = PlayData.concatenate(parts)
+    np.testing.assert_array_equal(joined.video.frames, whole.video.frames)
+    np.testing.assert_array_equal(joined.video.agent_masks, whole.video.agent_masks)
+    np.testing.assert_array_equal(joined.ee_positions, whole.ee_positions)
+    np.testing.assert_array_equal(joined.episode, whole.episode)
+    np.testing.assert_array_equal(np.unique(parts[0].episode), [2])
+    with pytest.raises(ValueError, match="episodes 0..2"):
+        generator.generate(task, factory, "robot", episodes=[3])
+    human = generator.generate(task, factory, "human", episodes=[0])
+    with pytest.raises(ValueError, match="one embodiment"):
+        PlayData.concatenate([parts[0], human])
+
+
 @pytest.mark.parametrize("embodiment", ["robot", "human"])
 def test_play_data_interacts_and_round_trips(tmp_path, embodiment):
     cfg = compose_config([*SMALL, "play.duration_s=6", "play.episode_s=3", "play.fps=5"], cache_dir=tmp_path)

@@ -20,7 +20,8 @@ import hashlib
 import json
 import logging
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -104,52 +105,93 @@ class ArtifactCache:
         Raises:
             CacheDiskFull: the disk filled up while building; the partial file is removed.
         """
-        target = self.path(kind, spec, suffix)
-        if target.exists() and self.verify(target):
-            log.info("cache: reusing %s %s", kind, target)
-            return target
-        target.parent.mkdir(parents=True, exist_ok=True)
-        self._report_stale(target.parent)
-        with open(target.with_suffix(".lock"), "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)  # another job building the same artefact: wait for it
-            try:
+        return self.get_or_create_many(kind, [spec], lambda missing, tmps: build(tmps[0]), suffix)[0]
+
+    def get_or_create_many(
+        self,
+        kind: str,
+        specs: Sequence[dict[str, Any]],
+        build: Callable[[list[int], list[Path]], None],
+        suffix: str = ".npz",
+    ) -> list[Path]:
+        """The paths of several artefacts of ``kind`` that are cheaper built together (in one pool of processes).
+
+        ``build(missing, tmps)`` must write the artefact of ``specs[missing[i]]`` to ``tmps[i]``; it is
+        called once, with the artefacts that are missing or damaged (never with none). While it runs, the
+        lock of each of them is held, so a parallel job asking for any of them waits and then reuses it;
+        the locks are taken in key order, so two jobs asking for overlapping sets cannot deadlock.
+        Each artefact is renamed into place only if ``build`` returns normally.
+
+        Raises:
+            CacheDiskFull: the disk filled up while building; the partial files are removed.
+        """
+        targets = [self.path(kind, spec, suffix) for spec in specs]
+        if len(set(targets)) < len(targets):
+            raise ValueError(f"get_or_create_many was given the same {kind} artefact twice; pass each once.")
+        there = [t.exists() and self.verify(t) for t in targets]
+        if all(there):
+            for target in targets:
+                log.info("cache: reusing %s %s", kind, target)
+            return targets
+        targets[0].parent.mkdir(parents=True, exist_ok=True)
+        self._report_stale(targets[0].parent)
+        with ExitStack() as locks:
+            for target in sorted(targets):
+                lock = locks.enter_context(open(target.with_suffix(".lock"), "w"))
+                fcntl.flock(lock, fcntl.LOCK_EX)  # another job building the same artefact: wait for it
+                locks.callback(fcntl.flock, lock, fcntl.LOCK_UN)
+            missing = []
+            for i, target in enumerate(targets):
                 if target.exists():
-                    if self.verify(target):
-                        log.info("cache: reusing %s %s (built by another job)", kind, target)
-                        return target
+                    if there[i] or self.verify(target):
+                        log.info("cache: reusing %s %s%s", kind, target, "" if there[i] else " (built by another job)")
+                        continue
                     target.unlink()
-                tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
-                try:
-                    build(tmp)
-                    failpoint("cache_build")
-                    sidecar = {
-                        "kind": kind,
-                        "cache_version": CACHE_VERSION,
-                        "key": target.stem,
-                        "spec": spec,
-                        "sha256": file_digest(tmp),
-                        "bytes": tmp.stat().st_size,
-                    }
-                    _write_sidecar(target.with_suffix(".json"), sidecar)
-                    os.replace(tmp, target)
-                except OSError as err:
-                    if err.errno in (errno.ENOSPC, errno.EDQUOT) and not isinstance(err, CacheDiskFull):
-                        raise CacheDiskFull(
-                            err.errno,
-                            f"cache: no space left on the disk of {self.root} while writing {kind} {target.name}; the "
-                            "partial file was removed and the cache is as it was. Free space there, or set "
-                            "paths.cache_dir=<a folder with space>",
-                        ) from err
-                    raise
-                finally:
-                    tmp.unlink(missing_ok=True)
-                    _sidecar_tmp(target.with_suffix(".json")).unlink(missing_ok=True)
+                missing.append(i)
+            if missing:
+                self._build(kind, [specs[i] for i in missing], [targets[i] for i in missing], build, missing)
+        return targets
+
+    def _build(
+        self,
+        kind: str,
+        specs: list[dict[str, Any]],
+        targets: list[Path],
+        build: Callable[[list[int], list[Path]], None],
+        missing: list[int],
+    ) -> None:
+        """Run ``build(missing, tmps)`` and move each temporary file into place at its target, with its sidecar."""
+        tmps = [t.with_name(f".{t.name}.{os.getpid()}.tmp") for t in targets]
+        try:
+            build(missing, tmps)
+            failpoint("cache_build")
+            for spec, target, tmp in zip(specs, targets, tmps):
+                sidecar = {
+                    "kind": kind,
+                    "cache_version": CACHE_VERSION,
+                    "key": target.stem,
+                    "spec": spec,
+                    "sha256": file_digest(tmp),
+                    "bytes": tmp.stat().st_size,
+                }
+                _write_sidecar(target.with_suffix(".json"), sidecar)
+                os.replace(tmp, target)
                 stat = target.stat()
                 _verified[target] = (stat.st_mtime_ns, stat.st_size)
                 log.info("cache: wrote %s %s", kind, target)
-                return target
-            finally:
-                fcntl.flock(lock, fcntl.LOCK_UN)
+        except OSError as err:
+            if err.errno in (errno.ENOSPC, errno.EDQUOT) and not isinstance(err, CacheDiskFull):
+                raise CacheDiskFull(
+                    err.errno,
+                    f"cache: no space left on the disk of {self.root} while writing {kind} "
+                    f"{', '.join(t.name for t in targets)}; the partial files were removed and the cache is as it "
+                    "was. Free space there, or set paths.cache_dir=<a folder with space>",
+                ) from err
+            raise
+        finally:
+            for target, tmp in zip(targets, tmps):
+                tmp.unlink(missing_ok=True)
+                _sidecar_tmp(target.with_suffix(".json")).unlink(missing_ok=True)
 
     @staticmethod
     def verify(target: Path) -> bool:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -76,6 +76,30 @@ class PlayData:
         """(F,) the episode index of every frame of the play saved at ``path``, without reading its frames."""
         with np.load(path, allow_pickle=False) as data:
             return data["episode"]
+
+    @classmethod
+    def concatenate(cls, parts: Sequence["PlayData"]) -> "PlayData":
+        """One play from parts of it (each a run of whole episodes of one embodiment), in episode order."""
+        if not parts:
+            raise ValueError("No play parts to join.")
+        if len({p.embodiment for p in parts}) > 1 or len({p.video.fps for p in parts}) > 1:
+            raise ValueError("Play parts to join must be of one embodiment and frame rate.")
+        parts = sorted(parts, key=lambda p: int(p.episode[0]))
+        masks = [p.video.agent_masks for p in parts]
+        has_ee = [p.ee_positions is not None for p in parts]
+        if len(set(has_ee)) > 1 or len({m is None for m in masks}) > 1:
+            raise ValueError("Play parts to join must all have (or all lack) masks and end-effector positions.")
+        video = Video(
+            frames=np.concatenate([p.video.frames for p in parts]),
+            fps=parts[0].video.fps,
+            agent_masks=None if masks[0] is None else np.concatenate(masks),
+        )
+        return cls(
+            video=video,
+            embodiment=parts[0].embodiment,
+            episode=np.concatenate([p.episode for p in parts]),
+            ee_positions=np.concatenate([p.ee_positions for p in parts]) if has_ee[0] else None,
+        )
 
 
 def play_summary(play: PlayData) -> dict:
@@ -182,19 +206,47 @@ class RandomPlay:
         t = np.arange(int(round(duration_s / dt)) + 1) * dt
         return Trajectory(positions=region.clip(spline(t)), dt=dt)
 
-    def generate(self, task: Task, backend_factory: Callable[..., Backend], embodiment: str) -> PlayData:
-        """Play for ``duration_s`` seconds with ``embodiment``; returns frames, masks and positions."""
+    @property
+    def n_episodes(self) -> int:
+        """Episodes per embodiment: ``duration_s`` cut into ``episode_s`` stretches (the last may be shorter)."""
+        return int(np.ceil(self.duration_s / self.episode_s - 1e-9))
+
+    def plan(self, task: Task, embodiment: str, max_speed: float) -> list[Trajectory]:
+        """The reference of every episode of ``embodiment``'s play (``n_episodes``), drawn from its own stream.
+
+        The motions are drawn before anything is simulated and every episode starts from the reset
+        scene, so an episode's frames do not depend on which process simulates it, or after what.
+        """
         stream = {"robot": 0, "human": 1}.get(embodiment)
         if stream is None:
             raise ValueError(f"Unknown embodiment '{embodiment}'; play data exists for 'robot' and 'human'.")
         rng = np.random.default_rng([self.seed, stream])
-        n_episodes = int(np.ceil(self.duration_s / self.episode_s - 1e-9))
+        lengths = [min(self.episode_s, self.duration_s - k * self.episode_s) for k in range(self.n_episodes)]
+        return [self.trajectory(task, length, max_speed, rng) for length in lengths]
+
+    def generate(
+        self,
+        task: Task,
+        backend_factory: Callable[..., Backend],
+        embodiment: str,
+        episodes: Sequence[int] | None = None,
+    ) -> PlayData:
+        """Play for ``duration_s`` seconds with ``embodiment``; returns frames, masks and positions.
+
+        Args:
+            episodes: simulate only these episodes (indices into :meth:`plan`, in this order): a
+                part of the play, which :meth:`PlayData.concatenate` joins with the other parts into
+                the whole. None: every episode.
+        """
+        if episodes is not None and not all(0 <= k < self.n_episodes for k in episodes):
+            raise ValueError(f"Play has episodes 0..{self.n_episodes - 1}; asked for {list(episodes)}.")
         frames, masks, ee, episode = [], [], [], []
         started = time.perf_counter()
         with backend_factory(task=task, embodiment=embodiment, fps=self.fps, render=True) as backend:
-            for k in range(n_episodes):
-                length = min(self.episode_s, self.duration_s - k * self.episode_s)
-                rollout = backend.execute(self.trajectory(task, length, backend.max_speed, rng))
+            plan = self.plan(task, embodiment, backend.max_speed)
+            chosen = range(self.n_episodes) if episodes is None else episodes
+            for done, k in enumerate(chosen, start=1):
+                rollout = backend.execute(plan[k])
                 if not rollout.stable:
                     log.warning("play episode %d (%s) was unstable: %s", k, embodiment, rollout.sim_warnings)
                 idx = np.minimum(np.round(rollout.frame_times / rollout.dt).astype(int), len(rollout.ee_positions) - 1)
@@ -203,11 +255,11 @@ class RandomPlay:
                 ee.append(rollout.ee_positions[idx])
                 episode.append(np.full(len(rollout.frames), k, dtype=np.int32))
                 log.info(
-                    "play (%s): episode %d/%d, %.0f s of play in %.0f s",
+                    "play (%s): episode %d (%d/%d of this process), %.0f s",
                     embodiment,
-                    k + 1,
-                    n_episodes,
-                    (k + 1) * self.episode_s,
+                    k,
+                    done,
+                    len(chosen),
                     time.perf_counter() - started,
                 )
         video = Video(frames=np.concatenate(frames), fps=self.fps, agent_masks=np.concatenate(masks))

@@ -85,7 +85,7 @@ def assemble(cfg: DictConfig, task: Task, folder: RunFolder, play_workers: int |
         cfg: the composed config.
         task: ``cfg.task`` instantiated.
         folder: the run folder.
-        play_workers: processes that generate missing play data at once (None: one per core).
+        play_workers: processes that share the episodes of missing play data (None: one per core).
     """
     estimator = instantiate(cfg.periodicity)
     artifacts = Artifacts.from_config(cfg, task, play_workers=play_workers)
