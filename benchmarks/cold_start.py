@@ -11,7 +11,7 @@ with a fresh ``paths.cache_dir`` and run folder in a temporary directory, and re
 from its log: play generation, keypoint training, everything before the first trial (demo,
 periods, the imagined warm start, play keypoints), the trials, and the process's wall time
 (imports included, install excluded). Then it runs the same command again on the filled cache
-(warm). Targets on 2 cores: cold <= 6 min, warm <= 2 min.
+(warm). Targets on 2 cores: cold <= 5 min, warm <= 60 s.
 """
 
 from __future__ import annotations
@@ -86,7 +86,7 @@ def main() -> None:
     print(header, end="")
     for name, extra in variants.items():
         with tempfile.TemporaryDirectory(prefix="viptl-cold-") as tmp:
-            for run, target in (("cold", 360), ("warm", 120)):
+            for run, target in (("cold", 300), ("warm", 60)):
                 m = measure(Path(tmp) / "cache", Path(tmp) / run, [*overrides, *extra])
                 fmt = lambda v: "—" if v is None else f"{v:.0f}"  # noqa: E731
                 row = (
