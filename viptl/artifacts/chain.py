@@ -164,15 +164,16 @@ class Artifacts:
                 generator.generate(self.task, self.backend_factory(), embodiment).save(tmp)
             return
         chunks = [c.tolist() for c in np.array_split(np.arange(n_episodes), min(workers, n_episodes))]
+        processes = min(workers, len(chunks) * len(embodiments))
         started = time.perf_counter()
         log.info(
             "play: generating %s, %d episodes each, in %d parallel processes",
             "+".join(embodiments),
             n_episodes,
-            min(workers, len(chunks) * len(embodiments)),
+            processes,
         )
         context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(workers, len(chunks) * len(embodiments)), mp_context=context) as pool:
+        with ProcessPoolExecutor(max_workers=processes, mp_context=context) as pool:
             parts = {
                 e: [pool.submit(_generate_play_part, generator, self.task, self.keys.backend, e, c) for c in chunks]
                 for e in embodiments
