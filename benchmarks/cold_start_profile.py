@@ -56,7 +56,9 @@ from omegaconf import OmegaConf
 
 from benchmarks.cli import BenchmarkParser
 from benchmarks.compose import ROOT, compose
+from viptl.backends.base import Backend
 from viptl.backends.mujoco.backend import MujocoBackend
+from viptl.backends.mujoco.frames import FrameDrawer
 from viptl.data.play import PlayData
 from viptl.methods.warm_start import WarmStartData
 from viptl.perception.detector import KeypointDetector
@@ -77,35 +79,39 @@ def _timed(fn, timers: dict, key: str):
 
 
 class TimedBackend(MujocoBackend):
-    """:class:`MujocoBackend` with timers around physics steps and the renderer's calls (``timers``, seconds)."""
+    """:class:`MujocoBackend` with timers around physics steps and the renderer's calls (``timers``, seconds).
+
+    It draws every frame on the stepping thread, each pass timed on its own; a run's ``execute``
+    draws them on a thread beside the physics (:class:`~viptl.backends.mujoco.frames.FrameThread`),
+    so a stage's wall time here is that of drawing and stepping one after the other.
+    """
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self.timers: dict[str, float] = defaultdict(float)
         self.physics.step = _timed(self.physics.step, self.timers, "physics (mj_step)")
 
-    def _renderer(self):
-        fresh = self._rgb is None
+    def _timed_drawer(self) -> None:
         start = time.perf_counter()
-        renderer = super()._renderer()
-        if fresh:
-            self.timers["render: renderer creation (GL context, once per backend)"] += time.perf_counter() - start
-            render = renderer.render
-            timers = self.timers
+        self._drawer = FrameDrawer(self.physics.model, self._look)
+        self.timers["render: renderer creation (GL context, once per backend)"] += time.perf_counter() - start
+        renderer, timers = self._drawer.renderer, self.timers
+        render = renderer.render
 
-            def timed_render(*args, **kwargs):
-                key = "render: segmentation pass" if renderer._segmentation_rendering else "render: RGB pass"
-                return _timed(render, timers, key)(*args, **kwargs)
+        def timed_render(*args, **kwargs):
+            key = "render: segmentation pass" if renderer._segmentation_rendering else "render: RGB pass"
+            return _timed(render, timers, key)(*args, **kwargs)
 
-            renderer.render = timed_render
-            renderer.update_scene = _timed(renderer.update_scene, timers, "render: update_scene")
-        return renderer
+        renderer.render = timed_render
+        renderer.update_scene = _timed(renderer.update_scene, timers, "render: update_scene")
 
     def render_frame(self):
+        if self._drawer is None:
+            self._timed_drawer()
         return _timed(super().render_frame, self.timers, "render_frame")()
 
     def execute(self, trajectory):
-        return _timed(super().execute, self.timers, "execute")(trajectory)
+        return _timed(functools.partial(Backend.execute, self), self.timers, "execute")(trajectory)
 
 
 def timed_factory(cfg):

@@ -11,7 +11,12 @@ this the warm run), with timers around the functions a trial calls. Each part's 
 less the parts it calls (the objective's time excludes the keypoint inference it asks for):
 
 * **simulation**: MuJoCo's physics steps (``Physics.step``);
-* **rendering**: the frames and agent masks the backend draws (``render_frame``);
+* **rendering**: the time the trial spends on its frames: handing each frame's state to the
+  frame thread that draws it beside the physics (``FrameThread.draw``, which waits when the
+  thread is behind) and waiting for the last frames when the episode ends (``EpisodeLog.rollout``),
+  or drawing them itself (``render_frame``, a closed loop's frames);
+* **drawn beside** (not a part of the trial's time): the frame thread's own drawing time
+  (``FrameDrawer.draw`` on that thread), which overlaps the simulation;
 * **keypoint inference**: the keypoint model on the execution's frames (``KeypointDetector``);
 * **objective**: the rest of the objective (alignment, distances);
 * **proposal** and **tell**: the search's ``ask`` (the acquisition) and ``tell`` (its model update);
@@ -32,6 +37,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import tempfile
+import threading
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -62,6 +68,22 @@ class Timers:
         self.totals: dict[str, float] = defaultdict(float)
         self.active = False
         self._stack: list[list[float]] = []  # [start, time of the parts called inside]
+        self.beside = 0.0  # seconds drawn on the frame thread
+
+    def wrap_beside(self, fn):
+        """Time ``fn`` when another thread than the main one calls it (the frame thread), into ``beside``."""
+
+        @functools.wraps(fn)
+        def timed(*args, **kwargs):
+            if not self.active or threading.current_thread() is threading.main_thread():
+                return fn(*args, **kwargs)
+            start = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.beside += time.perf_counter() - start
+
+        return timed
 
     def wrap(self, part: str, fn):
         @functools.wraps(fn)
@@ -86,7 +108,9 @@ def profile(task: str, trials: int, overrides: list[str]) -> dict:
     """Run ``task`` for ``trials`` trials with the timers in place; the totals and each trial's wall time."""
     import viptl.run.experiment as experiment
     import viptl.run.loop as loop
+    from viptl.backends.base import EpisodeLog
     from viptl.backends.mujoco.backend import MujocoBackend
+    from viptl.backends.mujoco.frames import FrameDrawer, FrameThread
     from viptl.backends.mujoco.physics import Physics
     from viptl.objectives.keypoint import KeypointObjective
     from viptl.objectives.trajectory import TrajectoryObjective
@@ -102,6 +126,8 @@ def profile(task: str, trials: int, overrides: list[str]) -> dict:
     patches = [
         (Physics, "step", "simulation"),
         (MujocoBackend, "render_frame", "rendering"),
+        (FrameThread, "draw", "rendering"),
+        (EpisodeLog, "rollout", "rendering"),
         (KeypointDetector, "__call__", "keypoint inference"),
         (KeypointObjective, "__call__", "objective"),
         (TrajectoryObjective, "__call__", "objective"),
@@ -141,6 +167,7 @@ def profile(task: str, trials: int, overrides: list[str]) -> dict:
     cfg = compose([f"task={task}", f"trials={trials}", *overrides])
     replacements = [(owner, name, timers.wrap(part, getattr(owner, name))) for owner, name, part in patches]
     replacements += [(experiment, "strategy_for", strategy_for), (experiment, "run_trials", run_trials)]
+    replacements += [(FrameDrawer, "draw", timers.wrap_beside(FrameDrawer.draw))]
     with contextlib.ExitStack() as stack:
         for owner, name, replacement in replacements:
             stack.callback(setattr, owner, name, getattr(owner, name))
@@ -150,7 +177,13 @@ def profile(task: str, trials: int, overrides: list[str]) -> dict:
         experiment.run(cfg, output_dir=folder / "run")
         run_s = time.perf_counter() - started
     per_trial = np.diff(walls)
-    return {"totals": dict(timers.totals), "walls": per_trial, "run_s": run_s, "trials_s": float(per_trial.sum())}
+    return {
+        "totals": dict(timers.totals),
+        "beside": timers.beside,
+        "walls": per_trial,
+        "run_s": run_s,
+        "trials_s": float(per_trial.sum()),
+    }
 
 
 def main() -> None:
@@ -160,8 +193,8 @@ def main() -> None:
     args = parser.parse_args()
     results = {task: profile(task, args.trials, args.overrides) for task in args.tasks}
     header = " | ".join(PARTS)
-    print(f"\n| task | trials | median trial s | mean trial s | {header} | rest | trials s | run s |")
-    print(f"|---|---|---|---|{'---|' * len(PARTS)}---|---|---|")
+    print(f"\n| task | trials | median trial s | mean trial s | {header} | rest | drawn beside | trials s | run s |")
+    print(f"|---|---|---|---|{'---|' * len(PARTS)}---|---|---|---|")
     for task, r in results.items():
         walls, totals = r["walls"], r["totals"]
         n = len(walls)
@@ -171,9 +204,10 @@ def main() -> None:
         cells = " | ".join(f"{s:.3f} ({100 * s / mean:.0f} %)" for s in shares)
         print(
             f"| {task} | {n} | {np.median(walls):.2f} | {mean:.2f} | {cells} | {rest:.3f} ({100 * rest / mean:.0f} %) "
-            f"| {r['trials_s']:.0f} | {r['run_s']:.0f} |"
+            f"| {r['beside'] / n:.3f} | {r['trials_s']:.0f} | {r['run_s']:.0f} |"
         )
-    print("\nPart columns: seconds per trial (share of the mean trial). Targets: median trial <= 1 s on wiping,")
+    print("\nPart columns: seconds per trial (share of the mean trial); drawn beside: the frame thread's seconds per")
+    print("trial, overlapping the simulation (not in the trial's time). Targets: median trial <= 1 s on wiping,")
     print("<= 1.5 s on the rope and stirring; the warm 50-trial run on wiping <= 60 s.")
 
 

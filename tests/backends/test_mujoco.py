@@ -179,8 +179,8 @@ def test_a_flex_band_is_segmented_as_its_flex():
 
     with MujocoBackend(RopeTask(rope_tip_length=0.6, rope_render_radius=0.03), image_size=64) as b:
         b.reset()
-        renderer = b._renderer()
-        b._update_scene(renderer)
+        b.render_frame()  # the drawer and its scene, with the band's capsules added
+        renderer = b._drawer.renderer
         renderer.enable_segmentation_rendering()
         try:
             seg = renderer.render()

@@ -13,6 +13,7 @@ are recorded the same way, and a real robot implements the three calls once for 
 from __future__ import annotations
 
 import abc
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,8 +58,8 @@ class EpisodeLog:
     initial_state: np.ndarray | None = None
     step: int = 0
     positions: list[np.ndarray] = field(default_factory=list)
-    frames: list[np.ndarray] = field(default_factory=list)
-    masks: list[np.ndarray] = field(default_factory=list)
+    frames: list[np.ndarray | Future] = field(default_factory=list)
+    masks: list[np.ndarray | None] = field(default_factory=list)
     frame_times: list[float] = field(default_factory=list)
 
     def frame_due(self) -> float | None:
@@ -67,13 +68,25 @@ class EpisodeLog:
         return frame_time if self.step == int(np.round(frame_time / self.control_dt)) else None
 
     def record(
-        self, position: np.ndarray, frame: tuple[np.ndarray, np.ndarray] | None = None, frame_time: float | None = None
+        self,
+        position: np.ndarray,
+        frame: tuple[np.ndarray, np.ndarray | None] | Future | None = None,
+        frame_time: float | None = None,
     ) -> Observation:
-        """Add this step's position (and its (rgb, mask) frame taken at ``frame_time``); its observation."""
+        """Add this step's position (and its (rgb, mask) frame taken at ``frame_time``); its observation.
+
+        ``frame`` may be a Future of the (rgb, mask) pair (a frame still being drawn, see
+        :class:`viptl.backends.mujoco.frames.FrameThread`): the observation then has no frame, and
+        :meth:`rollout` waits for it.
+        """
         position = np.array(position, dtype=float)
         self.positions.append(position)
         rgb = mask = None
-        if frame is not None:
+        if isinstance(frame, Future):
+            self.frames.append(frame)
+            self.masks.append(None)
+            self.frame_times.append(frame_time)
+        elif frame is not None:
             rgb, mask = frame
             self.frames.append(rgb)
             self.masks.append(mask)
@@ -82,6 +95,9 @@ class EpisodeLog:
 
     def rollout(self, image_size: int, sim_warnings: dict[str, int], final_state: np.ndarray | None) -> Rollout:
         """The finished episode as a :class:`~viptl.core.types.Rollout` (frames (F, S, S, 3); none: (0, S, S, 3))."""
+        for i, frame in enumerate(self.frames):
+            if isinstance(frame, Future):
+                self.frames[i], self.masks[i] = frame.result()
         size = image_size
         return Rollout(
             ee_positions=np.array(self.positions),

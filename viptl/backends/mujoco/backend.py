@@ -8,14 +8,13 @@ import mujoco
 import numpy as np
 
 from viptl.backends.base import Backend, EpisodeLog, Observation
+from viptl.backends.mujoco.frames import Band, FrameDrawer, FrameThread, Look
 from viptl.backends.mujoco.physics import Physics
 from viptl.backends.mujoco.scene import build_scene_xml
-from viptl.core.types import Rollout
+from viptl.core.types import Rollout, Trajectory
 from viptl.tasks.base import FlexBand, Task
 
 log = logging.getLogger(__name__)
-
-_GEOM = int(mujoco.mjtObj.mjOBJ_GEOM)  # a plain int: comparing an array with the enum is ~1000x slower
 
 
 class MujocoBackend(Backend):
@@ -84,21 +83,22 @@ class MujocoBackend(Backend):
         self.masks = bool(masks)
         self.embodiment = embodiment
         self.physics = Physics(build_scene_xml(task, self.timestep, self.image_size, embodiment, spec))
-        self._camera = spec.camera
-        self._render_radius = self._flex_render_radius(spec.flex_render_radius)
-        self._bands = self._flex_bands(spec.flex_bands)
-        self._agent_geoms = self.physics.agent_geom_ids()
-        self._rgb: mujoco.Renderer | None = None
+        camera = mujoco.mj_name2id(self.physics.model, mujoco.mjtObj.mjOBJ_CAMERA, spec.camera)
+        if camera < 0:
+            raise KeyError(f"The task's scene names camera '{spec.camera}', which it does not have.")
+        self._look = Look(
+            camera=camera,
+            image_size=self.image_size,
+            flex_radius=self._flex_render_radius(spec.flex_render_radius),
+            bands=self._flex_bands(spec.flex_bands),
+            agent_geoms=self.physics.agent_geom_ids(),
+        )
+        self._drawer: FrameDrawer | None = None  # frames drawn on the calling thread (step by step)
+        self._frame_thread: FrameThread | None = None  # frames drawn beside the physics (execute)
+        self._beside = False  # whether the episode in progress draws its frames on the frame thread
         self._episode: EpisodeLog | None = None
 
     # ---------------------------------------------------------------------------- rendering
-    def _renderer(self) -> mujoco.Renderer:
-        # One renderer (one GL context) toggled into segmentation mode for the mask: switching
-        # between two contexts costs more than both renders together.
-        if self._rgb is None:
-            self._rgb = mujoco.Renderer(self.physics.model, self.image_size, self.image_size)
-        return self._rgb
-
     def _flex_render_radius(self, radii: dict[str, float]) -> np.ndarray | None:
         """(nflex,) radii the flexes are drawn with, or None where every flex is drawn as simulated."""
         if not radii:
@@ -114,8 +114,8 @@ class MujocoBackend(Backend):
             drawn[idx] = radius
         return drawn
 
-    def _flex_bands(self, bands: tuple[FlexBand, ...]) -> list[tuple[int, np.ndarray, float, np.ndarray]]:
-        """Each band as (flex id, indices into ``data.flexvert_xpos``, radius in metres, (4,) float32 rgba)."""
+    def _flex_bands(self, bands: tuple[FlexBand, ...]) -> tuple[Band, ...]:
+        """The task's flex bands, checked against the scene and resolved to vertex rows."""
         model = self.physics.model
         resolved = []
         for band in bands:
@@ -138,54 +138,16 @@ class MujocoBackend(Backend):
                     f"The band on flex '{band.flex}' needs an rgba of 4 values in [0, 1], got {band.rgba}."
                 )
             start = int(model.flex_vertadr[idx])
-            resolved.append((idx, np.arange(start + band.first, start + band.last + 1), float(band.radius), rgba))
-        return resolved
-
-    def _draw_bands(self, scene: mujoco.MjvScene) -> None:
-        """Append the bands' capsules to ``scene`` (after ``update_scene``, before ``render``)."""
-        vertices = self.physics.data.flexvert_xpos
-        for flex, indices, radius, rgba in self._bands:
-            points = vertices[indices]
-            for a, b in zip(points[:-1], points[1:]):
-                if scene.ngeom >= scene.maxgeom:
-                    raise RuntimeError(f"The scene holds at most {scene.maxgeom} geoms; a flex band did not fit.")
-                geom = scene.geoms[scene.ngeom]
-                mujoco.mjv_initGeom(
-                    geom, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3), np.eye(3).ravel(), rgba
-                )
-                mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, radius, a, b)
-                # Segmentation reads the capsule as the flex it is drawn on (segid: its slot).
-                geom.objtype, geom.objid, geom.segid = int(mujoco.mjtObj.mjOBJ_FLEX), flex, scene.ngeom
-                scene.ngeom += 1
-
-    def _update_scene(self, renderer: mujoco.Renderer) -> None:
-        # The scene's geometry is read from the model here, so a flex drawn thicker than it is
-        # simulated only needs its radius swapped for this call; no physics step ever sees it.
-        if self._render_radius is None:
-            renderer.update_scene(self.physics.data, camera=self._camera)
-        else:
-            simulated = self.physics.model.flex_radius.copy()
-            self.physics.model.flex_radius[:] = self._render_radius
-            try:
-                renderer.update_scene(self.physics.data, camera=self._camera)
-            finally:
-                self.physics.model.flex_radius[:] = simulated
-        self._draw_bands(renderer.scene)
+            rows = np.arange(start + band.first, start + band.last + 1)
+            resolved.append(Band(flex=idx, rows=rows, radius=float(band.radius), rgba=rgba))
+        return tuple(resolved)
 
     def render_frame(self) -> tuple[np.ndarray, np.ndarray | None]:
         """The current camera view: RGB (H, W, 3) uint8 and the agent mask (H, W) bool (None without ``masks``)."""
-        renderer = self._renderer()
-        self._update_scene(renderer)
-        rgb = renderer.render().copy()
-        if not self.masks:
-            return rgb, None
-        renderer.enable_segmentation_rendering()
-        try:
-            seg = renderer.render()
-        finally:
-            renderer.disable_segmentation_rendering()
-        mask = (seg[..., 1] == _GEOM) & np.isin(seg[..., 0], self._agent_geoms)
-        return rgb, mask
+        if self._drawer is None:
+            self._drawer = FrameDrawer(self.physics.model, self._look)
+        with self._look.on(self.physics.model) as drawn:
+            return self._drawer.draw(drawn, self.physics.data, self.masks)
 
     # ------------------------------------------------------------------------------ control
     def _command(self, target: np.ndarray) -> None:
@@ -256,10 +218,34 @@ class MujocoBackend(Backend):
         """Record the current step's position (and frame, when one is due) into the episode."""
         episode = self._episode
         frame_time = episode.frame_due() if self.render else None
-        frame = self.render_frame() if frame_time is not None else None
+        if frame_time is None:
+            frame = None
+        elif self._beside:
+            frame = self._frame_thread.draw(self.physics.data, self.masks)  # a Future: the rollout waits for it
+        else:
+            frame = self.render_frame()
         return episode.record(self.physics.ee_position.copy(), frame, frame_time)
 
+    def execute(self, trajectory: Trajectory) -> Rollout:
+        """Move to the trajectory's start, then track it; its rollout (see :meth:`Backend.execute`).
+
+        No one reads the observations of an open-loop episode while it runs, so its frames are
+        drawn on a second thread beside the physics (:class:`~viptl.backends.mujoco.frames.FrameThread`):
+        the same frames as step by step.
+        """
+        if not self.render:
+            return super().execute(trajectory)
+        if self._frame_thread is None:
+            self._frame_thread = FrameThread(self.physics.model, self._look)
+        self._frame_thread.begin()
+        self._beside = True
+        try:
+            return super().execute(trajectory)
+        finally:
+            self._beside = False
+
     def close(self) -> None:
-        if self._rgb is not None:
-            self._rgb.close()
-        self._rgb = None
+        for owner in (self._drawer, self._frame_thread):
+            if owner is not None:
+                owner.close()
+        self._drawer = self._frame_thread = None
