@@ -103,12 +103,15 @@ class TimedBackend(MujocoBackend):
             return _timed(render, timers, key)(*args, **kwargs)
 
         renderer.render = timed_render
-        renderer.update_scene = _timed(renderer.update_scene, timers, "render: update_scene")
+        self._drawer.update_scene = _timed(self._drawer.update_scene, timers, "render: update_scene")
 
     def render_frame(self):
-        if self._drawer is None:
-            self._timed_drawer()
-        return _timed(super().render_frame, self.timers, "render_frame")()
+        def render_frame():
+            if self._drawer is None:
+                self._timed_drawer()
+            return super(TimedBackend, self).render_frame()
+
+        return _timed(render_frame, self.timers, "render_frame")()
 
     def execute(self, trajectory):
         return _timed(functools.partial(Backend.execute, self), self.timers, "execute")(trajectory)

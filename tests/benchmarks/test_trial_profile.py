@@ -31,3 +31,19 @@ def test_a_part_that_raises_is_still_charged(monkeypatch):
     with pytest.raises(RuntimeError):
         timers.wrap("simulation", fail)()
     assert timers.totals == {"simulation": 2.5}
+
+
+def test_drawing_on_another_thread_is_counted_beside_the_trial_not_in_it(monkeypatch):
+    import threading
+
+    clock = iter([0.0, 0.25])  # the other thread's draw starts, ends
+    monkeypatch.setattr(trial_profile.time, "perf_counter", lambda: next(clock))
+    timers = trial_profile.Timers()
+    timers.active = True
+    draw = timers.wrap_beside(lambda: "frame")
+    assert draw() == "frame"  # on the main thread: not counted, the clock not read
+    results = []
+    worker = threading.Thread(target=lambda: results.append(draw()))
+    worker.start()
+    worker.join()
+    assert results == ["frame"] and timers.beside == 0.25 and timers.totals == {}

@@ -105,9 +105,7 @@ class FrameDrawer:
         renderer = self.renderer
         if renderer is None:
             raise RuntimeError("draw() after close(): the drawer's renderer is released.")
-        scene = renderer.scene
-        mujoco.mjv_updateScene(model, data, self._option, None, self._camera, mujoco.mjtCatBit.mjCAT_ALL, scene)
-        self._add_bands(scene, data.flexvert_xpos)
+        self.update_scene(model, data)
         rgb = renderer.render()
         if not masks:
             return rgb, None
@@ -118,8 +116,11 @@ class FrameDrawer:
             renderer.disable_segmentation_rendering()
         return rgb, (seg[..., 1] == _GEOM) & np.isin(seg[..., 0], self.look.agent_geoms)
 
-    def _add_bands(self, scene: mujoco.MjvScene, vertices: np.ndarray) -> None:
-        """Append the bands' capsules to ``scene`` (after ``mjv_updateScene``, before ``render``)."""
+    def update_scene(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """Fill the renderer's scene with the camera's view of ``data`` and the bands' capsules (no GL)."""
+        scene = self.renderer.scene
+        mujoco.mjv_updateScene(model, data, self._option, None, self._camera, mujoco.mjtCatBit.mjCAT_ALL, scene)
+        vertices = data.flexvert_xpos
         for band in self.look.bands:
             points = vertices[band.rows]
             for a, b in zip(points[:-1], points[1:]):
