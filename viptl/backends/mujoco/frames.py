@@ -82,8 +82,9 @@ class Look:
 class FrameDrawer:
     """Draws camera frames (RGB, and the agent mask on request) of a scene's state.
 
-    It owns a renderer, whose GL context belongs to the thread that creates the drawer: draw
-    and close it on that thread.
+    It owns one renderer, toggled into segmentation mode for the mask (switching between two GL
+    contexts costs more than both renders together), whose GL context belongs to the thread that
+    creates the drawer: draw and close it on that thread.
 
     Args:
         model: the compiled scene (its textures and meshes go to the GL context).
