@@ -82,14 +82,13 @@ class EpisodeLog:
         position = np.array(position, dtype=float)
         self.positions.append(position)
         rgb = mask = None
-        if isinstance(frame, Future):
-            self.frames.append(frame)
-            self.masks.append(None)
-            self.frame_times.append(frame_time)
-        elif frame is not None:
-            rgb, mask = frame
-            self.frames.append(rgb)
-            self.masks.append(mask)
+        if frame is not None:
+            if isinstance(frame, Future):
+                stored = (frame, None)  # rollout() puts the drawn (rgb, mask) in their place
+            else:
+                rgb, mask = stored = frame
+            self.frames.append(stored[0])
+            self.masks.append(stored[1])
             self.frame_times.append(frame_time)
         return Observation(time=self.step * self.control_dt, ee_position=position, frame=rgb, agent_mask=mask)
 
