@@ -23,8 +23,9 @@ default size where the cost is linear in it:
 * **keypoint training**: the play just generated (both embodiments) feeds the config's
   :class:`TransporterTraining` sampler; ``--train-steps`` steps of the same loop as
   ``TransporterTraining._train`` (Adam, cosine schedule, masked loss) are timed phase by phase
-  (pair sampling, forward, loss, backward, optimiser step; on CUDA each phase ends with a
-  synchronisation), at each of ``--threads`` torch thread counts, on ``--device``
+  (pair sampling; the forward pass, loss and backward pass of its ``TrainingStep``, with the
+  branches side by side where the training runs them so; optimiser step; on CUDA each phase ends
+  with a synchronisation), at each of ``--threads`` torch thread counts, on ``--device``
   (``perception.device``), and once more through ``TransporterTraining.train`` itself as a check.
 * **play keypoints**: the detector's inference on ``--device`` over frames of the play's size (an
   untrained model costs what a trained one does), scaled to the default play's frame count.
@@ -62,7 +63,8 @@ from viptl.backends.mujoco.frames import FrameDrawer
 from viptl.data.play import PlayData
 from viptl.methods.warm_start import WarmStartData
 from viptl.perception.detector import KeypointDetector
-from viptl.perception.transporter import Transporter, masked_reconstruction_loss
+from viptl.perception.step import TrainingStep, side_by_side_fits
+from viptl.perception.transporter import Transporter
 
 
 def _timed(fn, timers: dict, key: str):
@@ -247,8 +249,9 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def train_loop(training, sampler, steps: int) -> dict[str, float]:
-    """The loop of ``TransporterTraining._train`` on ``training.torch_device``, with a timer around each phase."""
+def train_loop(training, sampler, steps: int, threads: int) -> dict[str, float]:
+    """The loop of ``TransporterTraining._train`` on ``training.torch_device`` at ``threads`` torch threads, with a
+    timer around each phase; its step runs the branches side by side where the training's would."""
     t: dict[str, float] = defaultdict(float)
     device = training.torch_device
     torch.manual_seed(training.seed)
@@ -258,36 +261,26 @@ def train_loop(training, sampler, steps: int) -> dict[str, float]:
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(s, training.steps) / training.steps))
     )
-    for _ in range(steps):
-        _sync(device)
-        c0 = time.perf_counter()
-        source, target, mask = (
-            None if x is None else x.to(device, non_blocking=True) for x in sampler.sample(training.batch_size, rng)
-        )
-        _sync(device)
-        c1 = time.perf_counter()
-        prediction = model(source, target)
-        _sync(device)
-        c2 = time.perf_counter()
-        loss = masked_reconstruction_loss(prediction, target, mask)
-        _sync(device)
-        c3 = time.perf_counter()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        _sync(device)
-        c4 = time.perf_counter()
-        opt.step()
-        sched.step()
-        _sync(device)
-        c5 = time.perf_counter()
-        for key, dt in (
-            ("pair sampling", c1 - c0),
-            ("forward", c2 - c1),
-            ("loss", c3 - c2),
-            ("backward", c4 - c3),
-            ("optimiser step", c5 - c4),
-        ):
-            t[key] += dt
+    side_by_side = side_by_side_fits(device, threads)
+    step_phase = "forward, loss and backward" + (" (branches side by side)" if side_by_side else "")
+    with TrainingStep(model, side_by_side, threads) as training_step:
+        for _ in range(steps):
+            _sync(device)
+            c0 = time.perf_counter()
+            source, target, mask = (
+                None if x is None else x.to(device, non_blocking=True) for x in sampler.sample(training.batch_size, rng)
+            )
+            _sync(device)
+            c1 = time.perf_counter()
+            training_step(source, target, mask)
+            _sync(device)
+            c2 = time.perf_counter()
+            opt.step()
+            sched.step()
+            _sync(device)
+            c3 = time.perf_counter()
+            for key, dt in (("pair sampling", c1 - c0), (step_phase, c2 - c1), ("optimiser step", c3 - c2)):
+                t[key] += dt
     return t
 
 
@@ -311,8 +304,8 @@ def stage_training(cfg, args, plays):
     previous = torch.get_num_threads()
     for threads in args.threads:
         torch.set_num_threads(threads)
-        train_loop(training, sampler, 3)  # warm-up (allocator, oneDNN primitives)
-        phases = train_loop(training, sampler, args.train_steps)
+        train_loop(training, sampler, 3, threads)  # warm-up (allocator, oneDNN primitives)
+        phases = train_loop(training, sampler, args.train_steps, threads)
         total = sum(phases.values())
         row(
             f"training, {threads} thread(s)",

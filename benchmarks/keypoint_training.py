@@ -15,7 +15,9 @@ is simulated or downloaded. What a step costs does not depend on what the frames
 context, kernels, allocator), then a training of ``--steps`` steps is timed with
 :class:`~viptl.perception.training.TransporterTraining`'s own clock (the optimisation loop, pair
 sampling included, without building the sampler); it prints steps/s and ms/step, and the seconds
-the default ``perception.steps`` would take at that rate.
+the default ``perception.steps`` would take at that rate. A CPU training pinned to one thread on a
+machine with two cores or more runs the model's two branches on two threads
+(:mod:`viptl.perception.step`; the same weights), and its row says so.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from benchmarks.cli import BenchmarkParser
 from benchmarks.compose import compose
 from viptl.core.types import Video
 from viptl.data.play import PlayData
+from viptl.perception.step import side_by_side_fits
 
 
 def synthetic_play(embodiment: str, n_frames: int, size: int, fps: float, seed: int) -> PlayData:
@@ -63,6 +66,8 @@ def measure(perception: dict, device: str, play: list[PlayData], steps: int, war
         name = torch.cuda.get_device_name(training.torch_device)
     else:
         name = f"CPU, {training.threads or torch.get_num_threads()} torch thread(s)"
+        if side_by_side_fits(training.torch_device, training.threads):
+            name += ", the two branches side by side"
     return {
         "device": str(training.torch_device),
         "name": name,

@@ -391,7 +391,7 @@ def test_candidates_must_be_a_positive_integer():
 def test_an_interrupted_training_continues_from_the_checkpoint_under_the_models_key(tmp_path, monkeypatch):
     """A Ctrl-C in step 5 of 6 leaves the state after step 4 beside the model's key; the next request trains
     steps 5-6 only, records where it continued, removes the checkpoint, and gives the uninterrupted model."""
-    import viptl.perception.training as training
+    import viptl.perception.step as step
 
     overrides = ["perception.steps=6", "perception.checkpoint_every=2"]
     whole = _chain(compose_config([*BASE, *overrides], cache_dir=tmp_path / "whole")).keypoint_model()
@@ -399,7 +399,7 @@ def test_an_interrupted_training_continues_from_the_checkpoint_under_the_models_
     chain = _chain(cfg)
     spec = chain.keys.keypoint_model_spec(0)
     checkpoint = chain.cache.path("keypoints", spec, suffix=".checkpoint.pt")
-    real, calls = training.masked_reconstruction_loss, []
+    real, calls = step.masked_reconstruction_loss, []
 
     def loss(*args):
         calls.append(1)
@@ -408,7 +408,7 @@ def test_an_interrupted_training_continues_from_the_checkpoint_under_the_models_
         return real(*args)
 
     with monkeypatch.context() as patch:
-        patch.setattr(training, "masked_reconstruction_loss", loss)
+        patch.setattr(step, "masked_reconstruction_loss", loss)
         with pytest.raises(KeyboardInterrupt):
             chain.keypoint_model()
     assert torch.load(checkpoint, weights_only=False)["step"] == 4

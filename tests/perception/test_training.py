@@ -348,9 +348,9 @@ class _Interrupt(Exception):
 
 def _interrupt_at(monkeypatch, call: int) -> None:
     """Make the ``call``-th loss of the next training raise (a Ctrl-C in the middle of a step)."""
-    import viptl.perception.training as training
+    import viptl.perception.step as step
 
-    real, calls = training.masked_reconstruction_loss, []
+    real, calls = step.masked_reconstruction_loss, []
 
     def loss(*args):
         calls.append(1)
@@ -358,7 +358,7 @@ def _interrupt_at(monkeypatch, call: int) -> None:
             raise _Interrupt
         return real(*args)
 
-    monkeypatch.setattr(training, "masked_reconstruction_loss", loss)
+    monkeypatch.setattr(step, "masked_reconstruction_loss", loss)
 
 
 def test_an_interrupted_training_continues_from_its_checkpoint_to_the_same_model(synthetic_play, tmp_path, monkeypatch):
@@ -373,10 +373,10 @@ def test_an_interrupted_training_continues_from_its_checkpoint_to_the_same_model
     assert torch.load(checkpoint, weights_only=False)["step"] == 4
     assert not list(tmp_path.glob(".*.tmp"))  # written by renaming a finished temporary file
     calls = []
-    import viptl.perception.training as training
+    import viptl.perception.step as step
 
-    real = training.masked_reconstruction_loss
-    monkeypatch.setattr(training, "masked_reconstruction_loss", lambda *a: calls.append(1) or real(*a))
+    real = step.masked_reconstruction_loss
+    monkeypatch.setattr(step, "masked_reconstruction_loss", lambda *a: calls.append(1) or real(*a))
     resumed, report = _checkpointed().train([synthetic_play], progress=False, checkpoint=checkpoint)
     assert len(calls) == 3 and report.resumed_from == 4 and whole_report.resumed_from == 0
     for key, value in _weights(whole).items():

@@ -29,7 +29,8 @@ from viptl.perception.detector import KeypointDetector
 from viptl.perception.device import resolve_device
 from viptl.perception.images import resize_frames, resize_masks
 from viptl.perception.masks import human_mask_source
-from viptl.perception.transporter import Transporter, masked_reconstruction_loss
+from viptl.perception.step import TrainingStep, side_by_side_fits
+from viptl.perception.transporter import Transporter
 
 log = logging.getLogger(__name__)
 
@@ -284,28 +285,29 @@ class TransporterTraining:
             initial=first,
             total=self.steps,
         )
-        for step in bar:
-            source, target, mask = (
-                None if t is None else t.to(device, non_blocking=True) for t in sampler.sample(self.batch_size, rng)
-            )
-            loss = masked_reconstruction_loss(model(source, target), target, mask)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            sched.step()
-            losses[step] = loss.detach()
-            if checkpoint is not None and (step + 1) % self.checkpoint_every == 0 and step + 1 < self.steps:
-                state.save(checkpoint, step + 1, self.steps)
-            if step % 20 == 0 and progress:
-                bar.set_postfix(loss=f"{losses[max(0, step - 19) : step + 1].mean().item():.5f}")
-            if (step + 1) % max(1, self.steps // 10) == 0:
-                log.info(
-                    "keypoint model: step %d/%d, loss %.5f, %.0f s",
-                    step + 1,
-                    self.steps,
-                    losses[max(0, step - 49) : step + 1].mean().item(),
-                    time.perf_counter() - started,
+        side_by_side = side_by_side_fits(device, self.threads)
+        if side_by_side:
+            log.info("keypoint model: the encoder and the keypoint net on two threads, one core each")
+        with TrainingStep(model, side_by_side, self.threads) as training_step:
+            for step in bar:
+                source, target, mask = (
+                    None if t is None else t.to(device, non_blocking=True) for t in sampler.sample(self.batch_size, rng)
                 )
+                losses[step] = training_step(source, target, mask)
+                opt.step()
+                sched.step()
+                if checkpoint is not None and (step + 1) % self.checkpoint_every == 0 and step + 1 < self.steps:
+                    state.save(checkpoint, step + 1, self.steps)
+                if step % 20 == 0 and progress:
+                    bar.set_postfix(loss=f"{losses[max(0, step - 19) : step + 1].mean().item():.5f}")
+                if (step + 1) % max(1, self.steps // 10) == 0:
+                    log.info(
+                        "keypoint model: step %d/%d, loss %.5f, %.0f s",
+                        step + 1,
+                        self.steps,
+                        losses[max(0, step - 49) : step + 1].mean().item(),
+                        time.perf_counter() - started,
+                    )
         losses = losses.cpu().numpy().astype(np.float64)
         bar.close()
         model.eval()

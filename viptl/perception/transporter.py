@@ -101,7 +101,8 @@ class Transporter(nn.Module):
         )
 
     @staticmethod
-    def _check(images: torch.Tensor) -> None:
+    def check_images(images: torch.Tensor) -> None:
+        """Raise unless ``images`` are (B, 3, H, W) with H and W even."""
         if images.ndim != 4 or images.shape[1] != 3:
             raise ValueError(f"Images must be (B, 3, H, W), got {tuple(images.shape)}.")
         if images.shape[2] % 2 or images.shape[3] % 2:
@@ -109,15 +110,24 @@ class Transporter(nn.Module):
 
     def keypoints(self, images: torch.Tensor) -> torch.Tensor:
         """(B, K, 2) keypoints in [-1, 1] of images (B, 3, H, W) in [0, 1]."""
-        self._check(images)
+        self.check_images(images)
         return spatial_softmax_keypoints(self.keypoint_net(images))
 
     def transport(self, source: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         """Features of ``source`` with the keypoint regions of both frames replaced by ``target``'s."""
-        feat_a, feat_b = self.encoder(source), self.encoder(target)
+        self.check_images(source)
+        self.check_images(target)
+        features = self.encoder(source), self.encoder(target)
+        return self.transported(*features, self.keypoint_net(source), self.keypoint_net(target))
+
+    def transported(
+        self, feat_a: torch.Tensor, feat_b: torch.Tensor, heat_a: torch.Tensor, heat_b: torch.Tensor
+    ) -> torch.Tensor:
+        """The transport from the two branches' outputs: the encoder's features (B, 32, H/2, W/2) and the
+        keypoint net's heatmaps (B, K, H/2, W/2) of the source ``a`` and the target ``b``."""
         h, w = feat_a.shape[-2:]
-        maps_a = gaussian_maps(self.keypoints(source), h, w, self.sigma)
-        maps_b = gaussian_maps(self.keypoints(target), h, w, self.sigma)
+        maps_a = gaussian_maps(spatial_softmax_keypoints(heat_a), h, w, self.sigma)
+        maps_b = gaussian_maps(spatial_softmax_keypoints(heat_b), h, w, self.sigma)
         feat = feat_a
         for k in range(self.n_keypoints):
             ha, hb = maps_a[:, k : k + 1], maps_b[:, k : k + 1]
@@ -126,8 +136,6 @@ class Transporter(nn.Module):
 
     def forward(self, source: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         """Reconstruction (B, 3, H, W) of ``target`` from ``source`` and both frames' keypoints."""
-        self._check(source)
-        self._check(target)
         return self.decoder(self.transport(source, target))
 
     @staticmethod
