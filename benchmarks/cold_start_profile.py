@@ -60,6 +60,7 @@ from benchmarks.compose import ROOT, compose
 from viptl.backends.base import Backend
 from viptl.backends.mujoco.backend import MujocoBackend
 from viptl.backends.mujoco.frames import FrameDrawer
+from viptl.core.allocator import keep_freed_memory
 from viptl.data.play import PlayData
 from viptl.methods.warm_start import WarmStartData
 from viptl.perception.detector import KeypointDetector
@@ -406,6 +407,7 @@ def main() -> None:
     )
     parser.add_device()
     args = parser.parse_args()
+    keep_freed_memory()  # as a run's process does (viptl.run.experiment.run)
     args.overrides = [f"perception.device={args.device}", *args.overrides]
     cfg = compose(args.overrides)
     print(

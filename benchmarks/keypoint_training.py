@@ -29,6 +29,7 @@ from omegaconf import OmegaConf
 
 from benchmarks.cli import BenchmarkParser
 from benchmarks.compose import compose
+from viptl.core.allocator import keep_freed_memory
 from viptl.core.types import Video
 from viptl.data.play import PlayData
 from viptl.perception.step import side_by_side_fits
@@ -84,6 +85,7 @@ def main() -> None:
     parser.add_device(nargs="+")
     parser.add_argument("--frames", type=int, default=300, help="synthetic play frames per embodiment")
     args = parser.parse_args()
+    keep_freed_memory()  # as a run's process does (viptl.run.experiment.run)
     if args.steps < 1 or args.warmup < 0:
         parser.error("--steps must be >= 1 and --warmup >= 0")
 

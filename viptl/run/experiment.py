@@ -1,7 +1,8 @@
 """``run(cfg)``: one experiment, from a composed config to a run folder and the best trial's score.
 
 ``run.py`` calls :func:`run`. It checks the config, takes the run folder (a new one, or the one
-``resume=`` names, :mod:`viptl.run.resume`), seeds numpy and torch, builds the components
+``resume=`` names, :mod:`viptl.run.resume`), sets torch's threads and keeps freed memory in the
+process (:mod:`viptl.core.allocator`), seeds numpy and torch, builds the components
 (:func:`viptl.run.assemble.assemble`), replays the recorded trials of a resumed run, runs the
 trial loop (:mod:`viptl.run.loop`) and writes ``summary.json``. ``run.json`` says how the run
 stands throughout: ``running``, then ``complete``, ``interrupted`` (Ctrl-C or SIGTERM: resumable)
@@ -25,6 +26,7 @@ import torch
 from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from viptl.core.allocator import keep_freed_memory
 from viptl.run import failures
 from viptl.run.assemble import assemble, is_closed_loop, recording_start
 from viptl.run.config import option_name
@@ -62,6 +64,7 @@ def run(cfg: DictConfig, output_dir: str | Path | None = None) -> float | None:
         threads = torch_threads(cfg)
         if threads is not None:
             torch.set_num_threads(threads)
+        keep_freed_memory()
         np.random.seed(cfg.seed)
         torch.manual_seed(cfg.seed)
 
