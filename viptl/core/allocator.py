@@ -4,12 +4,11 @@ over and over (a training step's activations, a trial's frames, a proposal's ker
 glibc serves an allocation above its mmap threshold (128 KiB at first, raised as such blocks are
 freed) with a fresh ``mmap``, and hands the free top of its heap back to the OS once it exceeds the
 trim threshold (128 KiB, raised likewise). A training step of the keypoint model frees and
-re-allocates about 20 MiB of activations, and with glibc's defaults about 5,000 of their pages came
-back each step as page faults, each zero-filled by the kernel before use. With the mmap threshold
+re-allocates tens of MiB of activations, and with glibc's defaults thousands of their pages come
+back every step as page faults, each zero-filled by the kernel before use. With the mmap threshold
 at glibc's largest (32 MiB) and the trim threshold at 1 GiB, freed memory stays in the process and is
-reused. What is computed does not change, only where the bytes live.
-
-Measured in ``benchmarks/results/keypoint_training.md#kt-2026-12-24-allocator``.
+reused. What is computed does not change, only where the bytes live
+(``benchmarks/results/keypoint_training.md`` measures it).
 """
 
 from __future__ import annotations
