@@ -120,7 +120,9 @@ class TransporterTraining:
             core). The weights depend on it: torch's CPU kernels split their sums by thread, and
             over the training's steps the round-off grows into another draw of the model, so
             pinned the model is a function of its settings and the CPU, whatever the machine's
-            cores or the run's ``threads``. Part of the model's cache key.
+            cores or the run's ``threads``. Part of the model's cache key. With ``2 * threads``
+            cores free, the model's two branches train on two threads, the same weights bit for bit
+            (:mod:`viptl.perception.step`).
         device: where the model trains and later infers: "auto" (CUDA when
             ``torch.cuda.is_available()``, else the CPU), "cpu", "cuda", or a specific "cuda:N".
             Asking for CUDA where torch reports none is an error here, at construction. Another
