@@ -57,7 +57,7 @@ def test_a_step_leaves_the_gradients_of_loss_backward_and_drops_earlier_ones(sid
     model = Transporter(n_keypoints=2).train()
     reference = Transporter(n_keypoints=2).train()
     reference.load_state_dict(model.state_dict())
-    (source, target, mask), (other, *_) = _batches(2, seed=3)
+    source, target, mask = next(_batches(1, seed=3))
 
     expected = masked_reconstruction_loss(reference(source, target), target, mask)
     expected.backward()

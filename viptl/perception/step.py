@@ -60,15 +60,12 @@ class TrainingStep:
 
     def __init__(self, model: Transporter, side_by_side: bool, threads: int | None = None) -> None:
         self.model = model
-        self.side_by_side = bool(side_by_side)
-        count = torch.get_num_threads() if threads is None else int(threads)
-        self._pool = (
-            ThreadPoolExecutor(
+        self._pool = None  # the second thread, while the branches run side by side
+        if side_by_side:
+            count = torch.get_num_threads() if threads is None else int(threads)
+            self._pool = ThreadPoolExecutor(
                 1, thread_name_prefix="keypoint-net", initializer=torch.set_num_threads, initargs=(count,)
             )
-            if self.side_by_side
-            else None
-        )
 
     def __call__(self, source: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         """The loss of reconstructing ``target`` (B, 3, H, W) from ``source`` outside ``mask`` (B, H, W) (a
