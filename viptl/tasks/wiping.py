@@ -8,6 +8,8 @@ from viptl.tasks.base import Box, SceneSpec, Task
 
 TABLE_TOP_Z = 0.40
 """Height of the table surface in metres (world frame)."""
+HIDDEN_GEOM_GROUP = 4
+"""A geom group the renderer does not draw (MuJoCo draws groups 0-2 by default)."""
 
 
 class WipingTask(Task):
@@ -85,11 +87,20 @@ class WipingTask(Task):
     def scene(self) -> SceneSpec:
         n = self.cloth_count
         spacing = self.cloth_size / (n - 1)
-        # The cloth lies flat just above the table, centred under the home position.
+        # The cloth lies flat just above the table, centred under the home position. The box is what
+        # the camera sees; the cloth touches the table through ``table_top``, an invisible plane at
+        # the box's top face. The cloth never reaches the box's edges (the workspace keeps its
+        # centre within 0.3 / 0.25 m of the table's, its half-side is 0.1 m, the table's half-sides
+        # 0.45 / 0.42 m), so the plane gives the same contacts, and MuJoCo collides a cloth
+        # triangle with a plane analytically rather than with a box's convex solver: a third of
+        # the physics' cost (benchmarks/results/simulation.md).
         cloth_z = TABLE_TOP_Z + 0.006
         cx, cy = self.home[0], self.home[1]
         world = f"""
-    <geom name="table" type="box" size="0.45 0.42 0.02" pos="0 0 {TABLE_TOP_Z - 0.02}" material="table" friction="0.4"/>
+    <geom name="table" type="box" size="0.45 0.42 0.02" pos="0 0 {TABLE_TOP_Z - 0.02}" material="table"
+          contype="0" conaffinity="0"/>
+    <geom name="table_top" type="plane" size="0.45 0.42 0.01" pos="0 0 {TABLE_TOP_Z}" friction="0.4"
+          group="{HIDDEN_GEOM_GROUP}" rgba="0 0 0 0"/>
     <camera name="top" pos="0 0 {TABLE_TOP_Z + 0.9}" xyaxes="1 0 0 0 1 0" fovy="42"/>
     <light name="top_light" pos="0 0 {TABLE_TOP_Z + 1.5}" dir="0 0 -1" diffuse="0.8 0.8 0.8" castshadow="false"/>
     <flexcomp name="cloth" type="grid" dim="2" count="{n} {n} 1" spacing="{spacing} {spacing} {spacing}"
