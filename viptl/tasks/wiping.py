@@ -93,7 +93,7 @@ class WipingTask(Task):
         # centre within 0.3 / 0.25 m of the table's, its half-side is 0.1 m, the table's half-sides
         # 0.45 / 0.42 m), so the plane gives the same contacts, and MuJoCo collides a cloth
         # triangle with a plane analytically rather than with a box's convex solver: a third of
-        # the physics' cost (benchmarks/results/simulation.md).
+        # a trial's physics (benchmarks/results/trial_profile.md).
         cloth_z = TABLE_TOP_Z + 0.006
         cx, cy = self.home[0], self.home[1]
         world = f"""
