@@ -62,3 +62,14 @@ def test_the_camera_does_not_see_the_plane(rollouts):
     # The first frame (after the settling) is drawn the same, pixel for pixel: the cloth has not moved apart yet,
     # and the plane is not drawn.
     np.testing.assert_array_equal(plane.frames[0], box.frames[0])
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [dict(workspace_low=(-0.35, -0.25, 0.415)), dict(workspace_high=(0.3, 0.3, 0.6)), dict(cloth_size=0.3)],
+)
+def test_a_cloth_that_could_hang_over_the_table_edge_is_refused(kwargs):
+    # Held at its centre at a workspace corner, the cloth's corner reaches |x| + size / sqrt(2): the plane
+    # would hold up what hangs past the table's 0.45 / 0.42 m half-sides.
+    with pytest.raises(ValueError, match="beyond its half-sides"):
+        WipingTask(**kwargs)

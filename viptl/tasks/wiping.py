@@ -8,6 +8,8 @@ from viptl.tasks.base import Box, SceneSpec, Task
 
 TABLE_TOP_Z = 0.40
 """Height of the table surface in metres (world frame)."""
+TABLE_HALF_XY = (0.45, 0.42)
+"""Half-sides of the table's top in x and y, metres (centred on the world's origin)."""
 HIDDEN_GEOM_GROUP = 4
 """A geom group the renderer does not draw (MuJoCo draws groups 0-2 by default)."""
 
@@ -82,6 +84,17 @@ class WipingTask(Task):
             play_region=Box(np.array(play_low), np.array(play_high)),
             approach=approach,
         )
+        # The cloth touches the table through a plane (scene()), which would also hold up a cloth hanging over
+        # the table's edge: the cloth, held at its centre anywhere in the workspace, must stay on the table.
+        corners = np.array([self.workspace.low, self.workspace.high])[:, :2]
+        reach = np.abs(corners).max(axis=0) + cloth_size / np.sqrt(2)
+        if np.any(reach > TABLE_HALF_XY):
+            raise ValueError(
+                f"A {cloth_size} m cloth held at its centre anywhere in the workspace x, y in "
+                f"[{workspace_low[0]}, {workspace_high[0]}] x [{workspace_low[1]}, {workspace_high[1]}] m could reach "
+                f"{reach[0]:.3f} / {reach[1]:.3f} m from the table's centre, beyond its half-sides {TABLE_HALF_XY}: "
+                "narrow the workspace or use a smaller cloth."
+            )
 
     # ----------------------------------------------------------------------------------- scene
     def scene(self) -> SceneSpec:
@@ -89,17 +102,17 @@ class WipingTask(Task):
         spacing = self.cloth_size / (n - 1)
         # The cloth lies flat just above the table, centred under the home position. The box is what
         # the camera sees; the cloth touches the table through ``table_top``, an invisible plane at
-        # the box's top face. The cloth never reaches the box's edges (the workspace keeps its
-        # centre within 0.3 / 0.25 m of the table's, its half-side is 0.1 m, the table's half-sides
-        # 0.45 / 0.42 m), so the plane gives the same contacts, and MuJoCo collides a cloth
-        # triangle with a plane analytically rather than with a box's convex solver: a third of
-        # a trial's physics (benchmarks/results/trial_profile.md).
+        # the box's top face. The cloth never reaches the box's edges (checked in __init__), so the
+        # plane gives the same contacts, and MuJoCo collides a cloth triangle with a plane
+        # analytically rather than with a box's convex solver: a third of a trial's physics
+        # (benchmarks/results/trial_profile.md).
+        hx, hy = TABLE_HALF_XY
         cloth_z = TABLE_TOP_Z + 0.006
         cx, cy = self.home[0], self.home[1]
         world = f"""
-    <geom name="table" type="box" size="0.45 0.42 0.02" pos="0 0 {TABLE_TOP_Z - 0.02}" material="table"
+    <geom name="table" type="box" size="{hx} {hy} 0.02" pos="0 0 {TABLE_TOP_Z - 0.02}" material="table"
           contype="0" conaffinity="0"/>
-    <geom name="table_top" type="plane" size="0.45 0.42 0.01" pos="0 0 {TABLE_TOP_Z}" friction="0.4"
+    <geom name="table_top" type="plane" size="{hx} {hy} 0.01" pos="0 0 {TABLE_TOP_Z}" friction="0.4"
           group="{HIDDEN_GEOM_GROUP}" rgba="0 0 0 0"/>
     <camera name="top" pos="0 0 {TABLE_TOP_Z + 0.9}" xyaxes="1 0 0 0 1 0" fovy="42"/>
     <light name="top_light" pos="0 0 {TABLE_TOP_Z + 1.5}" dir="0 0 -1" diffuse="0.8 0.8 0.8" castshadow="false"/>
