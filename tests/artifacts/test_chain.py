@@ -292,7 +292,7 @@ def test_plays_generated_in_parallel_processes_equal_those_made_in_one(tmp_path)
         np.testing.assert_array_equal(a.video.frames, b.video.frames)
         np.testing.assert_array_equal(a.episode, b.episode)
     np.testing.assert_array_equal(serial[1].ee_positions, parallel[1].ee_positions)
-    assert chain.cached_play("human") is not None and chain.cached_play("robot") is not None
+    assert chain.cached_play_tracks("human") is not None and chain.cached_play_tracks("robot") is not None
     # One missing play (another stretch of robot play) is shared among the workers too: the same file.
     serial_more = Artifacts.from_config(serial_cfg, task).play("robot", seed=7)
     parallel_more = chain.play("robot", seed=7)

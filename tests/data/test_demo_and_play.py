@@ -6,8 +6,9 @@ from hydra.utils import instantiate
 
 from tests.conftest import compose_config
 from viptl.artifacts.chain import Artifacts
+from viptl.core.types import Video
 from viptl.data.demo import DemoSource
-from viptl.data.play import PlayData, RandomPlay
+from viptl.data.play import PlayData, PlayTracks, RandomPlay, play_summary
 from viptl.data.video import write_video
 from viptl.tasks.wiping import WipingTask
 
@@ -121,3 +122,31 @@ def test_play_data_interacts_and_round_trips(tmp_path, embodiment):
     path = tmp_path / "copy.npz"
     play.save(path)
     np.testing.assert_array_equal(PlayData.load(path).video.agent_masks, play.video.agent_masks)
+    assert play_summary(PlayTracks.load(path)) == play_summary(play)
+
+
+@pytest.mark.parametrize("with_robot_data", [True, False])
+def test_play_tracks_read_without_the_frames_agree_with_the_whole_play(tmp_path, with_robot_data):
+    """A width that is no multiple of 8 pads the packed masks: the coverage counts only the mask's own bits."""
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, size=(9, 6, 13, 3), dtype=np.uint8)
+    masks = rng.random((9, 6, 13)) < 0.3 if with_robot_data else None
+    play = PlayData(
+        video=Video(frames=frames, fps=5.0, agent_masks=masks),
+        embodiment="robot" if with_robot_data else "human",
+        episode=np.repeat([0, 1, 2], 3),
+        ee_positions=rng.normal(size=(9, 3)) if with_robot_data else None,
+    )
+    path = tmp_path / "play.npz"
+    play.save(path)
+    tracks = PlayTracks.load(path)
+    assert tracks.image_size == (6, 13) and tracks.fps == 5.0 and tracks.embodiment == play.embodiment
+    np.testing.assert_array_equal(tracks.episode, play.episode)
+    if with_robot_data:
+        assert tracks.agent_pixel_fraction == pytest.approx(masks.sum() / masks.size, abs=0)
+        np.testing.assert_array_equal(tracks.ee_positions, play.ee_positions)
+    else:
+        assert tracks.agent_pixel_fraction is None and tracks.ee_positions is None
+    summary = play_summary(tracks)
+    assert summary == play_summary(play)
+    assert summary["frames"] == 9 and summary["episodes"] == 3 and summary["minutes"] == round(9 / 5 / 60, 2)

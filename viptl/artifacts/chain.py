@@ -33,7 +33,7 @@ from omegaconf import DictConfig, OmegaConf
 from viptl.artifacts.keys import SELECTION_RULE, ArtifactKeys
 from viptl.artifacts.store import ArtifactCache
 from viptl.data.demo import Demo
-from viptl.data.play import PlayData
+from viptl.data.play import PlayData, PlayTracks
 from viptl.perception.detector import KeypointDetector
 from viptl.perception.selection import Selection, select_model
 from viptl.tasks.base import Task
@@ -130,6 +130,11 @@ class Artifacts:
         reading its frames."""
         return PlayData.load_episodes(self._play_path(embodiment, None))
 
+    def play_tracks(self, embodiment: str, seed: int | None = None) -> PlayTracks:
+        """``embodiment``'s play without its frames (:class:`PlayTracks`; generated first if missing), ``seed`` as
+        for :meth:`play`."""
+        return PlayTracks.load(self._play_path(embodiment, seed))
+
     def _play_path(self, embodiment: str, seed: int | None) -> Path:
         generator = instantiate(OmegaConf.create(self.keys.play_settings(seed)))
         build = lambda tmp: self._generate_plays(generator, [embodiment], [tmp])  # noqa: E731
@@ -182,10 +187,10 @@ class Artifacts:
                 PlayData.concatenate([part.result() for part in parts.pop(embodiment)]).save(tmp)
         log.info("play: %s generated in %.0f s", "+".join(embodiments), time.perf_counter() - started)
 
-    def cached_play(self, embodiment: str) -> PlayData | None:
-        """The play data :meth:`play` would return if it is cached already, else None (never generates)."""
+    def cached_play_tracks(self, embodiment: str) -> PlayTracks | None:
+        """:meth:`play_tracks` of the config's play if it is cached already, else None (never generates)."""
         path = self.cache.path("play", self.keys.play_spec(embodiment))
-        return PlayData.load(path) if path.exists() else None
+        return PlayTracks.load(path) if path.exists() else None
 
     @property
     def keypoint_model_path(self) -> Path:

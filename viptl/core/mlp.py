@@ -14,10 +14,14 @@ def seeded_mlp(sizes: list[int], generator: torch.Generator) -> nn.Sequential:
     Every layer is initialised as torch's ``Linear`` default, weight then bias uniform in
     ±1/sqrt(fan_in), drawn from ``generator`` only: the layers are made on the meta device, so
     the global torch generator is neither used nor advanced, and equal seeds give equal networks.
+    Their parameters are then replaced by empty CPU tensors (``Module.to_empty`` would do the
+    same through torch's reference operators, whose first use imports sympy: a second or more).
     """
     modules: list[nn.Module] = []
     for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
-        linear = nn.Linear(a, b, device="meta").to_empty(device="cpu")
+        linear = nn.Linear(a, b, device="meta")
+        linear.weight = nn.Parameter(torch.empty(b, a))
+        linear.bias = nn.Parameter(torch.empty(b))
         bound = 1.0 / math.sqrt(a)
         with torch.no_grad():
             linear.weight.uniform_(-bound, bound, generator=generator)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import time
+import zipfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -77,6 +78,18 @@ class PlayData:
         with np.load(path, allow_pickle=False) as data:
             return data["episode"]
 
+    def tracks(self) -> "PlayTracks":
+        """What this play holds besides its frames (:class:`PlayTracks`)."""
+        masks = self.video.agent_masks
+        return PlayTracks(
+            embodiment=self.embodiment,
+            fps=self.video.fps,
+            episode=self.episode,
+            ee_positions=self.ee_positions,
+            image_size=tuple(int(v) for v in self.video.frames.shape[1:3]),
+            agent_pixel_fraction=None if masks is None else float(masks.mean()),
+        )
+
     @classmethod
     def concatenate(cls, parts: Sequence["PlayData"]) -> "PlayData":
         """One play from parts of it (each a run of whole episodes of one embodiment), in episode order."""
@@ -102,18 +115,68 @@ class PlayData:
         )
 
 
-def play_summary(play: PlayData) -> dict:
+@dataclass(frozen=True)
+class PlayTracks:
+    """A play file's contents besides its frames, read without decompressing them (:meth:`load`).
+
+    A run whose artefacts are cached reads no play frame: the warm start stitches end-effector
+    positions and the recording shows the play's summary, while the frames (about 0.2 GB a play at
+    96 px) are only read to train a model or detect keypoints.
+
+    Attributes:
+        embodiment: "robot" or "human".
+        fps: frame rate of the play video, frames/s.
+        episode: (F,) episode index of every frame.
+        ee_positions: (F, 3) end-effector positions in metres (robot), or None.
+        image_size: (H, W) of the frames, pixels.
+        agent_pixel_fraction: fraction of all frames' pixels the agent's masks cover; None without masks.
+    """
+
+    embodiment: str
+    fps: float
+    episode: np.ndarray
+    ee_positions: np.ndarray | None
+    image_size: tuple[int, int]
+    agent_pixel_fraction: float | None
+
+    @classmethod
+    def load(cls, path: str | Path) -> "PlayTracks":
+        """The tracks of the play :meth:`PlayData.save` wrote at ``path``: the frames' shape from their header, the
+        masks' coverage from their packed bits."""
+        with zipfile.ZipFile(path) as archive, archive.open("frames.npy") as f:
+            version = np.lib.format.read_magic(f)
+            if version == (1, 0):
+                frames_shape = np.lib.format.read_array_header_1_0(f)[0]
+            else:
+                frames_shape = np.lib.format.read_array_header_2_0(f)[0]
+        with np.load(path, allow_pickle=False) as data:
+            fraction = None
+            if "masks" in data.files:  # bit-packed along the width, padded with zeros
+                fraction = float(np.bitwise_count(data["masks"]).sum()) / float(np.prod(frames_shape[:3]))
+            return cls(
+                embodiment=str(data["embodiment"]),
+                fps=float(data["fps"]),
+                episode=data["episode"],
+                ee_positions=data["ee_positions"] if "ee_positions" in data.files else None,
+                image_size=(int(frames_shape[1]), int(frames_shape[2])),
+                agent_pixel_fraction=fraction,
+            )
+
+
+def play_summary(play: PlayData | PlayTracks) -> dict:
     """What a play data set holds: frames, fps, minutes, episodes and (robot) the end-effector range in metres."""
+    if isinstance(play, PlayData):
+        play = play.tracks()
     out = {
         "embodiment": play.embodiment,
-        "frames": len(play.video),
-        "fps": play.video.fps,
-        "minutes": round(play.video.duration_s / 60.0, 2),
+        "frames": len(play.episode),
+        "fps": play.fps,
+        "minutes": round(len(play.episode) / play.fps / 60.0, 2),
         "episodes": int(len(np.unique(play.episode))),
-        "image_size": list(play.video.frames.shape[1:3]),
+        "image_size": list(play.image_size),
     }
-    if play.video.agent_masks is not None:
-        out["agent_pixel_fraction"] = round(float(play.video.agent_masks.mean()), 4)
+    if play.agent_pixel_fraction is not None:
+        out["agent_pixel_fraction"] = round(play.agent_pixel_fraction, 4)
     if play.ee_positions is not None:
         out["ee_low_m"] = np.round(play.ee_positions.min(axis=0), 3).tolist()
         out["ee_high_m"] = np.round(play.ee_positions.max(axis=0), 3).tolist()

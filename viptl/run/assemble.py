@@ -340,7 +340,7 @@ def recording_start(components: Components, identity: dict) -> RunStart:
     play, play_ee = {}, None
     if components.keypoints.path is not None or components.reads_play:
         for embodiment in ("robot", "human"):
-            data = components.artifacts.cached_play(embodiment)
+            data = components.artifacts.cached_play_tracks(embodiment)
             if data is not None:
                 play[embodiment] = play_summary(data)
                 if data.ee_positions is not None:

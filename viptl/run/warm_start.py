@@ -74,7 +74,7 @@ class WarmStartSource:
         detector = self._keypoints.get()
         positions, episodes, keypoints = [], [], []
         for seed in play_seeds:
-            play = self._artifacts.play("robot", seed)
+            play = self._artifacts.play_tracks("robot", seed)
             if play.ee_positions is None:
                 raise ValueError(
                     "The robot play data has no end-effector positions; it cannot be stitched into trajectories."
@@ -94,7 +94,7 @@ class WarmStartSource:
             episode=np.concatenate(episodes),
             play_keypoints=np.concatenate(keypoints),
             clip_keypoints=whole[cut],
-            period_frames=play_period_frames(self._periods, self._demo.video.fps, play.video.fps),
+            period_frames=play_period_frames(self._periods, self._demo.video.fps, play.fps),
             closing_keypoints=whole[cut.stop] if cut.stop < len(frames) else None,
             demo_cycles=cycles,
         )

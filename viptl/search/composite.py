@@ -27,6 +27,14 @@ of BoTorch's dimension-scaled lengthscale prior (``LogNormal(sqrt 2 + log(d) / 2
 :func:`viptl.search.bo.make_covar_module`) on each lengthscale. Features that are constant
 over the observations (std below 1e-9 of the largest) are predicted by their mean.
 
+The fit and the mean's maximisation run on analytic gradients (the loss above and the composed
+mean are short closed forms; n <= ~60 observations): scipy's L-BFGS-B within the
+hyper-parameters' bounds, and projected Adam on the mean. Per call that is a few n x n and
+n x m products, where an autograd graph would spend most of its time in its own bookkeeping.
+The products are torch's (float64, no autograd), so they run on the run's torch threads
+(``threads=``); NumPy's BLAS would start its own threads, which on a shared machine wait on
+each other for longer than these products take.
+
 Shapes: inputs (n, d) in the unit cube; features (n, m); candidates (c, d).
 """
 
@@ -35,7 +43,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import scipy.optimize
 import torch
+
+from viptl.core.blas import single_threaded_blas
 
 __all__ = ["CompositeGP"]
 
@@ -51,24 +62,31 @@ LENGTHSCALE_BOUNDS = (1e-3, 1e3)
 CONSTANT_FEATURE_TOL = 1e-9
 #: Diagonal jitter (relative to the unit prior variance) added to the candidates' posterior covariance.
 SAMPLE_JITTER = 1e-8
+#: Adam's moment decay rates and denominator offset in :meth:`CompositeGP.maximise_mean` (Kingma & Ba's defaults).
+ADAM_BETAS, ADAM_EPS = (0.9, 0.999), 1e-8
+#: The loss the fit gives hyper-parameters whose Gram matrix does not factorise (the line search backs off).
+SINGULAR_LOSS = 1e30
+#: The fit stops once no free coordinate's gradient exceeds FIT_GTOL, or a step lowers the loss by less than
+#: FIT_FTOL of its size (or after ``max_iter`` iterations).
+FIT_GTOL, FIT_FTOL = 1e-7, 1e-12
 
 
-def _rbf(a: torch.Tensor, b: torch.Tensor, lengthscale: torch.Tensor) -> torch.Tensor:
-    """exp(-|a - b|^2 / 2) with coordinates divided by ``lengthscale``: (n_a, n_b)."""
-    return torch.exp(-0.5 * torch.cdist(a / lengthscale, b / lengthscale).square())
+def _kernel(
+    a: torch.Tensor, b: torch.Tensor, lengthscale: torch.Tensor, linear: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The shared kernel between ``a`` (n_a, d) and ``b`` (n_b, d), and its RBF part alone: both (n_a, n_b).
 
-
-def _kernel(a: torch.Tensor, b: torch.Tensor, lengthscale: torch.Tensor, linear: torch.Tensor | float) -> torch.Tensor:
-    """The shared kernel (n_a, n_b): RBF-ARD plus ``linear`` times the dot product about the cube's centre.
-
-    Both parts divide the coordinates by the same ARD lengthscales, so an input the features do
-    not depend on (a long lengthscale) is ignored by both; the dot product is averaged over the d
-    coordinates.
+    The RBF part is ``exp(-|a - b|^2 / 2)`` with coordinates divided by ``lengthscale``; ``linear``
+    times the dot product about the cube's centre, averaged over the d coordinates and divided by
+    the same lengthscales, is added (an input the features ignore, a long lengthscale, is ignored
+    by both parts).
     """
-    out = _rbf(a, b, lengthscale)
-    if isinstance(linear, torch.Tensor) or linear > 0:
-        out = out + linear * (((a - 0.5) / lengthscale) @ ((b - 0.5) / lengthscale).T) / a.shape[1]
-    return out
+    sa, sb = a / lengthscale, b / lengthscale
+    sq = (sa * sa).sum(dim=1)[:, None] + (sb * sb).sum(dim=1)[None, :] - 2.0 * (sa @ sb.T)
+    rbf = torch.exp(-0.5 * sq.clamp_min(0.0))
+    if linear <= 0.0:
+        return rbf, rbf
+    return rbf + linear * (((a - 0.5) / lengthscale) @ ((b - 0.5) / lengthscale).T) / a.shape[1], rbf
 
 
 class CompositeGP:
@@ -81,7 +99,7 @@ class CompositeGP:
             prior's mode, ``exp(sqrt 2 + log(d) / 2 - 3)``, about 0.205 sqrt(d).
         init_eta: starting noise-to-signal ratio.
         fit: maximise the marginal likelihood (False keeps the starting hyper-parameters).
-        max_iter: L-BFGS iterations of the fit.
+        max_iter: L-BFGS-B iterations of the fit (and at most 1.25 times as many loss evaluations).
         linear: add a linear part to the kernel (``linear * sum_k (x_k - 1/2)(x'_k - 1/2) / (d l_k^2)``),
             so a feature that is (nearly) linear in the inputs, as an rDMP's path is in its
             waypoints, is extrapolated as one instead of reverting to its mean.
@@ -91,6 +109,7 @@ class CompositeGP:
         lengthscale: (d,) fitted lengthscales, unit cube (what the trust region is shaped by).
         eta: fitted noise-to-signal ratio.
         linear: fitted weight of the kernel's linear part (0 without one).
+        amplitude: (m',) profiled amplitude of each varying standardised feature.
     """
 
     def __init__(
@@ -119,6 +138,7 @@ class CompositeGP:
         self.varying = std > CONSTANT_FEATURE_TOL * max(float(std.max()) if std.numel() else 0.0, 1e-300)
         self.std = torch.where(self.varying, std, torch.ones_like(std))
         self.z = ((z - self.mean) / self.std)[:, self.varying]  # (n, m') standardised, varying features only
+        self._all_varying = bool(self.varying.all())
         self._prior_loc = math.sqrt(2.0) + 0.5 * math.log(d)
         self._prior_scale = math.sqrt(3.0)
         if init_lengthscale is None:
@@ -134,109 +154,165 @@ class CompositeGP:
         self._factorise()
 
     # ------------------------------------------------------------------ fit
-    def _unpack(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _unpack(self, theta: np.ndarray) -> tuple[torch.Tensor, float, float]:
+        """``theta = [log lengthscales (d), log eta(, log linear weight)]`` -> (lengthscales, eta, linear weight)."""
         d = self.x.shape[1]
-        log_ls = theta[:d].clamp(*(math.log(b) for b in LENGTHSCALE_BOUNDS))
-        log_eta = theta[d].clamp(*(math.log(b) for b in ETA_BOUNDS))
-        log_lin = theta[d + 1].clamp(*(math.log(b) for b in LINEAR_BOUNDS))
-        return log_ls, log_eta, log_lin
+        linear = math.exp(theta[d + 1]) if self.linear_part else 0.0
+        return torch.from_numpy(np.exp(theta[:d])), math.exp(theta[d]), linear
 
-    def negative_log_likelihood(self, theta: torch.Tensor) -> torch.Tensor:
-        """The loss of the fit (module doc), for ``theta = [log lengthscales (d), log eta, log linear]``, per
-        feature."""
-        log_ls, log_eta, log_lin = self._unpack(theta)
+    def negative_log_likelihood(self, theta: np.ndarray) -> tuple[float, np.ndarray]:
+        """The fit's loss (module doc) per feature and its gradient, at ``theta = [log lengthscales (d), log eta,
+        log linear weight (with a linear part)]``.
+
+        With ``K~ = R + w G + eta I`` (R the RBF part, G the linear part, w its weight) and
+        ``alpha_j = K~^-1 z~_j``, the loss's derivative in ``K~`` is ``W = (K~^-1 - (n / m) sum_j
+        alpha_j alpha_j' / q_j) / 2``; each hyper-parameter's derivative is ``sum(W * dK~)``.
+
+        Raises:
+            torch.linalg.LinAlgError: if ``K~`` does not factorise.
+        """
+        theta = np.asarray(theta, dtype=float)
+        lengthscale, eta, linear = self._unpack(theta)
         n, m = self.z.shape
-        linear = log_lin.exp() if self.linear_part else 0.0
-        gram = _kernel(self.x, self.x, log_ls.exp(), linear) + log_eta.exp() * torch.eye(n, dtype=DTYPE)
+        d = self.x.shape[1]
+        inv_sq = lengthscale.square().reciprocal()
+        diff2 = self._pairwise_sq()  # (n n, d)
+        rbf = torch.exp(-0.5 * (diff2 @ inv_sq)).reshape(n, n)
+        centred = self.x - 0.5
+        lin = (centred * inv_sq) @ centred.T / d
+        gram = rbf + linear * lin if self.linear_part else rbf.clone()
+        gram.diagonal().add_(eta)
         chol = torch.linalg.cholesky(gram)
         alpha = torch.cholesky_solve(self.z, chol)  # (n, m)
         q = (self.z * alpha).sum(dim=0).clamp_min(1e-300)
-        log_det = 2.0 * torch.log(torch.diagonal(chol)).sum()
-        nll = 0.5 * n * torch.log(q).mean() + 0.5 * log_det
-        # LogNormal prior on each lengthscale, weighted as one feature's worth of evidence.
-        prior = ((log_ls - self._prior_loc) ** 2 / (2 * self._prior_scale**2) + log_ls).sum() / m
-        return nll + prior
+        log_det = 2.0 * float(torch.log(torch.diagonal(chol)).sum())
+        log_ls = theta[:d]
+        prior = float(((log_ls - self._prior_loc) ** 2 / (2 * self._prior_scale**2) + log_ls).sum()) / m
+        loss = 0.5 * n * float(torch.log(q).mean()) + 0.5 * log_det + prior
+
+        w = 0.5 * (torch.cholesky_inverse(chol) - (n / m) * (alpha / q) @ alpha.T)
+        grad = np.empty_like(theta)
+        # dR / dlog l_k = R * (x_ak - x_bk)^2 / l_k^2;  dG / dlog l_k = -2 (x_ak - 1/2)(x_bk - 1/2) / (d l_k^2).
+        grad_ls = ((w * rbf).reshape(-1) @ diff2) * inv_sq
+        if self.linear_part:
+            grad_ls -= 2.0 * linear * (centred * (w @ centred)).sum(dim=0) * inv_sq / d
+            grad[d + 1] = linear * float((w * lin).sum())
+        grad[:d] = grad_ls.numpy() + ((log_ls - self._prior_loc) / self._prior_scale**2 + 1.0) / m
+        grad[d] = eta * float(torch.diagonal(w).sum())
+        return loss, grad
+
+    def _pairwise_sq(self) -> torch.Tensor:
+        """(n n, d) squared coordinate differences of every pair of observations (computed once per model)."""
+        if getattr(self, "_diff2", None) is None:
+            self._diff2 = (self.x[:, None, :] - self.x[None, :, :]).square().reshape(-1, self.x.shape[1])
+        return self._diff2
 
     def _fit(self, max_iter: int) -> None:
-        start = [math.log(self.eta), math.log(self.linear if self.linear_part else 1.0)]
-        theta = torch.cat([self.lengthscale.log(), torch.tensor(start, dtype=DTYPE)]).requires_grad_(True)
-        best = (float("inf"), theta.detach().clone())
-        optimiser = torch.optim.LBFGS([theta], lr=0.5, max_iter=max_iter, line_search_fn="strong_wolfe")
+        start = [math.log(self.eta)] + ([math.log(self.linear)] if self.linear_part else [])
+        theta0 = np.concatenate([self.lengthscale.log().numpy(), start])
+        bounds = [tuple(math.log(b) for b in LENGTHSCALE_BOUNDS)] * self.x.shape[1]
+        bounds += [tuple(math.log(b) for b in ETA_BOUNDS)]
+        bounds += [tuple(math.log(b) for b in LINEAR_BOUNDS)] if self.linear_part else []
+        seen: list[tuple[float, np.ndarray]] = []
 
-        def closure() -> torch.Tensor:
-            nonlocal best
-            optimiser.zero_grad()
+        def loss_and_grad(theta: np.ndarray) -> tuple[float, np.ndarray]:
             try:
-                loss = self.negative_log_likelihood(theta)
+                loss, grad = self.negative_log_likelihood(theta)
             except torch.linalg.LinAlgError:  # a step into a singular Gram matrix: reject it
-                loss = torch.as_tensor(1e30, dtype=DTYPE) + 0.0 * theta.sum()
-            if float(loss.detach()) < best[0] and bool(torch.isfinite(loss.detach())):
-                best = (float(loss.detach()), theta.detach().clone())
-            loss.backward()
-            return loss
+                return SINGULAR_LOSS, np.zeros_like(theta)
+            if np.isfinite(loss) and (not seen or loss < seen[0][0]):
+                seen[:] = [(loss, theta.copy())]
+            return loss, grad
 
-        try:
-            optimiser.step(closure)
-        except (RuntimeError, ValueError):  # keep the best point seen before the failure
-            pass
-        log_ls, log_eta, log_lin = self._unpack(best[1])
-        self.lengthscale = log_ls.exp()
-        self.eta = float(log_eta.exp())
-        self.linear = float(log_lin.exp()) if self.linear_part else 0.0
+        with single_threaded_blas():  # L-BFGS-B's own small products (module doc of viptl.core.blas)
+            scipy.optimize.minimize(
+                loss_and_grad,
+                np.clip(theta0, *np.array(bounds).T),
+                jac=True,
+                method="L-BFGS-B",
+                bounds=bounds,
+                options={"maxiter": max_iter, "maxfun": int(1.25 * max_iter), "gtol": FIT_GTOL, "ftol": FIT_FTOL},
+            )
+        self._diff2 = None
+        if seen:  # the best point seen (the starting one if every step failed)
+            lengthscale, self.eta, self.linear = self._unpack(seen[0][1])
+            self.lengthscale = lengthscale
 
     def _factorise(self) -> None:
         n = len(self.x)
-        gram = _kernel(self.x, self.x, self.lengthscale, self.linear) + self.eta * torch.eye(n, dtype=DTYPE)
+        gram = _kernel(self.x, self.x, self.lengthscale, self.linear)[0] + self.eta * torch.eye(n, dtype=DTYPE)
         self._chol = torch.linalg.cholesky(gram)
         self._alpha = torch.cholesky_solve(self.z, self._chol)  # (n, m')
         # Profiled amplitude of each standardised feature (ML estimate q_j / n).
         self.amplitude = ((self.z * self._alpha).sum(dim=0) / n).clamp_min(1e-12).sqrt()
 
     # ------------------------------------------------------------------ posterior
+    def _mean(self, cross: torch.Tensor) -> torch.Tensor:
+        """Predicted features (c, m) from the kernel ``cross`` (n, c) between the observations and c points."""
+        if self._all_varying:
+            return self.mean + (cross.T @ self._alpha) * self.std
+        out = self.mean.expand(cross.shape[1], -1).clone()
+        out[:, self.varying] += (cross.T @ self._alpha) * self.std[self.varying]
+        return out
+
     def posterior_mean(self, candidates: np.ndarray | torch.Tensor) -> torch.Tensor:
         """Predicted features at ``candidates`` (c, d): (c, m), in the features' units."""
         c = torch.as_tensor(candidates, dtype=DTYPE)
-        cross = _kernel(self.x, c, self.lengthscale, self.linear)  # (n, c)
-        out = self.mean.expand(len(c), -1).clone()
-        out[:, self.varying] += (cross.T @ self._alpha) * self.std[self.varying]
-        return out
+        return self._mean(_kernel(self.x, c, self.lengthscale, self.linear)[0])
+
+    def mean_value(self, form, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``form.value`` of the predicted features at each row of ``x`` (s, d), and its gradient in ``x``.
+
+        Where a predicted feature meets its target, the gradient takes |.|'s subgradient 0.
+
+        Returns:
+            ``(values, gradient)``: (s,) and (s, d).
+        """
+        x = torch.as_tensor(x, dtype=DTYPE)
+        target = torch.as_tensor(form.target, dtype=DTYPE)
+        if self._all_varying:
+            mean, std, constant = self.mean, self.std, 0.0
+        else:  # a constant feature's term is the same everywhere
+            constant = float((self.mean[~self.varying] - target[~self.varying]).abs().sum())
+            mean, std, target = self.mean[self.varying], self.std[self.varying], target[self.varying]
+        cross, rbf = _kernel(self.x, x, self.lengthscale, self.linear)  # (n, s)
+        difference = mean + (cross.T @ self._alpha) * std - target  # (s, m') varying features' errors
+        values = form.offset - form.weight * (difference.abs().sum(dim=1) + constant)
+        dk = -form.weight * (self._alpha @ (std * torch.sign(difference)).T)  # d value / d k_i(x), each obs. i: (n, s)
+        weighted = dk * rbf  # d k_i / d x = rbf_i (x_i - x) / l^2 + linear (x_i - 1/2) / (d l^2)
+        inv_sq = self.lengthscale.square().reciprocal()
+        gradient = (weighted.T @ self.x - weighted.sum(dim=0)[:, None] * x) * inv_sq
+        if self.linear > 0.0:
+            gradient += self.linear * (dk.T @ (self.x - 0.5)) * inv_sq / self.x.shape[1]
+        return values, gradient
 
     def maximise_mean(
         self, form, starts: torch.Tensor, low: torch.Tensor, high: torch.Tensor, steps: int = 150
     ) -> tuple[torch.Tensor, float]:
         """The point of the box ``[low, high]`` (d,) whose predicted features score best under ``form``.
 
-        Projected Adam on ``form.value(posterior_mean(x))`` (a subgradient where a feature meets its
-        target) from each row of ``starts`` (s, d), step size 5 % of the box's sides decaying to
-        0.5 %.
+        Projected Adam on :meth:`mean_value` from each row of ``starts`` (s, d), in the box's
+        coordinates, step size 5 % of the box's sides decaying geometrically to 0.5 %.
 
         Returns:
             ``(x, value)``: the best point (d,) and its predicted value.
         """
-        target = torch.as_tensor(form.target, dtype=DTYPE)
+        low, high = low.to(DTYPE), high.to(DTYPE)
         span = (high - low).clamp_min(1e-12)
-        u = ((starts.to(DTYPE) - low) / span).clamp(0.0, 1.0).requires_grad_(True)  # coordinates in the box
-        optimiser = torch.optim.Adam([u], lr=0.05)
-        schedule = torch.optim.lr_scheduler.ExponentialLR(optimiser, gamma=0.1 ** (1.0 / steps))
-        for _ in range(steps):
-            optimiser.zero_grad()
-            loss = -self._mean_value(low + span * u, form, target).sum()
-            loss.backward()
-            optimiser.step()
-            schedule.step()
-            with torch.no_grad():
-                u.clamp_(0.0, 1.0)
-        with torch.no_grad():
-            x = low + span * u
-            values = self._mean_value(x, form, target)
+        u = ((starts.to(DTYPE) - low) / span).clamp(0.0, 1.0)  # coordinates in the box, (s, d)
+        first, second = torch.zeros_like(u), torch.zeros_like(u)
+        (b1, b2), lr, decay = ADAM_BETAS, 0.05, 0.1 ** (1.0 / steps)
+        for t in range(1, steps + 1):
+            grad = -self.mean_value(form, low + span * u)[1] * span  # of the loss -value, in the box's coordinates
+            first.mul_(b1).add_(grad, alpha=1.0 - b1)
+            second.mul_(b2).addcmul_(grad, grad, value=1.0 - b2)
+            denom = second.sqrt() / math.sqrt(1.0 - b2**t) + ADAM_EPS
+            u = (u - (lr / (1.0 - b1**t)) * first / denom).clamp(0.0, 1.0)
+            lr *= decay
+        x = low + span * u
+        values = self.mean_value(form, x)[0]
         best = int(torch.argmax(values))
-        return x[best].detach().clone(), float(values[best])
-
-    def _mean_value(self, x: torch.Tensor, form, target: torch.Tensor) -> torch.Tensor:
-        cross = _kernel(self.x, x, self.lengthscale, self.linear)
-        mean = self.mean.expand(len(x), -1).clone()
-        mean[:, self.varying] = mean[:, self.varying] + (cross.T @ self._alpha) * self.std[self.varying]
-        return form.offset - form.weight * (mean - target).abs().sum(dim=1)
+        return x[best].clone(), float(values[best])
 
     def sample(self, candidates: np.ndarray | torch.Tensor, generator: torch.Generator) -> torch.Tensor:
         """One joint posterior sample of the features at ``candidates`` (c, d): (c, m), features' units.
@@ -246,9 +322,9 @@ class CompositeGP:
         from ``generator``.
         """
         c = torch.as_tensor(candidates, dtype=DTYPE)
-        cross = _kernel(self.x, c, self.lengthscale, self.linear)
+        cross = _kernel(self.x, c, self.lengthscale, self.linear)[0]
         v = torch.cholesky_solve(cross, self._chol)  # K~^-1 k(X, C), (n, c)
-        cov = _kernel(c, c, self.lengthscale, self.linear) - cross.T @ v
+        cov = _kernel(c, c, self.lengthscale, self.linear)[0] - cross.T @ v
         cov = 0.5 * (cov + cov.T)
         chol, info = torch.linalg.cholesky_ex(cov + SAMPLE_JITTER * torch.eye(len(c), dtype=DTYPE))
         if int(info) != 0:  # numerically indefinite (near-duplicate candidates): a symmetric square root
