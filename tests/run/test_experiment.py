@@ -372,6 +372,23 @@ def test_viptl_models_the_features_of_an_l1_objective_end_to_end(objective, tmp_
     assert summary["optimizer_state"]["model"] == "composite" and summary["optimizer_state"]["restarts"] >= 0
 
 
+def test_a_run_on_a_filled_cache_reads_no_play_frames(tmp_path, monkeypatch, one_torch_thread):
+    """Once its artefacts are cached, viptl's run (warm start, first-trial regressor, the recording's play summary)
+    reads the play's tracks only: a second run with frame loading disabled gives the same trials."""
+    cfg = compose_config([*tiny("viptl"), "trials=3", "logger=rerun"], cache_dir=tmp_path / "cache")
+    run(cfg, output_dir=tmp_path / "first")
+
+    def no_frames(path):
+        raise AssertionError(f"the run decompressed the play's frames ({path})")
+
+    monkeypatch.setattr("viptl.data.play.PlayData.load", no_frames)
+    run(cfg, output_dir=tmp_path / "second")
+    first, second = read_trials(tmp_path / "first" / "trials.csv"), read_trials(tmp_path / "second" / "trials.csv")
+    assert [r["w1_x"] for r in first] == [r["w1_x"] for r in second]
+    assert [r["score"] for r in first] == [r["score"] for r in second]
+    assert (tmp_path / "second" / "recording.rrd").stat().st_size > 0
+
+
 def test_the_onset_read_from_the_demo_drives_the_policy(tmp_path, one_torch_thread):
     """policy.onset_from_demo (default): onset.json records the demo's cycles and the onset every trial's skill used."""
     cfg = compose_config([*tiny("bo"), "trials=2", "policy.onset=0.4"])
