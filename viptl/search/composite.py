@@ -29,7 +29,8 @@ over the observations (std below 1e-9 of the largest) are predicted by their mea
 
 The fit and the mean's maximisation run on analytic gradients (the loss above and the composed
 mean are short closed forms; n <= ~60 observations): scipy's L-BFGS-B within the
-hyper-parameters' bounds, and projected Adam on the mean. Per call that is a few n x n and
+hyper-parameters' bounds (its own small products on one BLAS thread, :mod:`viptl.core.blas`),
+and projected Adam on the mean. Per call that is a few n x n and
 n x m products, where an autograd graph would spend most of its time in its own bookkeeping.
 The products are torch's (float64, no autograd), so they run on the run's torch threads
 (``threads=``); NumPy's BLAS would start its own threads, which on a shared machine wait on
