@@ -2,8 +2,8 @@
 
 NumPy and SciPy each load their own OpenBLAS, which starts one thread per core. On matrices of a
 few dozen rows (scipy's L-BFGS-B on a GP's hyper-parameters) those threads cost more than the
-arithmetic, and far more when another process keeps the cores busy: an L-BFGS-B iteration on 23
-variables took 0.37 ms with two threads beside a busy core and 0.13 ms with one.
+arithmetic, and far more when another process keeps the cores busy, as a sweep's second job does
+(measured in ``benchmarks/results/trial_profile.md``).
 """
 
 from __future__ import annotations

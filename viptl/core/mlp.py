@@ -15,7 +15,7 @@ def seeded_mlp(sizes: list[int], generator: torch.Generator) -> nn.Sequential:
     ±1/sqrt(fan_in), drawn from ``generator`` only: the layers are made on the meta device, so
     the global torch generator is neither used nor advanced, and equal seeds give equal networks.
     Their parameters are then replaced by empty CPU tensors (``Module.to_empty`` would do the
-    same through torch's reference operators, whose first use imports sympy: a second or more).
+    same through torch's reference operators, whose first use imports sympy).
     """
     modules: list[nn.Module] = []
     for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
