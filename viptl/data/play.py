@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import logging
 import time
-import zipfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -143,13 +142,13 @@ class PlayTracks:
     def load(cls, path: str | Path) -> "PlayTracks":
         """The tracks of the play :meth:`PlayData.save` wrote at ``path``: the frames' shape from their header, the
         masks' coverage from their packed bits."""
-        with zipfile.ZipFile(path) as archive, archive.open("frames.npy") as f:
-            version = np.lib.format.read_magic(f)
-            if version == (1, 0):
-                frames_shape = np.lib.format.read_array_header_1_0(f)[0]
-            else:
-                frames_shape = np.lib.format.read_array_header_2_0(f)[0]
         with np.load(path, allow_pickle=False) as data:
+            with data.zip.open("frames.npy") as f:  # the header only, not the frames
+                version = np.lib.format.read_magic(f)
+                if version == (1, 0):
+                    frames_shape = np.lib.format.read_array_header_1_0(f)[0]
+                else:
+                    frames_shape = np.lib.format.read_array_header_2_0(f)[0]
             fraction = None
             if "masks" in data.files:  # bit-packed along the width, padded with zeros
                 fraction = float(np.bitwise_count(data["masks"]).sum()) / float(np.prod(frames_shape[:3]))

@@ -42,6 +42,7 @@ Shapes: inputs (n, d) in the unit cube; features (n, m); candidates (c, d).
 from __future__ import annotations
 
 import math
+from functools import cached_property
 
 import numpy as np
 import scipy.optimize
@@ -177,11 +178,14 @@ class CompositeGP:
         n, m = self.z.shape
         d = self.x.shape[1]
         inv_sq = lengthscale.square().reciprocal()
-        diff2 = self._pairwise_sq()  # (n n, d)
+        diff2 = self._pairwise_sq  # (n n, d)
         rbf = torch.exp(-0.5 * (diff2 @ inv_sq)).reshape(n, n)
         centred = self.x - 0.5
-        lin = (centred * inv_sq) @ centred.T / d
-        gram = rbf + linear * lin if self.linear_part else rbf.clone()
+        if self.linear_part:
+            lin = (centred * inv_sq) @ centred.T / d
+            gram = rbf + linear * lin
+        else:
+            gram = rbf.clone()
         gram.diagonal().add_(eta)
         chol = torch.linalg.cholesky(gram)
         alpha = torch.cholesky_solve(self.z, chol)  # (n, m)
@@ -202,11 +206,10 @@ class CompositeGP:
         grad[d] = eta * float(torch.diagonal(w).sum())
         return loss, grad
 
+    @cached_property
     def _pairwise_sq(self) -> torch.Tensor:
-        """(n n, d) squared coordinate differences of every pair of observations (computed once per model)."""
-        if getattr(self, "_diff2", None) is None:
-            self._diff2 = (self.x[:, None, :] - self.x[None, :, :]).square().reshape(-1, self.x.shape[1])
-        return self._diff2
+        """(n n, d) squared coordinate differences of every pair of observations."""
+        return (self.x[:, None, :] - self.x[None, :, :]).square().reshape(-1, self.x.shape[1])
 
     def _fit(self, max_iter: int) -> None:
         start = [math.log(self.eta)] + ([math.log(self.linear)] if self.linear_part else [])
@@ -234,7 +237,6 @@ class CompositeGP:
                 bounds=bounds,
                 options={"maxiter": max_iter, "maxfun": int(1.25 * max_iter), "gtol": FIT_GTOL, "ftol": FIT_FTOL},
             )
-        self._diff2 = None
         if seen:  # the best point seen (the starting one if every step failed)
             lengthscale, self.eta, self.linear = self._unpack(seen[0][1])
             self.lengthscale = lengthscale
@@ -270,16 +272,14 @@ class CompositeGP:
             ``(values, gradient)``: (s,) and (s, d).
         """
         x = torch.as_tensor(x, dtype=DTYPE)
-        target = torch.as_tensor(form.target, dtype=DTYPE)
-        if self._all_varying:
-            mean, std, constant = self.mean, self.std, 0.0
-        else:  # a constant feature's term is the same everywhere
-            constant = float((self.mean[~self.varying] - target[~self.varying]).abs().sum())
-            mean, std, target = self.mean[self.varying], self.std[self.varying], target[self.varying]
         cross, rbf = _kernel(self.x, x, self.lengthscale, self.linear)  # (n, s)
-        difference = mean + (cross.T @ self._alpha) * std - target  # (s, m') varying features' errors
-        values = form.offset - form.weight * (difference.abs().sum(dim=1) + constant)
-        dk = -form.weight * (self._alpha @ (std * torch.sign(difference)).T)  # d value / d k_i(x), each obs. i: (n, s)
+        difference = self._mean(cross) - torch.as_tensor(form.target, dtype=DTYPE)  # (s, m)
+        values = form.offset - form.weight * difference.abs().sum(dim=1)
+        if self._all_varying:
+            std, signs = self.std, torch.sign(difference)
+        else:  # a constant feature has no slope
+            std, signs = self.std[self.varying], torch.sign(difference[:, self.varying])
+        dk = -form.weight * (self._alpha @ (std * signs).T)  # d value / d k_i(x) for each observation i: (n, s)
         weighted = dk * rbf  # d k_i / d x = rbf_i (x_i - x) / l^2 + linear (x_i - 1/2) / (d l^2)
         inv_sq = self.lengthscale.square().reciprocal()
         gradient = (weighted.T @ self.x - weighted.sum(dim=0)[:, None] * x) * inv_sq
