@@ -3,6 +3,7 @@
     python -m benchmarks.generalisation                       # every task x 8 variants, viptl + the oracle ceiling
     python -m benchmarks.generalisation --tasks rope --variants phase_0.5 phase_0.85
     python -m benchmarks.generalisation --no-oracle --demo-seeds 11 12   # two demonstrators per variant
+    python -m benchmarks.generalisation --known-period --no-oracle   # and each run again at the demo's true period
     python -m benchmarks.generalisation --report-only
 
 Figures: ``benchmarks/results/generalisation.md``.
@@ -23,9 +24,18 @@ demo when the objective is not the limit. A variant that the oracle learns and t
 objective does not is the perception's or the objective's failure; one that neither learns is the
 policy's or the demo's (a count of periods or a clip the rDMP cannot follow).
 
+The known-period diagnosis of a variant (``--known-period``) is the same keypoint run with the
+demo's true count and period given (``periodicity=fixed periodicity.n_periods=N
+periodicity.period_frames=P``, P the task's period at the demonstrator's speed, in video frames,
+read from the demo generator here, like the oracle's score, never by the method): what the
+periodicity estimator's error costs on that demo. The keypoint objective aligns the demo and the
+execution by phase at the estimated period, and Direct Imitation's first trial averages the demo's
+cycles at it, so a period error of e (relative) puts the last of n periods e n periods out of step.
+
 Columns: the hidden score of the kept execution (best trial by objective among the first k) at
 trials 10 / 25 / 50, whether it achieved the task's effect, the periods the demo shows and the
-periods counted (``periodicity.json``), and the oracle's score at trial 50. Targets (issue:
+periods counted (``periodicity.json``), the estimated period's error against the true one, the
+oracle's score at trial 50 and the known-period run's. Targets (issue:
 generalisation), over every variant of a task together: viptl >= 0.88 mean at trial 50 and >= 0.8
 at trial 10, no run below 0.7, the effect achieved in every run.
 
@@ -59,18 +69,46 @@ VARIANTS: dict[str, list[str]] = {
 }
 """Demo variants: the overrides of ``conf/demo/human.yaml`` that take the demonstrator outside the tuned ranges."""
 
-OBJECTIVES = {"keypoint": [], "oracle": ["objective=trajectory"]}
+OBJECTIVES = {"keypoint": [], "oracle": ["objective=trajectory"], "knownperiod": []}
+"""Run kinds and their overrides (the known-period run's periodicity ones depend on the demo: :func:`known_period`)."""
 
 
 def run_dir(out: Path, task: str, variant: str, objective: str, seed: int, demo_seed: int) -> Path:
     return out / task / f"{variant}_{objective}_seed{seed}_demo{demo_seed}"
 
 
-def plan(tasks, variants, seed, demo_seeds, oracle: bool) -> list[tuple[str, str, str, int, int]]:
-    """(task, variant, objective, seed, demo seed) of every run: every keypoint run first, then the oracles; tasks
-    alternate, so parallel jobs build different tasks' artefacts rather than wait for the same one."""
-    objectives = ["keypoint", "oracle"] if oracle else ["keypoint"]
-    return [(t, v, o, seed, d) for o in objectives for d in demo_seeds for v in variants for t in tasks]
+def plan(tasks, variants, seed, demo_seeds, oracle: bool, known: bool = False) -> list[tuple[str, str, str, int, int]]:
+    """(task, variant, kind, seed, demo seed) of every run: every keypoint run first, then the known-period runs,
+    then the oracles; tasks alternate, so parallel jobs build different tasks' artefacts rather than wait for the
+    same one."""
+    kinds = ["keypoint"] + (["knownperiod"] if known else []) + (["oracle"] if oracle else [])
+    return [(t, v, o, seed, d) for o in kinds for d in demo_seeds for v in variants for t in tasks]
+
+
+def known_period(task_name: str, variant: str, demo_seed: int, overrides: tuple[str, ...] = ()) -> tuple[int, float]:
+    """(periods, period in video frames) the generated demo of ``variant`` at ``demo_seed`` really shows.
+
+    The demo generator's own draw (``DemoSource.human_trajectory``, no simulation): the task's period at
+    the demonstrator's speed, times the backend's frame rate. Ground truth, for the diagnosis only.
+    """
+    from hydra.utils import instantiate
+
+    from benchmarks.compose import compose
+
+    cfg = compose([f"task={task_name}", f"demo.seed={demo_seed}", *VARIANTS[variant], *overrides])
+    task, source = instantiate(cfg.task), instantiate(cfg.demo)
+    _, n_periods, speed, _ = source.human_trajectory(task, np.random.default_rng(source.seed))
+    return n_periods, task.period_s / speed * float(cfg.backend.fps)
+
+
+def period_error(folder: Path, task: str, variant: str, demo_seed: int, overrides: tuple[str, ...]) -> float | None:
+    """The estimated period's relative error against the demo's true one (``periodicity.json``), or None."""
+    path = folder / "periodicity.json"
+    estimated = json.loads(path.read_text()).get("period_frames") if path.exists() else None
+    if estimated is None:
+        return None
+    _, true = known_period(task, variant, demo_seed, overrides)
+    return estimated / true - 1.0
 
 
 def counted_periods(folder: Path) -> tuple[int | None, int | None]:
@@ -82,13 +120,13 @@ def counted_periods(folder: Path) -> tuple[int | None, int | None]:
     return record.get("true_periods"), record.get("n_periods")
 
 
-def table(out: Path, jobs: list[tuple[str, str, str, int, int]], trials: int) -> str:
+def table(out: Path, jobs: list[tuple[str, str, str, int, int]], trials: int, overrides: tuple[str, ...] = ()) -> str:
     checkpoints = [k for k in CHECKPOINTS if k <= trials] or [trials]
     lines = [
         "| task | variant | demo seed | "
         + " | ".join(f"score @{k}" for k in checkpoints)
-        + " | effect | periods shown / counted | oracle @last |",
-        "|" + "---|" * (6 + len(checkpoints)),
+        + " | effect | periods shown / counted | period error | oracle @last | known period @last |",
+        "|" + "---|" * (8 + len(checkpoints)),
     ]
     summary: dict[str, list[dict]] = {}
     for task, variant, objective, seed, demo_seed in jobs:
@@ -98,21 +136,21 @@ def table(out: Path, jobs: list[tuple[str, str, str, int, int]], trials: int) ->
         run = read_run(folder)
         oracle = read_run(run_dir(out, task, variant, "oracle", seed, demo_seed))
         oracle_cell = f"{oracle['best_score'][-1]:.3f}" if oracle else "-"
+        known = read_run(run_dir(out, task, variant, "knownperiod", seed, demo_seed))
+        known_cell = f"{known['best_score'][-1]:.3f}" if known else "-"
         shown, counted = counted_periods(folder)
         periods = f"{shown} / {counted}" if counted is not None else "-"
+        error = period_error(folder, task, variant, demo_seed, overrides)
+        error_cell = f"{100 * error:+.2f} %" if error is not None else "-"
+        extra = f" | {periods} | {error_cell} | {oracle_cell} | {known_cell} |"
         if run is None:
-            lines.append(
-                f"| {task} | {variant} | {demo_seed} | "
-                + " | ".join("-" for _ in checkpoints)
-                + f" | - | {periods} | {oracle_cell} |"
-            )
+            blank = " | ".join("-" for _ in checkpoints)
+            lines.append(f"| {task} | {variant} | {demo_seed} | {blank} | -" + extra)
             continue
         scores = run["best_score"]
         cells = [f"{scores[k - 1]:.3f}" if len(scores) >= k else "-" for k in checkpoints]
         effect = "-" if not np.isfinite(run["success"]) else ("yes" if run["success"] else "**no**")
-        lines.append(
-            f"| {task} | {variant} | {demo_seed} | " + " | ".join(cells) + f" | {effect} | {periods} | {oracle_cell} |"
-        )
+        lines.append(f"| {task} | {variant} | {demo_seed} | " + " | ".join(cells) + f" | {effect}" + extra)
         summary.setdefault(task, []).append(run)
     lines += ["", "| task | runs | mean @10 | mean @last | lowest @last | effect |", "|---|---|---|---|---|---|"]
     for task, runs in summary.items():
@@ -137,6 +175,9 @@ def main() -> None:
         "--demo-seeds", nargs="+", type=int, default=[11], help="demo seeds (the comparison benchmark uses 0-2)"
     )
     parser.add_argument("--no-oracle", action="store_true", help="skip the oracle ceiling (objective=trajectory)")
+    parser.add_argument(
+        "--known-period", action="store_true", help="also run each variant at the demo's true count and period"
+    )
     parser.add_trials(50)
     parser.add_device()
     parser.add_argument("--jobs", type=int, default=2, help="runs at a time (one torch thread each)")
@@ -144,8 +185,13 @@ def main() -> None:
     parser.add_argument("--report-only", action="store_true", help="print the table of finished runs and exit")
     args = parser.parse_args()
 
-    jobs = plan(args.tasks, args.variants, args.seed, args.demo_seeds, oracle=not args.no_oracle)
+    jobs = plan(
+        args.tasks, args.variants, args.seed, args.demo_seeds, oracle=not args.no_oracle, known=args.known_period
+    )
     args.out.mkdir(parents=True, exist_ok=True)
+    extra = tuple(args.overrides)
+    # Composed here, before the runs' threads start (Hydra's compose is not thread-safe).
+    known = {job: known_period(job[0], job[1], job[4], extra) for job in jobs if job[2] == "knownperiod"}
 
     def launch(job: tuple[str, str, str, int, int]) -> str:
         task, variant, objective, seed, demo_seed = job
@@ -160,6 +206,13 @@ def main() -> None:
             *OBJECTIVES[objective],
             *args.overrides,
         ]
+        if objective == "knownperiod":
+            n_periods, period_frames = known[job]
+            overrides += [
+                "periodicity=fixed",
+                f"periodicity.n_periods={n_periods}",
+                f"periodicity.period_frames={period_frames!r}",
+            ]
         name = f"{task} {variant} {objective} seed {seed} demo seed {demo_seed}"
         return launch_run(run_dir(args.out, *job), name, overrides)
 
@@ -167,8 +220,8 @@ def main() -> None:
         with ThreadPoolExecutor(max_workers=args.jobs) as pool:
             for line in pool.map(launch, jobs):
                 print(line, flush=True)
-                (args.out / "table.md").write_text(table(args.out, jobs, args.trials) + "\n")
-    text = table(args.out, jobs, args.trials)
+                (args.out / "table.md").write_text(table(args.out, jobs, args.trials, extra) + "\n")
+    text = table(args.out, jobs, args.trials, extra)
     print()
     print(text)
     (args.out / "table.md").write_text(text + "\n")
