@@ -26,6 +26,9 @@ def test_a_given_period_is_kept_to_the_sub_frame_and_bounds_the_repeating_part()
     assert estimate.period_frames == 22.508
     assert estimate.n_periods == 4 and estimate.periods_exact == 4.0
     assert (estimate.first_frame, estimate.stop_frame) == (0, 91)
+    # A video sampled at its frame rate ends up to a frame before its last period: 3 periods of 22.508 frames
+    # (67.52) in 68 frames (0..67) are accepted.
+    assert FixedPeriods(3, period_frames=22.508).estimate_frames(_frames(68)).stop_frame == 68
     # A longer video (a tail after the last period) is cut where the periods end.
     tail = FixedPeriods(3, period_frames=20.0).estimate_frames(_frames(100))
     assert tail.stop_frame == 61
@@ -54,6 +57,8 @@ def test_a_period_that_is_not_a_number_of_frames_above_one_is_refused(period):
 def test_a_video_too_short_for_the_given_periods_is_refused_with_both_settings_named():
     with pytest.raises(ValueError, match=r"n_periods=4 periods of periodicity.period_frames=25 frames"):
         FixedPeriods(4, period_frames=25.0).estimate_frames(_frames(91))
+    with pytest.raises(ValueError, match="too few"):
+        FixedPeriods(3, period_frames=22.7).estimate_frames(_frames(68))  # 68.1 frames: more than a frame past the end
 
 
 @pytest.mark.parametrize("count", [1, 0, 2.5, True])

@@ -57,8 +57,9 @@ class FixedPeriods:
                 periods_exact=float(self.n_periods),
                 confidence=1.0,
             )
-        # The last period ends at frame n_periods * P; the video's last frame is n - 1 (half a frame of slack).
-        if self.n_periods * self.period_frames > n - 0.5:
+        # The last period ends at frame n_periods * P. A video sampled at its frame rate ends up to one frame
+        # before its last period does (its last frame is n - 1), so the periods may end up to frame n.
+        if self.n_periods * self.period_frames > n:
             raise ValueError(
                 f"The demo has {n} frames: too few for periodicity.n_periods={self.n_periods} periods of "
                 f"periodicity.period_frames={self.period_frames:g} frames ({self.n_periods * self.period_frames:.1f} "
