@@ -45,6 +45,11 @@ def test_tiny_run_writes_the_run_folder(tmp_path):
     periodicity = json.loads((tmp_path / "periodicity.json").read_text())
     assert periodicity["estimator"] == "SelfSimilarityPeriodEstimator" and periodicity["n_periods"] == 2
     assert summary["periodicity"] == periodicity and (tmp_path / "demo_period.mp4").stat().st_size > 0
+    # The generated demo carries the hand's masks: its period is the one read from the hand, recorded with
+    # the estimator's (viptl.periodicity.hand).
+    hand = periodicity["hand"]
+    assert hand["reason"] == "" and hand["visible"] == 1.0 and hand["estimated_frames"] > 0
+    assert periodicity["period_frames"] == hand["period_frames"] != hand["estimated_frames"]
     # The viptl optimizer's first trial was the regressed skill, the second that skill shifted by the
     # first of optimizer.regressed_phases (the tiny run has two warm trials: no imagined one ran).
     state = summary["optimizer_state"]
@@ -153,6 +158,16 @@ def test_a_given_period_count_drives_the_policy(tmp_path):
     run(cfg, output_dir=tmp_path / "run")
     assert RhythmicSkill.load(tmp_path / "run" / "best_policy.npz").n_periods == 3
     assert json.loads((tmp_path / "run" / "periodicity.json").read_text())["n_periods"] == 3
+
+
+def test_a_given_period_is_used_as_given(tmp_path):
+    """periodicity=fixed with period_frames: the objective aligns the demo at exactly that period (no hand refinement)."""
+    selfsim_settings = [o for o in tiny("random") if not o.startswith("periodicity.")]
+    overrides = ["periodicity=fixed", "periodicity.n_periods=2", "periodicity.period_frames=4.5"]
+    cfg = compose_config([*selfsim_settings, "trials=1", *overrides], cache_dir=tmp_path / "cache")
+    run(cfg, output_dir=tmp_path / "run")
+    record = json.loads((tmp_path / "run" / "periodicity.json").read_text())
+    assert (record["period_frames"], record["n_periods"], record["hand"]) == (4.5, 2, None)
 
 
 def test_an_approach_makes_the_kept_skill_start_where_the_robot_stands(tmp_path):

@@ -25,6 +25,8 @@ from viptl.data.play import play_summary
 from viptl.data.video import write_video
 from viptl.methods.closed_loop import ClosedLoopController
 from viptl.periodicity.base import PeriodEstimate, single_period_clip
+from viptl.periodicity.fixed import FixedPeriods
+from viptl.periodicity.hand import HandPeriod, refine_with_hand
 from viptl.policy.demo_start import read_demo_start, rest_keypoints
 from viptl.policy.limits import MotionLimits
 from viptl.policy.onset import estimate_onset
@@ -94,8 +96,8 @@ def assemble(cfg: DictConfig, task: Task, folder: RunFolder, play_workers: int |
     log.info(
         "demo: %s, %d frames at %.1f fps (%.1f s)", demo.source, len(demo.video), demo.video.fps, demo.video.duration_s
     )
-    periods = estimator.estimate_frames(demo.video.frames)
-    periodicity = periodicity_record(periods, demo, type(estimator).__name__)
+    periods, hand = demo_periods(estimator, demo)
+    periodicity = periodicity_record(periods, demo, type(estimator).__name__, hand)
     folder.write_json("periodicity.json", periodicity)
     clip = single_period_clip(len(demo.video), periods)
     write_video(folder.root / "demo_period.mp4", Video(frames=demo.video.frames[clip], fps=demo.video.fps))
@@ -297,12 +299,39 @@ def demo_approach(
     return approach
 
 
-def periodicity_record(periods: PeriodEstimate, demo: Demo, estimator: str) -> dict:
+def demo_periods(estimator, demo: Demo) -> tuple[PeriodEstimate, HandPeriod | None]:
+    """The demo's periods: the estimator's count, and its period refined from the demonstrator's hand.
+
+    :func:`viptl.periodicity.hand.refine_with_hand` reads the demo's agent masks; where the hand cannot
+    tell (no masks, the hand out of view, no clear period) the estimated period stays, and the log
+    says why. A period given by the user (``periodicity=fixed periodicity.period_frames=...``) is kept
+    as given (the returned HandPeriod is then None).
+    """
+    periods = estimator.estimate_frames(demo.video.frames)
+    if isinstance(estimator, FixedPeriods) and estimator.period_frames is not None:
+        return periods, None
+    refined, hand = refine_with_hand(periods, demo.video.agent_masks)
+    if hand.period_frames is None:
+        log.info("periodicity: the estimated period of %.3f frames kept (%s)", periods.period_frames, hand.reason)
+    else:
+        log.info(
+            "periodicity: the period read from the demonstrator's hand, %.3f frames (estimated %.3f; %.0f %% of the "
+            "hand's track periodic)",
+            refined.period_frames,
+            periods.period_frames,
+            100 * hand.explained,
+        )
+    return refined, hand
+
+
+def periodicity_record(periods: PeriodEstimate, demo: Demo, estimator: str, hand: HandPeriod | None = None) -> dict:
     """What the run folder records about the demo's periods (the true count only for generated demos)."""
     return {
         "estimator": estimator,
         "n_periods": periods.n_periods,
         "period_frames": periods.period_frames,
+        # The period read from the demonstrator's hand (viptl.periodicity.hand), or why the estimate was kept.
+        "hand": None if hand is None else asdict(hand),
         "period_s": periods.period_s(demo.video.fps),
         "periods_exact": periods.periods_exact,
         "confidence": periods.confidence,
