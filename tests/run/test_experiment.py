@@ -161,7 +161,7 @@ def test_a_given_period_count_drives_the_policy(tmp_path):
 
 
 def test_a_given_period_is_used_as_given(tmp_path):
-    """periodicity=fixed with period_frames: the objective aligns the demo at exactly that period (no hand refinement)."""
+    """periodicity=fixed with period_frames: the demo is aligned at exactly that period (not refined by the hand)."""
     selfsim_settings = [o for o in tiny("random") if not o.startswith("periodicity.")]
     overrides = ["periodicity=fixed", "periodicity.n_periods=2", "periodicity.period_frames=4.5"]
     cfg = compose_config([*selfsim_settings, "trials=1", *overrides], cache_dir=tmp_path / "cache")
