@@ -12,8 +12,11 @@ seed (so their own speed in ``demo.speed_range`` and phase in ``demo.phase_range
 periods cycling through 2 ... 6, generated once and kept in the artefact cache
 (``paths.cache_dir``) as ``run.py`` does. The benchmark prints the share of demos whose count is
 exact and the mean and largest relative error of the period length (true period: the task's
-``period_s`` at the demo's speed, ``period_s / speed * fps`` frames). Targets: exact count on
->= 98 % of demos, period error <= 5 %.
+``period_s`` at the demo's speed, ``period_s / speed * fps`` frames), its mean signed error (an
+estimator that reads its periods short has a negative one), and the same for the period a run
+uses: the estimate refined from the demonstrator's hand (:mod:`viptl.periodicity.hand`; "estimate
+kept" counts the demos where the hand could not tell). Targets: exact count on >= 98 % of demos,
+period error <= 5 %.
 
 Real videos (``--videos DIR``): every ``DIR/videos/*.mp4`` with ``DIR/annotations/<name>.npy``,
 the frame index at the end of each cycle (QUVA Repetition's format; the true count is its
@@ -77,8 +80,10 @@ def _timed(estimator, frames: np.ndarray):
 # ---------------------------------------------------------------------------- generated demos
 def measure(task_name: str, n_demos: int, overrides: list[str]) -> dict:
     from viptl.artifacts.chain import Artifacts
+    from viptl.periodicity.hand import refine_with_hand
 
     exact, errors, refused, seconds = 0, [], 0, []
+    signed, hand_signed, hand_kept = [], [], 0
     for k in range(n_demos):
         n_periods = 2 + k % 5
         cfg = compose([f"task={task_name}", f"demo.n_periods={n_periods}", f"demo.seed={100 + k}", *overrides])
@@ -96,9 +101,17 @@ def measure(task_name: str, n_demos: int, overrides: list[str]) -> dict:
             continue
         exact += est.n_periods == demo.true_periods
         errors.append(abs(est.period_frames - true_period) / true_period)
+        signed.append(est.period_frames / true_period - 1)
+        # The period a run uses: the estimate refined from the hand's masks (viptl.periodicity.hand).
+        refined, hand = refine_with_hand(est, demo.video.agent_masks)
+        hand_signed.append(refined.period_frames / true_period - 1)
+        hand_kept += hand.period_frames is None
         print(
             f"  {task_name} demo {k}: {n_periods} periods, speed {demo.speed:.2f}: counted {est.n_periods}, "
-            f"period {est.period_frames:.2f} vs {true_period:.2f} frames, {dt * 1000:.0f} ms",
+            f"period {est.period_frames:.2f} vs {true_period:.2f} frames ({100 * signed[-1]:+.2f} %), "
+            f"from the hand {refined.period_frames:.2f} ({100 * hand_signed[-1]:+.2f} %"
+            + (f"; estimate kept: {hand.reason}" if hand.period_frames is None else "")
+            + f"), {dt * 1000:.0f} ms",
             flush=True,
         )
     return {
@@ -107,18 +120,27 @@ def measure(task_name: str, n_demos: int, overrides: list[str]) -> dict:
         "refused": refused,
         "mean_err": float(np.mean(errors)) if errors else float("nan"),
         "max_err": float(np.max(errors)) if errors else float("nan"),
+        "bias": float(np.mean(signed)) if signed else float("nan"),
+        "hand_bias": float(np.mean(hand_signed)) if hand_signed else float("nan"),
+        "hand_mean_err": float(np.mean(np.abs(hand_signed))) if hand_signed else float("nan"),
+        "hand_max_err": float(np.max(np.abs(hand_signed))) if hand_signed else float("nan"),
+        "hand_kept": hand_kept,
         "ms": 1000 * float(np.mean(seconds)),
     }
 
 
 def simulated(tasks: list[str], n_demos: int, overrides: list[str]) -> None:
     rows = {task: measure(task, n_demos, overrides) for task in tasks}
-    print("\n| task | demos | exact count | refused | mean period error | max period error | ms per demo |")
-    print("|---|---|---|---|---|---|---|")
+    print(
+        "\n| task | demos | exact count | refused | mean period error | max period error | mean signed error "
+        "| from the hand: mean error | max error | mean signed error | estimate kept | ms per demo |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for task, m in rows.items():
         print(
-            f"| {task} | {m['demos']} | {m['exact']:.0%} | {m['refused']} | {m['mean_err']:.1%} | {m['max_err']:.1%} "
-            f"| {m['ms']:.0f} |"
+            f"| {task} | {m['demos']} | {m['exact']:.0%} | {m['refused']} | {m['mean_err']:.2%} | {m['max_err']:.2%} "
+            f"| {m['bias']:+.2%} | {m['hand_mean_err']:.2%} | {m['hand_max_err']:.2%} | {m['hand_bias']:+.2%} "
+            f"| {m['hand_kept']} | {m['ms']:.0f} |"
         )
     print("\nTargets: exact count on >= 98 % of demos, period error <= 5 %.")
 
