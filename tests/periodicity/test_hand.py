@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -94,7 +96,7 @@ def test_a_hand_mostly_out_of_view_keeps_the_estimate():
     xs, ys = _stroke(period, 81)
     masks = _disc_masks(xs, ys)
     hidden = int(np.ceil((1 - MIN_VISIBLE) * 81)) + 1
-    masks[:hidden] = False
+    masks[-hidden:] = False  # the last frames: inside the fitted part (the first period is left out)
     found = hand_period(masks, _estimate(20.3))
     assert found.period_frames is None and "visible in" in found.reason and found.visible < MIN_VISIBLE
 
@@ -113,3 +115,19 @@ def test_a_period_outside_the_searched_range_is_not_taken_from_its_edge():
     xs, ys = _stroke(30.0, 121)
     found = hand_period(_disc_masks(xs, ys), _estimate(20.0))
     assert found.period_frames is None
+
+
+def test_a_hand_that_eases_into_its_first_turn_gives_the_steady_period_when_three_periods_are_counted():
+    # The rope's demonstrator: the angular speed grows over the first half period, then stays (phase lags by a
+    # quarter turn). Fitting every frame reads the slow start as a longer period; the steady cycles do not.
+    period, n = 21.7, 5
+    t = np.arange(int(n * period) + 1, dtype=float)
+    ramp = period / 2
+    omega = 2 * np.pi / period
+    turned = np.where(t < ramp, omega * (t / 2 - ramp / (2 * np.pi) * np.sin(np.pi * t / ramp)), omega * (t - ramp / 2))
+    masks = _disc_masks(0.5 + 0.25 * np.cos(turned), 0.5 + 0.25 * np.sin(turned))
+    counted = PeriodEstimate(period_frames=0.99 * period, n_periods=n, periods_exact=5.0, confidence=0.9)
+    steady = hand_period(masks, counted).period_frames
+    every_frame = hand_period(masks, dataclasses.replace(counted, n_periods=2)).period_frames  # two: nothing left out
+    assert steady == pytest.approx(period, rel=5e-4)
+    assert abs(every_frame / period - 1) > 2 * abs(steady / period - 1)

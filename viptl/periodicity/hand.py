@@ -13,8 +13,10 @@ keypoint model's loss leaves the same pixels out) say where it is. :func:`hand_p
 track of the hand's centroid over the repeating part of the demo with a periodic curve — ``H``
 harmonics of the period plus a straight line (a hand that drifts, as a winding rope rises) — by
 least squares, for periods within ``±span`` of the estimate on a grid of ``step`` (relative), and
-keeps the period whose curve explains most of the track. The count, the repeating part and the
-single-period clip's start stay the estimator's.
+keeps the period whose curve explains most of the track. Where the estimate counts at least three
+periods, the first is left out of the fit: a demonstrator who starts from rest speeds up within it
+(the rope's hand eases into its turns), and the period wanted is the steady pace. The count, the
+repeating part and the single-period clip's start stay the estimator's.
 
 The estimate is kept (and the reason returned) where the hand cannot tell: no masks, the hand
 out of view in more than a fifth of the repeating frames, a track the periodic curve explains
@@ -99,7 +101,8 @@ def hand_period(
     Args:
         masks: (F, H, W) bool agent masks of the demo's frames (True on the hand), or None.
         estimate: the estimator's result: its period centres the search, its repeating part
-            (``first_frame`` .. ``stop_frame``) is where the track is fitted.
+            (``first_frame`` .. ``stop_frame``, less the first period where it counts three or more)
+            is where the track is fitted.
         harmonics, span, step: the fitted curve's harmonics, the searched range (relative) and its grid.
     """
     estimated = float(estimate.period_frames)
@@ -107,7 +110,10 @@ def hand_period(
         return HandPeriod(None, estimated, None, 0.0, "the demo has no agent masks")
     centroids, visible = hand_centroids(masks)
     stop = len(centroids) if estimate.stop_frame is None else min(int(estimate.stop_frame), len(centroids))
-    frames = np.arange(int(estimate.first_frame), stop)
+    first = int(estimate.first_frame)
+    if estimate.n_periods >= 3:  # the first cycle is the start from rest: fit the steady ones (module doc)
+        first += int(round(estimate.period_frames))
+    frames = np.arange(first, stop)
     share = float(visible[frames].mean()) if len(frames) else 0.0
     if share < MIN_VISIBLE:
         return HandPeriod(None, estimated, None, share, f"the hand is visible in {share:.0%} of the repeating frames")
