@@ -19,7 +19,7 @@ periods, the first is left out of the fit: a demonstrator who starts from rest s
 repeating part and the single-period clip's start stay the estimator's.
 
 The estimate is kept (and the reason returned) where the hand cannot tell: no masks, the hand
-out of view in more than a fifth of the repeating frames, a track the periodic curve explains
+out of view in more than 1 - ``MIN_VISIBLE`` of the repeating frames, a track the periodic curve explains
 less than half of, or a best period on the search range's edge (no peak within it).
 """
 
