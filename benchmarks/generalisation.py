@@ -47,6 +47,7 @@ after every run, so an interrupted benchmark keeps its rows.
 
 from __future__ import annotations
 
+import functools
 import json
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -85,6 +86,7 @@ def plan(tasks, variants, seed, demo_seeds, oracle: bool, known: bool = False) -
     return [(t, v, o, seed, d) for o in kinds for d in demo_seeds for v in variants for t in tasks]
 
 
+@functools.lru_cache(maxsize=None)  # the table asks again at every rewrite; one composition per demo
 def known_period(task_name: str, variant: str, demo_seed: int, overrides: tuple[str, ...] = ()) -> tuple[int, float]:
     """(periods, period in video frames) the generated demo of ``variant`` at ``demo_seed`` really shows.
 

@@ -117,8 +117,8 @@ def hand_period(
     share = float(visible[frames].mean()) if len(frames) else 0.0
     if share < MIN_VISIBLE:
         return HandPeriod(None, estimated, None, share, f"the hand is visible in {share:.0%} of the repeating frames")
-    t = frames[visible[frames]].astype(float)
-    track = centroids[t.astype(int)]
+    seen = frames[visible[frames]]
+    t, track = seen.astype(float), centroids[seen]
     line = _design(t, estimate.period_frames, 0)
     residual = track - line @ np.linalg.lstsq(line, track, rcond=None)[0]
     variance = float((residual**2).sum())
