@@ -35,7 +35,9 @@ cycles at it, so a period error of e (relative) puts the last of n periods e n p
 Columns: the hidden score of the kept execution (best trial by objective among the first k) at
 trials 10 / 25 / 50, whether it achieved the task's effect, the periods the demo shows and the
 periods counted (``periodicity.json``), the estimated period's error against the true one, the
-oracle's score at trial 50 and the known-period run's. Targets (issue:
+oracle's score at trial 50 and the known-period run's. A variant whose demo is the in-range one
+(``periods_3`` on the rope, a task of 3 periods) is marked ``= in_range`` and counted once in the
+summary. Targets (issue:
 generalisation), over every variant of a task together: viptl >= 0.88 mean at trial 50 and >= 0.8
 at trial 10, no run below 0.7, the effect achieved in every run.
 
@@ -103,6 +105,25 @@ def known_period(task_name: str, variant: str, demo_seed: int, overrides: tuple[
     return n_periods, task.period_s / speed * float(cfg.backend.fps)
 
 
+@functools.lru_cache(maxsize=None)
+def repeats_in_range(task_name: str, variant: str, demo_seed: int, overrides: tuple[str, ...] = ()) -> bool:
+    """Whether ``variant``'s demo is the in-range demo itself (e.g. ``periods_3`` on a task of 3 periods).
+
+    Compared on the generated hand's motion (``DemoSource.human_trajectory``: every draw the demo is made
+    of), so such a run is a second run of the in-range row's demo and stays out of the summary.
+    """
+    from hydra.utils import instantiate
+
+    from benchmarks.compose import compose
+
+    def motion(name: str) -> np.ndarray:
+        cfg = compose([f"task={task_name}", f"demo.seed={demo_seed}", *VARIANTS[name], *overrides])
+        task, source = instantiate(cfg.task), instantiate(cfg.demo)
+        return source.human_trajectory(task, np.random.default_rng(source.seed))[0].positions
+
+    return variant != "in_range" and np.array_equal(motion(variant), motion("in_range"))
+
+
 def period_error(folder: Path, task: str, variant: str, demo_seed: int, overrides: tuple[str, ...]) -> float | None:
     """The estimated period's relative error against the demo's true one (``periodicity.json``), or None."""
     path = folder / "periodicity.json"
@@ -145,15 +166,19 @@ def table(out: Path, jobs: list[tuple[str, str, str, int, int]], trials: int, ov
         error = period_error(folder, task, variant, demo_seed, overrides)
         error_cell = f"{100 * error:+.2f} %" if error is not None else "-"
         extra = f" | {periods} | {error_cell} | {oracle_cell} | {known_cell} |"
+        repeat = repeats_in_range(task, variant, demo_seed, overrides)
+        name = f"{variant} (= in_range)" if repeat else variant
         if run is None:
             blank = " | ".join("-" for _ in checkpoints)
-            lines.append(f"| {task} | {variant} | {demo_seed} | {blank} | -" + extra)
+            lines.append(f"| {task} | {name} | {demo_seed} | {blank} | -" + extra)
             continue
         scores = run["best_score"]
         cells = [f"{scores[k - 1]:.3f}" if len(scores) >= k else "-" for k in checkpoints]
         effect = "-" if not np.isfinite(run["success"]) else ("yes" if run["success"] else "**no**")
-        lines.append(f"| {task} | {variant} | {demo_seed} | " + " | ".join(cells) + f" | {effect}" + extra)
-        summary.setdefault(task, []).append(run)
+        lines.append(f"| {task} | {name} | {demo_seed} | " + " | ".join(cells) + f" | {effect}" + extra)
+        if not repeat:
+            summary.setdefault(task, []).append(run)
+    lines += ["", "Summary: each demo once (a variant marked ``= in_range`` repeats the in-range row's demo)."]
     lines += ["", "| task | runs | mean @10 | mean @last | lowest @last | effect |", "|---|---|---|---|---|---|"]
     for task, runs in summary.items():
         first = [r["best_score"][min(10, len(r["best_score"])) - 1] for r in runs]

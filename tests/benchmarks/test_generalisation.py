@@ -71,3 +71,18 @@ def test_the_table_gives_scores_effect_periods_the_period_error_the_oracle_the_k
     assert rows["periods_6"][3:] == ["-", "-", "-", "-", "-", "-"]  # not run yet
     summary = [c.strip() for c in lines[-1].strip("|").split("|")]
     assert summary == ["rope", "2", "0.800", "0.800", "0.700", "1/2"]  # trials < 10: the last trial counts as "@10"
+
+
+def test_a_variant_that_repeats_the_in_range_demo_is_marked_and_counted_once_in_the_summary(tmp_path):
+    # The rope performs 3 periods, so its periods_3 demo is its in-range demo; stirring performs 4.
+    assert generalisation.repeats_in_range("rope", "periods_3", 11)
+    assert not generalisation.repeats_in_range("stirring", "periods_3", 11)
+    assert not generalisation.repeats_in_range("rope", "in_range", 11)
+    assert not generalisation.repeats_in_range("rope", "periods_3", 11, ("task.n_periods=4",))
+    jobs = generalisation.plan(["rope"], ["in_range", "periods_3"], 5, [11], oracle=False)
+    for variant, scores in (("in_range", [0.6, 0.8, 0.9]), ("periods_3", [0.6, 0.8, 0.7])):
+        _write_run(generalisation.run_dir(tmp_path, "rope", variant, "keypoint", 5, 11), [-3.0, -2.0, -1.0], scores)
+    lines = generalisation.table(tmp_path, jobs, trials=3).splitlines()
+    assert lines[3].split("|")[2].strip() == "periods_3 (= in_range)"
+    summary = [c.strip() for c in lines[-1].strip("|").split("|")]
+    assert summary == ["rope", "1", "0.900", "0.900", "0.900", "1/1"]
