@@ -89,11 +89,11 @@ def plan(tasks, variants, seed, demo_seeds, oracle: bool, known: bool = False) -
 
 
 @functools.lru_cache(maxsize=None)  # the table asks again at every rewrite; one composition per demo
-def known_period(task_name: str, variant: str, demo_seed: int, overrides: tuple[str, ...] = ()) -> tuple[int, float]:
-    """(periods, period in video frames) the generated demo of ``variant`` at ``demo_seed`` really shows.
+def generated_hand(task_name: str, variant: str, demo_seed: int, overrides: tuple[str, ...] = ()) -> tuple:
+    """(task, hand, fps): what the demo generator draws for ``variant`` at ``demo_seed``, without simulating.
 
-    The demo generator's own draw (``DemoSource.human_trajectory``, no simulation): the task's period at
-    the demonstrator's speed, times the backend's frame rate. Ground truth, for the diagnosis only.
+    ``hand`` is ``DemoSource.human_trajectory``'s (trajectory, periods, speed, starting phase); ``fps`` the
+    backend's frame rate, the demo video's.
     """
     from hydra.utils import instantiate
 
@@ -101,27 +101,29 @@ def known_period(task_name: str, variant: str, demo_seed: int, overrides: tuple[
 
     cfg = compose([f"task={task_name}", f"demo.seed={demo_seed}", *VARIANTS[variant], *overrides])
     task, source = instantiate(cfg.task), instantiate(cfg.demo)
-    _, n_periods, speed, _ = source.human_trajectory(task, np.random.default_rng(source.seed))
-    return n_periods, task.period_s / speed * float(cfg.backend.fps)
+    return task, source.human_trajectory(task, np.random.default_rng(source.seed)), float(cfg.backend.fps)
 
 
-@functools.lru_cache(maxsize=None)
+def known_period(task_name: str, variant: str, demo_seed: int, overrides: tuple[str, ...] = ()) -> tuple[int, float]:
+    """(periods, period in video frames) the generated demo of ``variant`` at ``demo_seed`` really shows.
+
+    The demo generator's own draw: the task's period at the demonstrator's speed, times the backend's
+    frame rate. Ground truth, for the diagnosis only.
+    """
+    task, (_, n_periods, speed, _), fps = generated_hand(task_name, variant, demo_seed, overrides)
+    return n_periods, task.period_s / speed * fps
+
+
 def repeats_in_range(task_name: str, variant: str, demo_seed: int, overrides: tuple[str, ...] = ()) -> bool:
     """Whether ``variant``'s demo is the in-range demo itself (e.g. ``periods_3`` on a task of 3 periods).
 
-    Compared on the generated hand's motion (``DemoSource.human_trajectory``: every draw the demo is made
-    of), so such a run is a second run of the in-range row's demo and stays out of the summary.
+    Compared on the generated hand's motion (every draw the demo is made of), so such a run is a second
+    run of the in-range row's demo and stays out of the summary.
     """
-    from hydra.utils import instantiate
-
-    from benchmarks.compose import compose
-
-    def motion(name: str) -> np.ndarray:
-        cfg = compose([f"task={task_name}", f"demo.seed={demo_seed}", *VARIANTS[name], *overrides])
-        task, source = instantiate(cfg.task), instantiate(cfg.demo)
-        return source.human_trajectory(task, np.random.default_rng(source.seed))[0].positions
-
-    return variant != "in_range" and np.array_equal(motion(variant), motion("in_range"))
+    if variant == "in_range":
+        return False
+    motion = generated_hand(task_name, variant, demo_seed, overrides)[1][0].positions
+    return np.array_equal(motion, generated_hand(task_name, "in_range", demo_seed, overrides)[1][0].positions)
 
 
 def period_error(folder: Path, task: str, variant: str, demo_seed: int, overrides: tuple[str, ...]) -> float | None:
