@@ -122,8 +122,9 @@ def repeats_in_range(task_name: str, variant: str, demo_seed: int, overrides: tu
     """
     if variant == "in_range":
         return False
-    motion = generated_hand(task_name, variant, demo_seed, overrides)[1][0].positions
-    return np.array_equal(motion, generated_hand(task_name, "in_range", demo_seed, overrides)[1][0].positions)
+    _, (motion, *_), _ = generated_hand(task_name, variant, demo_seed, overrides)
+    _, (reference, *_), _ = generated_hand(task_name, "in_range", demo_seed, overrides)
+    return np.array_equal(motion.positions, reference.positions)
 
 
 def period_error(folder: Path, task: str, variant: str, demo_seed: int, overrides: tuple[str, ...]) -> float | None:
