@@ -40,6 +40,7 @@ from gpytorch.priors import LogNormalPrior
 
 from viptl.core.checks import integer, optional_integer, real
 from viptl.search.base import Optimizer, validate_points
+from viptl.search.marginal_likelihood import ExactMarginalLikelihoodClosure, supports
 
 __all__ = ["BayesianOptimizer", "fit_hyperparameters", "make_covar_module", "make_gp"]
 
@@ -101,7 +102,11 @@ def fit_hyperparameters(
 ) -> dict[str, torch.Tensor] | None:
     """Maximises the exact marginal likelihood of ``model`` in place, deterministically.
 
-    The fit starts from ``warm_state`` (the last fit's hyper-parameters; the optimum moves little
+    The fit is BoTorch's (``fit_gpytorch_mll``: L-BFGS-B, its retries and warnings); for the models
+    :func:`make_gp` and BoTorch's default GP build, its loss and gradient come from
+    :class:`~viptl.search.marginal_likelihood.ExactMarginalLikelihoodClosure` (the same values in
+    closed form, several times faster than through autograd), for any other model from BoTorch's
+    own closure. It starts from ``warm_state`` (the last fit's hyper-parameters; the optimum moves little
     with one new point, so L-BFGS needs fewer iterations) and runs under
     ``torch.random.fork_rng`` seeded from ``(seed, n_observed)``, because BoTorch's retries
     resample hyper-parameters from the global torch RNG. If fitting raises
@@ -116,14 +121,13 @@ def fit_hyperparameters(
     if warm_state is not None:
         model.load_state_dict(warm_state, strict=False)
     mll = ExactMarginalLogLikelihood(model.likelihood, model)
+    closure = ExactMarginalLikelihoodClosure(mll) if supports(mll) else None
+    options = {} if maxiter is None else {"optimizer_kwargs": {"options": {"maxiter": maxiter}}}
     fit_seed = int(np.random.SeedSequence([seed, n_observed]).generate_state(1)[0])
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(fit_seed)
         try:
-            if maxiter is None:
-                fit_gpytorch_mll(mll)
-            else:
-                fit_gpytorch_mll(mll, optimizer_kwargs={"options": {"maxiter": maxiter}})
+            fit_gpytorch_mll(mll, closure=closure, **options)
         except (ModelFittingError, RuntimeError, ValueError) as err:
             logger.warning(
                 "GP hyper-parameter fit failed with %s (%s: %s); continuing with unfitted hyper-parameters",
