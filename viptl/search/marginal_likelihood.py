@@ -24,9 +24,10 @@ and, with ``W = (alpha alpha' - K^-1) / 2`` (the log density's derivative in ``K
     d log N / d l_k = s * sum(W * R * D_k) / l_k^3,  D_k = (x_ak - x_bk)^2
     d log N / d s = sum(W * R),  d log N / d sigma^2 = trace(W),  d log N / d c = sum(alpha).
 
-The priors and the constraints' maps from raw parameters to these values are gpytorch's own,
-differentiated by autograd on their few scalars; so is every prior the model registers
-(``mll.model.named_priors()``, as gpytorch sums them).
+The constraints' maps from raw parameters to these values (identity or ``lower + softplus``) and
+LogNormal priors on them are in closed form too; any other map or prior the model registers
+(``mll.model.named_priors()``, summed as gpytorch sums them) is gpytorch's own, differentiated by
+autograd on its few scalars.
 
 Shapes: training inputs (n, d), targets (n,).
 """
@@ -204,9 +205,8 @@ class ExactMarginalLikelihoodClosure:
             for name, hyper in self._hypers.items():
                 value, slope = values[name], slopes[name]
                 d = d_value[name].reshape(value.shape)
-                if (
-                    hyper.prior is not None
-                ):  # LogNormal(loc, scale): -(log v - loc)^2 / (2 scale^2) - log v - log(scale sqrt(2 pi))
+                if hyper.prior is not None:
+                    # LogNormal(loc, scale): log p(v) = -(log v - loc)^2 / (2 scale^2) - log v - log(scale sqrt(2 pi))
                     loc, scale = hyper.prior
                     log_v = value.log()
                     log_prior += (
