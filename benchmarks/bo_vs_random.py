@@ -3,7 +3,7 @@
     python -m benchmarks.bo_vs_random                   # wiping, oracle objective, seeds 0 1 2, 50 trials
     python -m benchmarks.bo_vs_random --trials 20 --workers 1 task.n_periods=2
 
-Figures: ``benchmarks/results/bo_vs_random.md``.
+No results file yet (``benchmarks/results/README.md``).
 
 Each job is an ordinary run (the configs of ``conf/``, composed as ``run.py`` composes them, Hydra
 overrides of the command line added) written to ``<--out>/<task>/<optimizer>_seed<k>``. Prints,

@@ -3,7 +3,7 @@
     python -m benchmarks.ceiling                             # every task, demo seeds 0-2
     python -m benchmarks.ceiling --tasks stirring --onsets 0 0.25 0.5 1 policy.n_basis=25
 
-Figures: ``benchmarks/results/ceiling.md``.
+Figures: ``benchmarks/results/what_limits_the_targets.md`` (the policy class, per task).
 
 A search can only find what the policy can express. Per task and demo seed this fits the policy
 to waypoints read off the demo's exemplary trajectory tau_E (evaluation only: no method reads

@@ -4,7 +4,7 @@
     python -m benchmarks.cold_start_profile --play-seconds 60 --train-steps 50 --threads 1 2
     python -m benchmarks.cold_start_profile task=rope --device cuda
 
-Figures: ``benchmarks/results/cold_start_profile.md``.
+Figures: ``benchmarks/results/cold_start.md``.
 
 A fresh clone's ``python run.py`` generates the demo, the robot's and the human's play (10 min
 each, in two processes), trains the keypoint model (1,500 steps), computes the robot play's

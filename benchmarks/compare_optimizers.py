@@ -7,7 +7,9 @@
     python -m benchmarks.compare_optimizers --tasks wiping --seeds 0 --trials 20 --device cuda
     python -m benchmarks.compare_optimizers --report-only   # re-print the table from finished runs
 
-Figures: ``benchmarks/results/compare_optimizers.md``.
+Figures: ``benchmarks/results/compare_optimizers_keypoint.md`` (the keypoint objective),
+``compare_optimizers_oracle.md`` (``objective=trajectory``), ``compare_baselines_keypoint.md``
+(Direct Imitation, MBIL) and ``compare_optimizers_keypoint_warm_start.md`` (viptl's warm start).
 
 Every run is ``python run.py task=T optimizer=O seed=S trials=N threads=1 perception.device=D``
 with the default (keypoint) objective unless an override says otherwise, in its own folder under

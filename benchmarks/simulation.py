@@ -3,7 +3,7 @@
     python -m benchmarks.simulation                         # every task, 10 min of play per embodiment
     python -m benchmarks.simulation --tasks rope --play-minutes 1 backend.image_size=64
 
-Figures: ``benchmarks/results/simulation.md``.
+No results file yet (``benchmarks/results/README.md``): the trial's parts are in ``trial_profile.md``.
 
 Prints, per task at the default settings of ``conf/``: physics steps per second (and the
 real-time factor), milliseconds to render one frame plus its agent mask at the default image
