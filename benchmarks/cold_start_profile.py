@@ -7,7 +7,7 @@
 Figures: ``benchmarks/results/cold_start.md``.
 
 A fresh clone's ``python run.py`` generates the demo, the robot's and the human's play (10 min
-each, in two processes), trains the keypoint model (1,500 steps), computes the robot play's
+each, in two processes), trains the keypoint model (1,200 steps), computes the robot play's
 keypoints, counts the demo's periods, imagines 5,000 trajectories and runs 50 trials. Running all
 of it takes minutes, so each stage is measured on a short piece with the default config's
 settings (composed from ``conf/`` as ``run.py`` does, overrides applied) and scaled to the

@@ -141,7 +141,7 @@ class TransporterTraining:
         n_keypoints: int = 6,
         sigma: float = 0.1,
         image_size: int = 64,
-        steps: int = 1500,
+        steps: int = 1200,
         batch_size: int = 16,
         lr: float = 1e-3,
         weight_decay: float = 1e-5,
